@@ -1,0 +1,20 @@
+# The two commands of the README. Both set everything up first (scripts/setup.sh).
+PY := .venv/bin/python
+export MUJOCO_GL ?= egl
+export HF_HUB_OFFLINE := 1
+
+.PHONY: setup demo test lock
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	.venv/bin/wamkit train --preset mt-wam
+
+test: setup
+	$(PY) -m pytest -q
+
+lock:  ## re-resolve the pinned versions into requirements.lock
+	rm -rf /tmp/wamkit-lock && python3.12 -m venv /tmp/wamkit-lock
+	/tmp/wamkit-lock/bin/pip install -q -e '.[sim,pretrained,test]'
+	/tmp/wamkit-lock/bin/pip freeze --exclude-editable | sed '1i # Pinned, mutually compatible versions for Python 3.12 (resolved with lerobot[dataset]==0.6.1).\n# Regenerate: make lock' > requirements.lock

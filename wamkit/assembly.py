@@ -1,0 +1,98 @@
+"""Assemble the declarative parts of a model from a validated config: geometry, token
+layout and attention mask. Nothing here names a concrete component; everything comes
+from the registry and the components' declarations. No weights are built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from .config.dims import ModelDims
+from .interfaces import BuildContext, Geometry, MaskPolicy, PredictionTarget
+from .config.presets import ConfigError
+from .masks import MaskRuleError, check_mask
+from .plugins import Registry, registry as live_registry
+from .tokens import TokenLayout
+
+# Used only when a config names no latent codec / backbone yet (e.g. `wamkit check`):
+# the Wan2.2 VAE's compression and the Wan DiT's patch.
+NOMINAL_SPATIAL_FACTOR = 16
+NOMINAL_TEMPORAL_FACTOR = 4
+NOMINAL_PATCH = (1, 2, 2)
+
+
+def _attr(reg: Registry, kind: str, cfg: Any, attr: str, default: Any) -> Any:
+    if cfg is None:
+        return default
+    return getattr(reg.get(kind, cfg.type), attr, default)
+
+
+def geometry(config: Any, reg: Registry | None = None) -> Geometry:
+    """Token geometry of one training window for ``config``."""
+    reg = reg or live_registry()
+    m, d = config.model, config.data
+    sf = _attr(reg, "latent_codec", m.latent_codec, "spatial_factor", NOMINAL_SPATIAL_FACTOR)
+    tf = _attr(reg, "latent_codec", m.latent_codec, "temporal_factor", NOMINAL_TEMPORAL_FACTOR)
+    patch = _attr(reg, "backbone", m.backbone, "patch", NOMINAL_PATCH)
+    h, w = d.image_size
+    cams = len(d.cameras)
+    ph, pw = sf * patch[1], sf * patch[2]
+    if h % ph or (w * cams) % pw:
+        raise ValueError(
+            f"data.image_size {h}x{w} with {cams} cameras side by side is not divisible by the "
+            f"codec factor x patch ({ph}x{pw})"
+        )
+    sampled = 1 + (d.num_frames - 1) // d.video_stride
+    if (sampled - 1) % tf:
+        raise ValueError(
+            f"data: {sampled} sampled frames (num_frames={d.num_frames}, video_stride={d.video_stride}) "
+            f"do not fill whole latent frames of {tf}: need (sampled - 1) % {tf} == 0"
+        )
+    grid = (h // ph, w * cams // pw)
+    return Geometry(
+        frame_tokens=grid[0] * grid[1], grid=grid, ref_frames=1,
+        future_frames=(sampled - 1) // tf, action_horizon=d.action_horizon,
+        action_dim=d.action_dim, proprio_dim=d.proprio_dim,
+        cameras=cams,
+    )
+
+
+@dataclass
+class Assembly:
+    """The declarative model: geometry, components' declarations, layout and mask."""
+
+    geometry: Geometry
+    dims: ModelDims
+    policy: MaskPolicy
+    targets: dict[str, PredictionTarget]
+    layout: TokenLayout
+    target_rules: tuple[str, ...]
+
+    def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
+        return self.policy.mask(layout or self.layout, self.target_rules)
+
+
+def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> Assembly:
+    """Build layout and mask from ``config``; checks every mask rule against the layout."""
+    reg = reg or live_registry()
+    geom = geom or geometry(config, reg)
+    dims = config.model.dims
+    ctx = BuildContext(dims=dims, geometry=geom)
+    policy_cfg = config.model.mask_policy
+    policy: MaskPolicy = reg.get("mask_policy", policy_cfg.type).build(policy_cfg, ctx)
+    targets = {name: reg.get("target", t.type).build(t, ctx) for name, t in config.model.targets.items()}
+    groups = list(policy.trunk_groups(geom))
+    rules: list[str] = []
+    for t in targets.values():
+        groups += t.groups(geom, dims)
+        rules += t.rules()
+    layout = TokenLayout.of(groups)
+    asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
+    try:
+        check_mask(asm.mask(), layout, where=f"mask policy {policy.name!r}")
+    except MaskRuleError as exc:
+        raise ConfigError([f"model.mask_policy: {exc}"]) from None
+    return asm

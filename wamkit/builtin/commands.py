@@ -1,0 +1,199 @@
+"""Built-in CLI verbs: presets, plugins, check, masks, info, train."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from importlib import metadata
+
+from ..cli import EXIT_FAIL, EXIT_OK, EXIT_USAGE, Command, add_config_args, config_from_args
+from ..hookspecs import hookimpl
+
+
+# --------------------------------------------------------------------------- presets
+
+
+def _presets_args(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    sub.add_parser("list", help="registered presets")
+    show = sub.add_parser("show", help="the fully resolved YAML of a preset")
+    show.add_argument("name")
+    show.add_argument("--config", action="append", default=[], metavar="FILE")
+    show.add_argument("--set", action="append", default=[], dest="sets", metavar="PATH=VALUE")
+
+
+def _presets_run(args: argparse.Namespace) -> int:
+    from ..config.presets import dump_yaml, preset_data, resolve
+    from ..plugins import registry
+
+    reg = registry()
+    if args.action == "list":
+        rows = [(e.name, preset_data(e.name).get("description", ""), e.plugin) for e in reg.entries("preset")]
+        width = max([len(r[0]) for r in rows] + [4])
+        print(f"{'name'.ljust(width)}  description")
+        for name, desc, plugin in rows:
+            origin = "" if plugin.startswith("wamkit.builtin") else f"  [{plugin}]"
+            print(f"{name.ljust(width)}  {desc}{origin}")
+        return EXIT_OK
+    print(dump_yaml(resolve(args.name, args.config, args.sets)), end="")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- plugins
+
+
+def _plugins_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--all", action="store_true",
+                   help="also list entry-point plugins that WAMKIT_LOAD_PLUGINS kept from loading")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def plugin_table(include_unloaded: bool = False) -> list[dict]:
+    from ..plugins import ENTRY_POINT_GROUP, registry
+
+    reg = registry()
+    rows = []
+    for name, info in reg.plugins.items():
+        rows.append({
+            "name": name, "version": info.version, "module": info.module, "builtin": info.builtin,
+            "loaded": True, "hooks": sorted(set(info.hooks)), "components": reg.contributed_by(name),
+        })
+    if include_unloaded:
+        for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+            if ep.name not in reg.plugins:
+                rows.append({"name": ep.name, "version": ep.dist.version if ep.dist else "unknown",
+                             "module": ep.value, "builtin": False, "loaded": False, "hooks": [],
+                             "components": {}})
+    return rows
+
+
+def _plugins_run(args: argparse.Namespace) -> int:
+    rows = plugin_table(args.all)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return EXIT_OK
+    for r in rows:
+        tag = "built-in" if r["builtin"] else ("not loaded" if not r["loaded"] else r["module"])
+        print(f"{r['name']} {r['version']}  ({tag})")
+        for kind, names in r["components"].items():
+            print(f"    {kind}: {', '.join(names)}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- check
+
+
+def _check_run(args: argparse.Namespace) -> int:
+    from ..assembly import assemble
+
+    cfg = config_from_args(args)
+    asm = assemble(cfg)
+    m = cfg.model
+    targets = ", ".join(f"{n} ({t.type}, λ={t.weight:g})" for n, t in m.targets.items()) or "none"
+    print(f"ok: {cfg.name} — size {m.size} (hidden {m.dims.hidden_dim}, {m.dims.num_layers} layers), "
+          f"mask {m.mask_policy.type}, targets: {targets}")
+    print(f"    tokens: " + ", ".join(f"{g.name}={g.length}" for g in asm.layout))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- masks
+
+
+def _masks_args(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    show = sub.add_parser("show", help="render the attention mask of a preset")
+    add_config_args(show, preset_required=True)
+    show.add_argument("--png", metavar="FILE", help="also write the token-level mask as a PNG")
+    show.add_argument("--layer", type=int, default=None, help="only the groups active at this layer")
+    show.add_argument("--inference", action="store_true", help="only the groups that exist at inference")
+
+
+def _masks_run(args: argparse.Namespace) -> int:
+    from ..assembly import assemble
+    from ..masks import render_png, render_text, restrict
+
+    cfg = config_from_args(args)
+    asm = assemble(cfg)
+    layout = asm.layout
+    if args.layer is not None:
+        layout = layout.at_layer(args.layer)
+    if args.inference:
+        layout = layout.for_inference()
+    mask = restrict(asm.mask(), asm.layout, layout)
+    title = f"{cfg.name}: mask policy {cfg.model.mask_policy.type} (rows: queries, columns: keys)"
+    print(render_text(mask, layout, title))
+    if args.png:
+        render_png(mask, layout, args.png, title)
+        print(f"wrote {args.png}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- info
+
+
+def _info_run(args: argparse.Namespace) -> int:
+    import torch
+
+    from .. import __version__
+    from ..plugins import registry
+
+    def v(pkg: str) -> str:
+        try:
+            return metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    print(f"wamkit {__version__}")
+    print(f"python {platform.python_version()} ({sys.executable})")
+    print(f"platform {platform.platform()}")
+    for pkg in ("torch", "pydantic", "pluggy", "lerobot", "safetensors", "numpy", "metaworld", "mujoco"):
+        print(f"{pkg} {v(pkg)}")
+    cuda = torch.cuda.is_available()
+    device = torch.cuda.get_device_name(0) if cuda else "cpu"
+    print(f"torch device: {device} (cuda available: {cuda}, threads: {torch.get_num_threads()})")
+    reg = registry()
+    print("plugins: " + ", ".join(f"{n} {i.version}" for n, i in reg.plugins.items()))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- train
+
+
+def _train_args(p: argparse.ArgumentParser) -> None:
+    add_config_args(p)
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its saved config and last checkpoint")
+
+
+def _train_run(args: argparse.Namespace) -> int:
+    from ..assembly import assemble
+    from ..plugins import registry
+
+    if args.resume:
+        print("wamkit train: --resume needs the training loop, which is not implemented yet.", file=sys.stderr)
+        return EXIT_FAIL
+    if not args.preset and not args.config:
+        print("wamkit train: give --preset NAME or --config FILE (see `wamkit presets list`)", file=sys.stderr)
+        return EXIT_USAGE
+    cfg = config_from_args(args)
+    asm = assemble(cfg)
+    print(f"[1/4] config {cfg.name}: valid (size {cfg.model.size}, mask {cfg.model.mask_policy.type}, "
+          f"targets {', '.join(cfg.model.targets)})")
+    print(f"[2/4] token layout: " + ", ".join(f"{g.name}={g.length}" for g in asm.layout)
+          + f"; mask {asm.layout.total}x{asm.layout.total} checked")
+    missing = [k for k in ("backbone", "action_expert", "latent_codec", "text_encoder") if not registry().names(k)]
+    print(f"[3/4] model: STOPPED here — no {', '.join(missing)} plugin is registered yet "
+          f"(the model lands with the next issues).")
+    print("[4/4] training: not reached.")
+    return EXIT_OK if missing else EXIT_FAIL
+
+
+@hookimpl
+def register_commands(register):
+    register(Command("presets", "list presets or show one fully resolved", _presets_args, _presets_run))
+    register(Command("plugins", "installed plugins and the components they contribute", _plugins_args, _plugins_run))
+    register(Command("check", "validate a config without building the model", add_config_args, _check_run))
+    register(Command("masks", "render a preset's attention mask", _masks_args, _masks_run))
+    register(Command("info", "versions, plugins and device, for bug reports", lambda p: None, _info_run))
+    register(Command("train", "train a preset (`wamkit train --preset mt-wam`)", _train_args, _train_run))

@@ -1,0 +1,93 @@
+"""The ``wamkit`` command: one console script, verbs contributed by plugins.
+
+Built-in verbs live in :mod:`wamkit.builtin.commands` and register through the same
+``register_commands`` hook as any plugin's. Exit codes: 0 ok, 1 failure, 2 invalid
+config or usage, 3 broken plugin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_PLUGIN = 0, 1, 2, 3
+
+
+@dataclass
+class Command:
+    """A CLI verb: ``wamkit <name> ...``."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def add_config_args(p: argparse.ArgumentParser, preset_required: bool = False) -> None:
+    """``--preset``, ``--config`` and ``--set``: the config precedence chain."""
+    p.add_argument("--preset", required=preset_required, help="registered preset name (see `wamkit presets list`)")
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="YAML overlay applied after the preset (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="sets",
+                   help="override one value, e.g. --set train.lr=3e-4 (repeatable, applied last)")
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    from ..config.presets import resolve
+
+    return resolve(args.preset, args.config, args.sets)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no traceback
+        self.print_usage(sys.stderr)
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = _Parser(prog="wamkit", description="World Action Models: train, evaluate, inspect.")
+    parser.add_argument("--version", action="version", version=f"wamkit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for cmd in sorted(commands, key=lambda c: c.name):
+        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        cmd.add_arguments(p)
+        p.set_defaults(_run=cmd.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from ..config.presets import ConfigError
+    from ..masks import MaskRuleError
+    from ..plugins import PluginError, registry
+
+    try:
+        reg = registry()
+    except PluginError as exc:
+        print(f"wamkit: plugin error: {exc}", file=sys.stderr)
+        return EXIT_PLUGIN
+    parser = build_parser([e.obj for e in reg.entries("command")])
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args._run(args) or 0)
+    except ConfigError as exc:
+        for line in exc.lines:
+            print(line, file=sys.stderr)
+        return EXIT_USAGE
+    except (MaskRuleError, ValueError) as exc:
+        print(f"wamkit {args.command}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except PluginError as exc:
+        print(f"wamkit: plugin error: {exc}", file=sys.stderr)
+        return EXIT_PLUGIN
+
+
+def entry() -> None:  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,60 @@
+"""Data and training sections of the config (component-independent settings)."""
+
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DataConfig(_Section):
+    """Where training windows come from and how they are cut."""
+
+    root: Optional[str] = Field(default=None, description="Local LeRobot dataset root; null builds/reuses the embedded demo dataset.")
+    repo_id: Optional[str] = Field(default=None, description="LeRobot repo id of the dataset at `root`.")
+    cameras: list[str] = Field(default_factory=lambda: ["corner", "gripper"], description="Camera keys (`observation.images.<key>`), laid side by side.")
+    image_size: tuple[int, int] = Field(default=(64, 64), description="Per-camera (height, width) after resizing, in pixels.")
+    num_frames: int = Field(default=17, gt=1, description="Raw frames per window: the current frame plus the action horizon.")
+    video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
+    action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")
+    proprio_dim: int = Field(default=4, gt=0, description="Proprio state width (checked against the dataset when it is opened).")
+    normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
+    prompt_template: str = Field(
+        default="A video recorded from a robot's point of view executing the following instruction: {task}",
+        description="Template that turns the task string into the text prompt.")
+
+    @model_validator(mode="after")
+    def _window(self) -> "DataConfig":
+        if (self.num_frames - 1) % self.video_stride:
+            raise ValueError(
+                f"num_frames - 1 ({self.num_frames - 1}) must be a multiple of video_stride ({self.video_stride})"
+            )
+        return self
+
+    @property
+    def action_horizon(self) -> int:
+        return self.num_frames - 1
+
+
+class TrainConfig(_Section):
+    """Optimiser, schedule and run bookkeeping."""
+
+    steps: int = Field(default=300, gt=0, description="Optimiser steps.")
+    batch_size: int = Field(default=8, gt=0, description="Samples per step per process (before accumulation).")
+    grad_accum: int = Field(default=1, gt=0, description="Micro-batches accumulated per optimiser step.")
+    lr: float = Field(default=1e-4, gt=0, description="Peak learning rate (AdamW).")
+    betas: tuple[float, float] = Field(default=(0.9, 0.95), description="AdamW betas.")
+    weight_decay: float = Field(default=0.01, ge=0, description="AdamW weight decay.")
+    warmup_frac: float = Field(default=0.05, ge=0, lt=1, description="Fraction of steps of linear warmup.")
+    min_lr_frac: float = Field(default=0.01, ge=0, le=1, description="Cosine floor as a fraction of the peak lr.")
+    grad_clip: float = Field(default=1.0, gt=0, description="Gradient-norm clipping threshold.")
+    precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision (bf16 where the device supports it).")
+    seed: int = Field(default=0, description="Seed for model init, data order and noise.")
+    log_every: int = Field(default=10, gt=0, description="Steps between log lines.")
+    save_every: int = Field(default=100, gt=0, description="Steps between checkpoints.")
+    num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
+    run_dir: str = Field(default="runs", description="Parent folder of run directories.")

@@ -1,0 +1,92 @@
+"""Flow matching: interpolant, targets, shifted time sampling, loss weighting, Euler grid.
+
+Convention: σ ∈ [0, 1], σ = 1 is pure noise; the network sees t = 1000·σ.
+
+* interpolant ``x_σ = (1 − σ)·x0 + σ·ε``, target velocity ``v = ε − x0``;
+* shifted times ``σ = φ(u) = s·u / (1 + (s − 1)·u)``, ``u ~ U(0, 1)``, shift s = 5;
+* per-sample weight: a bell ``y(t) = exp(−2((t − 500)/1000)²)`` shifted to 0 at its
+  minimum over the shifted 1000-point training grid and normalised to mean 1 on it;
+* sampler: Euler on ``u = linspace(1, 0, N + 1)`` mapped through φ.
+"""
+
+from __future__ import annotations
+
+import torch
+
+NUM_TRAIN_TIMESTEPS = 1000
+
+
+def shift_sigma(u: torch.Tensor, shift: float) -> torch.Tensor:
+    """φ(u) = s·u / (1 + (s − 1)·u)."""
+    if shift <= 0:
+        raise ValueError(f"shift must be positive, got {shift}")
+    return shift * u / (1.0 + (shift - 1.0) * u)
+
+
+class FlowMatching:
+    """Rectified-flow training and sampling schedule (one instance per modality)."""
+
+    def __init__(self, shift: float = 5.0, num_train_timesteps: int = NUM_TRAIN_TIMESTEPS) -> None:
+        self.shift = float(shift)
+        self.T = int(num_train_timesteps)
+        u = torch.linspace(1.0, 0.0, self.T + 1, dtype=torch.float64)[:-1]
+        y = self._bell(shift_sigma(u, self.shift) * self.T)
+        self._y_min = float(y.min())
+        self._y_mean = float((y - self._y_min).mean())
+
+    def _bell(self, t: torch.Tensor) -> torch.Tensor:
+        return torch.exp(-2.0 * ((t - self.T / 2) / self.T) ** 2)
+
+    def sample_sigma(self, n: int, generator: torch.Generator | None = None,
+                     device: torch.device | str = "cpu") -> torch.Tensor:
+        """``[n]`` training noise levels σ (float32)."""
+        u = torch.rand(n, generator=generator, dtype=torch.float64, device="cpu")
+        return shift_sigma(u, self.shift).to(device=device, dtype=torch.float32)
+
+    def timestep(self, sigma: torch.Tensor) -> torch.Tensor:
+        """Network time t = T·σ."""
+        return sigma * self.T
+
+    @staticmethod
+    def _bcast(sigma: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return sigma.reshape(sigma.shape[0], *([1] * (x.ndim - 1))).to(x.dtype)
+
+    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """``x_σ = (1 − σ)·x0 + σ·ε`` with σ ``[B]`` broadcast over the other dims."""
+        s = self._bcast(sigma, x0)
+        return (1 - s) * x0 + s * noise
+
+    @staticmethod
+    def velocity(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Training target ``ε − x0``."""
+        return noise - x0
+
+    def weight(self, sigma: torch.Tensor) -> torch.Tensor:
+        """Per-sample loss weight ``[B]`` (mean 1 under the shifted training distribution)."""
+        y = self._bell(sigma.double() * self.T)
+        return ((y - self._y_min) / (self._y_mean + 1e-10)).to(torch.float32)
+
+    def sigmas(self, steps: int) -> torch.Tensor:
+        """Inference grid ``[steps + 1]`` from σ = 1 down to σ = 0."""
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        u = torch.linspace(1.0, 0.0, steps + 1, dtype=torch.float64)
+        return shift_sigma(u, self.shift).to(torch.float32)
+
+    def sample(self, velocity_fn, noise: torch.Tensor, steps: int = 10) -> torch.Tensor:
+        """Euler integration from ``noise`` (σ = 1) to σ = 0.
+
+        ``velocity_fn(x, t)`` gets the current sample and the network time ``[B]``.
+        """
+        grid = self.sigmas(steps).to(noise.device)
+        x = noise
+        for i in range(steps):
+            t = torch.full((x.shape[0],), float(grid[i]) * self.T, device=x.device)
+            x = x + velocity_fn(x, t) * (grid[i + 1] - grid[i]).to(x.dtype)
+        return x
+
+
+def masked_mean(values: torch.Tensor, valid: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Mean of ``values`` over ``dim`` where ``valid``; 0 where nothing is valid."""
+    valid = valid.to(values.dtype)
+    return (values * valid).sum(dim) / valid.sum(dim).clamp_min(1.0)
