@@ -164,7 +164,7 @@ def render_png(mask: torch.Tensor, layout: TokenLayout, path: str, title: str = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    size = min(12.0, 3.0 + 0.02 * layout.total)
+    size = min(12.0, 5.0 + 0.02 * layout.total)
     fig, ax = plt.subplots(figsize=(size, size))
     ax.imshow(mask.numpy(), cmap="Blues", interpolation="nearest", vmin=0, vmax=1.25)
     ticks, labels, edge = [], [], 0
@@ -180,7 +180,7 @@ def render_png(mask: torch.Tensor, layout: TokenLayout, path: str, title: str = 
     ax.set_xlabel("key")
     ax.set_ylabel("query")
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=9, wrap=True)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

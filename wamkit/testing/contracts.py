@@ -1,0 +1,293 @@
+"""Contract checks: what every registered component of a kind must satisfy.
+
+A check is a function ``check(cls, env)`` that raises :class:`ContractError` (or any
+exception) when ``cls`` breaks the contract. :data:`CHECKS` lists them per kind; the
+ones under ``"*"`` apply to every kind. Third-party plugins run the same checks on their
+own components through :func:`wamkit.testing.parametrize_with_contracts`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+import yaml
+from torch import nn
+
+from ..config.dims import SIZES, ModelDims
+from ..interfaces import BuildContext, Component, Geometry
+from ..masks import check_mask
+from ..plugins import Registry
+from ..tokens import TokenLayout
+
+
+class ContractError(AssertionError):
+    """A component broke its kind's contract."""
+
+
+@dataclass
+class ContractEnv:
+    """What checks build components with: the registry and a tiny context."""
+
+    registry: Registry
+    ctx: BuildContext = field(default_factory=lambda: tiny_context())
+    batch_size: int = 2
+    seed: int = 0
+
+
+def tiny_geometry() -> Geometry:
+    """Two latent frames of a 2x4 token grid, 8 actions of width 4."""
+    return Geometry(frame_tokens=8, grid=(2, 4), ref_frames=1, future_frames=2,
+                    action_horizon=8, action_dim=4, proprio_dim=4, cameras=2, text_len=8)
+
+
+def tiny_context() -> BuildContext:
+    return BuildContext(dims=ModelDims(**SIZES["tiny"]), geometry=tiny_geometry())
+
+
+Check = Callable[[type[Component], ContractEnv], None]
+
+
+def _fail(cls: type[Component], msg: str) -> None:
+    raise ContractError(f"{cls.kind} {cls.name!r} ({cls.__module__}.{cls.__qualname__}): {msg}")
+
+
+# --------------------------------------------------------------------------- every kind
+
+
+def check_unique_name(cls, env):
+    """The registry maps the component's kind and name to exactly this class."""
+    reg = env.registry.entry(cls.kind, cls.name)
+    if reg.obj is not cls:
+        _fail(cls, f"name is registered to {reg.obj!r} by plugin {reg.plugin!r}")
+    same = [k for k in env.registry._items if k != cls.kind and cls.name in env.registry._items[k]
+            and env.registry._items[k][cls.name].obj is cls]
+    if same:
+        _fail(cls, f"the same class is also registered as {', '.join(same)}")
+
+
+def check_config_roundtrip(cls, env):
+    """The default config validates and survives JSON and YAML round trips unchanged."""
+    cfg = cls.Config()
+    if cfg.type != cls.name:
+        _fail(cls, f"default config type {cfg.type!r} != name {cls.name!r}")
+    via_json = cls.Config.model_validate(json.loads(cfg.model_dump_json()))
+    via_yaml = cls.Config.model_validate(yaml.safe_load(yaml.safe_dump(cfg.model_dump(mode="json"))))
+    if via_json != cfg or via_yaml != cfg:
+        _fail(cls, "config changes through a JSON/YAML round trip")
+
+
+def check_builds_tiny(cls, env):
+    """Builds on the CPU at the tiny size."""
+    obj = cls.build(cls.Config(), env.ctx)
+    if not isinstance(obj, cls):
+        _fail(cls, f"build() returned {type(obj).__name__}, not {cls.__name__}")
+    if isinstance(obj, nn.Module):
+        devices = {p.device.type for p in obj.parameters()}
+        if devices - {"cpu"}:
+            _fail(cls, f"parameters on {devices} after a CPU build")
+
+
+def check_save_load(cls, env):
+    """nn.Module components: safetensors save → load into a fresh build gives identical parameters."""
+    from safetensors.torch import load_file, save_file
+
+    torch.manual_seed(env.seed)
+    a = cls.build(cls.Config(), env.ctx)
+    if not isinstance(a, nn.Module):
+        return
+    torch.manual_seed(env.seed + 1)
+    b = cls.build(cls.Config(), env.ctx)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "m.safetensors"
+        save_file({k: v.contiguous() for k, v in a.state_dict().items()}, str(path))
+        b.load_state_dict(load_file(str(path)), strict=True)
+    for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+        if ka != kb or not torch.equal(va, vb):
+            _fail(cls, f"parameter {ka!r} differs after save/load")
+
+
+# --------------------------------------------------------------------------- mask policies
+
+
+def _policy_layout(cls, env):
+    policy = cls.build(cls.Config(), env.ctx)
+    layout = TokenLayout.of(policy.trunk_groups(env.ctx.geometry))
+    return policy, layout
+
+
+def check_mask_boolean_nonempty(cls, env):
+    """The mask is boolean [S, S] and every query row sees at least one key."""
+    policy, layout = _policy_layout(cls, env)
+    try:
+        check_mask(policy.mask(layout), layout, where=f"mask policy {cls.name!r}")
+    except ValueError as exc:
+        _fail(cls, str(exc))
+
+
+def check_mask_trunk_groups(cls, env):
+    """The trunk has frame-structured video groups and an ``action`` group of the horizon."""
+    _, layout = _policy_layout(cls, env)
+    geom = env.ctx.geometry
+    if "action" not in layout or layout["action"].length != geom.action_horizon:
+        _fail(cls, f"needs an 'action' group of length {geom.action_horizon}; groups: {layout.names}")
+    for g in layout:
+        if g.expert == "video" and g.length % geom.frame_tokens:
+            _fail(cls, f"video group {g.name!r} length {g.length} is not whole frames of {geom.frame_tokens}")
+
+
+def check_mask_inference_closed(cls, env):
+    """Cached and two-stage inference: tokens present at inference never attend to
+    tokens that exist only in training (else the cache would differ from the joint pass)."""
+    policy, layout = _policy_layout(cls, env)
+    mode = policy.inference()
+    if mode not in ("cached", "joint", "two_stage"):
+        _fail(cls, f"inference() returned {mode!r} (allowed: cached, joint, two_stage)")
+    if mode == "joint":
+        return
+    mask = policy.mask(layout)
+    for q in layout:
+        if not q.inference:
+            continue
+        for k in layout:
+            if not k.inference and bool(mask[layout.span(q.name), layout.span(k.name)].any()):
+                _fail(cls, f"inference group {q.name!r} attends to training-only group {k.name!r}")
+
+
+# --------------------------------------------------------------------------- targets
+
+
+def _target_loss(cls, env, seed):
+    t = cls.build(cls.Config(), env.ctx)
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
+    x, batch = t.example(env.batch_size, g)
+    pred = t.predict(x)
+    return t, x, batch, pred, t.loss(pred, batch)
+
+
+def check_target_requires(cls, env):
+    """The example batch holds every key the target declares in ``requires``."""
+    _, _, batch, _, _ = _target_loss(cls, env, env.seed)
+    missing = [k for k in cls.requires if k not in batch]
+    if missing:
+        _fail(cls, f"declares requires={cls.requires} but its example batch lacks {missing}")
+
+
+def check_target_loss_scalar(cls, env):
+    """The loss is a finite float scalar."""
+    _, _, _, _, out = _target_loss(cls, env, env.seed)
+    if not isinstance(out.loss, torch.Tensor) or out.loss.ndim != 0:
+        _fail(cls, f"loss must be a 0-d tensor, got {getattr(out.loss, 'shape', type(out.loss))}")
+    value = float(out.loss.detach())
+    if not math.isfinite(value):
+        _fail(cls, f"loss is not finite: {value}")
+
+
+def check_target_loss_deterministic(cls, env):
+    """Same seed, same inputs → bit-identical loss."""
+    a = _target_loss(cls, env, env.seed)[4].loss
+    b = _target_loss(cls, env, env.seed)[4].loss
+    if not torch.equal(a.detach(), b.detach()):
+        _fail(cls, f"loss differs between two runs with the same seed: {float(a.detach())} vs {float(b.detach())}")
+
+
+def check_target_gradients(cls, env):
+    """The loss has non-zero gradients to its input and to every head parameter."""
+    t, x, _, _, out = _target_loss(cls, env, env.seed)
+    if not out.loss.requires_grad:
+        _fail(cls, "loss does not require grad (detached from the prediction?)")
+    head = t.head()
+    params = list(head.parameters()) if head is not None else []
+    leaves = ([x] if x.requires_grad else []) + params
+    grads = torch.autograd.grad(out.loss, leaves, allow_unused=True)
+    for name, g in zip(["input"] + [f"head param {i}" for i in range(len(params))], grads):
+        if g is None or not bool(g.abs().sum() > 0):
+            _fail(cls, f"no gradient reaches the {name}")
+
+
+def check_target_groups(cls, env):
+    """Groups a target adds are carried by its ``carrier`` stream and its rules name them."""
+    t = cls.build(cls.Config(), env.ctx)
+    groups = t.groups(env.ctx.geometry, env.ctx.dims)
+    names = {g.name for g in groups}
+    if groups and cls.carrier not in names:
+        _fail(cls, f"adds groups {sorted(names)} but its carrier {cls.carrier!r} is not among them")
+    from ..masks import parse_rules
+
+    for rule in parse_rules(t.rules()):
+        if rule.query not in names and rule.key not in names:
+            _fail(cls, f"rule '{rule}' does not involve any group the target adds ({sorted(names)})")
+
+
+# --------------------------------------------------------------------------- frozen encoders
+
+
+def check_frozen(cls, env):
+    """Frozen components have no trainable parameters and stay in eval mode."""
+    obj = cls.build(cls.Config(), env.ctx).freeze()
+    obj.train()
+    if obj.training or any(p.requires_grad for p in obj.parameters()):
+        _fail(cls, "is trainable after freeze()/train()")
+
+
+def check_codec_shapes(cls, env):
+    """encode: [B, 3, T, H, W] → [B, C, 1+(T-1)/tf, H/s, W/s]; decode restores the video shape."""
+    codec = cls.build(cls.Config(), env.ctx).freeze()
+    s, tf = codec.spatial_factor, codec.temporal_factor
+    T = 1 + 2 * tf
+    video = torch.rand(1, 3, T, 2 * s, 4 * s) * 2 - 1
+    with torch.no_grad():
+        z = codec.encode(video)
+        want = (1, codec.channels, codec.latent_frames(T), 2, 4)
+        if tuple(z.shape) != want:
+            _fail(cls, f"encode shape {tuple(z.shape)} != {want}")
+        back = codec.decode(z)
+    if tuple(back.shape) != tuple(video.shape):
+        _fail(cls, f"decode shape {tuple(back.shape)} != {tuple(video.shape)}")
+
+
+def check_text_encoder_shapes(cls, env):
+    """encode(prompts) → context [B, max_len, dim] and boolean mask [B, max_len]."""
+    enc = cls.build(cls.Config(), env.ctx).freeze()
+    with torch.no_grad():
+        ctx, mask = enc.encode(["push the puck", "open the drawer"])
+    if tuple(ctx.shape) != (2, enc.max_len, enc.dim) or tuple(mask.shape) != (2, enc.max_len):
+        _fail(cls, f"shapes {tuple(ctx.shape)}, {tuple(mask.shape)} != (2, {enc.max_len}, {enc.dim}), (2, {enc.max_len})")
+    if mask.dtype != torch.bool:
+        _fail(cls, f"mask dtype {mask.dtype} is not bool")
+
+
+def check_teacher_outputs(cls, env):
+    """extract(frames) returns exactly the declared ``outputs`` keys with their shapes."""
+    teacher = cls.build(cls.Config(), env.ctx).freeze()
+    frames = torch.rand(env.batch_size, 3, 3, 32, 32)
+    with torch.no_grad():
+        out = teacher.extract(frames)
+    if set(out) != set(teacher.outputs):
+        _fail(cls, f"extract() keys {sorted(out)} != declared {sorted(teacher.outputs)}")
+    for k, shape in teacher.outputs.items():
+        if tuple(out[k].shape) != (env.batch_size, *shape):
+            _fail(cls, f"output {k!r} shape {tuple(out[k].shape)} != {(env.batch_size, *shape)}")
+
+
+_COMMON: list[Check] = [check_unique_name, check_config_roundtrip, check_builds_tiny]
+_MODULE: list[Check] = [check_save_load]
+
+CHECKS: dict[str, list[Check]] = {
+    "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed],
+    "target": _COMMON + [check_target_requires, check_target_groups, check_target_loss_scalar,
+                         check_target_loss_deterministic, check_target_gradients],
+    "backbone": _COMMON + _MODULE,
+    "action_expert": _COMMON + _MODULE,
+    "branch": _COMMON + _MODULE,
+    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes],
+    "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes],
+    "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs],
+}
+"""Checks per component kind."""
