@@ -36,7 +36,7 @@ if [ -z "$PY" ]; then
 fi
 
 # 3. The venv, reused while its inputs are unchanged.
-HASH=$(cat requirements.lock scripts/setup.sh | sha256sum | cut -c1-12)
+HASH=$( (cat requirements.lock; "$PY" -V) | sha256sum | cut -c1-12)
 VROOT=${WAMKIT_VENV_ROOT:-$HOME/.cache/wamkit}
 VENV=$VROOT/venv-$HASH
 if [ ! -f "$VENV/.complete" ]; then
@@ -49,6 +49,8 @@ if [ ! -f "$VENV/.complete" ]; then
   fi
   "$VENV/bin/pip" check
   touch "$VENV/.complete"
+  # older venvs (other lock files) are ~6 GB each: keep only this one
+  for old in "$VROOT"/venv-*; do [ "$old" = "$VENV" ] || rm -rf "$old"; done
 else
   log "reusing $VENV"
 fi

@@ -199,7 +199,7 @@ def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True) 
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as exc:
-        raise PluginError(f"plugin {exc.plugin_name!r}: {exc}") from exc
+        raise PluginError(f"plugin {pm.get_name(exc.plugin)!r}: {exc}") from exc
     return pm, infos
 
 

@@ -1,0 +1,108 @@
+"""Presets, precedence, size profiles and error lines."""
+
+import pytest
+import yaml
+
+from wamkit.config.dims import SIZES
+from wamkit.config.presets import ConfigError, compose, deep_merge, dump_yaml, resolve, validate
+from wamkit.plugins import registry
+
+
+def test_builtin_presets_validate():
+    names = registry().names("preset")
+    assert {"fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"} <= set(names)
+    for name in names:
+        cfg = resolve(name)
+        assert cfg.name == name
+
+
+def test_extends_chain_merges():
+    cfg = resolve("mt-wam")
+    assert cfg.model.mask_policy.type == "mt-wam"            # own value
+    assert set(cfg.model.targets) == {"video", "action"}     # inherited from fast-wam
+    assert cfg.model.targets["action"].weight == 1.0
+
+
+def test_precedence_defaults_preset_file_set(tmp_path):
+    overlay = tmp_path / "o.yaml"
+    overlay.write_text("train: {lr: 3.0e-4, steps: 50}\nmodel: {targets: {video: {weight: 0.5}}}\n")
+    base = resolve("fast-wam")
+    assert base.train.lr == 1e-4 and base.train.steps == 300           # component defaults
+    cfg = resolve("fast-wam", [overlay])
+    assert cfg.train.lr == 3e-4 and cfg.model.targets["video"].weight == 0.5   # file over preset
+    cfg = resolve("fast-wam", [overlay], ["train.lr=1e-3", "model.targets.video.weight=0.25"])
+    assert cfg.train.lr == 1e-3 and cfg.train.steps == 50                # --set over file
+    assert cfg.model.targets["video"].weight == 0.25
+
+
+def test_size_profile_and_explicit_dims():
+    paper = resolve("fast-wam", sets=["model.size=paper"]).model.dims
+    assert (paper.hidden_dim, paper.num_layers, paper.num_heads, paper.head_dim, paper.ffn_dim) == (3072, 30, 24, 128, 14336)
+    assert paper.action_hidden_dim == 1024 and paper.attn_dim == 3072
+    mixed = resolve("fast-wam", sets=["model.size=paper", "model.dims.num_layers=2"]).model.dims
+    assert mixed.num_layers == 2 and mixed.hidden_dim == 3072
+    assert resolve("fast-wam").model.dims.hidden_dim == SIZES["cpu"]["hidden_dim"]
+
+
+def test_null_drops_an_inherited_target_and_type_change_replaces():
+    cfg = resolve("fast-wam", sets=["model.targets.video=null"])
+    assert set(cfg.model.targets) == {"action"}
+    merged = deep_merge({"p": {"type": "idm", "cond_noise_prob": 0.3}}, {"p": {"type": "uncond"}})
+    assert merged == {"p": {"type": "uncond"}}
+    merged = deep_merge({"p": {"type": "idm", "cond_noise_prob": 0.3}}, {"p": {"extra_rules": []}})
+    assert merged == {"p": {"type": "idm", "cond_noise_prob": 0.3, "extra_rules": []}}
+
+
+def _errors(**kw):
+    with pytest.raises(ConfigError) as err:
+        resolve(**kw)
+    return err.value.lines
+
+
+def test_error_lines_name_path_and_allowed_values():
+    lines = _errors(preset="mt-wam", sets=["model.nonexistent=1"])
+    assert lines == ["model.nonexistent: unknown field (allowed: size, dims, targets, backbone, action_expert, "
+                     "branch, mask_policy, latent_codec, text_encoder)"]
+    lines = _errors(preset="mt-wam", sets=["model.mask_policy.type=bogus"])
+    assert lines == ["model.mask_policy.type: unknown mask_policy 'bogus' (allowed: idm, joint, mt-wam, uncond)"]
+    lines = _errors(preset="mt-wam", sets=["model.targets.video.type=bogus"])
+    assert lines[0].startswith("model.targets.video.type: unknown target 'bogus' (allowed: action-flow,")
+    lines = _errors(preset="mt-wam", sets=["model.size=huge"])
+    assert lines == ["model.size: invalid value 'huge' (allowed: 'tiny', 'cpu' or 'paper')"]
+    lines = _errors(preset="mt-wam", sets=["train.lr=-1", "model.mask_policy.bogus=1"])
+    assert "train.lr: must be greater than 0 (got -1)" in lines
+    assert any(l.startswith("model.mask_policy.bogus: unknown field (allowed: extra_rules, type)") for l in lines)
+    assert _errors(preset="nope") == ["preset: unknown preset 'nope' (allowed: " + ", ".join(registry().names("preset")) + ")"]
+
+
+def test_bad_mask_rule_is_a_config_error():
+    lines = _errors(preset="fast-wam", sets=["model.mask_policy.extra_rules=['action -> video: sideways']"])
+    assert lines[0].startswith("model.mask_policy.extra_rules: unknown mask pattern 'sideways'")
+
+
+def test_extends_cycle(temp_plugin):
+    import wamkit
+
+    class Cyclic:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_presets(register):
+            register({"name": "a", "extends": "b"})
+            register({"name": "b", "extends": "a"})
+
+    temp_plugin(Cyclic)
+    with pytest.raises(ConfigError, match="preset cycle a -> b -> a"):
+        resolve("a")
+
+
+def test_resolved_yaml_round_trips():
+    cfg = resolve("mt-wam", sets=["model.size=paper"])
+    again = validate(yaml.safe_load(dump_yaml(cfg)))
+    assert again == cfg
+
+
+def test_invalid_yaml_file_is_reported(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: [unclosed\n")
+    with pytest.raises(ConfigError, match="bad.yaml: invalid YAML"):
+        compose("fast-wam", [bad])

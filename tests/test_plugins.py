@@ -1,0 +1,143 @@
+"""Plugin loading: built-ins and entry points through one path, errors name plugins."""
+
+from typing import Literal
+
+import pytest
+from pydantic import Field
+
+import wamkit
+from wamkit.builtin.masks import UncondMask
+from wamkit.interfaces import ComponentConfig, MaskPolicy
+from wamkit.plugins import DEFAULT_PLUGINS, PluginError, load_registry, registry
+
+
+def test_builtins_register_through_the_hooks():
+    reg = registry()
+    for mod in DEFAULT_PLUGINS:
+        assert reg.plugins[mod].builtin
+        assert reg.plugins[mod].hooks, f"{mod} implemented no hook"
+    assert reg.entry("mask_policy", "uncond").plugin == "wamkit.builtin.masks"
+    assert set(reg.names("mask_policy")) >= {"uncond", "joint", "idm", "mt-wam"}
+
+
+def test_entry_point_plugin_is_discovered():
+    reg = registry()
+    info = reg.plugins["testplugin"]
+    assert not info.builtin and info.version == "0.0.1"
+    assert reg.entry("target", "future-proprio").plugin == "testplugin"
+    assert reg.contributed_by("testplugin") == {"target": ["future-proprio"], "preset": ["mt-wam-proprio"]}
+
+
+class _DuplicateUncond(UncondMask):
+    """Same name as the built-in."""
+
+    name = "uncond"
+
+
+class DupPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_mask_policies(register):
+        register(_DuplicateUncond)
+
+
+def test_duplicate_name_names_both_plugins():
+    with pytest.raises(PluginError) as err:
+        load_registry(extra=(DupPlugin,))
+    msg = str(err.value)
+    assert "'uncond'" in msg and "wamkit.builtin.masks" in msg and "DupPlugin" in msg
+
+
+class RaisingPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_targets(register):
+        raise RuntimeError("boom")
+
+
+def test_hook_that_raises_is_reported_with_plugin_name():
+    with pytest.raises(PluginError, match=r"plugin 'RaisingPlugin' raised in register_targets: RuntimeError\('boom'\)"):
+        load_registry(extra=(RaisingPlugin,))
+
+
+class MisspelledPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_target(register):  # missing "s": not a hookspec
+        pass
+
+
+def test_misspelled_hook_fails_check_pending():
+    with pytest.raises(PluginError, match="register_target"):
+        load_registry(extra=(MisspelledPlugin,))
+
+
+def _plugin_with(cls):
+    class P:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_mask_policies(register):
+            register(cls)
+
+    return P
+
+
+class _NoDescription(MaskPolicy):
+    name = "nodesc"
+
+    class Config(ComponentConfig):
+        type: Literal["nodesc"] = "nodesc"
+
+    def trunk_groups(self, geom):
+        return []
+
+
+class _WrongTag(MaskPolicy):
+    name = "wrongtag"
+
+    class Config(ComponentConfig):
+        type: Literal["other"] = Field(default="other", description="x")
+
+    def trunk_groups(self, geom):
+        return []
+
+
+@pytest.mark.parametrize("cls, message", [
+    (_NoDescription, "fields without a description: type"),
+    (_WrongTag, "Literal['wrongtag']"),
+    (int, "must be a subclass of wamkit.interfaces.MaskPolicy"),
+])
+def test_registration_contract(cls, message):
+    with pytest.raises(PluginError) as err:
+        load_registry(extra=(_plugin_with(cls),))
+    assert message in str(err.value) and "plugin 'P'" in str(err.value)
+
+
+def test_allowlist_limits_entry_point_plugins(monkeypatch):
+    monkeypatch.setenv("WAMKIT_LOAD_PLUGINS", "")
+    reg = load_registry()
+    assert "testplugin" not in reg.plugins and "future-proprio" not in reg.names("target")
+    assert "uncond" in reg.names("mask_policy")  # built-ins always load
+    monkeypatch.setenv("WAMKIT_LOAD_PLUGINS", "testplugin")
+    assert "future-proprio" in load_registry().names("target")
+
+
+def test_trace_prints_hook_calls(monkeypatch, capsys):
+    monkeypatch.setenv("WAMKIT_TRACE_PLUGINS", "1")
+    load_registry()
+    err = capsys.readouterr().err
+    assert "call register_targets of plugin 'testplugin'" in err
+    assert "testplugin registers target 'future-proprio'" in err
+
+
+def test_temp_plugin_fixture_swaps_the_live_registry(temp_plugin):
+    class Extra(UncondMask):
+        """A renamed copy."""
+
+        name = "uncond-copy"
+
+        class Config(UncondMask.Config.__base__):
+            type: Literal["uncond-copy"] = Field(default="uncond-copy", description="copy")
+
+    reg = temp_plugin(_plugin_with(Extra))
+    assert registry() is reg and "uncond-copy" in registry().names("mask_policy")
