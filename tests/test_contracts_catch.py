@@ -1,0 +1,110 @@
+"""The contract suite fails on broken components (it is not a rubber stamp)."""
+
+import time
+from typing import Literal
+
+import pytest
+import torch
+from pydantic import Field
+
+import wamkit
+from wamkit.builtin.masks import UncondMask
+from wamkit.builtin.targets import ActionFlowTarget
+from wamkit.interfaces import ComponentConfig
+from wamkit.plugins import load_registry
+from wamkit.testing import ContractEnv, ContractError, contract_cases
+
+
+class LeakyMask(UncondMask):
+    """Lets the cached reference frame read the noisy future video, and blinds actions."""
+
+    name = "leaky"
+
+    class Config(ComponentConfig):
+        type: Literal["leaky"] = Field(default="leaky", description="broken on purpose")
+        extra_rules: list[str] = Field(default_factory=list, description="unused")
+
+    rules = ("ref -> ref, video", "video -> ref, video")
+
+
+class NoisyLoss(ActionFlowTarget):
+    """Loss depends on the clock (not on the seed) and is detached from the prediction."""
+
+    name = "noisy-loss"
+
+    class Config(ActionFlowTarget.Config.__base__):
+        type: Literal["noisy-loss"] = Field(default="noisy-loss", description="broken on purpose")
+
+    def loss(self, prediction, batch):
+        out = super().loss(prediction.detach(), batch)
+        return type(out)(out.loss + (time.perf_counter_ns() % 997 + 1) * 1e-3, out.metrics)
+
+
+class BrokenPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_mask_policies(register):
+        register(LeakyMask)
+
+    @staticmethod
+    @wamkit.hookimpl
+    def register_targets(register):
+        register(NoisyLoss)
+
+
+@pytest.fixture(scope="module")
+def broken_registry():
+    return load_registry(extra=(BrokenPlugin,))
+
+
+def _failures(reg, cls):
+    failed = {}
+    for _, name, check in contract_cases(components=[cls], registry=reg):
+        try:
+            check(cls)
+        except ContractError as exc:
+            failed[name] = str(exc)
+    return failed
+
+
+def test_broken_mask_policy_is_caught(broken_registry):
+    failed = _failures(broken_registry, LeakyMask)
+    assert "query rows that see nothing" in failed["check_mask_boolean_nonempty"]
+    assert "inference group 'ref' attends to training-only group 'video'" in failed["check_mask_inference_closed"]
+    assert "check_config_roundtrip" not in failed  # the parts that are fine pass
+
+
+def test_broken_target_is_caught(broken_registry):
+    failed = _failures(broken_registry, NoisyLoss)
+    assert "differs between two runs" in failed["check_target_loss_deterministic"]
+    assert "loss does not require grad" in failed["check_target_gradients"]
+
+
+def test_healthy_builtins_pass_every_check(broken_registry):
+    for cls in (UncondMask, ActionFlowTarget):
+        assert _failures(broken_registry, cls) == {}
+
+
+def test_expected_failed_checks_in_a_pytest_run(pytester):
+    """What a plugin author writes: failures are reported per (component, check), and
+    declared known failures are strict xfails."""
+    pytester.makepyfile(test_mine='''
+        from wamkit.plugins import load_registry
+        from wamkit.testing import parametrize_with_contracts
+        from test_contracts_catch import BrokenPlugin, LeakyMask, NoisyLoss
+
+        REG = load_registry(extra=(BrokenPlugin,))
+
+        @parametrize_with_contracts(components=[LeakyMask], registry=REG)
+        def test_mask(component, check):
+            check(component)
+
+        @parametrize_with_contracts(components=[NoisyLoss], registry=REG, expected_failed_checks={
+            "check_target_loss_deterministic": "known", "check_target_gradients": "known"})
+        def test_target(component, check):
+            check(component)
+    ''')
+    pytester.syspathinsert(str(__import__("pathlib").Path(__file__).parent))
+    result = pytester.runpytest("-q", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=4 + 6, failed=2, xfailed=2)
+    result.stdout.fnmatch_lines(["*test_mask*mask_policy:leaky-check_mask_boolean_nonempty*"])

@@ -1,0 +1,151 @@
+"""Mask rules and the truth table of every built-in policy (method-notes A.3, A.4)."""
+
+import pytest
+import torch
+
+from wamkit.masks import MaskRule, MaskRuleError, build_mask, check_mask, groups_seen_by, render_text
+from wamkit.plugins import registry
+from wamkit.testing import tiny_context
+from wamkit.tokens import TokenGroup, TokenLayout
+
+
+def _policy(name, **cfg):
+    cls = registry().get("mask_policy", name)
+    return cls.build(cls.Config(**cfg), tiny_context())
+
+
+def _table(name, extra_target_rules=(), extra_groups=(), **cfg):
+    """{query group: set of key groups it sees}, and each block is all-or-nothing."""
+    p = _policy(name, **cfg)
+    layout = TokenLayout.of([*p.trunk_groups(tiny_context().geometry), *extra_groups])
+    mask = p.mask(layout, tuple(extra_target_rules))
+    check_mask(mask, layout)
+    for q in layout:
+        for k in layout:
+            block = mask[layout.span(q.name), layout.span(k.name)]
+            assert bool(block.all()) or not bool(block.any()), f"{q.name}->{k.name} is partial"
+    return {q.name: set(groups_seen_by(mask, layout, q.name)) for q in layout}
+
+
+def test_uncond_truth_table():
+    assert _table("uncond") == {
+        "ref": {"ref"},
+        "video": {"ref", "video"},
+        "action": {"ref", "action"},
+    }
+
+
+def test_joint_truth_table():
+    t = _table("joint")
+    assert t["action"] == {"ref", "video", "action"}
+    assert t["ref"] == {"ref"} and t["video"] == {"ref", "video"}
+    assert _policy("joint").inference() == "joint"
+
+
+def test_idm_truth_table():
+    assert _table("idm") == {
+        "ref": {"ref"},
+        "video": {"ref", "video"},
+        "cond_ref": {"cond_ref"},
+        "cond_video": {"cond_ref", "cond_video"},
+        "action": {"cond_ref", "cond_video", "action"},
+    }
+    p = _policy("idm")
+    groups = {g.name: g for g in p.trunk_groups(tiny_context().geometry)}
+    # both video copies share RoPE positions
+    assert groups["cond_video"].frame_ids() == groups["video"].frame_ids()
+    assert p.inference() == "two_stage"
+
+
+def _streams(geom):
+    n = geom.frame_tokens
+    return [TokenGroup("motion", "motion", n, frame_size=n, source="stream", layers=(2, 4)),
+            TokenGroup("feature", "feature", n, frame_size=n, source="stream", layers=(2, 4))]
+
+
+MT_STREAM_RULES = ("motion -> ref_branch, motion", "action -> motion", "feature -> ref_branch, feature")
+
+
+def test_mt_wam_truth_table_every_cell():
+    geom = tiny_context().geometry
+    t = _table("mt-wam", MT_STREAM_RULES, _streams(geom))
+    assert t == {
+        "ref_branch": {"ref_branch", "ref_action"},
+        "ref_action": {"ref_branch", "ref_action"},
+        "video": {"ref_branch", "ref_action", "video"},
+        "action": {"ref_action", "action", "motion"},
+        "motion": {"ref_branch", "motion"},
+        "feature": {"ref_branch", "feature"},
+    }
+
+
+def test_mt_wam_reference_copies_have_distinct_positions():
+    groups = {g.name: g for g in _policy("mt-wam").trunk_groups(tiny_context().geometry)}
+    assert groups["ref_branch"].frame_ids()[0] == 0
+    assert groups["ref_action"].frame_ids()[0] == 1
+    assert groups["video"].frame_ids()[0] == 2
+
+
+def test_ablation_actions_read_feature_stream_by_extra_rule():
+    geom = tiny_context().geometry
+    t = _table("mt-wam", MT_STREAM_RULES, _streams(geom), extra_rules=["action -> feature"])
+    assert t["action"] == {"ref_action", "action", "motion", "feature"}
+
+
+def test_later_rule_wins_and_none_removes():
+    t = _table("uncond", extra_rules=["action -> ref: none", "action -> video"])
+    assert t["action"] == {"action", "video"}
+
+
+def _g(name, n, frame_size=0, first=0):
+    return TokenGroup(name, "video", n, frame_size=frame_size, first_frame=first)
+
+
+def test_patterns():
+    layout = TokenLayout.of([_g("a", 6, frame_size=2), _g("b", 6, frame_size=2)])
+    causal = build_mask(["a -> a: frame_causal"], layout)[:6, :6]
+    frames = torch.tensor([0, 0, 1, 1, 2, 2])
+    assert torch.equal(causal, frames[:, None] >= frames[None, :])
+    same = build_mask(["a -> b: same_frame"], layout)[:6, 6:]
+    assert torch.equal(same, frames[:, None] == frames[None, :])
+    diag = build_mask(["b -> a: diagonal"], layout)[6:, :6]
+    assert torch.equal(diag, torch.eye(6, dtype=torch.bool))
+    assert not build_mask(["a -> b: diagonal", "a -> b: none"], layout).any()
+
+
+def test_rule_parsing_and_errors():
+    assert MaskRule.parse("x, y -> z: none") == [MaskRule("x", "z", "none"), MaskRule("y", "z", "none")]
+    assert MaskRule.parse("x->y") == [MaskRule("x", "y", "full")]
+    with pytest.raises(MaskRuleError, match="cannot parse"):
+        MaskRule.parse("x y z")
+    with pytest.raises(MaskRuleError, match="unknown mask pattern 'zig'.*allowed: full"):
+        MaskRule.parse("x -> y: zig")
+    layout = TokenLayout.of([_g("a", 2)])
+    with pytest.raises(MaskRuleError, match="names group 'b', which is not in the layout"):
+        build_mask(["a -> b"], layout)
+    with pytest.raises(MaskRuleError, match="pattern 'diagonal' needs groups of equal length"):
+        build_mask(["a -> c: diagonal"], TokenLayout.of([_g("a", 2), _g("c", 3)]))
+
+
+def test_check_mask_reports_empty_rows_by_group():
+    layout = TokenLayout.of([_g("a", 2), _g("b", 2)])
+    with pytest.raises(MaskRuleError, match=r"query rows that see nothing: 2 \(b\), 3 \(b\)"):
+        check_mask(build_mask(["a -> a"], layout), layout)
+    with pytest.raises(MaskRuleError, match="dtype must be torch.bool"):
+        check_mask(torch.ones(4, 4), layout)
+
+
+def test_layer_spans_restrict_layout():
+    geom = tiny_context().geometry
+    layout = TokenLayout.of([*_policy("mt-wam").trunk_groups(geom), *_streams(geom)])
+    assert layout.at_layer(0).names == ["ref_branch", "ref_action", "video", "action"]
+    assert layout.at_layer(3).names == layout.names
+    assert "video" not in layout.for_inference()
+
+
+def test_render_text_labels_blocks():
+    layout = TokenLayout.of([_g("a", 2), _g("b", 2)])
+    text = render_text(build_mask(["a -> a", "b -> a, b"], layout), layout)
+    lines = text.splitlines()
+    assert "a[2]" in lines[0] and "b[2]" in lines[0]
+    assert lines[1].split()[1:] == ["✓", "·"] and lines[2].split()[1:] == ["✓", "✓"]
