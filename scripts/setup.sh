@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Set up wamkit on a fresh Debian machine: system packages for offscreen MuJoCo rendering,
-# a Python 3.12 virtual environment with the pinned dependencies, and wamkit (+ the plugins
-# in plugins/ and the test plugin) installed editable from this checkout.
+# the pinned dependencies in a Python 3.12 venv, and wamkit (+ the plugins in plugins/ and
+# the test plugin) installed editable from this checkout into ./.venv.
 #
-# The venv lives outside the checkout, keyed by a hash of its inputs, so a new clone (or a
-# CI run) on the same machine reuses it instead of downloading ~2 GB again:
-#   ${WAMKIT_VENV_ROOT:-$HOME/.cache/wamkit}/venv-<hash>   and   ./.venv -> that folder
+# The dependency venv lives outside the checkout, keyed by a hash of requirements.lock and
+# the Python version, so a new clone (or a CI run) on the same machine reuses it instead of
+# downloading ~2.5 GB again: ${WAMKIT_VENV_ROOT:-$HOME/.cache/wamkit}/deps-<hash>.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -35,33 +35,41 @@ if [ -z "$PY" ]; then
   log "no working python3.12 found; set WAMKIT_PYTHON=/path/to/python3.12"; exit 1
 fi
 
-# 3. The venv, reused while its inputs are unchanged.
+# 3. The dependencies: one shared venv per lock file, reused while its inputs are unchanged.
 HASH=$( (cat requirements.lock; "$PY" -V) | sha256sum | cut -c1-12)
 VROOT=${WAMKIT_VENV_ROOT:-$HOME/.cache/wamkit}
-VENV=$VROOT/venv-$HASH
-if [ ! -f "$VENV/.complete" ]; then
-  log "creating $VENV with $PY (first run on this machine downloads ~2.5 GB)"
-  rm -rf "$VENV"; mkdir -p "$VROOT"
-  "$PY" -m venv "$VENV"
+DEPS=$VROOT/deps-$HASH
+if [ ! -f "$DEPS/.complete" ]; then
+  log "creating $DEPS with $PY (the first run on a machine downloads ~2.5 GB)"
+  rm -rf "$DEPS"; mkdir -p "$VROOT"
+  "$PY" -m venv "$DEPS"
   # pip's own output goes to a log (this image's pip.conf adds noisy find-links warnings)
-  if ! { "$VENV/bin/pip" install -q --upgrade pip && "$VENV/bin/pip" install -q -r requirements.lock; } >"$VROOT/install-$HASH.log" 2>&1; then
+  if ! { "$DEPS/bin/pip" install -q --upgrade pip && "$DEPS/bin/pip" install -q -r requirements.lock; } >"$VROOT/install-$HASH.log" 2>&1; then
     grep -v "WARNING: Location" "$VROOT/install-$HASH.log" | tail -40 >&2; exit 1
   fi
-  "$VENV/bin/pip" check
-  touch "$VENV/.complete"
-  # older venvs (other lock files) are ~6 GB each: keep only this one
-  for old in "$VROOT"/venv-*; do [ "$old" = "$VENV" ] || rm -rf "$old"; done
+  "$DEPS/bin/pip" check
+  touch "$DEPS/.complete"
+  # dependency venvs of other lock files are ~6 GB each: keep only this one
+  for old in "$VROOT"/deps-* "$VROOT"/venv-*; do [ "$old" = "$DEPS" ] || rm -rf "$old"; done
 else
-  log "reusing $VENV"
+  log "reusing $DEPS"
 fi
-ln -sfn "$VENV" .venv
 
-# 4. This checkout, editable, with the in-tree plugins (fast: no dependency resolution).
+# 4. This checkout's own light venv (.venv) that sees the shared dependencies through a .pth
+#    file, with wamkit and the in-tree plugins installed editable into it. Each checkout has
+#    its own, so two clones never point one venv at each other's sources.
+SITE=.venv/lib/python3.12/site-packages
+LINK="import site; site.addsitedir('$DEPS/lib/python3.12/site-packages')"
+if [ -L .venv ] || [ ! -x .venv/bin/python ] || [ "$(cat "$SITE/_wamkit_deps.pth" 2>/dev/null)" != "$LINK" ]; then
+  rm -rf .venv
+  "$PY" -m venv --without-pip .venv
+  echo "$LINK" > "$SITE/_wamkit_deps.pth"
+fi
 EDITABLE=(-e "$ROOT")
 for d in plugins/*/ tests/plugins/*/; do
   [ -f "$d/pyproject.toml" ] && EDITABLE+=(-e "$ROOT/$d")
 done
-if ! "$VENV/bin/pip" install -q --no-deps --no-build-isolation "${EDITABLE[@]}" >"$VENV/editable.log" 2>&1; then
-  cat "$VENV/editable.log" >&2; exit 1
+if ! .venv/bin/python -m pip install -q --no-deps --no-build-isolation "${EDITABLE[@]}" >.venv/editable.log 2>&1; then
+  cat .venv/editable.log >&2; exit 1
 fi
 log "ready: $(.venv/bin/python -c 'import wamkit, torch; print("wamkit", wamkit.__version__, "torch", torch.__version__)')"
