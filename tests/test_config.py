@@ -68,11 +68,25 @@ def test_error_lines_name_path_and_allowed_values():
     lines = _errors(preset="mt-wam", sets=["model.targets.video.type=bogus"])
     assert lines[0].startswith("model.targets.video.type: unknown target 'bogus' (allowed: action-flow,")
     lines = _errors(preset="mt-wam", sets=["model.size=huge"])
-    assert lines == ["model.size: invalid value 'huge' (allowed: 'tiny', 'cpu' or 'paper')"]
+    assert lines == ["model.size: invalid value 'huge' (allowed: 'tiny', 'cpu', 'paper')"]
     lines = _errors(preset="mt-wam", sets=["train.lr=-1", "model.mask_policy.bogus=1"])
     assert "train.lr: must be greater than 0 (got -1)" in lines
     assert any(l.startswith("model.mask_policy.bogus: unknown field (allowed: extra_rules, type)") for l in lines)
     assert _errors(preset="nope") == ["preset: unknown preset 'nope' (allowed: " + ", ".join(registry().names("preset")) + ")"]
+
+
+def test_unregistered_slot_and_yaml_spacing():
+    assert _errors(preset="fast-wam", sets=["model.backbone={type: x}"]) == ["model.backbone: no backbone plugin is registered"] or \
+        registry().names("backbone")
+    with pytest.raises(ConfigError, match="needs a space after ':'"):
+        resolve("fast-wam", sets=["model.mask_policy={type:idm}"])
+
+
+def test_geometry_errors_name_the_field():
+    from wamkit.assembly import assemble
+
+    with pytest.raises(ConfigError, match=r"data.image_size: 48x48 with 2 cameras"):
+        assemble(resolve("fast-wam", sets=["data.image_size=[48, 48]"]))
 
 
 def test_bad_mask_rule_is_a_config_error():

@@ -13,7 +13,7 @@ import torch
 from .config.dims import ModelDims
 from .interfaces import BuildContext, Geometry, MaskPolicy, PredictionTarget
 from .config.presets import ConfigError
-from .masks import MaskRuleError, check_mask
+from .masks import MaskRuleError, check_inference_closed, check_mask
 from .plugins import Registry, registry as live_registry
 from .tokens import TokenLayout
 
@@ -41,16 +41,16 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     cams = len(d.cameras)
     ph, pw = sf * patch[1], sf * patch[2]
     if h % ph or (w * cams) % pw:
-        raise ValueError(
-            f"data.image_size {h}x{w} with {cams} cameras side by side is not divisible by the "
+        raise ConfigError([
+            f"data.image_size: {h}x{w} with {cams} cameras side by side is not divisible by the "
             f"codec factor x patch ({ph}x{pw})"
-        )
+        ])
     sampled = 1 + (d.num_frames - 1) // d.video_stride
     if (sampled - 1) % tf:
-        raise ValueError(
-            f"data: {sampled} sampled frames (num_frames={d.num_frames}, video_stride={d.video_stride}) "
-            f"do not fill whole latent frames of {tf}: need (sampled - 1) % {tf} == 0"
-        )
+        raise ConfigError([
+            f"data.num_frames: {sampled} sampled frames (num_frames={d.num_frames}, video_stride="
+            f"{d.video_stride}) do not fill whole latent frames of {tf}: need (sampled - 1) % {tf} == 0"
+        ])
     grid = (h // ph, w * cams // pw)
     return Geometry(
         frame_tokens=grid[0] * grid[1], grid=grid, ref_frames=1,
@@ -92,7 +92,10 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
     layout = TokenLayout.of(groups)
     asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
     try:
-        check_mask(asm.mask(), layout, where=f"mask policy {policy.name!r}")
+        mask = asm.mask()
+        check_mask(mask, layout, where=f"mask policy {policy.name!r}")
+        if policy.inference() != "joint":
+            check_inference_closed(mask, layout)
     except MaskRuleError as exc:
         raise ConfigError([f"model.mask_policy: {exc}"]) from None
     return asm

@@ -6,7 +6,7 @@ class against its kind's interface, rejects duplicate names (naming both plugins
 remembers which plugin contributed what. Built-in components go through exactly the
 same hooks (see ``wamkit.plugins.DEFAULT_PLUGINS``).
 
-A ``Register`` callback is ``register(obj, *, aliases=())`` and returns ``obj``.
+A ``Register`` callback is ``register(obj)`` (presets also take ``name=``) and returns ``obj``.
 """
 
 from __future__ import annotations

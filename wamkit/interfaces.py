@@ -179,6 +179,8 @@ class Backbone(Expert, Component):
     """
 
     kind = "backbone"
+    patch: ClassVar[tuple[int, int, int]] = (1, 2, 2)
+    """Patch size (frames, rows, cols) of the patch embedding: one token per patch."""
 
     @abstractmethod
     def embed(self, latents: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor,

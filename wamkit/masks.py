@@ -207,6 +207,17 @@ def check_mask(mask: torch.Tensor, layout: TokenLayout, where: str = "mask") -> 
         raise MaskRuleError(f"{where}: query rows that see nothing: {', '.join(owner)}")
 
 
+def check_inference_closed(mask: torch.Tensor, layout: TokenLayout) -> None:
+    """Raise if a group present at inference attends to a training-only group (then a
+    one-pass cache of the inference groups would differ from the joint training pass)."""
+    for q in layout:
+        if not q.inference:
+            continue
+        for k in layout:
+            if not k.inference and k.length and bool(mask[layout.span(q.name), layout.span(k.name)].any()):
+                raise MaskRuleError(f"inference group {q.name!r} attends to training-only group {k.name!r}")
+
+
 def restrict(mask: torch.Tensor, layout: TokenLayout, sub: TokenLayout) -> torch.Tensor:
     """The block of ``mask`` for the groups of ``sub`` (a sub-layout of ``layout``)."""
     idx = torch.cat([torch.arange(layout.span(g.name).start, layout.span(g.name).stop) for g in sub]

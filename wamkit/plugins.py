@@ -66,7 +66,6 @@ class Registration:
     name: str
     obj: Any
     plugin: str
-    aliases: tuple[str, ...] = ()
 
 
 @dataclass
@@ -83,21 +82,17 @@ class Registry:
 
     def __init__(self) -> None:
         self._items: dict[str, dict[str, Registration]] = {k: {} for k in HOOK_KIND.values()}
-        self._aliases: dict[str, dict[str, str]] = {k: {} for k in HOOK_KIND.values()}
         self.plugins: dict[str, PluginInfo] = {}
 
     # -- adding
-    def add(self, kind: str, name: str, obj: Any, plugin: str, aliases: tuple[str, ...] = ()) -> None:
-        for key in (name, *aliases):
-            owner = self._items[kind].get(key) or self._items[kind].get(self._aliases[kind].get(key, ""))
-            if owner is not None:
-                raise PluginError(
-                    f"duplicate {kind} name {key!r}: registered by plugin {owner.plugin!r} "
-                    f"and again by plugin {plugin!r}"
-                )
-        self._items[kind][name] = Registration(kind, name, obj, plugin, tuple(aliases))
-        for a in aliases:
-            self._aliases[kind][a] = name
+    def add(self, kind: str, name: str, obj: Any, plugin: str) -> None:
+        owner = self._items[kind].get(name)
+        if owner is not None:
+            raise PluginError(
+                f"duplicate {kind} name {name!r}: registered by plugin {owner.plugin!r} "
+                f"and again by plugin {plugin!r}"
+            )
+        self._items[kind][name] = Registration(kind, name, obj, plugin)
 
     # -- reading
     def names(self, kind: str) -> list[str]:
@@ -107,7 +102,6 @@ class Registry:
         return [self._items[kind][n] for n in self.names(kind)]
 
     def entry(self, kind: str, name: str) -> Registration:
-        name = self._aliases[kind].get(name, name)
         if name not in self._items[kind]:
             raise UnknownComponent(kind, name, self.names(kind))
         return self._items[kind][name]
@@ -210,17 +204,15 @@ def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True) -> Reg
     reg.plugins = infos
     for hook_name, kind in HOOK_KIND.items():
         caller = getattr(pm.hook, hook_name)
-        # pluggy calls later-registered plugins first; registering in load order is clearer
-        for impl in reversed(caller.get_hookimpls()):
+        for impl in caller.get_hookimpls():  # in registration order: built-ins first
             plugin = pm.get_name(impl.plugin) or "?"
             reg.plugins.setdefault(plugin, PluginInfo(plugin, "unknown", plugin, False)).hooks.append(hook_name)
             _trace(f"call {hook_name} of plugin {plugin!r}")
 
-            def register(obj: Any, *, name: str | None = None, aliases: tuple[str, ...] = (),
-                         _kind: str = kind, _plugin: str = plugin) -> Any:
+            def register(obj: Any, *, name: str | None = None, _kind: str = kind, _plugin: str = plugin) -> Any:
                 key = _registered_name(_kind, obj, name, _plugin)
                 _trace(f"  {_plugin} registers {_kind} {key!r}")
-                reg.add(_kind, key, obj, _plugin, tuple(aliases))
+                reg.add(_kind, key, obj, _plugin)
                 return obj
 
             try:
@@ -234,6 +226,9 @@ def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True) -> Reg
 
 def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:
     if kind in KINDS:
+        if name is not None and name != getattr(obj, "name", None):
+            raise PluginError(f"plugin {plugin!r}: a component is registered under its class attribute "
+                              f"`name`; got name={name!r} for {getattr(obj, '__name__', obj)!r}")
         return check_component(kind, obj, plugin)
     if kind == "preset":
         from .config.presets import preset_name

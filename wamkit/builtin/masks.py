@@ -39,7 +39,8 @@ def _action(geom: Geometry) -> TokenGroup:
 
 
 class UncondMask(MaskPolicy):
-    """Fast-WAM: actions see only the clean reference frame; video is first-frame causal."""
+    """Fast-WAM: actions see only the clean reference frame; the reference frame sees only
+    itself, the future video sees all video (Wan's first-frame-causal video mask)."""
 
     name = "uncond"
 

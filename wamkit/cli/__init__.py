@@ -63,7 +63,7 @@ def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     from ..config.presets import ConfigError
     from ..masks import MaskRuleError
-    from ..plugins import PluginError, registry
+    from ..plugins import PluginError, UnknownComponent, registry
 
     try:
         reg = registry()
@@ -87,6 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PluginError as exc:
         print(f"wamkit: plugin error: {exc}", file=sys.stderr)
         return EXIT_PLUGIN
+    except UnknownComponent as exc:
+        print(f"wamkit {args.command}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def entry() -> None:  # pragma: no cover

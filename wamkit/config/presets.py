@@ -100,6 +100,8 @@ def parse_set(expr: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
+    if isinstance(value, dict) and any(v is None and ":" in str(k) for k, v in value.items()):
+        raise ConfigError([f"--set {expr}: YAML needs a space after ':' in a mapping, e.g. {{type: idm}}"])
     return keys, value
 
 
@@ -213,7 +215,7 @@ def format_errors(exc: ValidationError, schema: type[BaseModel], data: Mapping[s
             allowed = ", ".join(parent.model_fields) if parent else "?"
             lines.append(f"{path}: unknown field (allowed: {allowed})")
         elif kind in ("literal_error", "enum"):
-            lines.append(f"{path}: invalid value {err.get('input')!r} (allowed: {ctx.get('expected', '?')})")
+            lines.append(f"{path}: invalid value {err.get('input')!r} (allowed: {str(ctx.get('expected', '?')).replace(' or ', ', ')})")
         elif kind in ("unknown_component", "missing_type", "union_tag_invalid"):
             lines.append(f"{path}.type: {msg}" if kind != "union_tag_invalid" else
                          f"{path}.type: unknown tag {ctx.get('tag')!r} (allowed: {ctx.get('expected_tags')})")

@@ -64,7 +64,13 @@ def _slot_field(reg: Registry, kind: str, default: str | None) -> tuple[Any, Any
     names = reg.names(kind)
     desc = f"The {kind.replace('_', ' ')} component, chosen by `type` (registered: {', '.join(names) or 'none'})."
     if union is None:
-        return (Optional[None], Field(default=None, description=desc + " No plugin provides one yet."))
+        def nothing_registered(value: Any) -> Any:
+            if value is not None:
+                raise PydanticCustomError("no_component", "no {kind} plugin is registered", {"kind": kind})
+            return value
+
+        return (Annotated[Optional[None], BeforeValidator(nothing_registered)],
+                Field(default=None, description=desc + " No plugin provides one yet."))
     if default is not None and default in names:
         cfg_cls = reg.get(kind, default).Config
         return (union, Field(default_factory=cfg_cls, description=desc))

@@ -1,8 +1,8 @@
 """Contract checks: what every registered component of a kind must satisfy.
 
 A check is a function ``check(cls, env)`` that raises :class:`ContractError` (or any
-exception) when ``cls`` breaks the contract. :data:`CHECKS` lists them per kind; the
-ones under ``"*"`` apply to every kind. Third-party plugins run the same checks on their
+exception) when ``cls`` breaks the contract. :data:`CHECKS` lists them per kind (the
+first three, on names, configs and building, apply to every kind). Third-party plugins run the same checks on their
 own components through :func:`wamkit.testing.parametrize_with_contracts`.
 """
 
@@ -21,7 +21,7 @@ from torch import nn
 
 from ..config.dims import SIZES, ModelDims
 from ..interfaces import BuildContext, Component, Geometry
-from ..masks import check_mask
+from ..masks import check_inference_closed, check_mask
 from ..plugins import Registry
 from ..tokens import TokenLayout
 
@@ -148,15 +148,11 @@ def check_mask_inference_closed(cls, env):
     mode = policy.inference()
     if mode not in ("cached", "joint", "two_stage"):
         _fail(cls, f"inference() returned {mode!r} (allowed: cached, joint, two_stage)")
-    if mode == "joint":
-        return
-    mask = policy.mask(layout)
-    for q in layout:
-        if not q.inference:
-            continue
-        for k in layout:
-            if not k.inference and bool(mask[layout.span(q.name), layout.span(k.name)].any()):
-                _fail(cls, f"inference group {q.name!r} attends to training-only group {k.name!r}")
+    if mode != "joint":
+        try:
+            check_inference_closed(policy.mask(layout), layout)
+        except ValueError as exc:
+            _fail(cls, str(exc))
 
 
 # --------------------------------------------------------------------------- targets

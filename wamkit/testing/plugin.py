@@ -66,16 +66,12 @@ def tiny_config():
 
 
 @pytest.fixture
-def tiny_batch(tiny_context):
-    """``tiny_batch(config) -> {target name: (prediction, batch)}`` at the tiny geometry."""
-    from wamkit.plugins import registry
+def tiny_batch():
+    """``tiny_batch(config) -> {target name: (prediction, batch)}`` at the config's geometry."""
+    from wamkit.assembly import assemble
 
     def make(config, batch_size: int = 2, seed: int = 0):
         g = torch.Generator().manual_seed(seed)
-        out = {}
-        for name, tcfg in config.model.targets.items():
-            target = registry().get("target", tcfg.type).build(tcfg, tiny_context)
-            out[name] = target.example(batch_size, g)
-        return out
+        return {name: t.example(batch_size, g) for name, t in assemble(config).targets.items()}
 
     return make
