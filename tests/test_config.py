@@ -76,8 +76,11 @@ def test_error_lines_name_path_and_allowed_values():
 
 
 def test_unregistered_slot_and_yaml_spacing():
-    assert _errors(preset="fast-wam", sets=["model.backbone={type: x}"]) == ["model.backbone: no backbone plugin is registered"] or \
-        registry().names("backbone")
+    from wamkit.plugins import Registry
+
+    with pytest.raises(ConfigError) as err:
+        validate({"model": {"backbone": {"type": "x"}}}, Registry())  # a registry with nothing in it
+    assert err.value.lines == ["model.backbone: no backbone plugin is registered"]
     with pytest.raises(ConfigError, match="needs a space after ':'"):
         resolve("fast-wam", sets=["model.mask_policy={type:idm}"])
 
