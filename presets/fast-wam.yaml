@@ -4,6 +4,10 @@ name: fast-wam
 description: Fast-WAM — video co-training, actions from the one-pass video KV cache
 model:
   size: cpu
+  backbone:
+    type: wan22-dit
+  action_expert:
+    type: action-dit
   mask_policy:
     type: uncond
   targets:

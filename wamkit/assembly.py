@@ -22,6 +22,7 @@ from .tokens import TokenLayout
 NOMINAL_SPATIAL_FACTOR = 16
 NOMINAL_TEMPORAL_FACTOR = 4
 NOMINAL_PATCH = (1, 2, 2)
+NOMINAL_CHANNELS = 48
 
 
 def _attr(reg: Registry, kind: str, cfg: Any, attr: str, default: Any) -> Any:
@@ -37,6 +38,7 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     sf = _attr(reg, "latent_codec", m.latent_codec, "spatial_factor", NOMINAL_SPATIAL_FACTOR)
     tf = _attr(reg, "latent_codec", m.latent_codec, "temporal_factor", NOMINAL_TEMPORAL_FACTOR)
     patch = _attr(reg, "backbone", m.backbone, "patch", NOMINAL_PATCH)
+    channels = _attr(reg, "latent_codec", m.latent_codec, "channels", NOMINAL_CHANNELS)
     h, w = d.image_size
     cams = len(d.cameras)
     ph, pw = sf * patch[1], sf * patch[2]
@@ -56,7 +58,7 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
         frame_tokens=grid[0] * grid[1], grid=grid, ref_frames=1,
         future_frames=(sampled - 1) // tf, action_horizon=d.action_horizon,
         action_dim=d.action_dim, proprio_dim=d.proprio_dim,
-        cameras=cams,
+        cameras=cams, latent_channels=channels,
     )
 
 

@@ -45,6 +45,7 @@ class Geometry:
         proprio_dim: proprio state width.
         cameras: camera views laid side by side in the frame.
         text_len: text context tokens.
+        latent_channels: channels C of the latent codec.
     """
 
     frame_tokens: int
@@ -56,6 +57,7 @@ class Geometry:
     proprio_dim: int = 4
     cameras: int = 1
     text_len: int = 8
+    latent_channels: int = 4
 
 
 @dataclass
@@ -121,6 +123,11 @@ class MaskPolicy(Component):
 
         return build_mask(self.all_rules(target_rules), layout)
 
+    def cond_noise_prob(self) -> float:
+        """Probability per sample that a clean conditioning copy of the future video
+        (source ``"future"``, not noisy) is noised at its own flow time in training."""
+        return 0.0
+
     def inference(self) -> str:
         """How actions are generated under this policy: ``"cached"`` (one-pass KV cache
         of the video), ``"joint"`` (video and actions denoised together) or ``"two_stage"``
@@ -138,12 +145,23 @@ class ExpertState:
     Attributes:
         x: hidden states ``[B, L, D]`` of the expert's tokens (all its groups, in order).
         groups: names of the expert's groups, in the order of ``x``.
+        lengths: tokens per group, same order (they sum to L).
         extras: expert-specific tensors (time modulation, RoPE tables, text context...).
     """
 
     x: torch.Tensor
     groups: tuple[str, ...]
+    lengths: tuple[int, ...]
     extras: dict[str, Any] = field(default_factory=dict)
+
+    def span(self, name: str) -> slice:
+        """Token range of group ``name`` inside ``x``."""
+        start = 0
+        for g, n in zip(self.groups, self.lengths):
+            if g == name:
+                return slice(start, start + n)
+            start += n
+        raise KeyError(f"group {name!r} not in expert state (groups: {', '.join(self.groups)})")
 
 
 class Expert(nn.Module):
@@ -173,9 +191,9 @@ class Expert(nn.Module):
 class Backbone(Expert, Component):
     """The video expert (a Wan2.2-style video DiT).
 
-    ``embed`` patchifies latents ``[B, C, T, h, w]`` into the tokens of the video groups
-    of a layout (reference copies get flow time 0, noisy futures their sample's time);
-    ``head`` maps final hidden states back to a latent velocity ``[B, C, T, h, w]``.
+    ``embed`` patchifies, per video group, latents ``[B, C, Tg, h, w]`` at flow time
+    ``t`` ``[B]`` (0 for clean reference copies) into tokens placed at the group's frame
+    positions; ``predict`` maps final hidden states back to latent velocities.
     """
 
     kind = "backbone"
@@ -183,19 +201,19 @@ class Backbone(Expert, Component):
     """Patch size (frames, rows, cols) of the patch embedding: one token per patch."""
 
     @abstractmethod
-    def embed(self, latents: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor,
-              layout: TokenLayout) -> ExpertState:
-        """Tokens of the video groups of ``layout``.
+    def embed(self, inputs: list[tuple[TokenGroup, torch.Tensor, torch.Tensor]],
+              context: torch.Tensor) -> ExpertState:
+        """Tokens of video groups.
 
         Args:
-            latents: ``[B, C, T, h, w]`` with T = ref + future latent frames.
-            timesteps: ``[B]`` flow time (t = 1000·σ) of the noisy future frames.
+            inputs: ``(group, latents [B, C, Tg, h, w], t [B])`` per group, in layout order;
+                ``t`` is the network time 1000·σ (0 for clean frames).
             context: ``[B, Lc, text_dim]`` text (+ proprio) context.
         """
 
     @abstractmethod
-    def head(self, state: ExpertState) -> torch.Tensor:
-        """Velocity prediction ``[B, C, T, h, w]`` for the video tokens of ``state``."""
+    def predict(self, state: ExpertState, group: str) -> torch.Tensor:
+        """Velocity prediction ``[B, C, Tg, h, w]`` for the tokens of ``group``."""
 
 
 class ActionExpert(Expert, Component):
@@ -208,7 +226,7 @@ class ActionExpert(Expert, Component):
         """Tokens ``[B, Ha, D_a]`` of noisy ``actions`` at flow time ``timesteps`` ``[B]``."""
 
     @abstractmethod
-    def head(self, state: ExpertState) -> torch.Tensor:
+    def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:
         """Velocity prediction ``[B, Ha, A]``."""
 
 
@@ -249,8 +267,10 @@ class PredictionTarget(Component):
 
     Declarations the core reads:
 
-    * ``carrier``: the expert whose output the target reads: ``"video"``, ``"action"`` or
-      the name of a branch stream group this target adds.
+    * ``carrier``: the token group whose output the target reads: ``"video"`` (the noisy
+      future video), ``"action"``, or a branch stream group this target adds. Without a
+      :meth:`head` the prediction is that group's expert output (``Expert.predict``);
+      with one, :meth:`predict` gets the group's final hidden states ``[B, L, D]``.
     * :meth:`groups` / :meth:`rules`: token groups it adds and their mask rules.
     * ``requires``: batch keys it needs (e.g. ``"teacher.motion.tracks"``).
     * ``config.weight``: λ in the total loss.

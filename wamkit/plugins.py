@@ -26,6 +26,7 @@ from .interfaces import KINDS, Component, ComponentConfig
 ENTRY_POINT_GROUP = "wamkit"
 
 DEFAULT_PLUGINS: tuple[str, ...] = (
+    "wamkit.builtin.models",
     "wamkit.builtin.masks",
     "wamkit.builtin.targets",
     "wamkit.builtin.presets",

@@ -94,6 +94,9 @@ class IdmMask(MaskPolicy):
             default=0.5, ge=0, le=1,
             description="Probability per sample that the conditioning copy is noised at its own flow time.")
 
+    def cond_noise_prob(self) -> float:
+        return self.config.cond_noise_prob
+
     rules = (
         "ref -> ref",
         "video -> ref, video",

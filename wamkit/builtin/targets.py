@@ -73,8 +73,8 @@ class VideoFlowTarget(_FlowTarget):
 
     def example(self, batch_size: int, generator: torch.Generator):
         g = self.ctx.geometry
-        c = 4
-        return self._example((batch_size, c, g.future_frames, *g.grid), (batch_size, g.future_frames), generator)
+        return self._example((batch_size, g.latent_channels, g.future_frames, *g.grid),
+                             (batch_size, g.future_frames), generator)
 
 
 class ActionFlowTarget(_FlowTarget):

@@ -21,8 +21,8 @@ SCHEMA_VERSION = 1
 
 # kind -> (config path, default component name or None)
 SLOTS: dict[str, tuple[str, str | None]] = {
-    "backbone": ("model.backbone", None),
-    "action_expert": ("model.action_expert", None),
+    "backbone": ("model.backbone", "wan22-dit"),
+    "action_expert": ("model.action_expert", "action-dit"),
     "branch": ("model.branch", None),
     "mask_policy": ("model.mask_policy", "uncond"),
     "latent_codec": ("model.latent_codec", None),

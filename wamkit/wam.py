@@ -1,0 +1,213 @@
+"""The World Action Model, assembled from a validated config.
+
+Notable features:
+
+* built from declarations only: the mask policy lays out the trunk groups, targets add
+  their groups, heads and rules; experts are looked up by the ``expert`` of each group;
+* training: independent flow times for video and actions, per-group inputs by
+  ``source`` (clean reference copies at t = 0, noisy futures, IDM conditioning copies),
+  one joint pass, then every target's loss on its carrier group; total = Σ λ·L;
+* inference by the policy's mode — ``cached``: the video (and any branch stream) runs
+  once and fills a per-layer KV cache, then only the action expert runs per Euler step;
+  ``joint``: video and actions denoised together; ``two_stage``: video first, then
+  actions from the cache of the denoised video.
+
+Batch (training), shapes per sample:
+    ``latents`` ``[B, C, Tr+Tf, h, w]`` reference then future latent frames;
+    ``latents_valid`` ``[B, Tf]``; ``actions`` ``[B, Ha, A]``; ``actions_valid`` ``[B, Ha]``;
+    ``text`` ``[B, Lt, text_dim]``; ``proprio`` ``[B, P]``; plus what targets require.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+
+from .assembly import assemble
+from .flow import FlowMatching
+from .interfaces import BuildContext, ExpertState, TargetOutput
+from .masks import restrict
+from .mot import KVCache, MixtureOfTransformers
+from .plugins import Registry, registry as live_registry
+from .tokens import TokenGroup, TokenLayout
+
+
+def _randn(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    return torch.randn(like.shape, generator=generator, dtype=torch.float32).to(like.device, like.dtype)
+
+
+class WorldActionModel(nn.Module):
+    """Video expert + action expert (+ branch, target heads) under one mask policy."""
+
+    def __init__(self, config: Any, reg: Registry | None = None) -> None:
+        super().__init__()
+        reg = reg or live_registry()
+        m = config.model
+        for slot in ("backbone", "action_expert"):
+            if getattr(m, slot) is None:
+                raise ValueError(f"model.{slot}: required to build a model (registered: "
+                                 f"{', '.join(reg.names(slot)) or 'none'})")
+        self.config = config
+        self.asm = asm = assemble(config, reg)
+        ctx = BuildContext(dims=m.dims, geometry=asm.geometry)
+        self.backbone = reg.get("backbone", m.backbone.type).build(m.backbone, ctx)
+        self.action_expert = reg.get("action_expert", m.action_expert.type).build(m.action_expert, ctx)
+        self.proprio_encoder = nn.Linear(asm.geometry.proprio_dim, m.dims.text_dim)
+        self.targets = asm.targets
+        self.target_heads = nn.ModuleDict({n: t.head() for n, t in asm.targets.items() if t.head() is not None})
+        self.experts = {"video": self.backbone, "action": self.action_expert}
+        missing = {g.expert for g in asm.layout} - set(self.experts)
+        if missing:
+            raise ValueError(f"token groups need experts {sorted(missing)}, which this model does not build")
+        self.mot = MixtureOfTransformers(self.experts, m.dims.num_layers)
+        self.layout: TokenLayout = asm.layout
+        self.register_buffer("mask", asm.mask(), persistent=False)
+        self.video_flow = self._flow("video")
+        self.action_flow = self._flow("action")
+
+    def _flow(self, carrier: str) -> FlowMatching:
+        for t in self.targets.values():
+            if t.carrier == carrier and hasattr(t, "flow"):
+                return t.flow
+        return FlowMatching()
+
+    # ------------------------------------------------------------------ inputs
+    def context(self, text: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """Text tokens ``[B, Lt, text_dim]`` + one proprio token → ``[B, Lt+1, text_dim]``."""
+        return torch.cat([text, self.proprio_encoder(proprio.to(text.dtype))[:, None]], dim=1)
+
+    def _video_inputs(self, layout: TokenLayout, ref: torch.Tensor, future: torch.Tensor | None,
+                      t_future: torch.Tensor | None, cond: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """``(group, latents, t)`` for every video group of ``layout``, chosen by ``source``."""
+        b = ref.shape[0]
+        zero = torch.zeros(b, device=ref.device)
+        out = []
+        for g in layout:
+            if g.expert != "video":
+                continue
+            if g.source == "ref":
+                out.append((g, ref, zero))
+            elif g.source == "future" and g.noisy:
+                out.append((g, future, t_future))
+            elif g.source == "future":
+                latents, t = cond if cond is not None else (future, zero)
+                out.append((g, latents, t))
+            else:
+                raise ValueError(f"video group {g.name!r} has unknown source {g.source!r}")
+        return out
+
+    def _predict(self, states: Mapping[str, ExpertState], name: str, target) -> torch.Tensor:
+        group = self.layout[target.carrier]
+        state = states[group.expert]
+        if target.head() is None:
+            return self.experts[group.expert].predict(state, group.name)
+        return target.predict(state.x[:, state.span(group.name)])
+
+    # ------------------------------------------------------------------ training
+    def losses(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+               ) -> tuple[torch.Tensor, dict[str, TargetOutput]]:
+        """Total weighted loss and each target's output for one training batch."""
+        geom = self.asm.geometry
+        lat = batch["latents"]
+        ref, fut = lat[:, :, :geom.ref_frames], lat[:, :, geom.ref_frames:]
+        actions = batch["actions"]
+        b, dev = lat.shape[0], lat.device
+        sig_v = self.video_flow.sample_sigma(b, generator, dev)
+        sig_a = self.action_flow.sample_sigma(b, generator, dev)
+        eps_v, eps_a = _randn(fut, generator), _randn(actions, generator)
+        noisy_fut = self.video_flow.add_noise(fut, eps_v, sig_v)
+        noisy_act = self.action_flow.add_noise(actions, eps_a, sig_a)
+        cond = None
+        p = self.asm.policy.cond_noise_prob()
+        if p > 0:  # IDM: the conditioning copy is noised at its own time for some samples
+            sig_c = self.video_flow.sample_sigma(b, generator, dev)
+            use = (torch.rand(b, generator=generator) < p).to(dev)
+            sig_c = torch.where(use, sig_c, torch.zeros_like(sig_c))
+            cond = (self.video_flow.add_noise(fut, _randn(fut, generator), sig_c), self.video_flow.timestep(sig_c))
+        ctx = self.context(batch["text"], batch["proprio"])
+        states = {
+            "video": self.backbone.embed(
+                self._video_inputs(self.layout, ref, noisy_fut, self.video_flow.timestep(sig_v), cond), ctx),
+            "action": self.action_expert.embed(noisy_act, self.action_flow.timestep(sig_a), ctx),
+        }
+        states, _ = self.mot.forward(states, self.layout, self.mask)
+        tbatch = {**batch,
+                  "video.target": self.video_flow.velocity(fut, eps_v), "video.valid": batch["latents_valid"],
+                  "video.sigma": sig_v,
+                  "action.target": self.action_flow.velocity(actions, eps_a), "action.valid": batch["actions_valid"],
+                  "action.sigma": sig_a}
+        outputs = {name: t.loss(self._predict(states, name, t), tbatch) for name, t in self.targets.items()}
+        total = sum((t.weight * outputs[n].loss for n, t in self.targets.items()), torch.zeros((), device=dev))
+        return total, outputs
+
+    # ------------------------------------------------------------------ inference
+    def inference_layout(self) -> TokenLayout:
+        return self.layout.for_inference()
+
+    def prefill(self, ref: torch.Tensor, ctx: torch.Tensor, future: torch.Tensor | None = None) -> KVCache:
+        """Run every non-action expert once over the inference groups; per-layer K/V."""
+        inf = self.inference_layout()
+        cached = inf.select(lambda g: g.expert != "action")
+        states = {"video": self.backbone.embed(self._video_inputs(cached, ref, future, None), ctx)}
+        _, cache = self.mot.forward(states, cached, restrict(self.mask, self.layout, cached), record=True)
+        return cache
+
+    def action_velocity_cached(self, actions: torch.Tensor, t: torch.Tensor, ctx: torch.Tensor,
+                               cache: KVCache) -> torch.Tensor:
+        """One denoising step of the action expert against ``cache``: velocity ``[B, Ha, A]``."""
+        inf = self.inference_layout()
+        states = {"action": self.action_expert.embed(actions, t, ctx)}
+        states = self.mot.forward_cached(states, cache, inf, restrict(self.mask, self.layout, inf))
+        return self.action_expert.predict(states["action"])
+
+    def velocities_full(self, ref: torch.Tensor, future: torch.Tensor, t_video: torch.Tensor,
+                        actions: torch.Tensor, t_action: torch.Tensor, ctx: torch.Tensor,
+                        layout: TokenLayout | None = None) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """The full masked joint pass: (future-video velocity or None, action velocity)."""
+        layout = layout or self.layout
+        states = {"video": self.backbone.embed(self._video_inputs(layout, ref, future, t_video), ctx),
+                  "action": self.action_expert.embed(actions, t_action, ctx)}
+        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
+        noisy = [g.name for g in layout if g.expert == "video" and g.noisy]
+        video = self.backbone.predict(states["video"], noisy[0]) if noisy else None
+        return video, self.action_expert.predict(states["action"])
+
+    @torch.no_grad()
+    def sample_actions(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
+                       generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]``."""
+        geom = self.asm.geometry
+        b = ref.shape[0]
+        ctx = self.context(text, proprio)
+        shape = (b, geom.action_horizon, geom.action_dim)
+        x = noise if noise is not None else torch.randn(shape, generator=generator).to(ref.device, ref.dtype)
+        mode = self.asm.policy.inference()
+        if mode == "cached":
+            cache = self.prefill(ref, ctx)
+            return self.action_flow.sample(lambda a, t: self.action_velocity_cached(a, t, ctx, cache), x, steps)
+        fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
+        video = torch.randn(fshape, generator=generator).to(ref.device, ref.dtype)
+        if mode == "joint":
+            return self._sample_joint(ref, video, x, ctx, steps)
+        if mode == "two_stage":
+            stage1 = self.layout.select(lambda g: g.expert == "video" and not g.inference)
+            video = self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, stage1), video, steps)
+            cache = self.prefill(ref, ctx, future=video)
+            return self.action_flow.sample(lambda a, t: self.action_velocity_cached(a, t, ctx, cache), x, steps)
+        raise ValueError(f"unknown inference mode {mode!r} of mask policy {self.asm.policy.name!r}")
+
+    def _video_only(self, ref, video, t, ctx, layout):
+        states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
+        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
+        return self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
+
+    def _sample_joint(self, ref, video, actions, ctx, steps):
+        grid = self.action_flow.sigmas(steps).to(ref.device)
+        for i in range(steps):
+            t = torch.full((ref.shape[0],), float(grid[i]) * self.action_flow.T, device=ref.device)
+            v_vid, v_act = self.velocities_full(ref, video, t, actions, t, ctx)
+            dt = grid[i + 1] - grid[i]
+            video, actions = video + v_vid * dt, actions + v_act * dt
+        return actions
