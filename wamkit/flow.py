@@ -29,7 +29,7 @@ class FlowMatching:
     def __init__(self, shift: float = 5.0, num_train_timesteps: int = NUM_TRAIN_TIMESTEPS) -> None:
         self.shift = float(shift)
         self.T = int(num_train_timesteps)
-        u = torch.linspace(1.0, 0.0, self.T + 1, dtype=torch.float64)[:-1]
+        u = torch.linspace(1.0, 0.0, self.T + 1, dtype=torch.float64, device="cpu")[:-1]
         y = self._bell(shift_sigma(u, self.shift) * self.T)
         self._y_min = float(y.min())
         self._y_mean = float((y - self._y_min).mean())
@@ -63,14 +63,14 @@ class FlowMatching:
 
     def weight(self, sigma: torch.Tensor) -> torch.Tensor:
         """Per-sample loss weight ``[B]`` (mean 1 under the shifted training distribution)."""
-        y = self._bell(sigma.double() * self.T)
+        y = self._bell(sigma.double() * self.T)  # on sigma's device
         return ((y - self._y_min) / (self._y_mean + 1e-10)).to(torch.float32)
 
     def sigmas(self, steps: int) -> torch.Tensor:
         """Inference grid ``[steps + 1]`` from σ = 1 down to σ = 0."""
         if steps < 1:
             raise ValueError(f"steps must be >= 1, got {steps}")
-        u = torch.linspace(1.0, 0.0, steps + 1, dtype=torch.float64)
+        u = torch.linspace(1.0, 0.0, steps + 1, dtype=torch.float64, device="cpu")
         return shift_sigma(u, self.shift).to(torch.float32)
 
     def sample(self, velocity_fn, noise: torch.Tensor, steps: int = 10) -> torch.Tensor:

@@ -32,7 +32,7 @@ PatternFn = Callable[[TokenGroup, TokenGroup], torch.Tensor]
 
 
 def _frames(g: TokenGroup) -> torch.Tensor:
-    return torch.tensor(g.frame_ids(), dtype=torch.long)
+    return torch.tensor(g.frame_ids(), dtype=torch.long, device="cpu")
 
 
 def _diagonal(q: TokenGroup, k: TokenGroup) -> torch.Tensor:
@@ -41,12 +41,12 @@ def _diagonal(q: TokenGroup, k: TokenGroup) -> torch.Tensor:
             f"pattern 'diagonal' needs groups of equal length: {q.name} has {q.length}, "
             f"{k.name} has {k.length}"
         )
-    return torch.eye(q.length, dtype=torch.bool)
+    return torch.eye(q.length, dtype=torch.bool, device="cpu")
 
 
 PATTERNS: dict[str, PatternFn] = {
-    "full": lambda q, k: torch.ones(q.length, k.length, dtype=torch.bool),
-    "none": lambda q, k: torch.zeros(q.length, k.length, dtype=torch.bool),
+    "full": lambda q, k: torch.ones(q.length, k.length, dtype=torch.bool, device="cpu"),
+    "none": lambda q, k: torch.zeros(q.length, k.length, dtype=torch.bool, device="cpu"),
     "frame_causal": lambda q, k: _frames(q)[:, None] >= _frames(k)[None, :],
     "same_frame": lambda q, k: _frames(q)[:, None] == _frames(k)[None, :],
     "diagonal": _diagonal,
@@ -115,7 +115,7 @@ def resolve_rules(rules: Iterable[str | MaskRule], layout: TokenLayout) -> dict[
 def build_mask(rules: Iterable[str | MaskRule], layout: TokenLayout) -> torch.Tensor:
     """Boolean ``[S, S]`` mask of ``layout`` under ``rules`` (default deny)."""
     cells = resolve_rules(rules, layout)
-    mask = torch.zeros(layout.total, layout.total, dtype=torch.bool)
+    mask = torch.zeros(layout.total, layout.total, dtype=torch.bool, device="cpu")  # masks live on the CPU until used
     for (qn, kn), pattern in cells.items():
         block = PATTERNS[pattern](layout[qn], layout[kn])
         mask[layout.span(qn), layout.span(kn)] = block
@@ -220,12 +220,12 @@ def check_inference_closed(mask: torch.Tensor, layout: TokenLayout) -> None:
 
 def restrict(mask: torch.Tensor, layout: TokenLayout, sub: TokenLayout) -> torch.Tensor:
     """The block of ``mask`` for the groups of ``sub`` (a sub-layout of ``layout``)."""
-    idx = torch.cat([torch.arange(layout.span(g.name).start, layout.span(g.name).stop) for g in sub]
-                    or [torch.empty(0, dtype=torch.long)])
+    idx = torch.cat([torch.arange(layout.span(g.name).start, layout.span(g.name).stop, device=mask.device) for g in sub]
+                    or [torch.empty(0, dtype=torch.long, device=mask.device)])
     return mask[idx][:, idx]
 
 
 def rows(mask: torch.Tensor, layout: TokenLayout, queries: Sequence[str]) -> torch.Tensor:
     """The rows of ``mask`` that belong to the ``queries`` groups, in their order."""
-    idx = torch.cat([torch.arange(layout.span(q).start, layout.span(q).stop) for q in queries])
+    idx = torch.cat([torch.arange(layout.span(q).start, layout.span(q).stop, device=mask.device) for q in queries])
     return mask[idx]

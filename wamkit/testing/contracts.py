@@ -221,6 +221,63 @@ def check_target_groups(cls, env):
             _fail(cls, f"rule '{rule}' does not involve any group the target adds ({sorted(names)})")
 
 
+# --------------------------------------------------------------------------- experts
+
+
+def _run_alone(expert, state):
+    from ..mot import MixtureOfTransformers
+    from ..tokens import TokenGroup
+
+    groups = [TokenGroup(n, "e", length) for n, length in zip(state.groups, state.lengths)]
+    layout = TokenLayout.of(groups)
+    mot = MixtureOfTransformers({"e": expert}, expert.num_layers)
+    states, _ = mot.forward({"e": state}, layout, torch.ones(layout.total, layout.total, dtype=torch.bool))
+    return states["e"]
+
+
+def check_backbone_shapes(cls, env):
+    """embed → every layer → predict keeps each video group's tokens and latent shape."""
+    torch.manual_seed(env.seed)
+    bb = cls.build(cls.Config(), env.ctx)
+    geom, (pt, ph, pw) = env.ctx.geometry, cls.patch
+    groups = [g for g in _trunk(env) if g.expert == "video"]
+    b, c = env.batch_size, geom.latent_channels
+    h, w = geom.grid[0] * ph, geom.grid[1] * pw
+    inputs = [(g, torch.randn(b, c, g.length // geom.frame_tokens * pt, h, w), torch.full((b,), 500.0 * g.noisy))
+              for g in groups]
+    ctx = torch.randn(b, geom.text_len, env.ctx.dims.text_dim)
+    state = bb.embed(inputs, ctx)
+    if state.groups != tuple(g.name for g in groups) or state.lengths != tuple(g.length for g in groups):
+        _fail(cls, f"embed gave groups {state.groups} / lengths {state.lengths}, expected "
+                   f"{[g.name for g in groups]} / {[g.length for g in groups]}")
+    if tuple(state.x.shape) != (b, sum(g.length for g in groups), env.ctx.dims.hidden_dim):
+        _fail(cls, f"hidden states {tuple(state.x.shape)}")
+    state = _run_alone(bb, state)
+    for g, lat, _ in inputs:
+        out = bb.predict(state, g.name)
+        if out.shape != lat.shape or not torch.isfinite(out).all():
+            _fail(cls, f"predict({g.name!r}) shape {tuple(out.shape)} != latents {tuple(lat.shape)} (or not finite)")
+
+
+def check_action_expert_shapes(cls, env):
+    """embed → every layer → predict maps an action chunk [B, Ha, A] to a velocity of the same shape."""
+    torch.manual_seed(env.seed)
+    ae = cls.build(cls.Config(), env.ctx)
+    geom = env.ctx.geometry
+    actions = torch.randn(env.batch_size, geom.action_horizon, geom.action_dim)
+    ctx = torch.randn(env.batch_size, geom.text_len, env.ctx.dims.text_dim)
+    state = _run_alone(ae, ae.embed(actions, torch.full((env.batch_size,), 300.0), ctx))
+    out = ae.predict(state)
+    if out.shape != actions.shape or not torch.isfinite(out).all():
+        _fail(cls, f"predict shape {tuple(out.shape)} != actions {tuple(actions.shape)} (or not finite)")
+
+
+def _trunk(env):
+    from ..builtin.masks import UncondMask
+
+    return UncondMask(UncondMask.Config()).trunk_groups(env.ctx.geometry)
+
+
 # --------------------------------------------------------------------------- frozen encoders
 
 
@@ -279,8 +336,8 @@ CHECKS: dict[str, list[Check]] = {
     "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed],
     "target": _COMMON + [check_target_requires, check_target_groups, check_target_loss_scalar,
                          check_target_loss_deterministic, check_target_gradients],
-    "backbone": _COMMON + _MODULE,
-    "action_expert": _COMMON + _MODULE,
+    "backbone": _COMMON + _MODULE + [check_backbone_shapes],
+    "action_expert": _COMMON + _MODULE + [check_action_expert_shapes],
     "branch": _COMMON + _MODULE,
     "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes],
     "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes],
