@@ -155,3 +155,18 @@ def test_action_expert_init_interpolates_with_fan_in_scaling():
     assert torch.allclose(ae[m].double(), resize_linear(video[m], tuple(ae[m].shape))
                           * math.sqrt(d.hidden_dim / d.action_hidden_dim), atol=1e-6)
     assert torch.equal(ae["blocks.0.self_attn.norm_q.weight"], video["blocks.0.self_attn.norm_q.weight"])
+
+
+def test_config_checkpoint_loads_backbone_then_interpolates_action_expert(tmp_path):
+    from model_helpers import TINY
+    from wamkit.config.presets import resolve
+    from wamkit.wam import WorldActionModel
+
+    sd = _wan_reference(tiny_model()).state_dict()
+    save_file({k: v.contiguous() for k, v in sd.items()}, str(tmp_path / "wan.safetensors"))
+    cfg = resolve("fast-wam", sets=[*TINY, f"model.backbone.checkpoint={tmp_path / 'wan.safetensors'}",
+                                    "model.action_expert.init=from-backbone"])
+    model = WorldActionModel(cfg)
+    assert torch.equal(model.backbone.blocks[0].ffn[0].bias, sd["blocks.0.ffn.0.bias"])
+    want = resize_linear(sd["blocks.0.ffn.0.bias"], (cfg.model.dims.action_ffn_dim,))
+    assert torch.allclose(model.action_expert.blocks[0].ffn[0].bias.double(), want, atol=1e-6)

@@ -55,6 +55,7 @@ class WorldActionModel(nn.Module):
         self.backbone = reg.get("backbone", m.backbone.type).build(m.backbone, ctx)
         self.action_expert = reg.get("action_expert", m.action_expert.type).build(m.action_expert, ctx)
         self.proprio_encoder = nn.Linear(asm.geometry.proprio_dim, m.dims.text_dim)
+        self._init_from_declarations()
         self.targets = asm.targets
         self.target_heads = nn.ModuleDict({n: t.head() for n, t in asm.targets.items() if t.head() is not None})
         self.experts = {"video": self.backbone, "action": self.action_expert}
@@ -66,6 +67,16 @@ class WorldActionModel(nn.Module):
         self.register_buffer("mask", asm.mask(), persistent=False)
         self.video_flow = self._flow("video")
         self.action_flow = self._flow("action")
+
+    def _init_from_declarations(self) -> None:
+        """Pretrained video expert (strict), then the action expert from it (method-notes C.4)."""
+        from .weights import init_action_expert_from_backbone, load_wan22_dit
+
+        ckpt = getattr(self.backbone.config, "checkpoint", None)
+        if ckpt:
+            load_wan22_dit(self.backbone, ckpt)
+        if getattr(self.action_expert.config, "init", None) == "from-backbone":
+            init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
 
     def _flow(self, carrier: str) -> FlowMatching:
         for t in self.targets.values():

@@ -34,10 +34,11 @@ class ActionDiT(ActionExpert):
         type: Literal["action-dit"] = Field(default="action-dit", description="Fast-WAM action DiT.")
         eps: float = Field(default=1e-6, gt=0, description="Epsilon of every norm.")
         rope_theta: float = Field(default=10000.0, gt=0, description="RoPE base θ.")
-        init: Literal["wan", "random"] = Field(
-            default="wan", description="'wan': Xavier linears and N(0, 0.02) embeddings, as the video expert; "
-                                       "'random': PyTorch defaults. (Interpolation from the video expert: "
-                                       "see wamkit.weights.init_action_expert_from_backbone.)")
+        init: Literal["from-backbone", "wan", "random"] = Field(
+            default="from-backbone",
+            description="'from-backbone': every tensor but action_encoder/head interpolated from the video expert "
+                        "with fan-in scaling (the reference); 'wan': Xavier linears, N(0, 0.02) embeddings; "
+                        "'random': PyTorch defaults.")
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()
@@ -52,7 +53,7 @@ class ActionDiT(ActionExpert):
         self.blocks = nn.ModuleList(
             WanBlock(self.dim, d.num_heads, d.head_dim, d.action_ffn_dim, config.eps) for _ in range(d.num_layers))
         self.head = nn.Linear(self.dim, g.action_dim)
-        if config.init == "wan":
+        if config.init in ("wan", "from-backbone"):  # from-backbone: the model overwrites later
             for m in self.modules():
                 if isinstance(m, nn.Linear):
                     nn.init.xavier_uniform_(m.weight)

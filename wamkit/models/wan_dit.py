@@ -19,7 +19,7 @@ Sizes come from ``model.dims`` (cpu default: hidden 128, 6 layers; paper: 3072, 
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Optional
 
 import torch
 from pydantic import Field
@@ -58,6 +58,9 @@ class WanVideoDiT(Backbone):
         init: Literal["wan", "random"] = Field(
             default="wan", description="'wan': Xavier init of linears, N(0, 0.02) embeddings, zero output head; "
                                        "'random': PyTorch defaults (for tests).")
+        checkpoint: Optional[str] = Field(
+            default=None, description="Local path of a Wan2.2 DiT checkpoint (a .safetensors file or a folder of "
+                                      "shards) in the original key layout, loaded strictly after init.")
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()
