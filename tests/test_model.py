@@ -138,3 +138,16 @@ def test_paper_size_parameter_counts_on_meta_device():
     assert 0.95e9 < action < 1.1e9, action
     g = model.asm.geometry
     assert g.frame_tokens == 98 and g.future_frames == 2  # LIBERO: 7x14 tokens, 3 latent frames
+
+
+def test_text_kv_reuse_across_steps_is_exact():
+    model = tiny_model("fast-wam")
+    ref, _, acts, ctx = _inputs(model)
+    with torch.no_grad():
+        cache, text_cache = model.prefill(ref, ctx), {}
+        for t in (900.0, 300.0):
+            ta = torch.full((2,), t)
+            fresh = model.action_velocity_cached(acts, ta, ctx, cache)
+            reused = model.action_velocity_cached(acts, ta, ctx, cache, text_cache)
+            assert torch.equal(fresh, reused)
+    assert len(text_cache["cross_kv"]) == model.config.model.dims.num_layers

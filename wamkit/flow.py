@@ -78,11 +78,11 @@ class FlowMatching:
 
         ``velocity_fn(x, t)`` gets the current sample and the network time ``[B]``.
         """
-        grid = self.sigmas(steps).to(noise.device)
+        grid = self.sigmas(steps).tolist()
         x = noise
         for i in range(steps):
-            t = torch.full((x.shape[0],), float(grid[i]) * self.T, device=x.device)
-            x = x + velocity_fn(x, t) * (grid[i + 1] - grid[i]).to(x.dtype)
+            t = torch.full((x.shape[0],), grid[i] * self.T, device=x.device)
+            x = x + velocity_fn(x, t) * (grid[i + 1] - grid[i])
         return x
 
 

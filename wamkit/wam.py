@@ -166,10 +166,13 @@ class WorldActionModel(nn.Module):
         return cache
 
     def action_velocity_cached(self, actions: torch.Tensor, t: torch.Tensor, ctx: torch.Tensor,
-                               cache: KVCache) -> torch.Tensor:
-        """One denoising step of the action expert against ``cache``: velocity ``[B, Ha, A]``."""
+                               cache: KVCache, context_cache: dict | None = None) -> torch.Tensor:
+        """One denoising step of the action expert against ``cache``: velocity ``[B, Ha, A]``.
+
+        ``context_cache`` (a dict shared by the steps of one replan) keeps the action
+        expert's embedded context and text K/V, which do not change between steps."""
         inf = self.inference_layout()
-        states = {"action": self.action_expert.embed(actions, t, ctx)}
+        states = {"action": self.action_expert.embed(actions, t, ctx, context_cache)}
         states = self.mot.forward_cached(states, cache, inf, restrict(self.mask, self.layout, inf))
         return self.action_expert.predict(states["action"])
 
@@ -196,8 +199,9 @@ class WorldActionModel(nn.Module):
         x = noise if noise is not None else torch.randn(shape, generator=generator).to(ref.device, ref.dtype)
         mode = self.asm.policy.inference()
         if mode == "cached":
-            cache = self.prefill(ref, ctx)
-            return self.action_flow.sample(lambda a, t: self.action_velocity_cached(a, t, ctx, cache), x, steps)
+            cache, text_cache = self.prefill(ref, ctx), {}
+            return self.action_flow.sample(
+                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
         fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
         video = torch.randn(fshape, generator=generator).to(ref.device, ref.dtype)
         if mode == "joint":
@@ -205,8 +209,9 @@ class WorldActionModel(nn.Module):
         if mode == "two_stage":
             stage1 = self.layout.select(lambda g: g.expert == "video" and not g.inference)
             video = self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, stage1), video, steps)
-            cache = self.prefill(ref, ctx, future=video)
-            return self.action_flow.sample(lambda a, t: self.action_velocity_cached(a, t, ctx, cache), x, steps)
+            cache, text_cache = self.prefill(ref, ctx, future=video), {}
+            return self.action_flow.sample(
+                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
         raise ValueError(f"unknown inference mode {mode!r} of mask policy {self.asm.policy.name!r}")
 
     def _video_only(self, ref, video, t, ctx, layout):
@@ -215,9 +220,9 @@ class WorldActionModel(nn.Module):
         return self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
 
     def _sample_joint(self, ref, video, actions, ctx, steps):
-        grid = self.action_flow.sigmas(steps).to(ref.device)
+        grid = self.action_flow.sigmas(steps).tolist()
         for i in range(steps):
-            t = torch.full((ref.shape[0],), float(grid[i]) * self.action_flow.T, device=ref.device)
+            t = torch.full((ref.shape[0],), grid[i] * self.action_flow.T, device=ref.device)
             v_vid, v_act = self.velocities_full(ref, video, t, actions, t, ctx)
             dt = grid[i + 1] - grid[i]
             video, actions = video + v_vid * dt, actions + v_act * dt

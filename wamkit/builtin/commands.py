@@ -182,11 +182,20 @@ def _train_run(args: argparse.Namespace) -> int:
           f"targets {', '.join(cfg.model.targets)})")
     print(f"[2/4] token layout: " + ", ".join(f"{g.name}={g.length}" for g in asm.layout)
           + f"; mask {asm.layout.total}x{asm.layout.total} checked")
-    missing = [k for k in ("backbone", "action_expert", "latent_codec", "text_encoder") if not registry().names(k)]
-    print(f"[3/4] model: STOPPED here — no {', '.join(missing)} plugin is registered yet "
-          f"(the model lands with the next issues).")
-    print("[4/4] training: not reached.")
-    return EXIT_OK if missing else EXIT_FAIL
+    import torch
+
+    from ..wam import WorldActionModel
+
+    with torch.device("meta"):  # sizes only: no memory is allocated
+        model = WorldActionModel(cfg)
+    counts = {n: sum(p.numel() for p in getattr(model, n).parameters()) for n in ("backbone", "action_expert")}
+    print(f"[3/4] model: video expert {counts['backbone'] / 1e6:.2f} M, action expert "
+          f"{counts['action_expert'] / 1e6:.2f} M parameters ({cfg.model.backbone.type} + {cfg.model.action_expert.type})")
+    missing = [k for k in ("latent_codec", "text_encoder") if not registry().names(k)]
+    print("[4/4] training: STOPPED here — the data pipeline "
+          + (f"(no {', '.join(missing)} plugin yet) " if missing else "")
+          + "and the training loop land with the data and training issues.")
+    return EXIT_OK
 
 
 @hookimpl

@@ -62,16 +62,27 @@ class ActionDiT(ActionExpert):
                 if isinstance(m, nn.Linear):
                     nn.init.normal_(m.weight, std=0.02)
 
-    def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor) -> ExpertState:
+    def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor,
+              context_cache: dict | None = None) -> ExpertState:
+        """``context_cache`` (inference): a dict reused across denoising steps of one replan
+        that keeps the embedded context and each layer's text K/V."""
         if actions.ndim != 3 or actions.shape[-1] != self.action_dim:
             raise ValueError(f"{self.name}: actions must be [B, Ha, {self.action_dim}], got {tuple(actions.shape)}")
         dtype = self.action_encoder.weight.dtype
         b, n, _ = actions.shape
         e, t_mod = embed_time(self.time_embedding, self.time_projection, self.freq_dim, timesteps.expand(b))
+        if context_cache is None:
+            emb, cross_kv = self.text_embedding(context.to(dtype)), None
+        else:
+            if "context" not in context_cache:
+                context_cache["context"] = self.text_embedding(context.to(dtype))
+                context_cache["freqs"] = rope_table(torch.arange(n), self.head_dim, self.config.rope_theta)
+            emb, cross_kv = context_cache["context"], context_cache.setdefault("cross_kv", {})
+        freqs = context_cache["freqs"] if context_cache else rope_table(torch.arange(n), self.head_dim,
+                                                                         self.config.rope_theta)
         return ExpertState(
             x=self.action_encoder(actions.to(dtype)), groups=("action",), lengths=(n,),
-            extras={"t_mod": t_mod, "freqs": rope_table(torch.arange(n), self.head_dim, self.config.rope_theta),
-                    "context": self.text_embedding(context.to(dtype))},
+            extras={"t_mod": t_mod, "freqs": freqs, "context": emb, "cross_kv": cross_kv},
         )
 
     def attn_qkv(self, layer: int, state: ExpertState):
@@ -80,7 +91,8 @@ class ActionDiT(ActionExpert):
         return q, k, v
 
     def attn_post(self, layer: int, state: ExpertState, attn_out: torch.Tensor) -> ExpertState:
-        state.x = self.blocks[layer].post(attn_out, state.extras.pop("pending"), state.extras["context"])
+        state.x = self.blocks[layer].post(attn_out, state.extras.pop("pending"), state.extras["context"],
+                                          cross_kv=state.extras.get("cross_kv"), layer=layer)
         return state
 
     def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:

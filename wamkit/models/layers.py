@@ -148,13 +148,23 @@ class WanBlock(nn.Module):
         return q, k, v, (x, gate_a, shift_f, scale_f, gate_f)
 
     def post(self, attn_out: torch.Tensor, pending, context: torch.Tensor | None,
-             context_mask: torch.Tensor | None = None, ffn: nn.Module | None = None) -> torch.Tensor:
+             context_mask: torch.Tensor | None = None, ffn: nn.Module | None = None,
+             cross_kv: dict | None = None, layer: int = 0) -> torch.Tensor:
+        """``cross_kv`` (inference only): a dict that keeps each layer's text K/V, so
+        repeated denoising steps with the same context compute them once."""
         x, gate_a, shift_f, scale_f, gate_f = pending
         x = x + gate_a * self.self_attn.o(attn_out)
         if self.has_cross and context is not None:
-            q, k, v = self.cross_attn.qkv(self.norm3(x), context)
+            attn = self.cross_attn
+            q = attn.heads(attn.norm_q(attn.q(self.norm3(x))))
+            if cross_kv is not None and layer in cross_kv:
+                k, v = cross_kv[layer]
+            else:
+                k, v = attn.heads(attn.norm_k(attn.k(context))), attn.heads(attn.v(context))
+                if cross_kv is not None:
+                    cross_kv[layer] = (k, v)
             mask = None if context_mask is None else context_mask[:, None, None, :]
-            x = x + self.cross_attn.o(attention(q, k, v, mask))
+            x = x + attn.o(attention(q, k, v, mask))
         return x + gate_f * (ffn or self.ffn)(modulate(self.norm2(x), shift_f, scale_f))
 
 
