@@ -74,18 +74,12 @@ def train_step_ours(repeats: int) -> float:
 def lerobot(repeats: int) -> dict[str, float]:
     from lerobot.policies.fastwam import wan
 
+    from wamkit.testing.reference import joint_mask_rows, lerobot_fastwam
+
     cfg = resolve("fast-wam")
     model = WorldActionModel(cfg)
     d, g = cfg.model.dims, model.asm.geometry
-    video = wan.WanVideoDiT(hidden_dim=d.hidden_dim, in_dim=g.latent_channels, ffn_dim=d.ffn_dim,
-                            out_dim=g.latent_channels, text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6,
-                            patch_size=(1, 2, 2), num_heads=d.num_heads, attn_head_dim=d.head_dim,
-                            num_layers=d.num_layers, seperated_timestep=True, fuse_vae_embedding_in_latents=True,
-                            video_attention_mask_mode="first_frame_causal")
-    action = wan.ActionDiT(hidden_dim=d.action_hidden_dim, action_dim=g.action_dim, ffn_dim=d.action_ffn_dim,
-                           text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6, num_heads=d.num_heads,
-                           attn_head_dim=d.head_dim, num_layers=d.num_layers)
-    mot = wan.MoT({"video": video, "action": action}, mot_checkpoint_mixed_attn=False)
+    video, action, mot = lerobot_fastwam(d, g, std=None)
     b1 = inputs(model, 1)
     ctx = torch.randn(1, 17, d.text_dim)
     ref = b1["latents"][:, :, :1]
@@ -122,11 +116,7 @@ def lerobot(repeats: int) -> dict[str, float]:
         ta = torch.rand(8) * 1000
         pv = video.pre_dit(b["latents"], tv, ctx8, fuse_vae_embedding_in_latents=True)
         pa = action.pre_dit(b["actions"], ta, ctx8)
-        sv, sa, tpf = pv["tokens"].shape[1], pa["tokens"].shape[1], pv["meta"]["tokens_per_frame"]
-        mask = torch.zeros(sv + sa, sv + sa, dtype=torch.bool)
-        mask[:sv, :sv] = video.build_video_to_video_mask(sv, tpf, "cpu")
-        mask[sv:, :tpf] = True
-        mask[sv:, sv:] = True
+        mask = joint_mask_rows(video, pv, pa["tokens"].shape[1])
         out = mot({"video": pv["tokens"], "action": pa["tokens"]}, mask, {"video": pv["freqs"], "action": pa["freqs"]},
                   {"video": {"context": pv["context"], "mask": pv["context_mask"]},
                    "action": {"context": pa["context"], "mask": pa["context_mask"]}},

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from model_helpers import tiny_model
+from wamkit.testing.reference import joint_mask_rows, lerobot_fastwam
 from wamkit.weights import convert_fastwam_state_dict
 
 wan = pytest.importorskip("lerobot.policies.fastwam.wan")
@@ -16,19 +17,8 @@ warnings.filterwarnings("ignore", message=".*autocast.*")
 @pytest.fixture(scope="module")
 def pair():
     model = tiny_model("fast-wam", "data.cameras=[a]", "data.image_size=[64, 32]")
-    d, g = model.config.model.dims, model.asm.geometry
-    torch.manual_seed(1)
-    video = wan.WanVideoDiT(hidden_dim=d.hidden_dim, in_dim=g.latent_channels, ffn_dim=d.ffn_dim,
-                            out_dim=g.latent_channels, text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6,
-                            patch_size=(1, 2, 2), num_heads=d.num_heads, attn_head_dim=d.head_dim,
-                            num_layers=d.num_layers, seperated_timestep=True, fuse_vae_embedding_in_latents=True,
-                            video_attention_mask_mode="first_frame_causal")
-    action = wan.ActionDiT(hidden_dim=d.action_hidden_dim, action_dim=g.action_dim, ffn_dim=d.action_ffn_dim,
-                           text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6, num_heads=d.num_heads,
-                           attn_head_dim=d.head_dim, num_layers=d.num_layers)
-    for p in [*video.parameters(), *action.parameters()]:
-        torch.nn.init.normal_(p, std=0.1)  # the reference zero-inits the video head
-    mot = wan.MoT({"video": video, "action": action}, mot_checkpoint_mixed_attn=False).eval()
+    video, action, mot = lerobot_fastwam(model.config.model.dims, model.asm.geometry, std=0.1, seed=1)
+    mot.eval()
     missing, unexpected = model.load_state_dict(convert_fastwam_state_dict(mot.state_dict()), strict=False)
     assert missing == ["proprio_encoder.weight", "proprio_encoder.bias"] and unexpected == []
     return model, video, action, mot
@@ -46,11 +36,7 @@ def _data(model, seed=0):
 def _reference_joint(video, action, mot, lat, ctx, acts, tv, ta):
     pv = video.pre_dit(lat, tv, ctx, fuse_vae_embedding_in_latents=True)
     pa = action.pre_dit(acts, ta, ctx)
-    sv, sa, tpf = pv["tokens"].shape[1], pa["tokens"].shape[1], pv["meta"]["tokens_per_frame"]
-    mask = torch.zeros(sv + sa, sv + sa, dtype=torch.bool)
-    mask[:sv, :sv] = video.build_video_to_video_mask(sv, tpf, "cpu")
-    mask[sv:, :tpf] = True
-    mask[sv:, sv:] = True
+    mask = joint_mask_rows(video, pv, pa["tokens"].shape[1])
     out = mot({"video": pv["tokens"], "action": pa["tokens"]}, mask,
               {"video": pv["freqs"], "action": pa["freqs"]},
               {"video": {"context": pv["context"], "mask": pv["context_mask"]},

@@ -11,6 +11,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from model_helpers import tiny_model
+from wamkit.testing.reference import lerobot_fastwam
 from wamkit.weights import (CheckpointError, import_fastwam, init_action_expert_from_backbone, load_strict,
                             load_wan22_dit, resize_linear, save_atomic)
 
@@ -20,15 +21,7 @@ warnings.filterwarnings("ignore", message=".*autocast.*")
 
 def _wan_reference(model):
     """lerobot's WanVideoDiT, whose state dict is in the original Wan2.2 key layout."""
-    d, g = model.config.model.dims, model.asm.geometry
-    torch.manual_seed(3)
-    ref = wan.WanVideoDiT(hidden_dim=d.hidden_dim, in_dim=g.latent_channels, ffn_dim=d.ffn_dim,
-                          out_dim=g.latent_channels, text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6,
-                          patch_size=(1, 2, 2), num_heads=d.num_heads, attn_head_dim=d.head_dim,
-                          num_layers=d.num_layers, seperated_timestep=True, fuse_vae_embedding_in_latents=True)
-    for p in ref.parameters():
-        torch.nn.init.normal_(p, std=0.05)
-    return ref
+    return lerobot_fastwam(model.config.model.dims, model.asm.geometry, seed=3, wrap=False)[0]
 
 
 def _write_sharded(sd, folder):
@@ -84,14 +77,8 @@ def test_corrupt_checkpoint_is_named(tmp_path):
 
 
 def _reference_mot(model):
-    d, g = model.config.model.dims, model.asm.geometry
-    video = _wan_reference(model)
-    action = wan.ActionDiT(hidden_dim=d.action_hidden_dim, action_dim=g.action_dim, ffn_dim=d.action_ffn_dim,
-                           text_dim=d.text_dim, freq_dim=d.freq_dim, eps=1e-6, num_heads=d.num_heads,
-                           attn_head_dim=d.head_dim, num_layers=d.num_layers)
-    for p in action.parameters():
-        torch.nn.init.normal_(p, std=0.05)
-    return wan.MoT({"video": video, "action": action}, mot_checkpoint_mixed_attn=False).eval(), video, action
+    video, action, mot = lerobot_fastwam(model.config.model.dims, model.asm.geometry, seed=3)
+    return mot.eval(), video, action
 
 
 @pytest.mark.parametrize("layout", ["lerobot", "official"])

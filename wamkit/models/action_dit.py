@@ -22,7 +22,7 @@ from pydantic import Field
 from torch import nn
 
 from ..interfaces import ActionExpert, BuildContext, ComponentConfig, ExpertState
-from .layers import WanBlock, embed_time, rope_table, text_mlp, time_mlps
+from .layers import WanBlock, embed_time, rope_table, text_mlp, time_mlps, wan_init
 
 
 class ActionDiT(ActionExpert):
@@ -54,13 +54,7 @@ class ActionDiT(ActionExpert):
             WanBlock(self.dim, d.num_heads, d.head_dim, d.action_ffn_dim, config.eps) for _ in range(d.num_layers))
         self.head = nn.Linear(self.dim, g.action_dim)
         if config.init in ("wan", "from-backbone"):  # from-backbone: the model overwrites later
-            for m in self.modules():
-                if isinstance(m, nn.Linear):
-                    nn.init.xavier_uniform_(m.weight)
-                    nn.init.zeros_(m.bias)
-            for m in (*self.text_embedding, *self.time_embedding):
-                if isinstance(m, nn.Linear):
-                    nn.init.normal_(m.weight, std=0.02)
+            wan_init(self, (self.text_embedding, self.time_embedding))
 
     def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor,
               context_cache: dict | None = None) -> ExpertState:

@@ -183,6 +183,18 @@ def embed_time(time_embedding: nn.Module, time_projection: nn.Module, freq_dim: 
     return e, time_projection(e).unflatten(-1, (6, e.shape[-1]))
 
 
+def wan_init(module: nn.Module, embeddings: tuple[nn.Module, ...]) -> None:
+    """Wan's init: Xavier-uniform linears with zero bias, N(0, 0.02) for the embedding MLPs."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)
+    for emb in embeddings:
+        for m in emb:
+            if isinstance(m, nn.Linear):
+                nn.init.normal_(m.weight, std=0.02)
+
+
 def text_mlp(text_dim: int, dim: int) -> nn.Sequential:
     """``text_embedding``: Linear → GELU(tanh) → Linear."""
     return nn.Sequential(nn.Linear(text_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, dim))

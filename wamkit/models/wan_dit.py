@@ -27,7 +27,7 @@ from torch import nn
 
 from ..interfaces import Backbone, BuildContext, ComponentConfig, ExpertState
 from ..tokens import TokenGroup
-from .layers import LayerNorm32, WanBlock, embed_time, rope_3d, text_mlp, time_mlps
+from .layers import LayerNorm32, WanBlock, embed_time, rope_3d, text_mlp, time_mlps, wan_init
 
 
 class WanHead(nn.Module):
@@ -80,14 +80,8 @@ class WanVideoDiT(Backbone):
 
     def init_weights(self) -> None:
         """Wan's init: Xavier-uniform linears (zero bias), N(0, 0.02) text/time MLPs, zero head."""
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                nn.init.zeros_(m.bias)
+        wan_init(self, (self.text_embedding, self.time_embedding))
         nn.init.xavier_uniform_(self.patch_embedding.weight.flatten(1))
-        for m in (*self.text_embedding, *self.time_embedding):
-            if isinstance(m, nn.Linear):
-                nn.init.normal_(m.weight, std=0.02)
         nn.init.zeros_(self.head.head.weight)
 
     # ---------------------------------------------------------------- input
