@@ -12,8 +12,9 @@ ROOT=$(pwd)
 
 log() { printf '[setup] %s\n' "$*" >&2; }
 
-# 1. System packages (EGL/Mesa for offscreen rendering; FFmpeg libs for video decoding).
-APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6"
+# 1. System packages: EGL/Mesa for offscreen MuJoCo rendering; FFmpeg 5 shared libraries so
+#    torchcodec (lerobot's fast video decoder) loads instead of falling back to pyav.
+APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4"
 missing=""
 for p in $APT_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
 if [ -n "$missing" ]; then

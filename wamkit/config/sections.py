@@ -11,12 +11,34 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class DatasetSpec(_Section):
+    """One LeRobot dataset (v3.0) on local disk."""
+
+    root: str = Field(description="Local folder of the dataset (holds meta/info.json).")
+    repo_id: str = Field(default="local/dataset", description="The dataset's LeRobot repo id (a label when offline).")
+
+
+class DemoConfig(_Section):
+    """The embedded Meta-World demo dataset, built (once) when `data.datasets` is empty."""
+
+    tasks: list[str] = Field(
+        default_factory=lambda: ["reach-v3", "push-v3", "button-press-topdown-v3", "drawer-open-v3", "door-open-v3"],
+        description="Meta-World v3 tasks whose scripted experts are rolled out.")
+    episodes: int = Field(default=10, gt=0, description="Successful episodes per task.")
+    seed: int = Field(default=0, description="Seed of the rollouts (the build is deterministic under it).")
+    image_size: tuple[int, int] = Field(default=(64, 64), description="Rendered (height, width) per camera.")
+    depth: bool = Field(default=False, description="Also render a depth image per camera (for depth targets).")
+
+
 class DataConfig(_Section):
     """Where training windows come from and how they are cut."""
 
-    root: Optional[str] = Field(default=None, description="Local LeRobot dataset root; null builds/reuses the embedded demo dataset.")
-    repo_id: Optional[str] = Field(default=None, description="LeRobot repo id of the dataset at `root`.")
+    datasets: list[DatasetSpec] = Field(
+        default_factory=list, description="LeRobot datasets to concatenate (same fps); empty: the embedded demo.")
+    demo: DemoConfig = Field(default_factory=DemoConfig, description="The embedded demo dataset used when `datasets` is empty.")
     cameras: list[str] = Field(default_factory=lambda: ["corner", "gripper"], description="Camera keys (`observation.images.<key>`), laid side by side.")
+    state_key: str = Field(default="observation.state", description="Proprio state feature.")
+    action_key: str = Field(default="action", description="Action feature.")
     image_size: tuple[int, int] = Field(default=(64, 64), description="Per-camera (height, width) after resizing, in pixels.")
     num_frames: int = Field(default=17, gt=1, description="Raw frames per window: the current frame plus the action horizon.")
     video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
