@@ -1,0 +1,1 @@
+"""Data: LeRobot datasets in, the embedded Meta-World demo, windows, normalisation."""
