@@ -54,3 +54,13 @@ def test_masked_mean():
     v = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     m = torch.tensor([[True, False, True], [False, False, False]])
     assert torch.equal(masked_mean(v, m, 1), torch.tensor([2.0, 0.0]))
+
+
+def test_sample_noise_is_independent_of_batch_split():
+    from wamkit.flow import SampleNoise
+
+    whole = SampleNoise([10, 11, 12, 13])
+    a, b = SampleNoise([10, 11]), SampleNoise([12, 13])
+    assert torch.equal(whole.randn((3,)), torch.cat([a.randn((3,)), b.randn((3,))]))
+    fm = FlowMatching()
+    assert torch.equal(fm.sample_sigma(4, SampleNoise([1, 2, 3, 4]))[2:], fm.sample_sigma(2, SampleNoise([3, 4])))

@@ -37,10 +37,13 @@ class FlowMatching:
     def _bell(self, t: torch.Tensor) -> torch.Tensor:
         return torch.exp(-2.0 * ((t - self.T / 2) / self.T) ** 2)
 
-    def sample_sigma(self, n: int, generator: torch.Generator | None = None,
+    def sample_sigma(self, n: int, generator: "torch.Generator | SampleNoise | None" = None,
                      device: torch.device | str = "cpu") -> torch.Tensor:
         """``[n]`` training noise levels σ (float32)."""
-        u = torch.rand(n, generator=generator, dtype=torch.float64, device="cpu")
+        if isinstance(generator, SampleNoise):
+            u = generator.rand()
+        else:
+            u = torch.rand(n, generator=generator, dtype=torch.float64, device="cpu")
         return shift_sigma(u, self.shift).to(device=device, dtype=torch.float32)
 
     def timestep(self, sigma: torch.Tensor) -> torch.Tensor:
@@ -84,6 +87,26 @@ class FlowMatching:
             t = torch.full((x.shape[0],), grid[i] * self.T, device=x.device)
             x = x + velocity_fn(x, t) * (grid[i + 1] - grid[i])
         return x
+
+
+class SampleNoise:
+    """Per-sample random streams: sample ``i`` draws from its own generator seeded with
+    ``seeds[i]``, so a sample's noise does not depend on how a batch is split across
+    processes or micro-batches (data-parallel runs then match single-process runs)."""
+
+    def __init__(self, seeds: list[int]) -> None:
+        self.gens = [torch.Generator().manual_seed(int(s)) for s in seeds]
+
+    def __len__(self) -> int:
+        return len(self.gens)
+
+    def randn(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """``[B, *shape]`` standard normal."""
+        return torch.stack([torch.randn(shape, generator=g) for g in self.gens])
+
+    def rand(self) -> torch.Tensor:
+        """``[B]`` uniform in [0, 1)."""
+        return torch.cat([torch.rand(1, generator=g, dtype=torch.float64) for g in self.gens])
 
 
 def masked_mean(values: torch.Tensor, valid: torch.Tensor, dim: int = -1) -> torch.Tensor:

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from .assembly import assemble
-from .flow import FlowMatching
+from .flow import FlowMatching, SampleNoise
 from .interfaces import BuildContext, ExpertState, TargetOutput
 from .masks import restrict
 from .mot import KVCache, MixtureOfTransformers
@@ -34,8 +34,14 @@ from .plugins import Registry, registry as live_registry
 from .tokens import TokenGroup, TokenLayout
 
 
-def _randn(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+def _randn(like: torch.Tensor, generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+    if isinstance(generator, SampleNoise):
+        return generator.randn(tuple(like.shape[1:])).to(like.device, like.dtype)
     return torch.randn(like.shape, generator=generator, dtype=torch.float32).to(like.device, like.dtype)
+
+
+def _rand(b: int, generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+    return generator.rand() if isinstance(generator, SampleNoise) else torch.rand(b, generator=generator)
 
 
 class WorldActionModel(nn.Module):
@@ -117,9 +123,13 @@ class WorldActionModel(nn.Module):
         return target.predict(state.x[:, state.span(group.name)])
 
     # ------------------------------------------------------------------ training
-    def losses(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+    def losses(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | SampleNoise | None = None
                ) -> tuple[torch.Tensor, dict[str, TargetOutput]]:
-        """Total weighted loss and each target's output for one training batch."""
+        """Total weighted loss and each target's output for one training batch.
+
+        ``generator``: a ``torch.Generator`` for the whole batch, or a
+        :class:`~wamkit.flow.SampleNoise` with one stream per sample (training uses the
+        latter so the noise of a sample is independent of batch splitting)."""
         geom = self.asm.geometry
         lat = batch["latents"]
         ref, fut = lat[:, :, :geom.ref_frames], lat[:, :, geom.ref_frames:]
@@ -134,7 +144,7 @@ class WorldActionModel(nn.Module):
         p = self.asm.policy.cond_noise_prob()
         if p > 0:  # IDM: the conditioning copy is noised at its own time for some samples
             sig_c = self.video_flow.sample_sigma(b, generator, dev)
-            use = (torch.rand(b, generator=generator) < p).to(dev)
+            use = (_rand(b, generator) < p).to(dev)
             sig_c = torch.where(use, sig_c, torch.zeros_like(sig_c))
             cond = (self.video_flow.add_noise(fut, _randn(fut, generator), sig_c), self.video_flow.timestep(sig_c))
         ctx = self.context(batch["text"], batch["proprio"])
