@@ -8,6 +8,10 @@ model:
     type: wan22-dit
   action_expert:
     type: action-dit
+  latent_codec:
+    type: space-to-depth
+  text_encoder:
+    type: minilm
   mask_policy:
     type: uncond
   targets:

@@ -163,6 +163,10 @@ class WorldActionModel(nn.Module):
         total = sum((t.weight * outputs[n].loss for n, t in self.targets.items()), torch.zeros((), device=dev))
         return total, outputs
 
+    def forward(self, batch: Mapping[str, torch.Tensor], generator=None):
+        """Same as :meth:`losses` (so DDP and hooks see the training pass)."""
+        return self.losses(batch, generator)
+
     # ------------------------------------------------------------------ inference
     def inference_layout(self) -> TokenLayout:
         return self.layout.for_inference()

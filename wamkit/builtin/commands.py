@@ -164,37 +164,66 @@ def _info_run(args: argparse.Namespace) -> int:
 def _train_args(p: argparse.ArgumentParser) -> None:
     add_config_args(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its saved config and last checkpoint")
+    p.add_argument("--stop-after", type=int, metavar="STEP",
+                   help="stop with a checkpoint after this step (continue later with --resume)")
 
 
 def _train_run(args: argparse.Namespace) -> int:
-    from ..assembly import assemble
-    from ..plugins import registry
+    from pathlib import Path
+
+    from ..train import checkpoint as ck
+    from ..train.plot import plot_run
+    from ..train.trainer import Trainer, TrainingError
 
     if args.resume:
-        print("wamkit train: --resume needs the training loop, which is not implemented yet.", file=sys.stderr)
+        if args.preset or args.config or args.sets:
+            print("wamkit train: --resume continues from the run's saved config; drop --preset/--config/--set",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        run = Path(args.resume)
+        cfg = ck.read_run_config(run)
+    else:
+        if not args.preset and not args.config:
+            print("wamkit train: give --preset NAME or --config FILE (see `wamkit presets list`)", file=sys.stderr)
+            return EXIT_USAGE
+        cfg = config_from_args(args)
+        run = Path(cfg.train.run_dir) / (cfg.train.name or cfg.name)
+        if ck.latest(run) is not None:
+            print(f"wamkit train: {run} already has checkpoints; continue it with `wamkit train --resume {run}` "
+                  f"or start another with --set train.name=NEW", file=sys.stderr)
+            return EXIT_USAGE
+    try:
+        trainer = Trainer(cfg, run, resume=bool(args.resume))
+        n = sum(p.numel() for p in trainer.model.parameters())
+        trainer._say(f"run {run}: {cfg.name}, {n / 1e6:.2f} M parameters, {len(trainer.dataset)} windows, "
+                     f"{cfg.train.steps} steps x {cfg.train.batch_size * cfg.train.grad_accum * trainer.world} samples, "
+                     f"device {trainer.device}")
+        t0 = __import__("time").perf_counter()
+        last = trainer.train(stop_after=args.stop_after)
+        wall = __import__("time").perf_counter() - t0
+    except TrainingError as exc:
+        print(f"wamkit train: {exc}", file=sys.stderr)
         return EXIT_FAIL
-    if not args.preset and not args.config:
-        print("wamkit train: give --preset NAME or --config FILE (see `wamkit presets list`)", file=sys.stderr)
+    if trainer.main:
+        png = plot_run(run)
+        print(f"done: {run} step {trainer.step}, loss {last.get('loss', float('nan')):.4f}, {wall:.0f} s; "
+              f"checkpoint {trainer.last_ckpt}; curves {png}")
+    return EXIT_OK
+
+
+def _plot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", help="run directory (runs/<name>)")
+    p.add_argument("--out", help="PNG path (default: <run>/loss.png)")
+
+
+def _plot_run(args: argparse.Namespace) -> int:
+    from ..train.plot import plot_run
+
+    try:
+        print(f"wrote {plot_run(args.run, args.out)}")
+    except FileNotFoundError as exc:
+        print(f"wamkit plot: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    cfg = config_from_args(args)
-    asm = assemble(cfg)
-    print(f"[1/4] config {cfg.name}: valid (size {cfg.model.size}, mask {cfg.model.mask_policy.type}, "
-          f"targets {', '.join(cfg.model.targets)})")
-    print(f"[2/4] token layout: " + ", ".join(f"{g.name}={g.length}" for g in asm.layout)
-          + f"; mask {asm.layout.total}x{asm.layout.total} checked")
-    import torch
-
-    from ..wam import WorldActionModel
-
-    with torch.device("meta"):  # sizes only: no memory is allocated
-        model = WorldActionModel(cfg)
-    counts = {n: sum(p.numel() for p in getattr(model, n).parameters()) for n in ("backbone", "action_expert")}
-    print(f"[3/4] model: video expert {counts['backbone'] / 1e6:.2f} M, action expert "
-          f"{counts['action_expert'] / 1e6:.2f} M parameters ({cfg.model.backbone.type} + {cfg.model.action_expert.type})")
-    missing = [k for k in ("latent_codec", "text_encoder") if not registry().names(k)]
-    print("[4/4] training: STOPPED here — the data pipeline "
-          + (f"(no {', '.join(missing)} plugin yet) " if missing else "")
-          + "and the training loop land with the data and training issues.")
     return EXIT_OK
 
 
@@ -206,3 +235,4 @@ def register_commands(register):
     register(Command("masks", "render a preset's attention mask", _masks_args, _masks_run))
     register(Command("info", "versions, plugins and device, for bug reports", lambda p: None, _info_run))
     register(Command("train", "train a preset (`wamkit train --preset mt-wam`)", _train_args, _train_run))
+    register(Command("plot", "loss curves of a run as a PNG", _plot_args, _plot_run))

@@ -25,8 +25,8 @@ SLOTS: dict[str, tuple[str, str | None]] = {
     "action_expert": ("model.action_expert", "action-dit"),
     "branch": ("model.branch", None),
     "mask_policy": ("model.mask_policy", "uncond"),
-    "latent_codec": ("model.latent_codec", None),
-    "text_encoder": ("model.text_encoder", None),
+    "latent_codec": ("model.latent_codec", "space-to-depth"),
+    "text_encoder": ("model.text_encoder", "minilm"),
 }
 
 

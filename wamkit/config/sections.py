@@ -44,6 +44,7 @@ class DataConfig(_Section):
     video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
     action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")
     proprio_dim: int = Field(default=4, gt=0, description="Proprio state width (checked against the dataset when it is opened).")
+    cache_latents: bool = Field(default=False, description="Cache each window's latents on disk (worth it for the Wan VAE, not for the exact CPU codec).")
     normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
     prompt_template: str = Field(
         default="A video recorded from a robot's point of view executing the following instruction: {task}",
@@ -74,9 +75,15 @@ class TrainConfig(_Section):
     warmup_frac: float = Field(default=0.05, ge=0, lt=1, description="Fraction of steps of linear warmup.")
     min_lr_frac: float = Field(default=0.01, ge=0, le=1, description="Cosine floor as a fraction of the peak lr.")
     grad_clip: float = Field(default=1.0, gt=0, description="Gradient-norm clipping threshold.")
-    precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision (bf16 where the device supports it).")
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        default="auto", description="Autocast precision; auto: bf16 on a CUDA device that supports it, else fp32.")
+    device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Training device; auto: CUDA when available.")
     seed: int = Field(default=0, description="Seed for model init, data order and noise.")
     log_every: int = Field(default=10, gt=0, description="Steps between log lines.")
-    save_every: int = Field(default=100, gt=0, description="Steps between checkpoints.")
+    save_every: int = Field(default=100, gt=0, description="Steps between checkpoints (and one at the end).")
+    keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
     num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
     run_dir: str = Field(default="runs", description="Parent folder of run directories.")
+    name: Optional[str] = Field(default=None, description="Run name (folder under run_dir); default: the preset name.")
+    tensorboard: bool = Field(default=False, description="Also log scalars to TensorBoard (needs the tensorboard package).")
+    wandb: bool = Field(default=False, description="Also log scalars to Weights & Biases (needs wandb; offline here).")

@@ -1,0 +1,165 @@
+"""`wamkit train`: exact resume, data-parallel parity, atomic checkpoints, refusals."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from safetensors.torch import load_file
+
+from wamkit.config.presets import resolve
+from wamkit.testing.datasets import write_tiny_dataset
+from wamkit.train import checkpoint as ck
+from wamkit.train.trainer import Trainer, TrainingError, lr_lambda
+from wamkit.weights import CheckpointError
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("data") / "tiny", episodes=2, frames=20)
+
+
+def _overlay(tmp_path, dataset, **train):
+    cfg = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
+           "data": {"datasets": [{"root": str(dataset), "repo_id": "test/tiny"}], "image_size": [32, 32],
+                    "num_frames": 9, "video_stride": 2},
+           "train": {"steps": 6, "batch_size": 4, "save_every": 3, "log_every": 3, "num_workers": 0,
+                     "run_dir": str(tmp_path / "runs"), **train}}
+    path = tmp_path / f"cfg-{len(list(tmp_path.glob('cfg-*')))}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def _losses(run):
+    from wamkit.train.plot import read_metrics
+
+    return [(r["step"], r["loss"], r["loss/video"], r["loss/action"]) for r in read_metrics(run)]
+
+
+def test_resume_reproduces_the_uninterrupted_run_exactly(tmp_path, dataset):
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset)])
+    a = Trainer(cfg, tmp_path / "runs" / "a", log=lambda m: None)
+    a.train()
+    b = Trainer(cfg, tmp_path / "runs" / "b", log=lambda m: None)
+    b.train(stop_after=3)
+    assert ck.latest(tmp_path / "runs" / "b").name == "0000003"
+    b2 = Trainer(ck.read_run_config(tmp_path / "runs" / "b"), tmp_path / "runs" / "b", resume=True, log=lambda m: None)
+    assert b2.step == 3
+    b2.train()
+    assert _losses(tmp_path / "runs" / "a") == _losses(tmp_path / "runs" / "b")
+    wa = load_file(str(ck.latest(tmp_path / "runs" / "a") / "model.safetensors"))
+    wb = load_file(str(ck.latest(tmp_path / "runs" / "b") / "model.safetensors"))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_run_directory_layout(tmp_path, dataset):
+    cfg = resolve("mt-wam", [_overlay(tmp_path, dataset, steps=3)])
+    run = tmp_path / "runs" / "layout"
+    Trainer(cfg, run, log=lambda m: None).train()
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["versions"]["wamkit"] and saved["versions"]["schema"] == 1 and "testplugin" in saved["versions"]["plugins"]
+    assert ck.read_run_config(run) == cfg
+    last = ck.latest(run)
+    assert sorted(p.name for p in last.iterdir()) == ["model.safetensors", "normalization.json", "optimizer.safetensors",
+                                                       "trainer.json"]
+    stats = json.loads((last / "normalization.json").read_text())
+    assert stats["mode"] == "minmax" and len(stats["stats"]["action"]["min"]) == 4
+    keys = load_file(str(last / "model.safetensors"))
+    assert not any(k.startswith(("codec", "text")) for k in keys)  # frozen encoders stay out
+
+
+def test_a_kill_during_save_leaves_the_previous_checkpoint(tmp_path, dataset, monkeypatch):
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset)])
+    run = tmp_path / "runs" / "kill"
+    tr = Trainer(cfg, run, log=lambda m: None)
+    tr.train(stop_after=3)
+    good = ck.latest(run)
+    real = ck.save_atomic
+
+    def dying(tensors, path, metadata=None):
+        if Path(path).name == "optimizer.safetensors":
+            raise KeyboardInterrupt("killed mid-save")
+        return real(tensors, path, metadata)
+
+    monkeypatch.setattr(ck, "save_atomic", dying)
+    with pytest.raises(KeyboardInterrupt):
+        tr.train()
+    assert ck.latest(run) == good
+    monkeypatch.setattr(ck, "save_atomic", real)
+    again = Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)
+    assert again.step == 3
+    again.train()
+    assert ck.latest(run).name == "0000006"
+
+
+def test_resume_with_a_mismatching_checkpoint_is_refused(tmp_path, dataset):
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=3)])
+    run = tmp_path / "runs" / "mismatch"
+    Trainer(cfg, run, log=lambda m: None).train()
+    data = yaml.safe_load((run / "config.yaml").read_text())
+    data["config"]["model"]["dims"]["num_layers"] = 2
+    (run / "config.yaml").write_text(yaml.safe_dump(data))
+    before = (run / "metrics.jsonl").read_text()
+    with pytest.raises(CheckpointError, match="does not match the model"):
+        Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)
+    assert (run / "metrics.jsonl").read_text() == before
+
+
+def test_non_finite_loss_names_step_target_and_checkpoint(tmp_path, dataset, monkeypatch):
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, save_every=2)])
+    tr = Trainer(cfg, tmp_path / "runs" / "nan", log=lambda m: None)
+    target = tr.model.targets["action"]
+    real, calls = target.loss, []
+
+    def bad(pred, batch):
+        calls.append(1)
+        out = real(pred, batch)
+        return type(out)(out.loss * float("nan"), out.metrics) if len(calls) == 3 else out
+
+    monkeypatch.setattr(target, "loss", bad)
+    with pytest.raises(TrainingError, match=r"non-finite loss at step 3 \(target\(s\): action\); last good checkpoint: .*0000002"):
+        tr.train()
+
+
+def test_lr_schedule_warmup_then_cosine_to_floor():
+    f = lr_lambda(100, 0.05, 0.01)
+    assert [round(f(s), 4) for s in range(5)] == [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert f(5) == pytest.approx(1.0) and f(99) == pytest.approx(0.01, abs=1e-3)
+    assert all(f(s) >= f(s + 1) for s in range(5, 99))
+
+
+def test_cli_refuses_to_overwrite_a_run_and_plots(tmp_path, dataset):
+    from wamkit.cli import main
+
+    cfg = _overlay(tmp_path, dataset, steps=2, save_every=2)
+    assert main(["train", "--preset", "fast-wam", "--config", str(cfg), "--set", "train.name=cli"]) == 0
+    run = tmp_path / "runs" / "cli"
+    assert (run / "loss.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["train", "--preset", "fast-wam", "--config", str(cfg), "--set", "train.name=cli"]) == 2
+    assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == 0 and (tmp_path / "p.png").exists()
+    assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
+
+
+@pytest.mark.slow
+def test_two_processes_match_one_with_the_same_global_batch(tmp_path, dataset):
+    one = _overlay(tmp_path, dataset, steps=3, batch_size=4, save_every=3, name="one")
+    two = _overlay(tmp_path, dataset, steps=3, batch_size=2, save_every=3, name="two")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(one)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+                        "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(two)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    la, lb = _losses(tmp_path / "runs" / "one"), _losses(tmp_path / "runs" / "two")
+    assert [s for s, *_ in la] == [s for s, *_ in lb] == [1, 2, 3]
+    for a, b in zip(la, lb):
+        assert a[1:] == pytest.approx(b[1:], rel=1e-5, abs=1e-6)
+    wa = load_file(str(ck.latest(tmp_path / "runs" / "one") / "model.safetensors"))
+    wb = load_file(str(ck.latest(tmp_path / "runs" / "two") / "model.safetensors"))
+    assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)

@@ -1,0 +1,1 @@
+"""Training: the loop, run directories and checkpoints, the data pipeline, plots."""

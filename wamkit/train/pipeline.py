@@ -1,0 +1,165 @@
+"""From a config to model-ready batches: sources, windows, a resumable data order,
+workers, and the frozen encoders (latent codec, text encoder) with their caches.
+
+Data order: epoch ``e`` is a permutation drawn from ``seed + e``; global micro-batch ``m``
+takes the next ``batch_size · world`` indices of it, and rank ``r`` its contiguous
+``batch_size`` slice — a pure function of (seed, m), so a resumed run continues exactly
+where it stopped and N processes see what one process with the same global batch sees.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+from ..cache import TensorCache, fingerprint
+from ..data.normalize import Normalizer
+from ..data.windows import Source, WindowDataset
+from ..flow import SampleNoise
+from ..plugins import registry
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("WAMKIT_CACHE", Path.home() / ".cache" / "wamkit"))
+
+
+def data_sources(config: Any, log=print) -> list[Source]:
+    """The configured datasets, or the embedded demo dataset (built once, then reused)."""
+    d = config.data
+    if d.datasets:
+        return [Source(Path(s.root).expanduser(), s.repo_id) for s in d.datasets]
+    from ..data.demo import REPO_ID as DEMO_REPO_ID, ensure_demo_dataset
+
+    root = ensure_demo_dataset(tasks=tuple(d.demo.tasks), episodes=d.demo.episodes, seed=d.demo.seed,
+                               image_size=tuple(d.demo.image_size), depth=d.demo.depth)
+    return [Source(Path(root), DEMO_REPO_ID)]
+
+
+class MicroBatches(Sampler[list[int]]):
+    """Index lists of this rank's micro-batches ``start, start+1, ...`` (see module doc)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, start: int = 0, total: int | None = None,
+                 rank: int = 0, world: int = 1) -> None:
+        self.n, self.b, self.seed, self.start, self.total = n, batch_size, seed, start, total
+        self.rank, self.world = rank, world
+        self.per_epoch = n // (batch_size * world)
+        if self.per_epoch == 0:
+            raise ValueError(f"dataset of {n} windows is smaller than one global batch ({batch_size} x {world})")
+
+    def indices(self, m: int) -> list[int]:
+        epoch, pos = divmod(m, self.per_epoch)
+        perm = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed + epoch))
+        g = self.b * self.world
+        chunk = perm[pos * g:(pos + 1) * g]
+        return chunk[self.rank * self.b:(self.rank + 1) * self.b].tolist()
+
+    def __iter__(self) -> Iterator[list[int]]:
+        m = self.start
+        while self.total is None or m < self.total:
+            yield self.indices(m)
+            m += 1
+
+    def __len__(self) -> int:
+        if self.total is None:
+            raise TypeError("an endless sampler has no length")
+        return self.total - self.start
+
+
+def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size: int) -> SampleNoise:
+    """One noise stream per sample, keyed by its place in the global micro-batch."""
+    base = (seed * 1_000_003 + micro * global_batch) % (2**62)
+    return SampleNoise([base + rank * batch_size + i for i in range(batch_size)])
+
+
+def collate(items: list[dict]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k in items[0]:
+        vals = [it[k] for it in items]
+        out[k] = torch.stack(vals) if isinstance(vals[0], torch.Tensor) else vals
+    return out
+
+
+class BatchEncoder:
+    """Raw windows → the model's training batch, with the frozen encoders.
+
+    ``latents`` from the codec (cached per window when ``cache_latents``), ``text`` from the
+    text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
+    """
+
+    def __init__(self, config: Any, device: torch.device, geometry) -> None:
+        reg = registry()
+        m = config.model
+        from ..interfaces import BuildContext
+
+        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        if m.latent_codec is None or m.text_encoder is None:
+            raise ValueError("model.latent_codec and model.text_encoder are needed to encode training data")
+        self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
+        self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(device)
+        if self.text.dim != m.dims.text_dim:
+            raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "
+                             f"gives {self.text.dim}-d states; set model.dims.text_dim={self.text.dim}")
+        self.device = device
+        self.tf = self.codec.temporal_factor
+        self.text_cache = TensorCache(cache_root() / "text", fingerprint(m.text_encoder.type, m.text_encoder))
+        self.latent_cache = (TensorCache(cache_root() / "latents", fingerprint(m.latent_codec.type, m.latent_codec))
+                             if config.data.cache_latents else None)
+        self._prompts: dict[str, torch.Tensor] = {}
+        self.data_cfg = config.data
+
+    def prompt(self, text: str) -> torch.Tensor:
+        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
+        if text not in self._prompts:
+            def compute():
+                ctx, mask = self.text.encode([text])
+                return {"context": ctx[0], "mask": mask[0]}
+
+            self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
+        return self._prompts[text]
+
+    @torch.no_grad()
+    def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
+        video = batch["video"].to(self.device)
+        if self.latent_cache is None or sources is None:
+            return self.codec.encode(video)
+        out = []
+        for i in range(video.shape[0]):
+            src = sources[batch["dataset_index"][i]]
+            key = {"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+                   "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
+                   "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                   "stride": self.data_cfg.video_stride}
+            out.append(self.latent_cache.get_or_compute(
+                key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
+        return torch.stack(out).to(self.device)
+
+    def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None) -> dict[str, torch.Tensor]:
+        b = batch["video"].shape[0]
+        pad = batch["video_is_pad"][:, 1:]
+        future_valid = ~pad.reshape(b, -1, self.tf).all(dim=2)  # a latent frame is padded if all its frames are
+        dev = self.device
+        return {
+            "latents": self.latents(batch, sources),
+            "latents_valid": future_valid.to(dev),
+            "actions": batch["actions"].to(dev), "actions_valid": (~batch["actions_is_pad"]).to(dev),
+            "proprio": batch["proprio"].to(dev),
+            "text": torch.stack([self.prompt(p) for p in batch["prompt"]]).to(dev),
+        }
+
+
+def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, rank: int = 0,
+                world: int = 1) -> DataLoader:
+    sampler = MicroBatches(len(dataset), train_cfg.batch_size, train_cfg.seed, start, total, rank, world)
+    workers = train_cfg.num_workers
+    return DataLoader(dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate,
+                      pin_memory=torch.cuda.is_available(), persistent_workers=False,
+                      prefetch_factor=4 if workers else None)
+
+
+def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print) -> tuple[WindowDataset, list[Source]]:
+    sources = data_sources(config, log)
+    return WindowDataset(config.data, sources, normalizer), sources

@@ -1,0 +1,196 @@
+"""`wamkit train`: the training loop.
+
+Notable features:
+
+* AdamW (β 0.9/0.95, wd 0.01), linear warmup over 5 % of the steps then cosine to 1 % of
+  the peak, gradient clipping, gradient accumulation, bf16 autocast where supported;
+* the loss is Σ λ·L over every target; every parameter of the model is optimised (frozen
+  encoders live outside the model and outside checkpoints);
+* exact resume on CPU: data order and flow noise are pure functions of (seed, micro-batch),
+  and optimizer, scheduler and RNG state are restored from the checkpoint;
+* one log line per interval (total, one term per target, lr, steps/s, samples/s), a
+  progress bar with ETA, ``metrics.jsonl``, optional TensorBoard / W&B, a loss PNG;
+* a non-finite loss stops the run naming the step, the target and the last checkpoint;
+* data-parallel through torch.distributed (``torchrun --nproc-per-node N -m wamkit train``):
+  DDP, gloo on CPU / NCCL on GPU, rank-0-only logging and saving.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+
+from ..data.normalize import Normalizer
+from ..io import write_text_atomic
+from ..wam import WorldActionModel
+from . import checkpoint as ck
+from .pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
+
+
+class TrainingError(RuntimeError):
+    """Training stopped: a non-finite loss, a refused resume..."""
+
+
+def lr_lambda(total: int, warmup_frac: float, min_frac: float):
+    warmup = max(1, int(round(total * warmup_frac))) if warmup_frac > 0 else 0
+
+    def f(step: int) -> float:
+        if warmup and step < warmup:
+            return (step + 1) / warmup
+        progress = (step - warmup) / max(1, total - warmup)
+        return min_frac + (1 - min_frac) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+    return f
+
+
+def _device(cfg) -> torch.device:
+    if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()):
+        rank = int(os.environ.get("LOCAL_RANK", 0))
+        return torch.device("cuda", rank)
+    return torch.device("cpu")
+
+
+def _autocast(cfg, device: torch.device):
+    bf16 = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda"
+                                       and torch.cuda.is_bf16_supported())
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)
+
+
+class Trainer:
+    def __init__(self, config: Any, run: Path, resume: bool = False, log=None) -> None:
+        self.cfg, self.run = config, Path(run)
+        t = config.train
+        self.world = int(os.environ.get("WORLD_SIZE", 1))
+        self.rank = int(os.environ.get("RANK", 0))
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() and t.device != "cpu" else "gloo")
+        self.main = self.rank == 0
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.device = _device(t)
+        torch.manual_seed(t.seed)
+        ckpt = ck.latest(self.run) if resume else None
+        if resume and ckpt is None:
+            raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
+        normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
+        self.dataset, self.sources = open_dataset(config, normalizer, self._say)
+        self.normalizer = self.dataset.normalizer
+        self.model = WorldActionModel(config).to(self.device)
+        self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
+        if frozen:
+            raise TrainingError(f"model parameters with requires_grad=False would be silently frozen: {frozen[:5]}")
+        self.opt = torch.optim.AdamW(params, lr=t.lr, betas=tuple(t.betas), weight_decay=t.weight_decay,
+                                     foreach=True)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(t.steps, t.warmup_frac, t.min_lr_frac))
+        self.step = 0
+        if ckpt is not None:
+            state = ck.load_checkpoint(ckpt, self.model, self.opt, self.sched)
+            self.step = state["step"]
+            self._say(f"resumed {self.run} at step {self.step} from {ckpt}")
+        self.ddp = (torch.nn.parallel.DistributedDataParallel(self.model) if self.world > 1 else None)
+        if self.main and not resume:
+            self.run.mkdir(parents=True, exist_ok=True)
+            ck.write_run_config(self.run, config)
+            self.normalizer.save(self.run / "normalization.json")
+        self.last_ckpt = ckpt
+
+    def _say(self, msg: str) -> None:
+        if self.main:
+            self.log(msg)
+
+    # ------------------------------------------------------------------ one step
+    def _micro(self, raw: dict, micro: int) -> tuple[torch.Tensor, dict]:
+        t = self.cfg.train
+        batch = self.encoder(raw, self.sources)
+        noise = sample_noise(t.seed, micro, t.batch_size * self.world, self.rank, len(raw["prompt"]))
+        with _autocast(t, self.device):  # forward() is losses(); DDP syncs gradients through it
+            return (self.ddp or self.model)(batch, noise)
+
+    def _mean(self, values: dict[str, float]) -> dict[str, float]:
+        """Average scalars over ranks (what one process with the global batch would log)."""
+        if self.world == 1:
+            return values
+        keys = sorted(values)
+        buf = torch.tensor([values[k] for k in keys], dtype=torch.float64)
+        dist.all_reduce(buf)
+        return {k: float(v) / self.world for k, v in zip(keys, buf)}
+
+    def train(self, stop_after: int | None = None) -> dict[str, float]:
+        """Train to ``train.steps`` (or stop, with a checkpoint, after ``stop_after``)."""
+        t = self.cfg.train
+        end = min(t.steps, stop_after) if stop_after else t.steps
+        accum = t.grad_accum
+        total_micro = t.steps * accum
+        loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world)
+        metrics_path = self.run / "metrics.jsonl"
+        it = iter(loader)
+        bar = None
+        if self.main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=t.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
+                       file=sys.stderr, mininterval=1.0)
+        self.model.train()
+        window_t0, window_steps, last = time.perf_counter(), 0, {}
+        while self.step < end:
+            self.opt.zero_grad(set_to_none=True)
+            terms: dict[str, float] = {}
+            loss_sum = 0.0
+            for a in range(accum):
+                micro = self.step * accum + a
+                raw = next(it)
+                total, outs = self._micro(raw, micro)
+                if not torch.isfinite(total):
+                    bad = [n for n, o in outs.items() if not torch.isfinite(o.loss)]
+                    raise TrainingError(f"non-finite loss at step {self.step + 1} (target(s): {', '.join(bad) or 'total'});"
+                                        f" last good checkpoint: {self.last_ckpt or 'none'}")
+                (total / accum).backward()
+                loss_sum += float(total.detach()) / accum
+                for n, o in outs.items():
+                    terms[f"loss/{n}"] = terms.get(f"loss/{n}", 0.0) + float(o.loss.detach()) / accum
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip))
+            self.opt.step()
+            lr = self.sched.get_last_lr()[0]
+            self.sched.step()
+            self.step += 1
+            window_steps += 1
+            avg = self._mean({"loss": loss_sum, **terms})
+            loss_sum, terms = avg.pop("loss"), avg
+            row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm}
+            last = row
+            if self.main:
+                with open(metrics_path, "a") as f:
+                    f.write(json.dumps(row) + "\n")
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss_sum:.4f}")
+                if self.step % t.log_every == 0 or self.step == t.steps:
+                    dt = time.perf_counter() - window_t0
+                    sps = window_steps / dt
+                    line = (f"step {self.step}/{t.steps} | loss {loss_sum:.4f} | "
+                            + " | ".join(f"{k} {v:.4f}" for k, v in terms.items())
+                            + f" | lr {lr:.2e} | {sps:.2f} steps/s | "
+                            f"{sps * t.batch_size * accum * self.world:.1f} samples/s")
+                    bar.write(line, file=sys.stderr)
+                    window_t0, window_steps = time.perf_counter(), 0
+            if self.step % t.save_every == 0 or self.step == end:
+                self.save()
+        if bar is not None:
+            bar.close()
+        return last
+
+    def save(self) -> None:
+        if self.main:
+            self.last_ckpt = ck.save_checkpoint(self.run, self.step, self.model, self.opt, self.sched,
+                                                {"world": self.world}, self.normalizer.to_json(),
+                                                keep=self.cfg.train.keep_checkpoints)
+        if self.world > 1:
+            dist.barrier()
