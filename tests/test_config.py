@@ -88,8 +88,8 @@ def test_unregistered_slot_and_yaml_spacing():
 def test_geometry_errors_name_the_field():
     from wamkit.assembly import assemble
 
-    with pytest.raises(ConfigError, match=r"data.image_size: 48x48 with 2 cameras"):
-        assemble(resolve("fast-wam", sets=["data.image_size=[48, 48]"]))
+    with pytest.raises(ConfigError, match=r"data.image_size: 40x40 with 2 cameras"):
+        assemble(resolve("fast-wam", sets=["data.image_size=[40, 40]"]))
 
 
 def test_bad_mask_rule_is_a_config_error():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
 import torch
@@ -81,6 +82,16 @@ class Component(ABC):
     def build(cls, config: ComponentConfig, ctx: BuildContext) -> "Component":
         """Instantiate from a validated config. Override when construction needs more."""
         return cls(config, ctx)  # type: ignore[call-arg]
+
+    @classmethod
+    def contract_config(cls, workdir: Path) -> ComponentConfig:
+        """A config the contract suite can build (default: ``cls.Config()``).
+
+        Override when the default config cannot build, e.g. because it needs a local
+        checkpoint path: write a tiny checkpoint under ``workdir`` (an empty folder owned
+        by the suite, one per component) and return a config pointing at it.
+        """
+        return cls.Config()
 
     @classmethod
     def summary(cls) -> str:

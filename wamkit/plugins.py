@@ -27,10 +27,12 @@ ENTRY_POINT_GROUP = "wamkit"
 
 DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.builtin.models",
+    "wamkit.builtin.encoders",
     "wamkit.builtin.masks",
     "wamkit.builtin.targets",
     "wamkit.builtin.presets",
     "wamkit.builtin.commands",
+    "wamkit.builtin.data",
 )
 
 HOOK_KIND: dict[str, str] = {

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import tempfile
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -32,12 +34,31 @@ class ContractError(AssertionError):
 
 @dataclass
 class ContractEnv:
-    """What checks build components with: the registry and a tiny context."""
+    """What checks build components with: the registry and a tiny context.
+
+    :meth:`config` gives the config a check builds a component from: its
+    ``contract_config(workdir)`` (``Config()`` unless the component overrides it, e.g. to
+    write a tiny checkpoint), made once per component in a temporary folder that is
+    removed with the env.
+    """
 
     registry: Registry
     ctx: BuildContext = field(default_factory=lambda: tiny_context())
     batch_size: int = 2
     seed: int = 0
+    _configs: dict = field(default_factory=dict, init=False, repr=False)
+    _workdir: Path | None = field(default=None, init=False, repr=False)
+
+    def config(self, cls: type[Component]):
+        """The buildable config of ``cls`` for the checks (cached per class)."""
+        if cls not in self._configs:
+            if self._workdir is None:
+                self._workdir = Path(tempfile.mkdtemp(prefix="wamkit-contracts-"))
+                weakref.finalize(self, shutil.rmtree, str(self._workdir), True)
+            workdir = self._workdir / f"{cls.kind}-{cls.name}"
+            workdir.mkdir(parents=True, exist_ok=True)
+            self._configs[cls] = cls.contract_config(workdir)
+        return self._configs[cls]
 
 
 def tiny_geometry() -> Geometry:
@@ -72,8 +93,12 @@ def check_unique_name(cls, env):
 
 
 def check_config_roundtrip(cls, env):
-    """The default config validates and survives JSON and YAML round trips unchanged."""
-    cfg = cls.Config()
+    """The default config validates and survives JSON and YAML round trips unchanged.
+
+    (For a component whose default config needs a local checkpoint, the config of its
+    ``contract_config``.)
+    """
+    cfg = env.config(cls)
     if cfg.type != cls.name:
         _fail(cls, f"default config type {cfg.type!r} != name {cls.name!r}")
     via_json = cls.Config.model_validate(json.loads(cfg.model_dump_json()))
@@ -84,7 +109,7 @@ def check_config_roundtrip(cls, env):
 
 def check_builds_tiny(cls, env):
     """Builds on the CPU at the tiny size."""
-    obj = cls.build(cls.Config(), env.ctx)
+    obj = cls.build(env.config(cls), env.ctx)
     if not isinstance(obj, cls):
         _fail(cls, f"build() returned {type(obj).__name__}, not {cls.__name__}")
     if isinstance(obj, nn.Module):
@@ -98,14 +123,15 @@ def check_save_load(cls, env):
     from safetensors.torch import load_file, save_file
 
     torch.manual_seed(env.seed)
-    a = cls.build(cls.Config(), env.ctx)
+    a = cls.build(env.config(cls), env.ctx)
     if not isinstance(a, nn.Module):
         return
     torch.manual_seed(env.seed + 1)
-    b = cls.build(cls.Config(), env.ctx)
+    b = cls.build(env.config(cls), env.ctx)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "m.safetensors"
-        save_file({k: v.contiguous() for k, v in a.state_dict().items()}, str(path))
+        # clone: tied weights (e.g. umT5's shared / embed_tokens) share memory, which save_file refuses
+        save_file({k: v.detach().clone().contiguous() for k, v in a.state_dict().items()}, str(path))
         b.load_state_dict(load_file(str(path)), strict=True)
     for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
         if ka != kb or not torch.equal(va, vb):
@@ -116,7 +142,7 @@ def check_save_load(cls, env):
 
 
 def _policy_layout(cls, env):
-    policy = cls.build(cls.Config(), env.ctx)
+    policy = cls.build(env.config(cls), env.ctx)
     layout = TokenLayout.of(policy.trunk_groups(env.ctx.geometry))
     return policy, layout
 
@@ -159,7 +185,7 @@ def check_mask_inference_closed(cls, env):
 
 
 def _target_loss(cls, env, seed):
-    t = cls.build(cls.Config(), env.ctx)
+    t = cls.build(env.config(cls), env.ctx)
     torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
     x, batch = t.example(env.batch_size, g)
@@ -209,7 +235,7 @@ def check_target_gradients(cls, env):
 
 def check_target_groups(cls, env):
     """Groups a target adds are carried by its ``carrier`` stream and its rules name them."""
-    t = cls.build(cls.Config(), env.ctx)
+    t = cls.build(env.config(cls), env.ctx)
     groups = t.groups(env.ctx.geometry, env.ctx.dims)
     names = {g.name for g in groups}
     if groups and cls.carrier not in names:
@@ -238,7 +264,7 @@ def _run_alone(expert, state):
 def check_backbone_shapes(cls, env):
     """embed → every layer → predict keeps each video group's tokens and latent shape."""
     torch.manual_seed(env.seed)
-    bb = cls.build(cls.Config(), env.ctx)
+    bb = cls.build(env.config(cls), env.ctx)
     geom, (pt, ph, pw) = env.ctx.geometry, cls.patch
     groups = [g for g in _trunk(env) if g.expert == "video"]
     b, c = env.batch_size, geom.latent_channels
@@ -262,7 +288,7 @@ def check_backbone_shapes(cls, env):
 def check_action_expert_shapes(cls, env):
     """embed → every layer → predict maps an action chunk [B, Ha, A] to a velocity of the same shape."""
     torch.manual_seed(env.seed)
-    ae = cls.build(cls.Config(), env.ctx)
+    ae = cls.build(env.config(cls), env.ctx)
     geom = env.ctx.geometry
     actions = torch.randn(env.batch_size, geom.action_horizon, geom.action_dim)
     ctx = torch.randn(env.batch_size, geom.text_len, env.ctx.dims.text_dim)
@@ -283,7 +309,7 @@ def _trunk(env):
 
 def check_frozen(cls, env):
     """Frozen components have no trainable parameters and stay in eval mode."""
-    obj = cls.build(cls.Config(), env.ctx).freeze()
+    obj = cls.build(env.config(cls), env.ctx).freeze()
     obj.train()
     if obj.training or any(p.requires_grad for p in obj.parameters()):
         _fail(cls, "is trainable after freeze()/train()")
@@ -291,7 +317,7 @@ def check_frozen(cls, env):
 
 def check_codec_shapes(cls, env):
     """encode: [B, 3, T, H, W] → [B, C, 1+(T-1)/tf, H/s, W/s]; decode restores the video shape."""
-    codec = cls.build(cls.Config(), env.ctx).freeze()
+    codec = cls.build(env.config(cls), env.ctx).freeze()
     s, tf = codec.spatial_factor, codec.temporal_factor
     T = 1 + 2 * tf
     video = torch.rand(1, 3, T, 2 * s, 4 * s) * 2 - 1
@@ -307,7 +333,7 @@ def check_codec_shapes(cls, env):
 
 def check_text_encoder_shapes(cls, env):
     """encode(prompts) → context [B, max_len, dim] and boolean mask [B, max_len]."""
-    enc = cls.build(cls.Config(), env.ctx).freeze()
+    enc = cls.build(env.config(cls), env.ctx).freeze()
     with torch.no_grad():
         ctx, mask = enc.encode(["push the puck", "open the drawer"])
     if tuple(ctx.shape) != (2, enc.max_len, enc.dim) or tuple(mask.shape) != (2, enc.max_len):
@@ -318,7 +344,7 @@ def check_text_encoder_shapes(cls, env):
 
 def check_teacher_outputs(cls, env):
     """extract(frames) returns exactly the declared ``outputs`` keys with their shapes."""
-    teacher = cls.build(cls.Config(), env.ctx).freeze()
+    teacher = cls.build(env.config(cls), env.ctx).freeze()
     frames = torch.rand(env.batch_size, 3, 3, 32, 32)
     with torch.no_grad():
         out = teacher.extract(frames)

@@ -1,0 +1,88 @@
+"""Tiny random checkpoints in the real on-disk layouts, for tests and the contract suite.
+
+Nothing is downloaded: each writer builds a small random model with the same library
+class as the real checkpoint and saves it with ``save_pretrained``, so the loaders see
+the real file names and key layout (diffusers ``AutoencoderKLWan``: ``config.json`` +
+``diffusion_pytorch_model.safetensors``; transformers ``UMT5EncoderModel``:
+``config.json`` + ``model.safetensors`` + a fast tokenizer's ``tokenizer.json``).
+A writer returns the folder; a folder already holding the checkpoint is reused.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+TINY_WAN_VAE = dict(
+    base_dim=8, decoder_base_dim=12, dim_mult=[1, 2, 2, 2], num_res_blocks=1, attn_scales=[],
+    temperal_downsample=[False, True, True], is_residual=True,
+    in_channels=12, out_channels=12, patch_size=2,
+    scale_factor_spatial=16, scale_factor_temporal=4,
+)
+"""Wan2.2's VAE layout (residual blocks, patch 2, ×16 spatial / ×4 temporal) at base width 8."""
+
+TINY_VOCAB = ("push the puck open close drawer door pick place put a an to of on in and red blue green "
+              "block button window robot arm move reach press lift").split()
+"""Words of the tiny umT5 tokenizer (anything else is ``<unk>``)."""
+
+
+def _done(path: Path, *files: str) -> bool:
+    return all((path / f).is_file() for f in files)
+
+
+def write_tiny_wan_vae(path: str | os.PathLike, z_dim: int = 48, seed: int = 0) -> Path:
+    """A tiny random diffusers ``AutoencoderKLWan`` (Wan2.2 layout) with ``z_dim`` channels.
+
+    Its ``latents_mean`` / ``latents_std`` are non-trivial (``0.1·i`` and ``1 + 0.05·i``) so
+    that a missing normalisation shows in tests.
+    """
+    from diffusers import AutoencoderKLWan
+
+    path = Path(path)
+    if _done(path, "config.json", "diffusion_pytorch_model.safetensors"):
+        return path
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        vae = AutoencoderKLWan(**TINY_WAN_VAE, z_dim=z_dim,
+                               latents_mean=[round(0.1 * i - 1.0, 4) for i in range(z_dim)],
+                               latents_std=[round(1.0 + 0.05 * i, 4) for i in range(z_dim)])
+    vae.save_pretrained(str(path), safe_serialization=True)
+    return path
+
+
+def tiny_tokenizer(vocab: tuple[str, ...] | list[str] = TINY_VOCAB):
+    """A word-level ``PreTrainedTokenizerFast`` with umT5's specials (``<pad>`` 0, ``</s>`` 1, ``<unk>`` 2);
+    it lowercases, splits on whitespace/punctuation and appends ``</s>``."""
+    from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, processors
+    from transformers import PreTrainedTokenizerFast
+
+    ids = {"<pad>": 0, "</s>": 1, "<unk>": 2}
+    for w in vocab:
+        ids.setdefault(w, len(ids))
+    tok = Tokenizer(models.WordLevel(vocab=ids, unk_token="<unk>"))
+    tok.normalizer = normalizers.Lowercase()
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    tok.post_processor = processors.TemplateProcessing(single="$A </s>", special_tokens=[("</s>", 1)])
+    return PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="<pad>", eos_token="</s>", unk_token="<unk>")
+
+
+def write_tiny_umt5(path: str | os.PathLike, d_model: int = 32, num_layers: int = 2, seed: int = 0) -> Path:
+    """A tiny random transformers ``UMT5EncoderModel`` plus its tokenizer, in one folder."""
+    from transformers import UMT5Config, UMT5EncoderModel
+
+    path = Path(path)
+    if _done(path, "config.json", "model.safetensors", "tokenizer.json"):
+        return path
+    tok = tiny_tokenizer()
+    cfg = UMT5Config(vocab_size=64, d_model=d_model, d_kv=8, d_ff=2 * d_model, num_layers=num_layers,
+                     num_heads=d_model // 8, relative_attention_num_buckets=8, relative_attention_max_distance=32,
+                     pad_token_id=0, eos_token_id=1, decoder_start_token_id=0)
+    assert len(tok) <= cfg.vocab_size
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = UMT5EncoderModel(cfg)
+    model.save_pretrained(str(path))
+    tok.save_pretrained(str(path))
+    return path
