@@ -66,8 +66,8 @@ class DataConfig(_Section):
 class TrainConfig(_Section):
     """Optimiser, schedule and run bookkeeping."""
 
-    steps: int = Field(default=300, gt=0, description="Optimiser steps.")
-    batch_size: int = Field(default=8, gt=0, description="Samples per step per process (before accumulation).")
+    steps: int = Field(default=800, gt=0, description="Optimiser steps.")
+    batch_size: int = Field(default=16, gt=0, description="Samples per step per process (before accumulation).")
     grad_accum: int = Field(default=1, gt=0, description="Micro-batches accumulated per optimiser step.")
     lr: float = Field(default=1e-4, gt=0, description="Peak learning rate (AdamW).")
     betas: tuple[float, float] = Field(default=(0.9, 0.95), description="AdamW betas.")
@@ -79,8 +79,8 @@ class TrainConfig(_Section):
         default="auto", description="Autocast precision; auto: bf16 on a CUDA device that supports it, else fp32.")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Training device; auto: CUDA when available.")
     seed: int = Field(default=0, description="Seed for model init, data order and noise.")
-    log_every: int = Field(default=10, gt=0, description="Steps between log lines.")
-    save_every: int = Field(default=100, gt=0, description="Steps between checkpoints (and one at the end).")
+    log_every: int = Field(default=50, gt=0, description="Steps between log lines.")
+    save_every: int = Field(default=200, gt=0, description="Steps between checkpoints (and one at the end).")
     keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
     num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
     run_dir: str = Field(default="runs", description="Parent folder of run directories.")
