@@ -163,3 +163,16 @@ def test_two_processes_match_one_with_the_same_global_batch(tmp_path, dataset):
     wa = load_file(str(ck.latest(tmp_path / "runs" / "one") / "model.safetensors"))
     wb = load_file(str(ck.latest(tmp_path / "runs" / "two") / "model.safetensors"))
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+
+
+def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):
+    import importlib.util
+
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=1, tensorboard=True)])
+    run = tmp_path / "runs" / "tb"
+    if importlib.util.find_spec("tensorboard") is None:
+        with pytest.raises(TrainingError, match="train.tensorboard needs the tensorboard package"):
+            Trainer(cfg, run, log=lambda m: None)
+    else:
+        Trainer(cfg, run, log=lambda m: None).train()
+        assert list((run / "tensorboard").glob("events.*"))

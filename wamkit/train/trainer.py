@@ -102,6 +102,27 @@ class Trainer:
             ck.write_run_config(self.run, config)
             self.normalizer.save(self.run / "normalization.json")
         self.last_ckpt = ckpt
+        self.sinks = self._sinks() if self.main else []
+
+    def _sinks(self) -> list:
+        """Optional scalar sinks: TensorBoard and W&B (offline unless WANDB_MODE says otherwise)."""
+        t, sinks = self.cfg.train, []
+        if t.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                raise TrainingError("train.tensorboard needs the tensorboard package (pip install tensorboard)") from None
+            writer = SummaryWriter(str(self.run / "tensorboard"))
+            sinks.append(lambda row: [writer.add_scalar(k, v, row["step"]) for k, v in row.items() if k != "step"])
+        if t.wandb:
+            try:
+                import wandb
+            except ImportError:
+                raise TrainingError("train.wandb needs the wandb package (pip install wandb)") from None
+            wb = wandb.init(project="wamkit", name=self.run.name, dir=str(self.run),
+                            mode=os.environ.get("WANDB_MODE", "offline"), config=self.cfg.model_dump(mode="json"))
+            sinks.append(lambda row: wb.log(row, step=row["step"]))
+        return sinks
 
     def _say(self, msg: str) -> None:
         if self.main:
@@ -170,6 +191,8 @@ class Trainer:
             if self.main:
                 with open(metrics_path, "a") as f:
                     f.write(json.dumps(row) + "\n")
+                for sink in self.sinks:
+                    sink(row)
                 bar.update(1)
                 bar.set_postfix(loss=f"{loss_sum:.4f}")
                 if self.step % t.log_every == 0 or self.step == t.steps:
