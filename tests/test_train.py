@@ -176,3 +176,17 @@ def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):
     else:
         Trainer(cfg, run, log=lambda m: None).train()
         assert list((run / "tensorboard").glob("events.*"))
+
+
+def test_loader_workers_after_the_parent_decoded(tmp_path, dataset):
+    from wamkit.train.pipeline import make_loader, open_dataset
+
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, num_workers=2)])
+    ds, _ = open_dataset(cfg)
+    ds[0]  # the parent opens video decoders first; workers must not inherit them
+    batches = list(make_loader(ds, cfg.train, 0, 3))
+    assert len(batches) == 3 and batches[0]["video"].shape == (4, 3, 5, 32, 64)
+    sampler = make_loader(ds, cfg.train, 0, 3).batch_sampler
+    for m, b in enumerate(batches):  # the batches are the sampler's, in order
+        want = [ds[i]["frame_index"] for i in sampler.indices(m)]
+        assert b["frame_index"] == want

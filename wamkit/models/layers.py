@@ -79,10 +79,13 @@ def rope_3d(frames: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, head_d
 
 
 def apply_rope(x: torch.Tensor, freqs: torch.Tensor) -> torch.Tensor:
-    """Rotate ``x`` ``[B, L, H, Dh]`` (pairs of channels) by ``freqs`` ``[L, Dh/2]``, in float64."""
+    """Rotate ``x`` ``[B, L, H, Dh]`` (pairs of channels) by ``freqs`` ``[L, Dh/2]``.
+
+    Angles are built in float64 (:func:`rope_table`); the rotation itself runs in float32
+    (complex64), which keeps parity with the reference's float64 path to ~1e-7."""
     b, l, h, d = x.shape
-    xc = torch.view_as_complex(x.double().reshape(b, l, h, d // 2, 2))
-    out = torch.view_as_real(xc * freqs.to(x.device)[None, :, None, :]).flatten(3)
+    xc = torch.view_as_complex(x.float().reshape(b, l, h, d // 2, 2))
+    out = torch.view_as_real(xc * freqs.to(x.device, torch.complex64)[None, :, None, :]).flatten(3)
     return out.to(x.dtype)
 
 

@@ -155,9 +155,12 @@ def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, 
                 world: int = 1) -> DataLoader:
     sampler = MicroBatches(len(dataset), train_cfg.batch_size, train_cfg.seed, start, total, rank, world)
     workers = train_cfg.num_workers
+    # Workers start from a fresh forkserver process: a plain fork would inherit open video
+    # decoders (FFmpeg state is not fork-safe) whenever the parent has read a sample first.
     return DataLoader(dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate,
                       pin_memory=torch.cuda.is_available(), persistent_workers=False,
-                      prefetch_factor=4 if workers else None)
+                      prefetch_factor=4 if workers else None,
+                      multiprocessing_context="forkserver" if workers else None)
 
 
 def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print) -> tuple[WindowDataset, list[Source]]:
