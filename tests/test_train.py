@@ -190,3 +190,28 @@ def test_loader_workers_after_the_parent_decoded(tmp_path, dataset):
     for m, b in enumerate(batches):  # the batches are the sampler's, in order
         want = [ds[i]["frame_index"] for i in sampler.indices(m)]
         assert b["frame_index"] == want
+
+
+@pytest.mark.slow
+def test_fsdp_two_processes_match_one_and_resume(tmp_path, dataset):
+    one = _overlay(tmp_path, dataset, steps=4, batch_size=4, save_every=2, name="one")
+    fsdp = _overlay(tmp_path, dataset, steps=4, batch_size=2, save_every=2, name="fsdp", parallel="fsdp")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29518",
+                "-m", "wamkit", "train"]
+    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(one)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([*torchrun, "--preset", "fast-wam", "--config", str(fsdp), "--stop-after", "2"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = subprocess.run([*torchrun, "--resume", str(tmp_path / "runs" / "fsdp")],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    la, lb = _losses(tmp_path / "runs" / "one"), _losses(tmp_path / "runs" / "fsdp")
+    assert [s for s, *_ in lb] == [1, 2, 3, 4]
+    for a, b in zip(la, lb):
+        assert a[1:] == pytest.approx(b[1:], rel=1e-5, abs=1e-6)
+    wa = load_file(str(ck.latest(tmp_path / "runs" / "one") / "model.safetensors"))
+    wb = load_file(str(ck.latest(tmp_path / "runs" / "fsdp") / "model.safetensors"))
+    assert set(wa) == set(wb) and all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)

@@ -77,6 +77,9 @@ class TrainConfig(_Section):
     grad_clip: float = Field(default=1.0, gt=0, description="Gradient-norm clipping threshold.")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         default="auto", description="Autocast precision; auto: bf16 on a CUDA device that supports it, else fp32.")
+    parallel: Literal["ddp", "fsdp"] = Field(
+        default="ddp", description="Data-parallel strategy under torchrun: DDP (replicated), or FSDP (parameters, "
+                                   "gradients and optimizer state sharded per transformer block; for the paper size).")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Training device; auto: CUDA when available.")
     seed: int = Field(default=0, description="Seed for model init, data order and noise.")
     log_every: int = Field(default=50, gt=0, description="Steps between log lines.")

@@ -80,12 +80,12 @@ class ActionDiT(ActionExpert):
         )
 
     def attn_qkv(self, layer: int, state: ExpertState):
-        q, k, v, pending = self.blocks[layer].pre(state.x, state.extras["t_mod"], state.extras["freqs"])
+        q, k, v, pending = self.blocks[layer]("pre", state.x, state.extras["t_mod"], state.extras["freqs"])
         state.extras["pending"] = pending
         return q, k, v
 
     def attn_post(self, layer: int, state: ExpertState, attn_out: torch.Tensor) -> ExpertState:
-        state.x = self.blocks[layer].post(attn_out, state.extras.pop("pending"), state.extras["context"],
+        state.x = self.blocks[layer]("post", attn_out, state.extras.pop("pending"), state.extras["context"],
                                           cross_kv=state.extras.get("cross_kv"), layer=layer)
         return state
 

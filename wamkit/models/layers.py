@@ -135,6 +135,15 @@ class WanBlock(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(approximate="tanh"), nn.Linear(ffn_dim, dim))
         self.modulation = nn.Parameter(torch.randn(1, 6, dim) / dim**0.5)
 
+    def forward(self, half: str, *args, **kwargs):
+        """``block("pre", ...)`` / ``block("post", ...)``: both halves enter through
+        ``__call__``, so per-block wrappers (FSDP, hooks, checkpointing) see them."""
+        if half == "pre":
+            return self.pre(*args, **kwargs)
+        if half == "post":
+            return self.post(*args, **kwargs)
+        raise ValueError(f"WanBlock half must be 'pre' or 'post', got {half!r}")
+
     def split_modulation(self, t_mod: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Six ``[B, 1|L, D]`` tensors: shift/scale/gate for attention, then for the FFN."""
         if t_mod.ndim == 4:  # per token [B, L, 6, D]

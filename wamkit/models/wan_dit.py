@@ -117,12 +117,12 @@ class WanVideoDiT(Backbone):
 
     # ---------------------------------------------------------------- joint attention halves
     def attn_qkv(self, layer: int, state: ExpertState):
-        q, k, v, pending = self.blocks[layer].pre(state.x, state.extras["t_mod"], state.extras["freqs"])
+        q, k, v, pending = self.blocks[layer]("pre", state.x, state.extras["t_mod"], state.extras["freqs"])
         state.extras["pending"] = pending
         return q, k, v
 
     def attn_post(self, layer: int, state: ExpertState, attn_out: torch.Tensor) -> ExpertState:
-        state.x = self.blocks[layer].post(attn_out, state.extras.pop("pending"), state.extras["context"])
+        state.x = self.blocks[layer]("post", attn_out, state.extras.pop("pending"), state.extras["context"])
         return state
 
     # ---------------------------------------------------------------- output

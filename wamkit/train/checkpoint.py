@@ -73,27 +73,50 @@ def _rng_state() -> dict[str, Any]:
     return {"python": repr(random.getstate()), "numpy": json.dumps(np.random.get_state()[1].tolist())}
 
 
-def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    sd = opt.state_dict()
+def optimizer_state_by_name(sd: dict[str, Any], names: list[str] | None) -> dict[str, Any]:
+    """An optimizer state dict keyed by parameter *name* (``names[i]`` for id ``i``;
+    ``names=None`` when it already is, as FSDP's full optimizer state dict)."""
+    if names is None:
+        return sd
+    return {"state": {names[i]: st for i, st in sd["state"].items()},
+            "param_groups": [{**g, "params": [names[i] for i in g["params"]]} for g in sd["param_groups"]]}
+
+
+def optimizer_state_by_id(sd: dict[str, Any], names: list[str]) -> dict[str, Any]:
+    index = {n: i for i, n in enumerate(names)}
+    unknown = [n for n in sd["state"] if n not in index]
+    if unknown:
+        raise CheckpointError(f"optimizer state for parameters the model does not have: {', '.join(unknown[:10])}")
+    return {"state": {index[n]: st for n, st in sd["state"].items()},
+            "param_groups": [{**g, "params": [index[n] for n in g["params"]]} for g in sd["param_groups"]]}
+
+
+def _split(sd: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     tensors, scalars = {}, {}
-    for pid, st in sd["state"].items():
-        for name, val in st.items():
-            if isinstance(val, torch.Tensor):
-                tensors[f"{pid}.{name}"] = val
-            else:
-                scalars[f"{pid}.{name}"] = val
+    for name, st in sd["state"].items():
+        for key, val in st.items():
+            (tensors if isinstance(val, torch.Tensor) else scalars)[f"{name}|{key}"] = val
     return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
 
 
-def save_checkpoint(run: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+def _join(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> dict[str, Any]:
+    state: dict[str, dict[str, Any]] = {}
+    for flat, val in [*tensors.items(), *meta["scalars"].items()]:
+        name, key = flat.rsplit("|", 1)
+        state.setdefault(name, {})[key] = val
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], optimizer_state: dict[str, Any],
                     scheduler: Any, trainer_state: dict[str, Any], normalization_json: str, keep: int = 3) -> Path:
+    """Write one checkpoint (``optimizer_state`` keyed by parameter name) and move ``last``."""
     ckpts = run / "checkpoints"
     final = ckpts / f"{step:07d}"
     tmp = ckpts / f".tmp-{step:07d}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    save_atomic(model.state_dict(), tmp / "model.safetensors", {"step": str(step)})
-    tensors, meta = _optimizer_tensors(optimizer)
+    save_atomic(model_state, tmp / "model.safetensors", {"step": str(step)})
+    tensors, meta = _split(optimizer_state)
     save_atomic(tensors, tmp / "optimizer.safetensors")
     state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
              "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
@@ -108,36 +131,34 @@ def save_checkpoint(run: Path, step: int, model: torch.nn.Module, optimizer: tor
     return final
 
 
-def load_checkpoint(ckpt: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
-                    scheduler: Any = None) -> dict[str, Any]:
-    """Restore model (strict: every key and shape checked first), optimizer, scheduler, RNG.
-
-    Everything is checked before anything is loaded."""
+def read_trainer_state(ckpt: Path) -> dict[str, Any]:
     try:
-        state = json.loads((ckpt / "trainer.json").read_text())
+        return json.loads((ckpt / "trainer.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{ckpt}: unreadable trainer state ({exc})") from None
+
+
+def load_model_weights(ckpt: Path, model: torch.nn.Module, param_names: list[str]) -> dict[str, Any]:
+    """Check model keys/shapes and the optimizer's parameter set, then load the weights.
+
+    Nothing is changed unless every check passes. Returns the trainer state."""
+    state = read_trainer_state(ckpt)
     shapes = read_shapes(safetensors_files(ckpt / "model.safetensors"))
     check_keys(model.state_dict(), {k: s for k, (s, _) in shapes.items()}, str(ckpt / "model.safetensors"))
-    if optimizer is not None:
-        groups = state["optimizer"]["param_groups"]
-        have = sum(len(g["params"]) for g in optimizer.param_groups)
-        if sum(len(g["params"]) for g in groups) != have:
-            raise CheckpointError(f"{ckpt}: optimizer state holds {sum(len(g['params']) for g in groups)} "
-                                  f"parameters, the model has {have}")
+    saved = [n for g in state["optimizer"]["param_groups"] for n in g["params"]]
+    if sorted(saved) != sorted(param_names):
+        missing = sorted(set(param_names) - set(saved))
+        extra = sorted(set(saved) - set(param_names))
+        raise CheckpointError(f"{ckpt}: optimizer state does not match the model's parameters "
+                              f"(missing {missing[:5]}, unexpected {extra[:5]})")
     load_strict(model, ckpt / "model.safetensors")
-    if optimizer is not None:
-        tensors = load_file(str(ckpt / "optimizer.safetensors"))
-        meta = state["optimizer"]
-        per: dict[int, dict[str, Any]] = {}
-        for key, val in tensors.items():
-            pid, name = key.split(".", 1)
-            per.setdefault(int(pid), {})[name] = val
-        for key, val in meta["scalars"].items():
-            pid, name = key.split(".", 1)
-            per.setdefault(int(pid), {})[name] = val
-        optimizer.load_state_dict({"state": per, "param_groups": meta["param_groups"]})
-    if scheduler is not None:
-        scheduler.load_state_dict(state["scheduler"])
-    torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
     return state
+
+
+def optimizer_state(ckpt: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """The saved optimizer state, keyed by parameter name."""
+    return _join(load_file(str(ckpt / "optimizer.safetensors")), state["optimizer"])
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))

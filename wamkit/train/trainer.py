@@ -84,25 +84,67 @@ class Trainer:
         self.normalizer = self.dataset.normalizer
         self.model = WorldActionModel(config).to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
-        params = [p for p in self.model.parameters() if p.requires_grad]
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
         if frozen:
             raise TrainingError(f"model parameters with requires_grad=False would be silently frozen: {frozen[:5]}")
+        self.names = [n for n, _ in self.model.named_parameters()]
+        state = ck.load_model_weights(ckpt, self.model, self.names) if ckpt is not None else None
+        self.fsdp = self.world > 1 and t.parallel == "fsdp"
+        self.ddp = self._wrap() if self.world > 1 else None
+        params = list((self.ddp or self.model).parameters())
         self.opt = torch.optim.AdamW(params, lr=t.lr, betas=tuple(t.betas), weight_decay=t.weight_decay,
                                      foreach=True)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(t.steps, t.warmup_frac, t.min_lr_frac))
         self.step = 0
-        if ckpt is not None:
-            state = ck.load_checkpoint(ckpt, self.model, self.opt, self.sched)
+        if state is not None:
+            self._load_optimizer(ck.optimizer_state(ckpt, state))
+            self.sched.load_state_dict(state["scheduler"])
+            ck.restore_rng(state)
             self.step = state["step"]
             self._say(f"resumed {self.run} at step {self.step} from {ckpt}")
-        self.ddp = (torch.nn.parallel.DistributedDataParallel(self.model) if self.world > 1 else None)
         if self.main and not resume:
             self.run.mkdir(parents=True, exist_ok=True)
             ck.write_run_config(self.run, config)
             self.normalizer.save(self.run / "normalization.json")
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
+
+    def _wrap(self) -> torch.nn.Module | None:
+        """DDP, or FSDP (``fully_shard``) with one shard unit per transformer block — both
+        halves of a block enter through its ``__call__``, where FSDP gathers it — plus the
+        root. Returns the module to call (DDP), or None when the model is sharded in place."""
+        dev = self.device if self.device.type == "cuda" else None
+        if not self.fsdp:
+            return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None)
+        from torch.distributed.device_mesh import init_device_mesh
+        from torch.distributed.fsdp import fully_shard
+
+        from ..models.layers import WanBlock
+
+        mesh = init_device_mesh(self.device.type, (self.world,))
+        for m in self.model.modules():
+            if isinstance(m, WanBlock):
+                fully_shard(m, mesh=mesh)
+        fully_shard(self.model, mesh=mesh)
+        return None
+
+    def _full_states(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """Model weights and optimizer state (by parameter name), gathered whole."""
+        if not self.fsdp:
+            return self.model.state_dict(), ck.optimizer_state_by_name(self.opt.state_dict(), self.names)
+        from torch.distributed.checkpoint.state_dict import (StateDictOptions, get_model_state_dict,
+                                                             get_optimizer_state_dict)
+
+        opts = StateDictOptions(full_state_dict=True, cpu_offload=True)
+        return get_model_state_dict(self.model, options=opts), get_optimizer_state_dict(self.model, self.opt, options=opts)
+
+    def _load_optimizer(self, by_name: dict) -> None:
+        if not self.fsdp:
+            self.opt.load_state_dict(ck.optimizer_state_by_id(by_name, self.names))
+            return
+        from torch.distributed.checkpoint.state_dict import StateDictOptions, set_optimizer_state_dict
+
+        set_optimizer_state_dict(self.model, self.opt, by_name, options=StateDictOptions(full_state_dict=True))
 
     def _sinks(self) -> list:
         """Optional scalar sinks: TensorBoard and W&B (offline unless WANDB_MODE says otherwise)."""
@@ -178,7 +220,8 @@ class Trainer:
                 loss_sum += float(total.detach()) / accum
                 for n, o in outs.items():
                     terms[f"loss/{n}"] = terms.get(f"loss/{n}", 0.0) + float(o.loss.detach()) / accum
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip))
+            norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
+            grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)
             self.opt.step()
             lr = self.sched.get_last_lr()[0]
             self.sched.step()
@@ -211,9 +254,10 @@ class Trainer:
         return last
 
     def save(self) -> None:
+        model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
         if self.main:
-            self.last_ckpt = ck.save_checkpoint(self.run, self.step, self.model, self.opt, self.sched,
-                                                {"world": self.world}, self.normalizer.to_json(),
-                                                keep=self.cfg.train.keep_checkpoints)
+            self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
+                                                {"world": self.world, "parallel": self.cfg.train.parallel},
+                                                self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints)
         if self.world > 1:
             dist.barrier()
