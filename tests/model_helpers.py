@@ -9,13 +9,14 @@ TINY = ["model.size=tiny", "model.backbone.init=random", "model.action_expert.in
         "data.image_size=[64, 64]", "data.num_frames=17"]
 
 
-def tiny_model(preset="fast-wam", *sets, seed=0):
+def tiny_model(preset="fast-wam", *sets, seed=0, perturb=True):
     torch.manual_seed(seed)
     cfg = resolve(preset, sets=[*TINY, *sets])
     model = WorldActionModel(cfg)
-    with torch.no_grad():  # make every head non-zero so outputs depend on everything
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.02)
+    if perturb:
+        with torch.no_grad():  # make every head non-zero so outputs depend on everything
+            for p in model.parameters():
+                p.add_(torch.randn_like(p) * 0.02)
     return model.eval()
 
 
@@ -32,3 +33,71 @@ def tiny_batch(model, batch_size=2, seed=0):
         "text": torch.randn(batch_size, 5, d.text_dim, generator=gen),
         "proprio": torch.randn(batch_size, g.proprio_dim, generator=gen),
     }
+
+
+# ---------------------------------------------------------------- MT-WAM with stand-in teachers
+import contextlib
+from typing import Literal
+
+from pydantic import Field
+
+import wamkit
+from wamkit.interfaces import ComponentConfig, Teacher
+
+
+class GridMeans(Teacher):
+    """Stand-in teacher for model tests: per grid cell, the mean colour change from frame 0
+    (as 'tracks', x/y = R/G change) and the mean colour of each future frame (as 'features')."""
+
+    name = "grid-means"
+
+    class Config(ComponentConfig):
+        type: Literal["grid-means"] = Field(default="grid-means", description="test teacher")
+        grid: tuple[int, int] = Field(default=(4, 4), description="cells")
+
+    def __init__(self, config, ctx=None):
+        super().__init__()
+        self.config = config
+
+    @property
+    def outputs(self):
+        g = self.config.grid[0] * self.config.grid[1]
+        return {"tracks": (2, g, 2), "visible": (2, g), "features": (2, g, 3)}
+
+    def extract(self, frames):
+        cells = torch.nn.functional.adaptive_avg_pool2d(frames.flatten(0, 1), self.config.grid)
+        cells = cells.reshape(frames.shape[0], frames.shape[1], 3, -1).transpose(2, 3)  # [B, 1+P, G, 3]
+        delta = cells[:, 1:] - cells[:, :1]
+        return {"tracks": delta[..., :2], "visible": delta.abs().sum(-1) < 10, "features": cells[:, 1:]}
+
+
+class StandInTeachers:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_teachers(register):
+        register(GridMeans)
+
+
+MTWAM = ["model.branch={type: dual-stream}",
+         "model.teachers={tracker: {type: grid-means}}",
+         "model.targets.motion={type: motion, teacher: tracker, grid: [4, 4]}",
+         "model.targets.features={type: visual-features, teacher: tracker, grid: [4, 4], dim: 3}"]
+
+
+@contextlib.contextmanager
+def stand_in_registry():
+    from wamkit.plugins import load_registry, using_registry
+
+    with using_registry(load_registry(extra=(StandInTeachers,))) as reg:
+        yield reg
+
+
+def stream_batch(model, batch, seed=0):
+    """Add motion / feature targets of the right shapes to a tiny batch."""
+    g = model.asm.geometry
+    gen = torch.Generator().manual_seed(seed)
+    b = batch["latents"].shape[0]
+    p = max(1, g.future_frames)
+    return {**batch, "motion.tracks": torch.randn(b, g.cameras, p, 16, 2, generator=gen),
+            "motion.visible": torch.rand(b, g.cameras, p, 16, generator=gen) > 0.2,
+            "feature.targets": torch.randn(b, g.cameras, p, 16, 3, generator=gen)}

@@ -15,7 +15,7 @@ from .interfaces import BuildContext, Geometry, MaskPolicy, PredictionTarget
 from .config.presets import ConfigError
 from .masks import MaskRuleError, check_inference_closed, check_mask
 from .plugins import Registry, registry as live_registry
-from .tokens import TokenLayout
+from .tokens import TokenGroup, TokenLayout
 
 # Used only when a config names no latent codec / backbone yet (e.g. `wamkit check`):
 # the Wan2.2 VAE's compression and the Wan DiT's patch.
@@ -88,9 +88,23 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
     targets = {name: reg.get("target", t.type).build(t, ctx) for name, t in config.model.targets.items()}
     groups = list(policy.trunk_groups(geom))
     rules: list[str] = []
-    for t in targets.values():
-        groups += t.groups(geom, dims)
+    for name, t in targets.items():
+        for g in t.groups(geom, dims):
+            if g.expert == "branch":  # stream groups live where the branch does
+                b = config.model.branch
+                if b is None:
+                    raise ConfigError([f"model.targets.{name}: adds the branch stream {g.name!r}, which needs "
+                                       f"model.branch (registered: {', '.join(reg.names('branch'))})"])
+                span = reg.get("branch", b.type).layer_span(b, dims.num_layers)
+                g = TokenGroup(g.name, g.expert, g.length, g.frame_size, g.first_frame, g.source, g.noisy,
+                               g.inference, span)
+            groups.append(g)
         rules += t.rules()
+    for name, tcfg in config.model.targets.items():
+        teacher = getattr(tcfg, "teacher", None)
+        if isinstance(teacher, str) and teacher not in config.model.teachers:
+            raise ConfigError([f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
+                               f"(have: {', '.join(config.model.teachers) or 'none'})"])
     layout = TokenLayout.of(groups)
     asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
     try:

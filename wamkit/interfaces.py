@@ -253,9 +253,14 @@ class Branch(Expert, Component):
     fork_layer: int
     source_group: str
 
+    @classmethod
+    def layer_span(cls, config: ComponentConfig, num_layers: int) -> tuple[int, int]:
+        """Layers ``(start, stop)`` in which the branch's streams exist."""
+        return 0, num_layers
+
     @abstractmethod
-    def init_from(self, backbone: Backbone) -> None:
-        """Initialise from the backbone (e.g. copy its last blocks)."""
+    def init_from(self, backbone: Backbone, streams: tuple[str, ...]) -> None:
+        """Initialise from the backbone (e.g. copy its last blocks) for these streams."""
 
     @abstractmethod
     def enter(self, source: ExpertState, streams: tuple[str, ...]) -> ExpertState:

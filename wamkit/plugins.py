@@ -30,6 +30,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.builtin.encoders",
     "wamkit.builtin.masks",
     "wamkit.builtin.targets",
+    "wamkit.builtin.mtwam",
     "wamkit.builtin.presets",
     "wamkit.builtin.commands",
     "wamkit.builtin.data",

@@ -65,6 +65,12 @@ class WorldActionModel(nn.Module):
         self.targets = asm.targets
         self.target_heads = nn.ModuleDict({n: t.head() for n, t in asm.targets.items() if t.head() is not None})
         self.experts = {"video": self.backbone, "action": self.action_expert}
+        self.branch = None
+        if m.branch is not None:
+            streams = tuple(g.name for g in asm.layout if g.expert == "branch")
+            self.branch = reg.get("branch", m.branch.type).build(m.branch, ctx)
+            self.branch.init_from(self.backbone, streams)
+            self.experts["branch"] = self.branch
         missing = {g.expert for g in asm.layout} - set(self.experts)
         if missing:
             raise ValueError(f"token groups need experts {sorted(missing)}, which this model does not build")
@@ -83,6 +89,19 @@ class WorldActionModel(nn.Module):
             load_wan22_dit(self.backbone, ckpt)
         if getattr(self.action_expert.config, "init", None) == "from-backbone":
             init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
+
+    def _enter(self, layout: TokenLayout):
+        """Hook that forks the branch's streams (those in ``layout``) off the video state."""
+        if self.branch is None:
+            return None
+        streams = tuple(g.name for g in layout if g.expert == "branch")
+        fork = self.branch.fork_layer
+
+        def enter(layer: int, states: dict) -> None:
+            if layer == fork and streams and "video" in states:
+                states["branch"] = self.branch.enter(states["video"], streams)
+
+        return enter
 
     def _flow(self, carrier: str) -> FlowMatching:
         for t in self.targets.values():
@@ -153,8 +172,8 @@ class WorldActionModel(nn.Module):
                 self._video_inputs(self.layout, ref, noisy_fut, self.video_flow.timestep(sig_v), cond), ctx),
             "action": self.action_expert.embed(noisy_act, self.action_flow.timestep(sig_a), ctx),
         }
-        states, _ = self.mot.forward(states, self.layout, self.mask)
-        tbatch = {**batch,
+        states, _ = self.mot.forward(states, self.layout, self.mask, enter=self._enter(self.layout))
+        tbatch = {**batch, "future.valid": batch["latents_valid"],
                   "video.target": self.video_flow.velocity(fut, eps_v), "video.valid": batch["latents_valid"],
                   "video.sigma": sig_v,
                   "action.target": self.action_flow.velocity(actions, eps_a), "action.valid": batch["actions_valid"],
@@ -176,7 +195,8 @@ class WorldActionModel(nn.Module):
         inf = self.inference_layout()
         cached = inf.select(lambda g: g.expert != "action")
         states = {"video": self.backbone.embed(self._video_inputs(cached, ref, future, None), ctx)}
-        _, cache = self.mot.forward(states, cached, restrict(self.mask, self.layout, cached), record=True)
+        _, cache = self.mot.forward(states, cached, restrict(self.mask, self.layout, cached), record=True,
+                                    enter=self._enter(cached))
         return cache
 
     def action_velocity_cached(self, actions: torch.Tensor, t: torch.Tensor, ctx: torch.Tensor,
@@ -197,7 +217,8 @@ class WorldActionModel(nn.Module):
         layout = layout or self.layout
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, future, t_video), ctx),
                   "action": self.action_expert.embed(actions, t_action, ctx)}
-        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
+        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout),
+                                     enter=self._enter(layout))
         noisy = [g.name for g in layout if g.expert == "video" and g.noisy]
         video = self.backbone.predict(states["video"], noisy[0]) if noisy else None
         return video, self.action_expert.predict(states["action"])

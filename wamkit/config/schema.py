@@ -91,6 +91,8 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
     slots = {kind: _slot_field(reg, kind, default) for kind, (_, default) in SLOTS.items()}
     target_union = component_union(reg, "target")
     target_type = dict[str, Optional[target_union]] if target_union is not None else dict[str, None]
+    teacher_union = component_union(reg, "teacher")
+    teacher_type = dict[str, Optional[teacher_union]] if teacher_union is not None else dict[str, None]
 
     ModelConfig = create_model(
         "ModelConfig",
@@ -101,16 +103,18 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
         targets=(target_type, Field(default_factory=dict, description=(
             "Prediction targets by instance name; each picks its plugin with `type`. "
             "Set an entry to null to drop an inherited target."))),
+        teachers=(teacher_type, Field(default_factory=dict, description=(
+            "Frozen teachers by name (targets refer to them by this name); each picks its plugin with `type`."))),
         **slots,
     )
 
-    def _drop_null_targets(cls, v: dict) -> dict:
+    def _drop_nulls(cls, v: dict) -> dict:
         return {k: t for k, t in v.items() if t is not None}
 
     ModelConfig = create_model(
         "ModelConfig",
         __base__=ModelConfig,
-        __validators__={"_targets": field_validator("targets")(_drop_null_targets)},
+        __validators__={"_targets": field_validator("targets", "teachers")(_drop_nulls)},
     )
 
     WamConfig = create_model(

@@ -44,6 +44,7 @@ class DataConfig(_Section):
     video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
     action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")
     proprio_dim: int = Field(default=4, gt=0, description="Proprio state width (checked against the dataset when it is opened).")
+    cache_teachers: bool = Field(default=True, description="Cache each window's teacher targets on disk (teachers are frozen).")
     cache_latents: bool = Field(default=False, description="Cache each window's latents on disk (worth it for the Wan VAE, not for the exact CPU codec).")
     normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
     prompt_template: str = Field(

@@ -110,6 +110,18 @@ class BatchEncoder:
                              if config.data.cache_latents else None)
         self._prompts: dict[str, torch.Tensor] = {}
         self.data_cfg = config.data
+        self.cameras = len(config.data.cameras)
+        self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
+                         for n, t in m.teachers.items()}
+        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", fingerprint(t.type, t))
+                               for n, t in m.teachers.items()} if config.data.cache_teachers else {}
+        self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
+        from ..assembly import assemble
+
+        for name, target in assemble(config, reg, geometry).targets.items():
+            teacher = getattr(target.config, "teacher", None)
+            if teacher is not None and hasattr(target, "from_teacher"):
+                self.targets[name] = (target, teacher)
 
     def prompt(self, text: str) -> torch.Tensor:
         """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
@@ -137,12 +149,52 @@ class BatchEncoder:
                 key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
         return torch.stack(out).to(self.device)
 
+    def teacher_frames(self, video: torch.Tensor) -> list[torch.Tensor]:
+        """Per camera ``[B, 1+P, 3, H, W]`` in [0, 1]: the current frame and the last frame of
+        each future latent frame (sampled indices tf, 2·tf, ...)."""
+        n = video.shape[2]
+        idx = [0] + list(range(self.tf, n, self.tf))
+        frames = ((video[:, :, idx] + 1) / 2).clamp(0, 1).permute(0, 2, 1, 3, 4)  # [B, 1+P, 3, H, C*W]
+        w = frames.shape[-1] // self.cameras
+        return [frames[..., c * w:(c + 1) * w] for c in range(self.cameras)]
+
+    @torch.no_grad()
+    def teacher_targets(self, batch: dict[str, Any], sources: list[Source] | None) -> dict[str, torch.Tensor]:
+        """Batch entries of every teacher-fed target (teachers run per camera; cached per window)."""
+        if not self.targets:
+            return {}
+        cams = self.teacher_frames(batch["video"].to(self.device))
+        outs: dict[str, dict[str, torch.Tensor]] = {}
+        for name, teacher in self.teachers.items():
+            per_cam = [self._teacher_run(name, teacher, frames, batch, c, sources) for c, frames in enumerate(cams)]
+            outs[name] = {k: torch.stack([o[k] for o in per_cam], dim=1) for k in per_cam[0]}  # [B, C, ...]
+        entries: dict[str, torch.Tensor] = {}
+        for target, teacher in self.targets.values():
+            entries.update(target.from_teacher(outs[teacher], self.codec.spatial_factor))
+        return {k: v.to(self.device) for k, v in entries.items()}
+
+    def _teacher_run(self, name, teacher, frames, batch, camera, sources) -> dict[str, torch.Tensor]:
+        cache = self.teacher_caches.get(name)
+        if cache is None or sources is None:
+            return teacher.extract(frames)
+        rows = []
+        for i in range(frames.shape[0]):
+            src = sources[batch["dataset_index"][i]]
+            key = {"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+                   "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
+                   "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                   "stride": self.data_cfg.video_stride, "tf": self.tf}
+            rows.append(cache.get_or_compute(
+                key, lambda f=frames[i:i + 1]: {k: v[0] for k, v in teacher.extract(f).items()}))
+        return {k: torch.stack([r[k] for r in rows]).to(self.device) for k in rows[0]}
+
     def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None) -> dict[str, torch.Tensor]:
         b = batch["video"].shape[0]
         pad = batch["video_is_pad"][:, 1:]
         future_valid = ~pad.reshape(b, -1, self.tf).all(dim=2)  # a latent frame is padded if all its frames are
         dev = self.device
         return {
+            **self.teacher_targets(batch, sources),
             "latents": self.latents(batch, sources),
             "latents_valid": future_valid.to(dev),
             "actions": batch["actions"].to(dev), "actions_valid": (~batch["actions_is_pad"]).to(dev),
