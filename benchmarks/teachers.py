@@ -137,7 +137,7 @@ def lk_synthetic(cfg: LKTracker.Config, clips: torch.Tensor, affine: bool, photo
     rng = np.random.default_rng(seed)
     size = clips.shape[-1]
     scale = cfg.image_size[1] / size  # teacher pixels per camera pixel
-    p0 = tracker.points / scale + (scale - 1) / (2 * scale)  # query points in camera pixels
+    p0 = tracker.points / scale - (scale - 1) / (2 * scale)  # query points in camera pixels
     epe_vis, epe_all, frac = [[], []], [[], []], [[], []]
     for clip in clips:
         f0 = clip[0]
@@ -191,7 +191,7 @@ def lk_real(cfg: LKTracker.Config, clips: torch.Tensor):
                 diff = (clip[k] - clip[0]).abs().amax(0, keepdim=True)[None]
                 r = cfg.window // 2 / scale
                 moved = F.max_pool2d(diff, 2 * math.ceil(r) + 1, stride=1, padding=math.ceil(r))[0, 0].numpy()
-                q = np.clip(np.round(p0 / scale + (scale - 1) / (2 * scale)).astype(int), 0, clip.shape[-1] - 1)
+                q = np.clip(np.round(p0 / scale - (scale - 1) / (2 * scale)).astype(int), 0, clip.shape[-1] - 1)
                 still = moved[q[:, 1], q[:, 0]] <= 2 / 255
                 disp = np.linalg.norm(pos[k - 1] - p0, axis=-1) / scale
                 static[k - 1].extend(disp[still & v[k - 1]])

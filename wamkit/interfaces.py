@@ -391,6 +391,9 @@ class Teacher(Frozen, Component):
     """
 
     kind = "teacher"
+    inputs: ClassVar[str] = "rgb"
+    """What ``extract`` reads: ``"rgb"`` frames ``[B, 1+P, 3, H, W]`` in [0, 1], or ``"depth"``
+    frames ``[B, 1+P, 1, H, W]`` in metres (needs ``data.depth``)."""
 
     @property
     @abstractmethod

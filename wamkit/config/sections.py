@@ -37,6 +37,8 @@ class DataConfig(_Section):
         default_factory=list, description="LeRobot datasets to concatenate (same fps); empty: the embedded demo.")
     demo: DemoConfig = Field(default_factory=DemoConfig, description="The embedded demo dataset used when `datasets` is empty.")
     cameras: list[str] = Field(default_factory=lambda: ["corner", "gripper"], description="Camera keys (`observation.images.<key>`), laid side by side.")
+    depth: bool = Field(default=False, description="Also load `observation.depth.<camera>` (metres) for depth teachers; "
+                                                  "the demo dataset is then built with depth.")
     state_key: str = Field(default="observation.state", description="Proprio state feature.")
     action_key: str = Field(default="action", description="Action feature.")
     image_size: tuple[int, int] = Field(default=(64, 64), description="Per-camera (height, width) after resizing, in pixels.")

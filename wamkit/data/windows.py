@@ -71,7 +71,9 @@ class WindowDataset(Dataset):
         self.fps = next(iter(fps.values()))
         for src, ds in zip(sources, plain):
             self._validate(src, ds)
-        delta = {k: [i * data_cfg.video_stride / self.fps for i in range(self.n_video)] for k in self.image_keys}
+        self.depth_keys = [f"observation.depth.{c}" for c in self.cameras] if data_cfg.depth else []
+        delta = {k: [i * data_cfg.video_stride / self.fps for i in range(self.n_video)]
+                 for k in self.image_keys + self.depth_keys}
         delta[data_cfg.action_key] = [i / self.fps for i in range(self.horizon)]
         self.sources = sources
         self.datasets = [_open(s, delta) for s in sources]
@@ -87,6 +89,11 @@ class WindowDataset(Dataset):
             if key not in feats:
                 have = sorted(k for k in feats if k.startswith("observation.images."))
                 raise DatasetError(f"{where}: no camera {key!r} (data.cameras; the dataset has: {', '.join(have)})")
+        if self.cfg.depth:
+            for c in self.cameras:
+                if f"observation.depth.{c}" not in feats:
+                    raise DatasetError(f"{where}: data.depth is set but there is no 'observation.depth.{c}' "
+                                       f"(build the demo with depth, or turn data.depth off)")
         for key, want, field in ((self.cfg.action_key, self.cfg.action_dim, "data.action_dim"),
                                  (self.cfg.state_key, self.cfg.proprio_dim, "data.proprio_dim")):
             if key not in feats:
@@ -112,17 +119,22 @@ class WindowDataset(Dataset):
         d = int(np.searchsorted(self.offsets, index, side="right") - 1)
         return d, index - int(self.offsets[d])
 
-    def _frames(self, item: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    def _side_by_side(self, item: dict, keys: list[str], mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Frames ``[ch, n, H, C·W]`` of ``keys`` resized and laid side by side, and their pads."""
         h, w = self.cfg.image_size
         views, pads = [], []
-        for key in self.image_keys:
-            x = item[key]  # [n, 3, h0, w0] in [0, 1]
+        for key in keys:
+            x = item[key].float()  # [n, ch, h0, w0]
             if tuple(x.shape[-2:]) != (h, w):
-                x = F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+                x = (F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+                     if mode == "rgb" else F.interpolate(x, size=(h, w), mode="nearest"))
             views.append(x)
             pads.append(item[f"{key}_is_pad"])
-        video = torch.cat(views, dim=-1).clamp(0, 1) * 2 - 1  # [n, 3, H, C*W]
-        return video.permute(1, 0, 2, 3).contiguous(), torch.stack(pads).any(0)
+        return torch.cat(views, dim=-1).permute(1, 0, 2, 3).contiguous(), torch.stack(pads).any(0)
+
+    def _frames(self, item: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        video, pad = self._side_by_side(item, self.image_keys, "rgb")
+        return video.clamp(0, 1) * 2 - 1, pad  # [3, n, H, C*W] in [-1, 1]
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         d, local = self.locate(index)
@@ -131,7 +143,11 @@ class WindowDataset(Dataset):
         state = item[self.cfg.state_key]
         state = state[0] if state.ndim == 2 else state
         task = item.get("task", "")
+        extra = {}
+        if self.depth_keys:  # LeRobot decodes depth video to millimetres
+            extra["depth"] = self._side_by_side(item, self.depth_keys, "depth")[0] / 1000.0
         return {
+            **extra,
             "video": video, "video_is_pad": video_pad,
             "actions": self.normalizer.normalize(self.cfg.action_key, item[self.cfg.action_key].float()),
             "actions_is_pad": item[f"{self.cfg.action_key}_is_pad"],

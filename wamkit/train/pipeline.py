@@ -35,7 +35,7 @@ def data_sources(config: Any, log=print) -> list[Source]:
     from ..data.demo import REPO_ID as DEMO_REPO_ID, ensure_demo_dataset
 
     root = ensure_demo_dataset(tasks=tuple(d.demo.tasks), episodes=d.demo.episodes, seed=d.demo.seed,
-                               image_size=tuple(d.demo.image_size), depth=d.demo.depth)
+                               image_size=tuple(d.demo.image_size), depth=d.demo.depth or d.depth)
     return [Source(Path(root), DEMO_REPO_ID)]
 
 
@@ -149,12 +149,18 @@ class BatchEncoder:
                 key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
         return torch.stack(out).to(self.device)
 
-    def teacher_frames(self, video: torch.Tensor) -> list[torch.Tensor]:
-        """Per camera ``[B, 1+P, 3, H, W]`` in [0, 1]: the current frame and the last frame of
-        each future latent frame (sampled indices tf, 2·tf, ...)."""
-        n = video.shape[2]
+    def teacher_frames(self, batch: dict[str, Any], kind: str = "rgb") -> list[torch.Tensor]:
+        """Per camera ``[B, 1+P, ch, H, W]``: the current frame and the last frame of each
+        future latent frame (sampled indices tf, 2·tf, ...); RGB in [0, 1] or depth in metres."""
+        if kind == "depth":
+            if "depth" not in batch:
+                raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
+            frames = batch["depth"].to(self.device)
+        else:
+            frames = ((batch["video"].to(self.device) + 1) / 2).clamp(0, 1)
+        n = frames.shape[2]
         idx = [0] + list(range(self.tf, n, self.tf))
-        frames = ((video[:, :, idx] + 1) / 2).clamp(0, 1).permute(0, 2, 1, 3, 4)  # [B, 1+P, 3, H, C*W]
+        frames = frames[:, :, idx].permute(0, 2, 1, 3, 4)  # [B, 1+P, ch, H, C*W]
         w = frames.shape[-1] // self.cameras
         return [frames[..., c * w:(c + 1) * w] for c in range(self.cameras)]
 
@@ -163,9 +169,9 @@ class BatchEncoder:
         """Batch entries of every teacher-fed target (teachers run per camera; cached per window)."""
         if not self.targets:
             return {}
-        cams = self.teacher_frames(batch["video"].to(self.device))
         outs: dict[str, dict[str, torch.Tensor]] = {}
         for name, teacher in self.teachers.items():
+            cams = self.teacher_frames(batch, teacher.inputs)
             per_cam = [self._teacher_run(name, teacher, frames, batch, c, sources) for c, frames in enumerate(cams)]
             outs[name] = {k: torch.stack([o[k] for o in per_cam], dim=1) for k in per_cam[0]}  # [B, C, ...]
         entries: dict[str, torch.Tensor] = {}
