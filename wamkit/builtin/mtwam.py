@@ -74,6 +74,22 @@ class _StreamTarget(PredictionTarget):
     def points(self) -> int:
         return self.config.grid[0] * self.config.grid[1]
 
+    def expected(self) -> dict[str, tuple[int, ...]]:
+        """Per-sample shapes this target needs from its teacher."""
+        raise NotImplementedError
+
+    def check_teacher(self, name: str, outputs: Mapping[str, tuple[int, ...]]) -> None:
+        """Raise a ConfigError naming the fields when the teacher's outputs do not fit."""
+        from ..config.presets import ConfigError
+
+        teacher = self.config.teacher
+        for key, want in self.expected().items():
+            got = tuple(outputs.get(key, ()))
+            if got != want:
+                raise ConfigError([f"model.teachers.{teacher}: gives {key} {got or 'nothing'}, target "
+                                   f"model.targets.{name} needs {want} (horizon = {self.horizon} future latent "
+                                   f"frame(s), grid {tuple(self.config.grid)})"])
+
 
 class MotionTarget(_StreamTarget):
     """Future 2-D point trajectories (cumulative displacement from the current frame, / γ)."""
@@ -89,6 +105,9 @@ class MotionTarget(_StreamTarget):
         action_reads: bool = Field(default=True, description="Action queries attend to the motion stream (the motion "
                                                              "KV cache at inference).")
         use_visibility: bool = Field(default=True, description="Weight points by the tracker's visibility.")
+
+    def expected(self) -> dict[str, tuple[int, ...]]:
+        return {"tracks": (self.horizon, self.points, 2), "visible": (self.horizon, self.points)}
 
     def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
         """``prediction``/``motion.tracks`` ``[B, C, P, G, 2]``, ``motion.visible`` ``[B, C, P, G]``,
@@ -131,6 +150,9 @@ class VisualFeatureTarget(_StreamTarget):
 
     def out_dim(self) -> int:
         return self.config.dim
+
+    def expected(self) -> dict[str, tuple[int, ...]]:
+        return {"features": (self.horizon, self.points, self.config.dim)}
 
     def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
         """``prediction``/``feature.targets`` ``[B, C, P, G, d]``, ``future.valid`` ``[B, P]``."""

@@ -46,8 +46,10 @@ class DualStreamBranch(Branch):
     class Config(ComponentConfig):
         type: Literal["dual-stream"] = Field(default="dual-stream", description="MT-WAM dual-stream dynamic branch.")
         depth: Optional[int] = Field(
-            default=None, ge=1, description="M, the number of copied final blocks; null: round(N/3) (10 of 30 at "
-                                            "paper size, the reference's fraction).")
+            default=None, ge=1, description="M, the number of copied final blocks; null: round(fraction · N).")
+        fraction: float = Field(default=1 / 3, gt=0, le=1, description=(
+            "M as a fraction of the backbone depth when `depth` is null (1/3: 10 of 30 blocks at paper size, "
+            "2 of 6 at the CPU default)."))
         source_group: str = Field(default="ref_branch", description="Video group whose hidden states enter the branch.")
         embed_std: float = Field(default=0.02, ge=0, description="Init std of the stream embeddings (stream i also "
                                                                  "gets +0.02·i so they differ, as the reference).")
@@ -55,7 +57,7 @@ class DualStreamBranch(Branch):
     @classmethod
     def layer_span(cls, config: Config, num_layers: int) -> tuple[int, int]:
         """Layers ``(N − M, N)`` in which the branch's streams exist."""
-        depth = config.depth or max(1, round(num_layers / 3))
+        depth = config.depth or max(1, round(config.fraction * num_layers))
         if depth > num_layers:
             raise ValueError(f"model.branch.depth={depth} exceeds the backbone's {num_layers} layers")
         return num_layers - depth, num_layers
