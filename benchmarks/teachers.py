@@ -60,8 +60,9 @@ CAMERAS = ("observation.images.corner", "observation.images.gripper")
 # --------------------------------------------------------------------------- data
 
 
-def demo_clips(max_clips: int, gap: int = 16, every: int = 20) -> torch.Tensor:
-    """``[N, 3, 3, 64, 64]`` clips (frames 0, gap, 2·gap of windows) of the demo dataset, both cameras."""
+def demo_clips(max_clips: int, gap: int = 16, every: int = 20, dense: bool = False) -> torch.Tensor:
+    """``[N, 3, 3, 64, 64]`` clips (frames 0, gap, 2·gap of windows) of the demo dataset, both cameras
+    (``dense``: every frame 0..2·gap, ``[N, 2·gap + 1, 3, 64, 64]``)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from wamkit.data.demo import REPO_ID, default_demo_root
@@ -71,7 +72,8 @@ def demo_clips(max_clips: int, gap: int = 16, every: int = 20) -> torch.Tensor:
         raise SystemExit(f"no demo dataset at {root}: run `.venv/bin/wamkit data demo` first")
     ds0 = LeRobotDataset(REPO_ID, root=root)
     fps = ds0.meta.fps
-    delta = {k: [0.0, gap / fps, 2 * gap / fps] for k in CAMERAS}
+    offsets = range(2 * gap + 1) if dense else (0, gap, 2 * gap)
+    delta = {k: [i / fps for i in offsets] for k in CAMERAS}
     ds = LeRobotDataset(REPO_ID, root=root, delta_timestamps=delta)
     clips = []
     for ep in range(ds.meta.total_episodes):
@@ -115,7 +117,17 @@ def warp(img: torch.Tensor, m: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(out).permute(2, 0, 1)
 
 
-def photometric(img: torch.Tensor, rng: np.random.Generator, bright: float, contrast: float, noise: float):
+def photometric(img: torch.Tensor, rng: np.random.Generator, bright: float, contrast: float, noise: float,
+                blur: float = 0.0):
+    """Brightness ×[1 ± bright], contrast ×[1 ± contrast] about the mean, Gaussian blur σ in [0, blur] px,
+    Gaussian noise σ = noise."""
+    if blur > 0:
+        import cv2
+
+        sigma = rng.uniform(0, blur)
+        if sigma > 0.05:
+            x = cv2.GaussianBlur(img.permute(1, 2, 0).numpy(), (0, 0), sigma, borderType=cv2.BORDER_REFLECT_101)
+            img = torch.from_numpy(x).permute(2, 0, 1)
     b = rng.uniform(1 - bright, 1 + bright)
     c = rng.uniform(1 - contrast, 1 + contrast)
     mean = img.mean()
@@ -131,7 +143,8 @@ def apply_pts(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- LK accuracy
 
 
-def lk_synthetic(cfg: LKTracker.Config, clips: torch.Tensor, affine: bool, photo: bool, seed: int = 0):
+def lk_synthetic(cfg: LKTracker.Config, clips: torch.Tensor, affine: bool, photo: bool, seed: int = 0,
+                 shift: float = 3.0):
     """(EPE of visible points, fraction visible, EPE of all points) in camera pixels, per future frame."""
     tracker = LKTracker(cfg)
     rng = np.random.default_rng(seed)
@@ -141,7 +154,7 @@ def lk_synthetic(cfg: LKTracker.Config, clips: torch.Tensor, affine: bool, photo
     epe_vis, epe_all, frac = [[], []], [[], []], [[], []]
     for clip in clips:
         f0 = clip[0]
-        m1 = random_affine(rng, size, affine)
+        m1 = random_affine(rng, size, affine, shift)
         ms = [m1, compose(m1, m1)]
         frames = [f0] + [warp(f0, m) for m in ms]
         if photo:
@@ -162,47 +175,99 @@ def lk_synthetic(cfg: LKTracker.Config, clips: torch.Tensor, affine: bool, photo
 
 
 def lk_real(cfg: LKTracker.Config, clips: torch.Tensor):
-    """Forward-backward error, fraction visible and static-point displacement, per future frame, per camera."""
+    """Per camera and future frame: fraction LK converged, forward-backward error of those (median, < 1 px),
+    fraction visible, and the displacement of visible points in static regions (mean, 95th percentile)."""
     import torch.nn.functional as F
 
     from wamkit.teachers import resize_frames, to_gray_u8
 
     tracker = LKTracker(cfg)
     scale = cfg.image_size[1] / clips.shape[-1]
+    p0 = tracker.points
+    q = np.clip(np.round((p0 + 0.5) / scale - 0.5).astype(int), 0, clips.shape[-1] - 1)  # camera pixel of each point
+    r = math.ceil(cfg.window / 2 / scale)  # window half-size in camera pixels
     res = {}
     for cam, sub in (("corner", clips[0::2]), ("gripper", clips[1::2])):
-        fb, vis, static = [[], []], [[], []], [[], []]
+        conv, fb, vis, static = ([[], []] for _ in range(4))
         for clip in sub:
             gray = to_gray_u8(resize_frames(clip, cfg.image_size)).reshape(3, *cfg.image_size)
             pos, v = tracker.track(gray)
-            p0 = tracker.points
-            prev = p0
             for k in (1, 2):
                 if cfg.mode == "direct":
-                    back, _ = tracker._lk(gray[k], gray[0], pos[k - 1])
-                else:  # back through every step
-                    back = pos[k - 1]
+                    fwd, ok = tracker._lk(gray[0], gray[k], p0, init=None if k == 1 else pos[0])
+                    back, ok_b = tracker._lk(gray[k], gray[0], fwd)
+                else:  # forward and back through every step
+                    fwd, ok = p0, np.ones(len(p0), bool)
+                    for j in range(1, k + 1):
+                        fwd, o = tracker._lk(gray[j - 1], gray[j], fwd)
+                        ok &= o
+                    back, ok_b = fwd, np.ones(len(p0), bool)
                     for j in range(k, 0, -1):
-                        back, _ = tracker._lk(gray[j], gray[j - 1], back)
-                err = np.linalg.norm(back - p0, axis=-1) / scale
-                fb[k - 1].extend(err)
+                        back, o = tracker._lk(gray[j], gray[j - 1], back)
+                        ok_b &= o
+                good = ok & ok_b
+                conv[k - 1].append(ok.mean())
+                fb[k - 1].extend(np.linalg.norm(back - p0, axis=-1)[good] / scale)
                 vis[k - 1].append(v[k - 1].mean())
-                # static points: no pixel of the window around the query point changes by > 2/255
-                diff = (clip[k] - clip[0]).abs().amax(0, keepdim=True)[None]
-                r = cfg.window // 2 / scale
-                moved = F.max_pool2d(diff, 2 * math.ceil(r) + 1, stride=1, padding=math.ceil(r))[0, 0].numpy()
-                q = np.clip(np.round(p0 / scale - (scale - 1) / (2 * scale)).astype(int), 0, clip.shape[-1] - 1)
+                # static points: no pixel of the window around the point changes by more than 2/255
+                diff = (clip[k] - clip[0]).abs().amax(0)[None, None]
+                moved = F.max_pool2d(diff, 2 * r + 1, stride=1, padding=r)[0, 0].numpy()
                 still = moved[q[:, 1], q[:, 0]] <= 2 / 255
                 disp = np.linalg.norm(pos[k - 1] - p0, axis=-1) / scale
                 static[k - 1].extend(disp[still & v[k - 1]])
-                prev = pos[k - 1]
         res[cam] = dict(
+            converged=[float(np.mean(x)) for x in conv],
             fb_median=[float(np.median(e)) for e in fb],
             fb_below1=[float(np.mean(np.array(e) < 1.0)) for e in fb],
             visible=[float(np.mean(x)) for x in vis],
-            static_disp=[float(np.mean(x)) if x else float("nan") for x in static],
+            static_mean=[float(np.mean(x)) if x else float("nan") for x in static],
+            static_p95=[float(np.percentile(x, 95)) if x else float("nan") for x in static],
             static_n=[len(x) for x in static])
     return res
+
+
+REFERENCE = LKTracker.Config(mode="chain", image_size=(128, 128), window=31, levels=3, fb_threshold=0.5)
+"""The fine-step reference of :func:`lk_dense_reference`: chained LK at 128² through every frame."""
+
+
+def _camera_px(pos: np.ndarray, scale: float) -> np.ndarray:
+    return (pos + 0.5) / scale - 0.5
+
+
+def lk_dense_reference(cfg: LKTracker.Config, dense: torch.Tensor, gap: int = 16, ref=None):
+    """Agreement with a fine-step reference on real clips. The reference (:data:`REFERENCE`) chains LK
+    through every frame 0 → 1 → … → 2·gap (1-frame steps, forward-backward checked at each step); the
+    teacher sees frames 0, gap, 2·gap only. Per camera and future frame: mean / median distance (camera
+    px) to the reference over points both keep, and the fraction of the reference's kept points the
+    teacher marks visible. ``ref``: the reference's output, to reuse between candidates."""
+    from wamkit.teachers import resize_frames, to_gray_u8
+
+    if ref is None:
+        rt = LKTracker(REFERENCE)
+        rs = REFERENCE.image_size[1] / dense.shape[-1]
+        ref = []
+        for clip in dense:
+            gray = to_gray_u8(resize_frames(clip, REFERENCE.image_size)).reshape(len(clip), *REFERENCE.image_size)
+            pos, vis = rt.track(gray)
+            ref.append((_camera_px(pos[[gap - 1, 2 * gap - 1]], rs), vis[[gap - 1, 2 * gap - 1]]))
+    tracker = LKTracker(cfg)
+    scale = cfg.image_size[1] / dense.shape[-1]
+    res = {}
+    for c, cam in enumerate(("corner", "gripper")):
+        dist, recall, n = [[], []], [[], []], [0, 0]
+        for clip, (rpos, rvis) in zip(dense[c::2], ref[c::2]):
+            gray = to_gray_u8(resize_frames(clip[[0, gap, 2 * gap]], cfg.image_size)).reshape(3, *cfg.image_size)
+            pos, vis = tracker.track(gray)
+            pos = _camera_px(pos, scale)
+            for k in (0, 1):
+                both = rvis[k] & vis[k]
+                dist[k].extend(np.linalg.norm(pos[k] - rpos[k], axis=-1)[both])
+                recall[k].append(vis[k][rvis[k]].mean() if rvis[k].any() else np.nan)
+                n[k] += int(rvis[k].sum())
+        res[cam] = dict(mean=[float(np.mean(d)) for d in dist], median=[float(np.median(d)) for d in dist],
+                        p90=[float(np.percentile(d, 90)) for d in dist],
+                        recall=[float(np.nanmean(r)) for r in recall], n=n)
+    return res, ref
 
 
 def run_lk(args) -> None:
@@ -223,14 +288,153 @@ def run_lk(args) -> None:
             ev, fr, ea, med = lk_synthetic(cfg, clips, affine, photo)
             print(f"  {name:18s} {label:13s} EPE {ev[0]:.3f}/{ev[1]:.3f}  med {med[0]:.3f}/{med[1]:.3f}  "
                   f"vis {fr[0]:.3f}/{fr[1]:.3f}  EPE-all {ea[0]:.2f}/{ea[1]:.2f}")
-    print("(b) real clips: FB error median (px) | FB<1px | visible | static-point displacement (n), k=1/k=2")
+    print("(b) real clips, k=1/k=2: LK converged | FB error of those: median (px), < 1 px | visible | "
+          "static visible points: mean, p95 displacement (px) (n)")
     for name, upd in variants:
         cfg = base.model_copy(update=upd)
         for cam, r in lk_real(cfg, clips).items():
-            print(f"  {name:18s} {cam:8s} FBmed {r['fb_median'][0]:.3f}/{r['fb_median'][1]:.3f}  "
-                  f"FB<1 {r['fb_below1'][0]:.3f}/{r['fb_below1'][1]:.3f}  vis {r['visible'][0]:.3f}/{r['visible'][1]:.3f}"
-                  f"  static {r['static_disp'][0]:.3f}/{r['static_disp'][1]:.3f} "
-                  f"(n={r['static_n'][0]}/{r['static_n'][1]})")
+            f = lambda key, fmt=".3f": "/".join(format(x, fmt) for x in r[key])  # noqa: E731
+            print(f"  {name:18s} {cam:8s} conv {f('converged')}  FBmed {f('fb_median')}  FB<1 {f('fb_below1')}  "
+                  f"vis {f('visible')}  static {f('static_mean')} p95 {f('static_p95')} (n={f('static_n', 'd')})")
+
+
+# --------------------------------------------------------------------------- feature candidates
+
+
+def _cells(x: torch.Tensor, cell: int) -> torch.Tensor:
+    """``[N, C, H, W]`` → per-cell sums ``[N, C, H/cell, W/cell]``."""
+    return torch.nn.functional.avg_pool2d(x, cell) * cell * cell
+
+
+def hog_features(images: torch.Tensor, cell: int = 8, bins: int = 9) -> torch.Tensor:
+    """Dense HOG (Felzenszwalb / Dalal–Triggs style) per cell: unsigned-orientation histograms of the
+    luma gradient, each normalised by the 4 overlapping 2×2-cell blocks around the cell, clipped at 0.2:
+    ``[N, G, 4·bins]``."""
+    import torch.nn.functional as F
+
+    gray = (images * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+    gx = F.pad(gray, (1, 1, 0, 0), mode="replicate")
+    gy = F.pad(gray, (0, 0, 1, 1), mode="replicate")
+    gx = gx[..., 2:] - gx[..., :-2]
+    gy = gy[..., 2:, :] - gy[..., :-2, :]
+    mag = torch.sqrt(gx**2 + gy**2)
+    ang = torch.atan2(gy, gx) % math.pi  # unsigned
+    pos = ang / math.pi * bins - 0.5
+    lo = torch.floor(pos)
+    w_hi = pos - lo
+    hist = torch.zeros(images.shape[0], bins, *images.shape[-2:])
+    for b_idx, w in ((lo % bins, 1 - w_hi), ((lo + 1) % bins, w_hi)):
+        hist.scatter_add_(1, b_idx.long(), mag * w)
+    h = _cells(hist, cell)  # [N, bins, gh, gw]
+    energy = F.pad((h**2).sum(1, keepdim=True), (1, 1, 1, 1), mode="replicate")
+    blocks = F.avg_pool2d(energy, 2, stride=1) * 4  # [N, 1, gh+1, gw+1]: 2×2-cell block energies
+    outs = []
+    for dy in (0, 1):
+        for dx in (0, 1):
+            e = blocks[..., dy:dy + h.shape[-2], dx:dx + h.shape[-1]]
+            outs.append((h / torch.sqrt(e + 1e-6)).clamp(max=0.2))
+    return torch.cat(outs, 1).flatten(2).transpose(1, 2)
+
+
+def colour_hist_features(images: torch.Tensor, cell: int = 8, bins: int = 4) -> torch.Tensor:
+    """Joint RGB histogram per cell (bins³, soft-free hard binning), square-rooted (Hellinger): ``[N, G, bins³]``."""
+    q = (images.clamp(0, 1 - 1e-6) * bins).long()
+    idx = (q[:, 0] * bins + q[:, 1]) * bins + q[:, 2]  # [N, H, W]
+    onehot = torch.nn.functional.one_hot(idx, bins**3).permute(0, 3, 1, 2).float()
+    h = _cells(onehot, cell) / (cell * cell)
+    return h.sqrt().flatten(2).transpose(1, 2)
+
+
+def raw_features(images: torch.Tensor, cell: int = 8) -> torch.Tensor:
+    """The cell's RGB pixels, mean-subtracted per cell: ``[N, G, 3·cell²]``."""
+    n, c, h, w = images.shape
+    x = images.reshape(n, c, h // cell, cell, w // cell, cell).permute(0, 2, 4, 1, 3, 5)
+    x = x.reshape(n, (h // cell) * (w // cell), c * cell * cell)
+    return x - x.mean(-1, keepdim=True)
+
+
+def candidates() -> dict:
+    """name → (function ``[N, 3, 64, 64]`` → ``[N, G, d]``, grid side per 64-px camera)."""
+    def eff(stage, size):
+        t = EfficientNetLite0Teacher(EfficientNetLite0Teacher.Config(stage=stage, image_size=(size, size)))
+        return lambda x: t.extract(torch.stack([x, x], 1))["features"][:, 0]
+
+    hog = hog_features
+    return {
+        "raw RGB cell": (raw_features, 8),
+        "colour hist 4³": (colour_hist_features, 8),
+        "HOG 36": (hog, 8),
+        "HOG + colour": (lambda x: torch.cat([hog(x), colour_hist_features(x)], -1), 8),
+        "effnet s3 @64": (eff(3, 64), 8),
+        "effnet s4 @128": (eff(4, 128), 8),
+        "effnet s5 @128": (eff(5, 128), 8),
+        "effnet s6 @256": (eff(6, 256), 8),
+        "effnet s7 @256": (eff(7, 256), 8),
+        "HOG 36 cell 4": (lambda x: hog_features(x, cell=4), 16),
+        "effnet s3 @128": (eff(3, 128), 16),
+        "effnet s5 @256": (eff(5, 256), 16),
+    }
+
+
+def _cos_nn(q: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    qn = torch.nn.functional.normalize(q, dim=-1)
+    gn = torch.nn.functional.normalize(g, dim=-1)
+    return (qn @ gn.transpose(-1, -2)).argmax(-1)
+
+
+def run_features(args) -> None:
+    clips = demo_clips(args.clips)
+    rng = np.random.default_rng(0)
+    size = clips.shape[-1]
+    f0, f16 = clips[:, 0], clips[:, 1]
+    ms = [random_affine(rng, size, affine=True, shift=12.0) for _ in range(len(clips))]
+    warped = torch.stack([photometric(warp(f, m), rng, 0.1, 0.1, 3 / 255, 1.0) for f, m in zip(f0, ms)])
+    jittered = torch.stack([photometric(f, rng, 0.1, 0.1, 3 / 255, 1.0) for f in f0])
+    print(f"{len(clips)} frames; warp: ±12 px, ±3°, ±3 %; jitter: brightness/contrast ±10 %, blur σ ≤ 1 px, "
+          f"noise 3/255")
+    print(f"{'candidate':16s} {'grid':>5s} {'dim':>4s}  top-1  within-1  top-1(textured)  "
+          f"signal/nuisance  frames/s (batch 8, {torch.get_num_threads()} threads)")
+    for name, (fn, side) in candidates().items():
+        cell = size // side
+        with torch.no_grad():
+            a, b, c, j = (torch.cat([fn(x) for x in frames.split(16)]) for frames in (f0, warped, f16, jittered))
+        # ground truth: the original cell holding each warped cell centre
+        ctr = (np.arange(side) + 0.5) * cell - 0.5
+        yy, xx = np.meshgrid(ctr, ctr, indexing="ij")
+        pts = np.stack([xx.ravel(), yy.ravel()], -1)
+        nn = _cos_nn(b, a).numpy()
+        hit, near, hit_t, n_t = [], [], [], 0
+        std = raw_features(f0, cell).std(-1).numpy()  # texture of each original cell
+        for i, m in enumerate(ms):
+            inv = np.linalg.inv(np.vstack([m, [0, 0, 1]]))[:2]
+            src = apply_pts(inv, pts)
+            ok = ((src >= 0) & (src <= size - 1)).all(-1)
+            gt_r, gt_c = (src[:, 1] + 0.5) // cell, (src[:, 0] + 0.5) // cell
+            gt_r, gt_c = np.clip(gt_r, 0, side - 1), np.clip(gt_c, 0, side - 1)
+            pr, pc = nn[i] // side, nn[i] % side
+            h1 = (pr == gt_r) & (pc == gt_c)
+            n1 = (np.abs(pr - gt_r) <= 1) & (np.abs(pc - gt_c) <= 1)
+            hit.extend(h1[ok])
+            near.extend(n1[ok])
+            tex = std[i][(gt_r * side + gt_c).astype(int)] > 0.03
+            hit_t.extend(h1[ok & tex])
+        cos = torch.nn.functional.cosine_similarity
+        signal = (1 - cos(a, c, dim=-1)).mean()
+        nuisance = (1 - cos(a, j, dim=-1)).mean()
+        x = f0[:8]
+        fps = 8 / timed(lambda: fn(x), args.repeats)
+        print(f"{name:16s} {side:2d}x{side:<2d} {a.shape[-1]:4d}  {np.mean(hit):.3f}  {np.mean(near):.3f}     "
+              f"{np.mean(hit_t):.3f}            {float(signal / nuisance):6.2f}        {fps:7.0f}")
+
+
+def timed(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 if __name__ == "__main__":
@@ -242,3 +446,5 @@ if __name__ == "__main__":
     a = p.parse_args()
     if a.what in ("lk", "all"):
         run_lk(a)
+    if a.what in ("features", "all"):
+        run_features(a)

@@ -25,7 +25,13 @@ def tiny_batch(model, batch_size=2, seed=0):
     gen = torch.Generator().manual_seed(seed)
     h, w = g.grid[0] * 2, g.grid[1] * 2
     d = model.config.model.dims
+    extra = {}  # every other target's inputs, from its own example batch (e.g. motion.tracks)
+    for t in model.targets.values():
+        for k, v in t.example(batch_size, gen)[1].items():
+            if not k.startswith(("video.", "action.")):
+                extra[k] = v
     return {
+        **extra,
         "latents": torch.randn(batch_size, g.latent_channels, g.ref_frames + g.future_frames, h, w, generator=gen),
         "latents_valid": torch.ones(batch_size, g.future_frames, dtype=torch.bool),
         "actions": torch.randn(batch_size, g.action_horizon, g.action_dim, generator=gen),

@@ -19,7 +19,8 @@ def test_builtin_presets_validate():
 def test_extends_chain_merges():
     cfg = resolve("mt-wam")
     assert cfg.model.mask_policy.type == "mt-wam"            # own value
-    assert set(cfg.model.targets) == {"video", "action"}     # inherited from fast-wam
+    assert set(cfg.model.targets) == {"video", "action", "motion", "features"}  # video/action from fast-wam
+    assert cfg.model.targets["motion"].weight == 0.5 and cfg.model.targets["features"].weight == 0.25
     assert cfg.model.targets["action"].weight == 1.0
 
 

@@ -94,6 +94,6 @@ def test_branch_depth_and_missing_branch(reg):
 
     assert _model(reg, "model.branch.depth=3").branch.fork_layer == 1
     with pytest.raises(ConfigError, match="adds the branch stream 'motion', which needs model.branch"):
-        tiny_model("mt-wam", *MTWAM[1:])
+        tiny_model("mt-wam", *MTWAM, "model.branch=null")
     with pytest.raises(ConfigError, match="model.targets.motion.teacher: 'nope' is not a key of model.teachers"):
         tiny_model("mt-wam", *MTWAM, "model.targets.motion.teacher=nope")

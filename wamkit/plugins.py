@@ -28,6 +28,7 @@ ENTRY_POINT_GROUP = "wamkit"
 DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.builtin.models",
     "wamkit.builtin.encoders",
+    "wamkit.builtin.teachers",
     "wamkit.builtin.masks",
     "wamkit.builtin.targets",
     "wamkit.builtin.mtwam",

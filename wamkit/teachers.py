@@ -118,22 +118,33 @@ class LKTracker(Teacher):
     """Pyramidal Lucas–Kanade point tracker (OpenCV), the offline motion teacher.
 
     Query points sit at the centres of a ``grid`` over f0 (:func:`grid_points`). Each
-    frame is resized to ``image_size`` and converted to grayscale uint8. In ``direct``
-    mode each future frame fk is tracked from f0 (``cv2.calcOpticalFlowPyrLK`` f0 → fk,
-    started from the estimate for f(k-1)); in ``chain`` mode f(k-1) → fk steps are added
-    up. A point is ``visible`` in fk when LK reports success, the forward–backward error
-    (track fk → f0 from the forward estimate, distance to the query point; in ``chain``
-    mode per step, and every earlier step must have passed) is below ``fb_threshold``
-    pixels, and the tracked point lies inside the image. ``tracks`` hold LK's estimate
-    wherever LK converged, visible or not, and 0 where LK lost the point, so they are
-    always finite.
+    frame is resized to ``image_size`` and converted to grayscale uint8. In ``chain``
+    mode (the default) the points are tracked f(k-1) → fk with ``cv2.calcOpticalFlowPyrLK``
+    and the steps add up; in ``direct`` mode every fk is tracked from f0 (started from the
+    estimate for f(k-1)). A point is ``visible`` in fk when LK reports success, the
+    forward–backward error (track back from the estimate, distance to where the step
+    started) is below ``fb_threshold`` pixels, the point lies inside the image, and (chain)
+    it was visible in f(k-1). ``tracks`` hold LK's estimate wherever LK converged, visible
+    or not; where LK lost a point it keeps its last position (so 0 if lost in the first
+    step): always finite. Points whose window reaches past the image border are less
+    accurate (up to ~1 px on synthetic shifts, against < 0.1 px inside).
 
-    Defaults and why (measured on the demo data, ``benchmarks/teachers.py lk``): a 64×64
-    teacher image (the demo camera size; upsampling did not help), an 8×8 grid (one
-    query point per latent pixel of a 64-px camera under the default ×8 codec, as the
-    reference's 14×14 points are the latent grid of a 224-px camera under Wan's ×16
-    VAE), ``direct`` mode (more accurate than chaining at P = 2), window 15, 3 pyramid
-    levels (displacements of up to ~30 px between frames 16 apart on the gripper camera).
+    Defaults and why (measured on the demo data, ``benchmarks/teachers.py lk``, numbers in
+    ``benchmarks/README.md``):
+
+    * ``image_size`` 64×64, the demo camera size, so that displacements are in camera
+      pixels (what the motion target divides by the codec factor). Tracking at 128×128
+      (window 31) is more accurate (about −30 % mean error against a fine-step reference on
+      the corner camera) but reports displacements in 128-px units;
+    * ``grid`` 8×8: one query point per latent pixel of a 64-px camera under the default ×8
+      codec, as the reference's 14×14 points are the latent grid of a 224-px camera under
+      Wan's ×16 VAE;
+    * ``chain``: as accurate as ``direct`` on synthetic warps, closer to a fine-step
+      reference on real clips (0.27 vs 0.37 px mean at frame 32 on the corner camera) and
+      more points kept;
+    * window 15 (better than 9 or 21), ``fb_threshold`` 0.5 px (1 px keeps ~7 % more points
+      at ~25 % more error), 2 pyramid levels (the most OpenCV builds for a 15-px window on a
+      64-px image: it stops where a level gets smaller than the window).
     """
 
     name = "lk-tracker"
@@ -145,11 +156,12 @@ class LKTracker(Teacher):
             "(height, width) the frames are resized to before tracking; displacements are in these pixels."))
         grid: tuple[int, int] = Field(default=(8, 8), description=(
             "(gh, gw) query points at the cell centres of f0; G = gh*gw."))
-        mode: Literal["direct", "chain"] = Field(default="direct", description=(
-            "direct: track f0 -> fk for each k (started from the k-1 estimate); chain: add up f(k-1) -> fk steps."))
+        mode: Literal["chain", "direct"] = Field(default="chain", description=(
+            "chain: add up f(k-1) -> fk steps; direct: track f0 -> fk for each k (started from the k-1 estimate)."))
         window: int = Field(default=15, ge=3, le=101, description="LK search window side in pixels (odd).")
-        levels: int = Field(default=3, ge=0, le=8, description="Maximal pyramid level (0: no pyramid).")
-        fb_threshold: float = Field(default=1.0, gt=0, description=(
+        levels: int = Field(default=2, ge=0, le=8, description=(
+            "Maximal pyramid level (0: no pyramid); OpenCV stops earlier where a level gets smaller than the window."))
+        fb_threshold: float = Field(default=0.5, gt=0, description=(
             "A point is visible only if its forward-backward error is below this, in teacher pixels."))
         iterations: int = Field(default=30, ge=1, le=1000, description="LK iterations per pyramid level (at most).")
         epsilon: float = Field(default=0.01, gt=0, description="LK stops iterating when the update is below this (pixels).")

@@ -4,7 +4,8 @@ Nothing is downloaded: each writer builds a small random model with the same lib
 class as the real checkpoint and saves it with ``save_pretrained``, so the loaders see
 the real file names and key layout (diffusers ``AutoencoderKLWan``: ``config.json`` +
 ``diffusion_pytorch_model.safetensors``; transformers ``UMT5EncoderModel``:
-``config.json`` + ``model.safetensors`` + a fast tokenizer's ``tokenizer.json``).
+``config.json`` + ``model.safetensors`` + a fast tokenizer's ``tokenizer.json``; transformers
+``Dinov2Model``: ``config.json`` + ``model.safetensors``).
 A writer returns the folder; a folder already holding the checkpoint is reused.
 """
 
@@ -85,4 +86,26 @@ def write_tiny_umt5(path: str | os.PathLike, d_model: int = 32, num_layers: int 
         model = UMT5EncoderModel(cfg)
     model.save_pretrained(str(path))
     tok.save_pretrained(str(path))
+    return path
+
+
+def write_tiny_dinov2(path: str | os.PathLike, hidden_size: int = 32, num_layers: int = 2, patch_size: int = 14,
+                      image_size: int = 56, seed: int = 0) -> Path:
+    """A tiny random transformers ``Dinov2Model`` (``config.json`` + ``model.safetensors``).
+
+    ``image_size`` (the position-embedding grid, 4×4 patches at the defaults) differs from
+    the teacher's default 224 on purpose, as the real checkpoints' 518 does, so loading it
+    exercises the position-embedding interpolation.
+    """
+    from transformers import Dinov2Config, Dinov2Model
+
+    path = Path(path)
+    if _done(path, "config.json", "model.safetensors"):
+        return path
+    cfg = Dinov2Config(hidden_size=hidden_size, num_hidden_layers=num_layers, num_attention_heads=max(1, hidden_size // 16),
+                       mlp_ratio=2, patch_size=patch_size, image_size=image_size, layerscale_value=0.5)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = Dinov2Model(cfg)
+    model.save_pretrained(str(path))
     return path

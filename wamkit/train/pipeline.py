@@ -185,15 +185,22 @@ class BatchEncoder:
         cache = self.teacher_caches.get(name)
         if cache is None or sources is None:
             return teacher.extract(frames)
-        rows = []
+        keys, rows = [], []
         for i in range(frames.shape[0]):
             src = sources[batch["dataset_index"][i]]
-            key = {"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
-                   "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
-                   "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
-                   "stride": self.data_cfg.video_stride, "tf": self.tf}
-            rows.append(cache.get_or_compute(
-                key, lambda f=frames[i:i + 1]: {k: v[0] for k, v in teacher.extract(f).items()}))
+            keys.append({"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+                         "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
+                         "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                         "stride": self.data_cfg.video_stride, "tf": self.tf})
+            rows.append(cache.read(keys[-1], teacher.outputs))
+        missing = [i for i, r in enumerate(rows) if r is None]
+        if missing:  # one teacher call for every miss of the batch
+            out = teacher.extract(frames[missing])
+            for j, i in enumerate(missing):
+                rows[i] = {k: v[j].detach().cpu() for k, v in out.items()}
+                cache.write(keys[i], rows[i])
+        cache.hits += len(rows) - len(missing)
+        cache.misses += len(missing)
         return {k: torch.stack([r[k] for r in rows]).to(self.device) for k in rows[0]}
 
     def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None) -> dict[str, torch.Tensor]:

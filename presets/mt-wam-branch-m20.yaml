@@ -1,0 +1,7 @@
+name: mt-wam-branch-m20
+description: MT-WAM ablation — branch depth M = 20 of 30 blocks at paper size (the same fraction at other sizes)
+extends: mt-wam
+model:
+  branch:
+    type: dual-stream
+    fraction: 0.666667
