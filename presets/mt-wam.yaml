@@ -20,6 +20,7 @@ model:
     features:
       type: efficientnet-lite0
       horizon: 1
+      image_size: [64, 64]   # the demo camera size: a 4x4 grid of 112-d features (stage 5, stride 16)
   targets:
     motion:
       type: motion
@@ -30,5 +31,5 @@ model:
       type: visual-features
       teacher: features
       weight: 0.25
-      grid: [8, 8]
+      grid: [4, 4]
       dim: 112
