@@ -270,32 +270,45 @@ def lk_dense_reference(cfg: LKTracker.Config, dense: torch.Tensor, gap: int = 16
     return res, ref
 
 
+LK_VARIANTS = [("default", {}), ("mode=direct", {"mode": "direct"}), ("levels=0", {"levels": 0}),
+               ("levels=2", {"levels": 2}), ("window=9", {"window": 9}), ("window=21", {"window": 21}),
+               ("fb_threshold=1", {"fb_threshold": 1.0}),
+               ("image 128, w31", {"image_size": (128, 128), "window": 31, "levels": 2})]
+
+
 def run_lk(args) -> None:
-    clips = demo_clips(args.clips)
-    print(f"{len(clips)} clips (frames 0, 16, 32; corner and gripper alternate)")
+    dense = demo_clips(args.clips, dense=True)
+    clips = dense[:, [0, 16, 32]]
+    print(f"{len(clips)} clips (frames 0, 16, 32 of windows; corner and gripper alternate); "
+          f"defaults: {LKTracker.Config().model_dump()}")
     base = LKTracker.Config()
-    variants = [("default", {})]
-    if not args.quick:
-        variants += [("mode=chain", {"mode": "chain"}), ("image_size=128", {"image_size": (128, 128), "window": 31}),
-                     ("window=9", {"window": 9}), ("window=21", {"window": 21}), ("levels=2", {"levels": 2}),
-                     ("levels=4", {"levels": 4}), ("fb_threshold=0.5", {"fb_threshold": 0.5}),
-                     ("fb_threshold=2", {"fb_threshold": 2.0})]
-    print("(a) synthetic warps of real frames: EPE visible (px, k=1/k=2) | median | visible frac | EPE all")
+    variants = LK_VARIANTS if not args.quick else LK_VARIANTS[:1]
+    print("(a) synthetic clips f0, W(f0), W(W(f0)) of real frames; k=1/k=2: EPE of visible points (px) | median | "
+          "fraction visible | EPE of all points")
     for name, upd in variants:
         cfg = base.model_copy(update=upd)
-        for label, affine, photo in (("translate", False, False), ("affine", True, False),
-                                     ("affine+photo", True, True)):
-            ev, fr, ea, med = lk_synthetic(cfg, clips, affine, photo)
-            print(f"  {name:18s} {label:13s} EPE {ev[0]:.3f}/{ev[1]:.3f}  med {med[0]:.3f}/{med[1]:.3f}  "
-                  f"vis {fr[0]:.3f}/{fr[1]:.3f}  EPE-all {ea[0]:.2f}/{ea[1]:.2f}")
+        for label, affine, photo, shift in (("translate 3", False, False, 3.0), ("affine 3", True, False, 3.0),
+                                            ("affine 3+photo", True, True, 3.0), ("translate 10", False, False, 10.0)):
+            ev, fr, ea, med = lk_synthetic(cfg, clips, affine, photo, shift=shift)
+            f = lambda xs, fmt=".3f": "/".join(format(x, fmt) for x in xs)  # noqa: E731
+            print(f"  {name:16s} {label:15s} EPE {f(ev)}  med {f(med)}  vis {f(fr)}  EPE-all {f(ea, '.2f')}")
     print("(b) real clips, k=1/k=2: LK converged | FB error of those: median (px), < 1 px | visible | "
           "static visible points: mean, p95 displacement (px) (n)")
     for name, upd in variants:
         cfg = base.model_copy(update=upd)
         for cam, r in lk_real(cfg, clips).items():
             f = lambda key, fmt=".3f": "/".join(format(x, fmt) for x in r[key])  # noqa: E731
-            print(f"  {name:18s} {cam:8s} conv {f('converged')}  FBmed {f('fb_median')}  FB<1 {f('fb_below1')}  "
+            print(f"  {name:16s} {cam:8s} conv {f('converged')}  FBmed {f('fb_median')}  FB<1 {f('fb_below1')}  "
                   f"vis {f('visible')}  static {f('static_mean')} p95 {f('static_p95')} (n={f('static_n', 'd')})")
+    print(f"(c) real clips against a fine-step reference (LK chained through all 32 frames at 128², window 31), "
+          f"k=1/k=2: distance to it (px): mean | median | p90 | fraction of its points visible (its points)")
+    ref = None
+    for name, upd in variants:
+        r, ref = lk_dense_reference(base.model_copy(update=upd), dense, ref=ref)
+        for cam, x in r.items():
+            f = lambda key, fmt=".3f": "/".join(format(v, fmt) for v in x[key])  # noqa: E731
+            print(f"  {name:16s} {cam:8s} mean {f('mean')}  med {f('median')}  p90 {f('p90')}  "
+                  f"recall {f('recall')} (n={f('n', 'd')})")
 
 
 # --------------------------------------------------------------------------- feature candidates
@@ -437,6 +450,35 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+# --------------------------------------------------------------------------- throughput
+
+
+def run_speed(args) -> None:
+    """Clips/s of each teacher at its default config: one camera, 1 + P = 3 frames of 64×64 per clip."""
+    from transformers import Dinov2Config, Dinov2Model
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs; "
+          f"clips of one 64×64 camera, 1+P = 3 frames; medians of {args.repeats} runs")
+    teachers = {"lk-tracker": LKTracker(LKTracker.Config()),
+                "efficientnet-lite0": EfficientNetLite0Teacher(EfficientNetLite0Teacher.Config())}
+    with tempfile.TemporaryDirectory() as d:
+        # DINOv2 ViT-B/14 with random weights (speed does not depend on them), config as facebook/dinov2-base
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(0)
+            Dinov2Model(Dinov2Config(image_size=518)).save_pretrained(d)
+        teachers["dinov2 (ViT-B/14, 224²)"] = DINOv2Teacher(DINOv2Teacher.Config(path=d))
+        for name, t in teachers.items():
+            batches = (1, 8) if "dinov2" not in name else (1, 4)
+            for b in batches:
+                x = torch.rand(b, 3, 3, 64, 64, generator=torch.Generator().manual_seed(0))
+                x = torch.nn.functional.avg_pool2d(x.flatten(0, 1), 3, 1, 1).reshape(x.shape)  # some texture
+                with torch.no_grad():
+                    dt = timed(lambda: t.extract(x), args.repeats if "dinov2" not in name else max(2, args.repeats // 2))
+                imgs = 3 if name == "lk-tracker" else 2
+                print(f"  {name:24s} batch {b:2d}: {b / dt:8.1f} clips/s = {b * imgs / dt:8.1f} images/s "
+                      f"({dt * 1e3 / b:.1f} ms / clip); outputs {t.outputs}")
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("what", choices=["lk", "features", "speed", "all"], nargs="?", default="all")
@@ -448,3 +490,5 @@ if __name__ == "__main__":
         run_lk(a)
     if a.what in ("features", "all"):
         run_features(a)
+    if a.what in ("speed", "all"):
+        run_speed(a)

@@ -107,10 +107,6 @@ def to_gray_u8(images: torch.Tensor) -> np.ndarray:
     return gray.round().clamp(0, 255).to(torch.uint8).cpu().numpy()
 
 
-def _pair(v) -> tuple[int, int]:
-    return (int(v), int(v)) if isinstance(v, int) else tuple(int(x) for x in v)
-
-
 # --------------------------------------------------------------------------- Lucas–Kanade
 
 
@@ -142,9 +138,12 @@ class LKTracker(Teacher):
     * ``chain``: as accurate as ``direct`` on synthetic warps, closer to a fine-step
       reference on real clips (0.27 vs 0.37 px mean at frame 32 on the corner camera) and
       more points kept;
-    * window 15 (better than 9 or 21), ``fb_threshold`` 0.5 px (1 px keeps ~7 % more points
-      at ~25 % more error), 2 pyramid levels (the most OpenCV builds for a 15-px window on a
-      64-px image: it stops where a level gets smaller than the window).
+    * window 15 (better than 9 or 21); ``fb_threshold`` 0.5 px (1 px keeps ~7 % more points
+      at ~25 % more error);
+    * 1 pyramid level: on the gripper camera it keeps more points and agrees better with the
+      fine-step reference than 2 (the most OpenCV builds for a 15-px window on a 64-px image),
+      whose 16-px top level lets one large occluder or flat region bias every point; 2
+      levels reach larger motions on synthetic shifts (10 px per step).
     """
 
     name = "lk-tracker"
@@ -159,7 +158,7 @@ class LKTracker(Teacher):
         mode: Literal["chain", "direct"] = Field(default="chain", description=(
             "chain: add up f(k-1) -> fk steps; direct: track f0 -> fk for each k (started from the k-1 estimate)."))
         window: int = Field(default=15, ge=3, le=101, description="LK search window side in pixels (odd).")
-        levels: int = Field(default=2, ge=0, le=8, description=(
+        levels: int = Field(default=1, ge=0, le=8, description=(
             "Maximal pyramid level (0: no pyramid); OpenCV stops earlier where a level gets smaller than the window."))
         fb_threshold: float = Field(default=0.5, gt=0, description=(
             "A point is visible only if its forward-backward error is below this, in teacher pixels."))
@@ -228,6 +227,7 @@ class LKTracker(Teacher):
             if self.config.mode == "direct":
                 pk, ok = self._lk(gray[0], gray[k], p0, init=None if k == 1 else prev)
                 good = self._fb_ok(gray[0], gray[k], p0, pk, ok)
+                pk = np.where(ok[:, None], pk, prev)  # lost: keep the last position
             else:
                 pk, ok = self._lk(gray[k - 1], gray[k], prev)
                 good = self._fb_ok(gray[k - 1], gray[k], prev, pk, ok) & prev_vis
