@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/teachers.py lk        [--clips 240]   # LK accuracy on the demo data
     .venv/bin/python benchmarks/teachers.py features  [--clips 240]   # offline feature-teacher candidates
-    .venv/bin/python benchmarks/teachers.py speed     [--repeats 5]   # frames/s of each teacher
+    .venv/bin/python benchmarks/teachers.py speed     [--repeats 5] [--threads N]   # clips/s of each teacher
     .venv/bin/python benchmarks/teachers.py all
 
 Data: clips of the embedded Meta-World demo dataset (``wamkit data demo``; 64×64 cameras
@@ -14,28 +14,41 @@ cameras. Nothing is downloaded.
 
 * (a) on synthetic clips with known motion: f1 = W(f0), f2 = W(W(f0)) for a real demo
   frame f0 and a random warp W (a translation of up to ±3 px per axis, or an affine:
-  that translation plus rotation ±3°, scale ±3 %, about the image centre; bilinear,
-  reflected border), optionally with a photometric change (brightness ×[0.95, 1.05],
-  Gaussian noise σ = 2/255). End-point error (EPE, 64-px camera pixels) of the points the
-  tracker marks visible among those whose true position stays inside the image, the
-  fraction of them marked visible, and the EPE over all of them;
-* (b) on the real clips: forward–backward error (track f0 → fk, then fk → f0 from the
-  estimate) for k = 1, 2 (16 and 32 frames), the fraction marked visible, and the
-  displacement of points in static regions (no pixel of their window changes by more
-  than 2/255 between f0 and fk: the true motion is 0).
+  that translation plus rotation ±3°, scale ±3 %, about the image centre; or ±10 px per
+  axis; bilinear, reflected border), optionally with a photometric change (brightness
+  ×[0.95, 1.05], Gaussian noise σ = 2/255). End-point error (EPE, 64-px camera pixels) of
+  the points the tracker marks visible among those whose true position stays inside the
+  image, the fraction of them marked visible, and the EPE over all of them;
+* (b) on the real clips: forward–backward error (track f0 → fk, then back from the
+  estimate, through every step in chain mode) for k = 1, 2 (16 and 32 frames) of the
+  points LK converged on, the fraction marked visible, and the displacement of visible
+  points in static regions (no pixel of their window changes by more than 2/255 between
+  f0 and fk: the true motion is 0);
+* (c) on the real clips against a fine-step reference: LK chained through all 32 frames
+  (1-frame steps, checked at each step, at 128² with window 31); distance to it at frames
+  16 and 32 over the points both keep, and the fraction of its points marked visible.
 
-``features``: candidates for the offline feature teacher, each at an 8×8 patch grid per
-64-px camera (one patch per latent pixel under the default ×8 codec) and some at 16×16:
+Each measurement runs for the defaults and for one-parameter variants (mode, pyramid
+levels, window, forward–backward threshold, a 128² teacher image).
+
+``features``: candidates for the offline feature teacher (EfficientNet-Lite0 stages at
+several input sizes, dense HOG, colour histograms, raw pixels), mostly at an 8×8 patch
+grid per 64-px camera (one patch per latent pixel under the default ×8 codec), some at
+16×16:
 
 * (1) nearest-neighbour patch matching under a known warp: a real frame and the frame
-  under a random affine (±3 px, ±3°, ±3 %) with photometric jitter (brightness ×[0.9, 1.1],
-  contrast ×[0.9, 1.1], noise σ = 3/255); for each patch of the warped frame whose centre
-  maps inside the original, the cosine nearest neighbour among the original's patches;
-  top-1 accuracy (the patch containing the mapped centre) and within one patch;
+  under a random affine (±12 px, ±3°, ±3 %) with photometric jitter (brightness and
+  contrast ×[0.9, 1.1], Gaussian blur σ ≤ 1 px, noise σ = 3/255); for each patch of the
+  warped frame whose centre maps inside the original, the cosine nearest neighbour among
+  the original's patches; top-1 accuracy (the patch containing the mapped centre), within
+  one patch, and top-1 on textured patches;
 * (2) signal to nuisance: mean cosine distance (1 − cos) per patch between real frames
   16 apart divided by the mean cosine distance under the photometric jitter alone (a
   good target changes with the scene, not with low-level appearance);
 * dimension and frames/s.
+
+``speed``: clips/s of each teacher at its default config (one 64×64 camera, 1 + P = 3
+frames per clip); DINOv2 ViT-B/14 with random weights (speed does not depend on them).
 """
 
 from __future__ import annotations
@@ -473,7 +486,8 @@ def run_speed(args) -> None:
                 x = torch.rand(b, 3, 3, 64, 64, generator=torch.Generator().manual_seed(0))
                 x = torch.nn.functional.avg_pool2d(x.flatten(0, 1), 3, 1, 1).reshape(x.shape)  # some texture
                 with torch.no_grad():
-                    dt = timed(lambda: t.extract(x), args.repeats if "dinov2" not in name else max(2, args.repeats // 2))
+                    reps = args.repeats if "dinov2" not in name else max(2, args.repeats // 2)
+                    dt = timed(lambda: t.extract(x), reps)
                 imgs = 3 if name == "lk-tracker" else 2
                 print(f"  {name:24s} batch {b:2d}: {b / dt:8.1f} clips/s = {b * imgs / dt:8.1f} images/s "
                       f"({dt * 1e3 / b:.1f} ms / clip); outputs {t.outputs}")
@@ -485,7 +499,10 @@ if __name__ == "__main__":
     p.add_argument("--clips", type=int, default=240)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="defaults only, no sweeps")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     a = p.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
     if a.what in ("lk", "all"):
         run_lk(a)
     if a.what in ("features", "all"):

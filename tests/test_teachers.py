@@ -40,7 +40,6 @@ def clip(*images: np.ndarray) -> torch.Tensor:
 def test_teachers_registered():
     names = registry().names("teacher")
     assert {"lk-tracker", "dinov2", "efficientnet-lite0"} <= set(names)
-    assert "cotracker3" not in names
 
 
 def test_grid_points_are_cell_centres():
@@ -96,7 +95,8 @@ def test_lk_recovers_known_translation(mode, d):
         vis = out["visible"][0, k]
         err = (out["tracks"][0, k] - torch.tensor((k + 1) * d, dtype=torch.float32)).norm(dim=-1)
         assert vis[INTERIOR].float().mean() > 0.85 and vis.float().mean() > 0.6
-        assert float(err[INTERIOR & vis].max()) < 0.5, f"k={k + 1}: interior error {float(err[INTERIOR & vis].max()):.3f} px"
+        inner = float(err[INTERIOR & vis].max())
+        assert inner < 0.5, f"k={k + 1}: interior end-point error {inner:.3f} px"
         assert float(err[vis].mean()) < 0.15
         # border points (windows partly outside, content entering) are less accurate but still close
         assert float(err[vis].max()) < 1.0

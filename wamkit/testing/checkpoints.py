@@ -102,8 +102,9 @@ def write_tiny_dinov2(path: str | os.PathLike, hidden_size: int = 32, num_layers
     path = Path(path)
     if _done(path, "config.json", "model.safetensors"):
         return path
-    cfg = Dinov2Config(hidden_size=hidden_size, num_hidden_layers=num_layers, num_attention_heads=max(1, hidden_size // 16),
-                       mlp_ratio=2, patch_size=patch_size, image_size=image_size, layerscale_value=0.5)
+    cfg = Dinov2Config(hidden_size=hidden_size, num_hidden_layers=num_layers,
+                       num_attention_heads=max(1, hidden_size // 16), mlp_ratio=2, patch_size=patch_size,
+                       image_size=image_size, layerscale_value=0.5)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = Dinov2Model(cfg)
