@@ -22,6 +22,7 @@ import torch
 from pydantic import Field
 
 from .interfaces import BuildContext, ComponentConfig, LatentCodec
+from .io import model_folder_problem
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -151,8 +152,8 @@ class Wan22VAE(LatentCodec):
 
         self.config = config
         path = Path(config.path).expanduser()
-        if not (path / "config.json").is_file():
-            what = "does not exist" if not path.exists() else "has no config.json"
+        what = model_folder_problem(path)
+        if what:
             raise FileNotFoundError(
                 f"latent codec 'wan22-vae': `path` {str(path)!r} {what}; set it (model.latent_codec.path) "
                 f"to a local diffusers AutoencoderKLWan folder (config.json + diffusion_pytorch_model.safetensors)")

@@ -21,3 +21,11 @@ def write_text_atomic(path: Path, text: str) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def model_folder_problem(path: Path) -> str | None:
+    """Why ``path`` is not a local model folder (``"does not exist"`` / ``"has no config.json"``),
+    or None when it is one. Callers word the error for their own config field."""
+    if (path / "config.json").is_file():
+        return None
+    return "does not exist" if not path.exists() else "has no config.json"

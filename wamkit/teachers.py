@@ -54,6 +54,7 @@ import torch.nn.functional as F
 from pydantic import Field, field_validator
 
 from .interfaces import BuildContext, ComponentConfig, Teacher
+from .io import model_folder_problem
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -291,8 +292,8 @@ class DINOv2Teacher(Teacher):
 
         self.config = config
         path = Path(config.path).expanduser()
-        if not (path / "config.json").is_file():
-            what = "does not exist" if not path.exists() else "has no config.json"
+        what = model_folder_problem(path)
+        if what:
             raise FileNotFoundError(
                 f"teacher 'dinov2': `path` {str(path)!r} {what}; set it to a local folder of a transformers "
                 f"Dinov2Model (config.json + model.safetensors), e.g. a copy of facebook/dinov2-base")

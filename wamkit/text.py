@@ -30,6 +30,7 @@ import torch
 from pydantic import Field
 
 from .interfaces import BuildContext, ComponentConfig, TextEncoder
+from .io import model_folder_problem
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -152,8 +153,8 @@ class UMT5Text(_HFTextEncoder):
 
         self.config = config
         path = Path(config.path).expanduser()
-        if not (path / "config.json").is_file():
-            what = "does not exist" if not path.exists() else "has no config.json"
+        what = model_folder_problem(path)
+        if what:
             raise _missing(self.name, "path", path, f"{what}; set it (model.text_encoder.path) to a local "
                                                      "UMT5EncoderModel folder")
         tok_path = Path(config.tokenizer_path).expanduser() if config.tokenizer_path else path
