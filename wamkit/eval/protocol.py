@@ -1,0 +1,47 @@
+"""The policy protocol the evaluation harness drives.
+
+An **observation** is a plain dict in the layout of the training data (the LeRobot keys
+of the demo dataset), one environment step, no batch dimension:
+
+=================================  ===============  =========================================
+key                                value            content
+=================================  ===============  =========================================
+``observation.images.<camera>``    uint8 [H, W, 3]  RGB render, the right way up (as recorded)
+``observation.state``              float32 [S]      proprioception, same units as the dataset
+``task``                           str              the instruction
+=================================  ===============  =========================================
+
+``act`` returns one action ``float32 [A]`` in the dataset's (unnormalised) action units.
+Chunking, re-planning and ensembling happen inside the policy; the harness only times
+each call and steps the environment.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+Observation = dict[str, Any]
+
+
+class PolicyError(RuntimeError):
+    """A policy that cannot be loaded or cannot serve the given observation."""
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the harness needs from a policy."""
+
+    name: str
+    """Short label for tables (e.g. ``mt-wam``, ``act``)."""
+    cameras: list[str]
+    """Camera keys it reads (``observation.images.<key>``), e.g. ``["corner", "gripper"]``."""
+    image_size: tuple[int, int]
+    """(H, W) it was trained on; the harness renders at this size."""
+
+    def reset(self) -> None:
+        """Forget the previous episode (queued actions, ensembles)."""
+
+    def act(self, observation: Observation) -> np.ndarray:
+        """One action ``float32 [A]`` for this step."""
