@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 from importlib import metadata
@@ -236,3 +237,74 @@ def register_commands(register):
     register(Command("info", "versions, plugins and device, for bug reports", lambda p: None, _info_run))
     register(Command("train", "train a preset (`wamkit train --preset mt-wam`)", _train_args, _train_run))
     register(Command("plot", "loss curves of a run as a PNG", _plot_args, _plot_run))
+    register(Command("eval", "closed-loop success in simulation (`--suite robustness` for perturbations)",
+                     _eval_args, _eval_run))
+
+
+# --------------------------------------------------------------------------- eval
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    from ..eval.harness import DEFAULT_TASKS
+    from ..eval.perturb import AXES, LEVELS
+
+    p.add_argument("--checkpoint", required=True, metavar="PATH",
+                   help="wamkit run dir or checkpoint folder, a lerobot pretrained_model folder (or its "
+                        "lerobot-train output dir), or `expert` (Meta-World's scripted expert, an oracle)")
+    p.add_argument("--env", default="metaworld", help="simulator (default: metaworld)")
+    p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), metavar="TASK", help="tasks to run")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per task and cell (default: 10)")
+    p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
+                   help="standard: the clean scene; robustness: clean + every perturbation axis and level")
+    p.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES), metavar="AXIS",
+                   help=f"robustness axes (default: all of {', '.join(AXES)})")
+    p.add_argument("--levels", nargs="+", type=int, default=list(LEVELS), choices=list(LEVELS),
+                   help="perturbation levels (default: 1 2 3)")
+    p.add_argument("--out", metavar="DIR", help="results dir (default: <run>/eval-<suite>, or runs/eval/<name>-<suite>)")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="parallel worker processes, each with the policy loaded once (0: in this process)")
+    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (default: 200)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
+    p.add_argument("--videos", type=int, default=1, help="episodes per task and cell saved as MP4 (default: 1)")
+    p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
+                                                "(default: half the action horizon)")
+    p.add_argument("--ensemble", type=float, metavar="M",
+                   help="temporal ensembling of overlapping chunks with weights exp(-M*i) (use with --replan 1)")
+    p.add_argument("--denoise-steps", type=int, default=10, help="Euler steps of the action flow (default: 10)")
+    p.add_argument("--device", default="cpu", help="torch device of the policy (default: cpu)")
+
+
+def _eval_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..eval.harness import EvalError, EvalSpec, PolicySpec, detect_kind, evaluate, suite_cells
+    from ..eval.protocol import PolicyError
+
+    try:
+        kind = detect_kind(args.checkpoint)
+        if args.episodes <= 0 or args.max_steps <= 0:
+            raise EvalError("--episodes and --max-steps must be positive")
+        options: dict = {}
+        if kind == "wamkit":
+            options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,
+                       "denoise_steps": args.denoise_steps}
+        elif kind == "lerobot":
+            options = {"device": args.device, **({"replan": args.replan} if args.replan else {})}
+        policy = PolicySpec(kind, "" if kind == "expert" else str(Path(args.checkpoint).absolute()), options)
+        spec = EvalSpec(env=args.env, tasks=tuple(args.tasks), episodes=args.episodes, seed=args.seed,
+                        max_steps=args.max_steps, cells=suite_cells(args.suite, tuple(args.axes), tuple(args.levels)),
+                        videos=args.videos)
+        if args.out:
+            out = Path(args.out)
+        elif kind == "wamkit" and (Path(args.checkpoint) / "config.yaml").is_file():
+            out = Path(args.checkpoint) / f"eval-{args.suite}"
+        else:
+            out = Path("runs") / "eval" / f"{Path(args.checkpoint).name or kind}-{args.suite}"
+        summary = evaluate(policy, spec, out, workers=args.workers)
+    except (EvalError, PolicyError, ValueError) as exc:
+        print(f"wamkit eval: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print((out / "summary.md").read_text(), end="")
+    tp = summary["throughput"]
+    print(f"results: {out} ({tp['episodes_run']} episodes in {tp['wall_s']} s, {tp['episodes_per_min']} episodes/min)")
+    return EXIT_OK

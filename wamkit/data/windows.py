@@ -53,6 +53,26 @@ def _open(src: Source, delta: dict[str, list[float]] | None):
         raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: cannot be opened ({type(exc).__name__}: {exc})") from exc
 
 
+def side_by_side(views: list[torch.Tensor], image_size, mode: str = "rgb") -> torch.Tensor:
+    """Camera views ``[n, ch, h0, w0]`` (float) → ``[ch, n, H, C·W]``: each resized to
+    ``image_size`` (bilinear with antialiasing for RGB, nearest for depth), then laid side by
+    side in the given camera order. Training windows and live evaluation observations both go
+    through this function, so the model sees the same pixels in both."""
+    h, w = image_size
+    out = []
+    for x in views:
+        if tuple(x.shape[-2:]) != (h, w):
+            x = (F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+                 if mode == "rgb" else F.interpolate(x, size=(h, w), mode="nearest"))
+        out.append(x)
+    return torch.cat(out, dim=-1).permute(1, 0, 2, 3).contiguous()
+
+
+def to_model_range(video: torch.Tensor) -> torch.Tensor:
+    """RGB in [0, 1] → the model's [−1, 1]."""
+    return video.clamp(0, 1) * 2 - 1
+
+
 class WindowDataset(Dataset):
     """Fixed-shape training windows over one or more LeRobot datasets."""
 
@@ -121,20 +141,12 @@ class WindowDataset(Dataset):
 
     def _side_by_side(self, item: dict, keys: list[str], mode: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Frames ``[ch, n, H, C·W]`` of ``keys`` resized and laid side by side, and their pads."""
-        h, w = self.cfg.image_size
-        views, pads = [], []
-        for key in keys:
-            x = item[key].float()  # [n, ch, h0, w0]
-            if tuple(x.shape[-2:]) != (h, w):
-                x = (F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
-                     if mode == "rgb" else F.interpolate(x, size=(h, w), mode="nearest"))
-            views.append(x)
-            pads.append(item[f"{key}_is_pad"])
-        return torch.cat(views, dim=-1).permute(1, 0, 2, 3).contiguous(), torch.stack(pads).any(0)
+        video = side_by_side([item[key].float() for key in keys], self.cfg.image_size, mode)
+        return video, torch.stack([item[f"{key}_is_pad"] for key in keys]).any(0)
 
     def _frames(self, item: dict) -> tuple[torch.Tensor, torch.Tensor]:
         video, pad = self._side_by_side(item, self.image_keys, "rgb")
-        return video.clamp(0, 1) * 2 - 1, pad  # [3, n, H, C*W] in [-1, 1]
+        return to_model_range(video), pad
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         d, local = self.locate(index)

@@ -110,3 +110,37 @@ def write_tiny_dinov2(path: str | os.PathLike, hidden_size: int = 32, num_layers
         model = Dinov2Model(cfg)
     model.save_pretrained(str(path))
     return path
+
+
+TINY_COTRACKER3 = dict(latent_dim=16, hidden_size=32, num_heads=2, depth=1, virtual_tracks=4, corr_hidden=16,
+                       corr_dim=8, window_len=8)
+"""Sizes of the tiny CoTracker3 (the ``cotracker3`` teacher's size fields; official: 128, 384, 8, 3, 64,
+384, 256, 60)."""
+
+
+def write_tiny_cotracker3(path: str | os.PathLike, seed: int = 0, nested: bool = False, **sizes) -> Path:
+    """A tiny random CoTracker3 offline checkpoint in the official key layout, as one **file**.
+
+    ``path`` ending in ``.safetensors`` gives a safetensors file, anything else a torch pickle
+    like ``scaled_offline.pth`` (``nested``: the state dict under ``"model"``, as training
+    checkpoints hold it). ``sizes`` override :data:`TINY_COTRACKER3`. A file already there is
+    reused.
+    """
+    from ..teachers_cotracker import CoTracker3Dims, CoTracker3Offline
+    from ..weights import save_atomic
+
+    path = Path(path)
+    if path.is_file():
+        return path
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = CoTracker3Offline(CoTracker3Dims(**{**TINY_COTRACKER3, **sizes}))
+    state = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
+    if path.suffix == ".safetensors":
+        save_atomic(state, path)
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        torch.save({"model": state} if nested else state, str(tmp))
+        os.replace(tmp, path)
+    return path

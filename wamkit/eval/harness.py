@@ -1,0 +1,482 @@
+"""The closed-loop evaluation harness: episodes, workers, results on disk, resume, summary.
+
+::
+
+    <out>/
+      eval.json                      what was evaluated: policy identity (checkpoint hash), spec
+      episodes/<cell>/<task>/<k>.json one per finished episode (seed, success, steps, latency)
+      videos/<cell>__<task>__<k>.mp4 selected rollouts, cameras side by side
+      summary.json, summary.md       success per cell and task, per axis, throughput
+      robustness.png                 (suites with perturbations) success per axis and level
+
+A *cell* is a :class:`~wamkit.eval.perturb.Perturbation` label (``clean``, ``camera-2``, ...).
+Episode ``k`` of a task has the same seed in every cell, so cells are paired comparisons.
+Resuming: episodes whose JSON exists are never rerun; an existing ``eval.json`` that names
+another checkpoint or spec is refused (:class:`EvalError`) before anything runs.
+
+Workers (``workers`` > 0) are long-lived processes started from a forkserver; each loads the
+policy once and keeps one environment per task, and the parent writes every result
+atomically as it arrives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import sys
+import time
+import traceback
+import warnings
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..io import write_text_atomic
+from .perturb import AXES, LEVELS, Perturbation
+from .protocol import PolicyError
+
+DEFAULT_TASKS = ("reach-v3", "push-v3", "button-press-topdown-v3", "drawer-open-v3", "door-open-v3")
+
+
+class EvalError(RuntimeError):
+    """An evaluation that cannot start or continue (wrong results dir, bad policy path)."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How a worker builds the policy: ``kind`` wamkit | lerobot | expert, a path, options."""
+
+    kind: str
+    path: str = ""
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EvalSpec:
+    env: str = "metaworld"
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    episodes: int = 10
+    seed: int = 0
+    max_steps: int = 200
+    cells: tuple[str, ...] = ("clean",)
+    videos: int = 1
+    """Episodes recorded as MP4 per (cell, task): the first ``videos`` episodes."""
+
+    def key(self) -> dict[str, Any]:
+        """What each episode's result depends on (compared on resume). Tasks, cells and the
+        episode count only select episodes — seeds depend on (seed, task, k) alone — so a
+        results dir can be extended with more of them."""
+        return {"env": self.env, "seed": self.seed, "max_steps": self.max_steps}
+
+
+def suite_cells(suite: str, axes: tuple[str, ...] = AXES, levels: tuple[int, ...] = LEVELS) -> tuple[str, ...]:
+    """``standard``: the clean scene; ``robustness``: clean plus every axis at every level."""
+    if suite == "standard":
+        return ("clean",)
+    if suite == "robustness":
+        return ("clean",) + tuple(Perturbation(a, lv).label for a in axes for lv in levels)
+    raise EvalError(f"unknown suite {suite!r} (allowed: standard, robustness)")
+
+
+def episode_seed(seed: int, task: str, episode: int) -> int:
+    """Seed of episode ``episode`` of ``task``: the same in every cell, independent of the task list."""
+    return int(np.random.SeedSequence([seed, zlib.crc32(task.encode()), episode, 0xE7A1]).generate_state(1)[0])
+
+
+# --------------------------------------------------------------------------- policies
+
+
+def detect_kind(path: str) -> str:
+    p = Path(path).expanduser()
+    if path == "expert":
+        return "expert"
+    if (p / "config.yaml").is_file() or (p / "model.safetensors").is_file() and (p / "trainer.json").is_file():
+        return "wamkit"
+    if (p / "config.json").is_file() or (p / "pretrained_model" / "config.json").is_file() \
+            or (p / "checkpoints" / "last" / "pretrained_model" / "config.json").is_file():
+        return "lerobot"
+    raise EvalError(f"{path}: neither a wamkit run/checkpoint (config.yaml, model.safetensors) nor a lerobot "
+                    "policy (pretrained_model/config.json)")
+
+
+def lerobot_model_dir(path: str) -> Path:
+    p = Path(path).expanduser()
+    for cand in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
+        if (cand / "config.json").is_file():
+            return cand
+    raise EvalError(f"{path}: no lerobot pretrained_model folder")
+
+
+def build_policy(spec: PolicySpec, task: str | None = None):
+    if spec.kind == "wamkit":
+        from .policy import WamPolicy
+
+        return WamPolicy(spec.path, **spec.options)
+    if spec.kind == "lerobot":
+        from .peers import load_peer
+
+        return load_peer(str(lerobot_model_dir(spec.path)), **spec.options)
+    if spec.kind == "expert":
+        from .envs import ExpertPolicy
+
+        return ExpertPolicy(task)
+    raise EvalError(f"unknown policy kind {spec.kind!r} (allowed: wamkit, lerobot, expert)")
+
+
+def policy_identity(spec: PolicySpec) -> dict[str, Any]:
+    """What the results were produced by: kind, resolved weights file and its SHA-256."""
+    if spec.kind == "expert":
+        return {"kind": "expert"}
+    if spec.kind == "wamkit":
+        from .policy import resolve_checkpoint
+
+        try:
+            run, ckpt = resolve_checkpoint(spec.path)
+        except PolicyError as exc:
+            raise EvalError(str(exc)) from None
+        weights = ckpt / "model.safetensors"
+    else:
+        weights = lerobot_model_dir(spec.path) / "model.safetensors"
+    h = hashlib.sha256()
+    with open(weights, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return {"kind": spec.kind, "weights": str(weights.resolve()), "sha256": h.hexdigest(),
+            "options": dict(sorted(spec.options.items()))}
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_steps: int,
+                record: bool) -> tuple[dict[str, Any], list[np.ndarray]]:
+    """One rollout; returns its record and (when ``record``) the frames, cameras side by side."""
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
+    t_start = time.perf_counter()
+    obs = env.reset(seed)
+    policy.reset()
+    if hasattr(policy, "replan_ms"):
+        policy.replan_ms.clear()
+    frames: list[np.ndarray] = []
+    cams = sorted(k for k in obs if k.startswith("observation.images."))
+
+    def snap(o):
+        if record:
+            frames.append(np.concatenate([o[k] for k in cams], axis=1))
+
+    snap(obs)
+    act_ms: list[float] = []
+    success, steps = False, 0
+    for steps in range(1, max_steps + 1):
+        t0 = time.perf_counter()
+        action = policy.act(obs)
+        act_ms.append((time.perf_counter() - t0) * 1000)
+        obs, success, done = env.step(action)
+        snap(obs)
+        if success or done:
+            break
+    replan = list(getattr(policy, "replan_ms", []) or [])
+    rec = {
+        "task": task, "cell": cell, "episode": episode, "seed": seed, "instruction": env.instruction,
+        "success": bool(success), "steps": steps, "wall_s": round(time.perf_counter() - t_start, 3),
+        "latency_ms": {"act_mean": float(np.mean(act_ms)), "act_p50": float(np.percentile(act_ms, 50)),
+                       "act_p95": float(np.percentile(act_ms, 95)),
+                       "replan_mean": float(np.mean(replan)) if replan else None, "replans": len(replan)},
+    }
+    return rec, frames
+
+
+class _Runner:
+    """A policy plus one env per task (reused across cells and episodes)."""
+
+    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec) -> None:
+        self.spec, self.eval_spec = spec, eval_spec
+        self.policies: dict[str | None, Any] = {}
+        self.envs: dict[str, Any] = {}
+
+    def policy(self, task: str):
+        key = task if self.spec.kind == "expert" else None
+        if key not in self.policies:
+            self.policies[key] = build_policy(self.spec, task)
+        return self.policies[key]
+
+    def env(self, task: str, cell: str, image_size, camera_keys):
+        from ..data.demo import CAMERA_KEYS, DEFAULT_CAMERAS
+        from .envs import ENVS
+
+        names = {v: k for k, v in CAMERA_KEYS.items()}
+        cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
+
+        if task not in self.envs:
+            if self.eval_spec.env not in ENVS:
+                raise EvalError(f"unknown env {self.eval_spec.env!r} (allowed: {', '.join(ENVS)})")
+            self.envs[task] = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
+                                                       max_steps=self.eval_spec.max_steps)
+        env = self.envs[task]
+        env.perturbation = Perturbation.parse(cell)
+        return env
+
+    def __call__(self, job: dict[str, Any]):
+        policy = self.policy(job["task"])
+        env = self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
+                       list(getattr(policy, "cameras", []) or []))
+        return run_episode(policy, env, job["task"], job["cell"], job["episode"], job["seed"],
+                           self.eval_spec.max_steps, job["record"])
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
+def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int) -> None:
+    import torch
+
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(threads)
+    runner = None
+    try:
+        runner = _Runner(spec, eval_spec)
+        while True:
+            job = jobs.get()
+            if job is None:
+                break
+            try:
+                rec, frames = runner(job)
+                results.put(("ok", job, rec, frames))
+            except Exception:
+                results.put(("error", job, traceback.format_exc(), None))
+    except Exception:
+        results.put(("error", None, traceback.format_exc(), None))
+    finally:
+        if runner is not None:
+            runner.close()
+
+
+# --------------------------------------------------------------------------- the whole evaluation
+
+
+def episode_path(out: Path, cell: str, task: str, episode: int) -> Path:
+    return out / "episodes" / cell / task / f"{episode:03d}.json"
+
+
+def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
+    """Refuse a results dir made by another policy or spec; write the manifest otherwise."""
+    path = out / "eval.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise EvalError(f"{path}: unreadable ({exc}); remove it or choose another --out") from None
+        diffs = [k for k in ("policy", "spec") if old.get(k) != manifest[k]]
+        if diffs:
+            detail = []
+            for k in diffs:
+                a, b = old.get(k) or {}, manifest[k]
+                keys = sorted({*a, *b})
+                detail += [f"{k}.{x}: {a.get(x)!r} -> {b.get(x)!r}" for x in keys if a.get(x) != b.get(x)]
+            raise EvalError(f"{out} holds results of another evaluation ({'; '.join(detail)}); "
+                            "use another --out, or delete the folder to start over")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(manifest, indent=1) + "\n")
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int = 3) -> None:
+    """MP4 (mp4v) of RGB frames ``[H, W, 3]``, upscaled ``scale``× (nearest), written atomically."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * scale, h * scale))
+    if not writer.isOpened():
+        raise EvalError(f"{path}: OpenCV cannot open an mp4v writer")
+    for f in frames:
+        big = cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+        writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    writer.release()
+    os.replace(tmp, path)
+
+
+def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
+             log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary."""
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    out = Path(out)
+    for c in spec.cells:
+        Perturbation.parse(c)
+    manifest = {"policy": policy_identity(policy), "spec": spec.key()}
+    check_results_dir(out, manifest)
+    jobs = []
+    for cell in spec.cells:
+        for task in spec.tasks:
+            for k in range(spec.episodes):
+                if not episode_path(out, cell, task, k).is_file():
+                    jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
+                                 "record": k < spec.videos})
+    total = len(spec.cells) * len(spec.tasks) * spec.episodes
+    log(f"eval: {len(jobs)} of {total} episodes to run ({total - len(jobs)} done) -> {out}")
+    t0 = time.perf_counter()
+    done = 0
+
+    def save(job, rec, frames):
+        nonlocal done
+        if frames:
+            name = f"{job['cell']}__{job['task']}__{job['episode']:03d}.mp4"
+            write_video(out / "videos" / name, frames)
+        write_text_atomic(episode_path(out, job["cell"], job["task"], job["episode"]), json.dumps(rec, indent=1))
+        done += 1
+        log(f"eval: [{done}/{len(jobs)}] {job['cell']} {job['task']} #{job['episode']}: "
+            f"{'success' if rec['success'] else 'fail'} in {rec['steps']} steps")
+
+    if jobs and workers <= 0:
+        runner = _Runner(policy, spec)
+        try:
+            for job in jobs:
+                rec, frames = runner(job)
+                save(job, rec, frames)
+        finally:
+            runner.close()
+    elif jobs:
+        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save)
+    wall = time.perf_counter() - t0
+    summary = summarize(out, spec)
+    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
+                             "episodes_per_min": round(60 * len(jobs) / wall, 2) if jobs and wall > 0 else None}
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(out / "summary.md", summary_markdown(summary))
+    if len(spec.cells) > 1:
+        plot_robustness(summary, out / "robustness.png")
+    return summary
+
+
+def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
+    ctx = mp.get_context("forkserver")
+    jq, rq = ctx.Queue(), ctx.Queue()
+    threads = threads or max(1, (os.cpu_count() or 1) // n)
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads), daemon=True) for _ in range(n)]
+    for p in procs:
+        p.start()
+    for job in jobs:
+        jq.put(job)
+    for _ in procs:
+        jq.put(None)
+    pending = len(jobs)
+    try:
+        while pending:
+            try:
+                status, job, rec, frames = rq.get(timeout=5)
+            except queue_mod.Empty:
+                if not any(p.is_alive() for p in procs):
+                    raise EvalError(f"eval workers exited with {pending} episodes unfinished") from None
+                continue
+            if status == "error":
+                where = f"episode {job['cell']}/{job['task']}/{job['episode']}" if job else "worker start-up"
+                raise EvalError(f"eval: {where} failed:\n{rec}")
+            save(job, rec, frames)
+            pending -= 1
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=10)
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def load_episodes(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted((Path(out) / "episodes").glob("*/*/*.json"))]
+
+
+def _rate(rows: list[dict]) -> float | None:
+    return round(sum(r["success"] for r in rows) / len(rows), 4) if rows else None
+
+
+def summarize(out: Path, spec: EvalSpec) -> dict[str, Any]:
+    rows = [r for r in load_episodes(out) if r["cell"] in spec.cells and r["task"] in spec.tasks
+            and r["episode"] < spec.episodes]
+    cells: dict[str, Any] = {}
+    for cell in spec.cells:
+        sel = [r for r in rows if r["cell"] == cell]
+        cells[cell] = {
+            "success": _rate(sel), "episodes": len(sel),
+            "per_task": {t: {"success": _rate([r for r in sel if r["task"] == t]),
+                             "episodes": sum(r["task"] == t for r in sel)} for t in spec.tasks},
+            "mean_steps": round(float(np.mean([r["steps"] for r in sel])), 1) if sel else None,
+        }
+    axes: dict[str, Any] = {}
+    for cell, v in cells.items():
+        p = Perturbation.parse(cell)
+        if p.axis != "none":
+            a = axes.setdefault(p.axis, {"levels": {}, "rows": []})
+            a["levels"][str(p.level)] = v["success"]
+            a["rows"] += [r for r in rows if r["cell"] == cell]
+    axes = {k: {"levels": v["levels"], "success": _rate(v["rows"])} for k, v in axes.items()}
+    perturbed = [r for r in rows if r["cell"] != "clean"]
+    lat = [r["latency_ms"]["replan_mean"] for r in rows if r["latency_ms"].get("replan_mean") is not None]
+    act = [r["latency_ms"]["act_mean"] for r in rows]
+    return {"out": str(out), "episodes": len(rows), "cells": cells, "axes": axes,
+            "clean": cells.get("clean", {}).get("success"), "perturbed": _rate(perturbed),
+            "latency_ms": {"replan_mean": round(float(np.mean(lat)), 2) if lat else None,
+                           "act_mean": round(float(np.mean(act)), 2) if act else None}}
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.0f} %"
+
+
+def summary_markdown(s: dict[str, Any]) -> str:
+    cells = s["cells"]
+    tasks = list(next(iter(cells.values()))["per_task"]) if cells else []
+    lines = ["| cell | " + " | ".join(t.removesuffix("-v3") for t in tasks) + " | all | episodes |",
+             "|---" * (len(tasks) + 3) + "|"]
+    for cell, v in cells.items():
+        lines.append(f"| {cell} | " + " | ".join(_pct(v["per_task"][t]["success"]) for t in tasks)
+                     + f" | {_pct(v['success'])} | {v['episodes']} |")
+    if s["axes"]:
+        lines += ["", "| axis | " + " | ".join(f"level {lv}" for lv in LEVELS) + " | all |",
+                  "|---" * (len(LEVELS) + 2) + "|"]
+        for axis, v in s["axes"].items():
+            lines.append(f"| {axis} | " + " | ".join(_pct(v["levels"].get(str(lv))) for lv in LEVELS)
+                         + f" | {_pct(v['success'])} |")
+        lines.append(f"\nclean {_pct(s['clean'])}, perturbed (all axes) {_pct(s['perturbed'])}")
+    lat = s["latency_ms"]
+    lines.append(f"\n{s['episodes']} episodes; mean replan latency {lat['replan_mean']} ms, "
+                 f"mean per-step act {lat['act_mean']} ms")
+    return "\n".join(lines) + "\n"
+
+
+def plot_robustness(s: dict[str, Any], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axes = list(s["axes"])
+    fig, ax = plt.subplots(figsize=(1.3 * len(axes) + 2.5, 3.2))
+    width = 0.8 / len(LEVELS)
+    for i, lv in enumerate(LEVELS):
+        vals = [100 * (s["axes"][a]["levels"].get(str(lv)) or 0) for a in axes]
+        ax.bar(np.arange(len(axes)) + (i - (len(LEVELS) - 1) / 2) * width, vals, width, label=f"level {lv}")
+    if s.get("clean") is not None:
+        ax.axhline(100 * s["clean"], color="k", ls="--", lw=1, label="clean")
+    ax.set_xticks(np.arange(len(axes)), [a.replace("_", " ") for a in axes], rotation=20)
+    ax.set_ylabel("success %")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=4)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
