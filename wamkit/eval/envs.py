@@ -63,6 +63,11 @@ class MetaWorldEnv:
             sim.env.unwrapped.set_task(sim.variations[int(rng.integers(len(sim.variations)))])
             self.editor.before_reset(p, self._rng)
             obs, _ = sim.env.reset(seed=seed)
+        # Meta-World moves the goal site in the model after its last mj_forward, so the first
+        # render would show the previous episode's goal; recompute the derived positions.
+        import mujoco
+
+        mujoco.mj_forward(sim.model, sim.data)
         self.instruction = self.editor.instruction(p, self.task, task_text(self.task))
         self._t = 0
         return self._observation(obs)
@@ -95,7 +100,8 @@ class ExpertPolicy:
         pass
 
     def act(self, observation: dict[str, Any]) -> np.ndarray:
-        a = self.policy.get_action(observation["observation.environment_state"])
+        with _quiet():
+            a = self.policy.get_action(observation["observation.environment_state"])
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
 
 

@@ -175,11 +175,13 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
 
     snap(obs)
     act_ms: list[float] = []
+    digest = hashlib.sha1()
     success, steps = False, 0
     for steps in range(1, max_steps + 1):
         t0 = time.perf_counter()
         action = policy.act(obs)
         act_ms.append((time.perf_counter() - t0) * 1000)
+        digest.update(np.asarray(action, dtype=np.float32).tobytes())
         obs, success, done = env.step(action)
         snap(obs)
         if success or done:
@@ -187,7 +189,7 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
     replan = list(getattr(policy, "replan_ms", []) or [])
     rec = {
         "task": task, "cell": cell, "episode": episode, "seed": seed, "instruction": env.instruction,
-        "success": bool(success), "steps": steps, "wall_s": round(time.perf_counter() - t_start, 3),
+        "success": bool(success), "steps": steps, "actions_sha1": digest.hexdigest(), "wall_s": round(time.perf_counter() - t_start, 3),
         "latency_ms": {"act_mean": float(np.mean(act_ms)), "act_p50": float(np.percentile(act_ms, 50)),
                        "act_p95": float(np.percentile(act_ms, 95)),
                        "replan_mean": float(np.mean(replan)) if replan else None, "replans": len(replan)},
@@ -339,6 +341,11 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
             f"{'success' if rec['success'] else 'fail'} in {rec['steps']} steps")
 
     if jobs and workers <= 0:
+        import torch
+
+        before = torch.get_num_threads()
+        if threads:
+            torch.set_num_threads(threads)
         runner = _Runner(policy, spec)
         try:
             for job in jobs:
@@ -346,6 +353,7 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
                 save(job, rec, frames)
         finally:
             runner.close()
+            torch.set_num_threads(before)
     elif jobs:
         _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save)
     wall = time.perf_counter() - t0

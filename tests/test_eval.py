@@ -1,0 +1,286 @@
+"""Closed-loop evaluation: train/eval observation parity, perturbations, the harness
+(resume, refusals, workers), the policy API and the lerobot adapter — on the real simulator,
+a real demo dataset and a real (tiny) trained run."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from wamkit.data import demo
+from wamkit.eval.envs import MetaWorldEnv
+from wamkit.eval.harness import EvalError, EvalSpec, PolicySpec, episode_path, evaluate
+from wamkit.eval.perturb import AXES, Perturbation
+from wamkit.eval.policy import WamPolicy
+from wamkit.eval.protocol import PolicyError
+
+pytestmark = pytest.mark.sim
+
+SIZE = (32, 32)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    out = tmp_path_factory.mktemp("demo") / "push"
+    return demo.build_demo_dataset(out, tasks=("push-v3",), episodes=2, seed=0, image_size=SIZE, progress=False)
+
+
+@pytest.fixture(scope="module")
+def run(data, tmp_path_factory):
+    from wamkit.config.presets import resolve
+    from wamkit.train.trainer import Trainer
+
+    tmp = tmp_path_factory.mktemp("run")
+    overlay = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
+               "data": {"datasets": [{"root": str(data), "repo_id": demo.REPO_ID}], "image_size": list(SIZE),
+                        "num_frames": 9, "video_stride": 2},
+               "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, "num_workers": 0,
+                         "run_dir": str(tmp)}}
+    path = tmp / "overlay.yaml"
+    path.write_text(yaml.safe_dump(overlay))
+    run = tmp / "tiny"
+    Trainer(resolve("fast-wam", [path]), run, log=lambda m: None).train()
+    return run
+
+
+def _frames(data):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(demo.REPO_ID, root=data)
+
+
+def _uint8(chw: torch.Tensor) -> np.ndarray:
+    return (chw.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+
+
+def test_env_reproduces_a_recorded_episode(data):
+    """The eval env renders and steps exactly as the demo was recorded (same seed -> same scene)."""
+    marker = demo.read_marker(data)
+    ds = _frames(data)
+    first = ds[0]
+    env = MetaWorldEnv("push-v3", image_size=SIZE)
+    try:
+        obs = env.reset(marker["episode_seeds"][0]["seed"])
+        for cam in ("corner", "gripper"):
+            recorded = _uint8(first[f"observation.images.{cam}"]).astype(np.float32)
+            live = obs[f"observation.images.{cam}"].astype(np.float32)
+            assert live.shape == recorded.shape
+            assert np.abs(live - recorded).mean() < 6.0, cam  # AV1 is lossy; a wrong camera/flip is ~40
+            flipped = live[::-1, ::-1]
+            assert np.abs(flipped - recorded).mean() > np.abs(live - recorded).mean()
+        for t in range(10):
+            row = ds[t]
+            np.testing.assert_allclose(obs["observation.state"], row["observation.state"].numpy(), atol=1e-6)
+            obs, _, _ = env.step(row["action"].numpy())
+    finally:
+        env.close()
+
+
+def test_policy_inputs_equal_training_inputs(data, run):
+    """An observation of frame t gives the model exactly what the training window of frame t gave it."""
+    from wamkit.data.windows import Source, WindowDataset
+    from wamkit.train.pipeline import BatchEncoder
+
+    policy = WamPolicy(run)
+    cfg = policy.config
+    windows = WindowDataset(cfg.data, [Source(data, demo.REPO_ID)], policy.normalizer)
+    raw = _frames(data)
+    for index in (0, 7):
+        item, frame = windows[index], raw[index]
+        obs = {f"observation.images.{c}": _uint8(frame[f"observation.images.{c}"]) for c in cfg.data.cameras}
+        obs["observation.state"] = frame["observation.state"].numpy()
+        images, state = policy.observation_batch(obs, policy.cameras)
+        ref, text, proprio = policy.inputs(images, state, [item["task"]])
+        want = policy.codec.encode(item["video"][None, :, :1])
+        assert torch.equal(ref, want)
+        assert torch.equal(proprio[0], item["proprio"])
+        enc = BatchEncoder(cfg, torch.device("cpu"), policy.model.asm.geometry)
+        assert torch.equal(text[0], enc.prompt(item["prompt"]))
+
+
+def test_perturbations_are_deterministic_and_restored():
+    env = MetaWorldEnv("push-v3", image_size=SIZE)
+    try:
+        clean = env.reset(11)
+        for axis in AXES:
+            env.perturbation = Perturbation(axis, 2)
+            a = env.reset(11)
+            b = env.reset(11)
+            for k in a:
+                assert np.array_equal(a[k], b[k]) if k != "task" else a[k] == b[k], (axis, k)
+            changed = [k for k in a if not (a[k] == clean[k] if k == "task" else np.array_equal(a[k], clean[k]))]
+            expect = {"camera": "observation.images.corner", "lighting": "observation.images.corner",
+                      "background": "observation.images.corner", "noise": "observation.images.gripper",
+                      "robot_init": "observation.state", "layout": "observation.environment_state",
+                      "language": "task"}[axis]
+            assert expect in changed, (axis, changed)
+            other = env.reset(12)
+            assert not np.array_equal(other["observation.images.corner"], a["observation.images.corner"])
+        env.perturbation = Perturbation()
+        again = env.reset(11)
+        for k in clean:
+            assert (again[k] == clean[k]) if k == "task" else np.array_equal(again[k], clean[k]), k
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="axis 'fog' is not one of"):
+        Perturbation("fog", 1)
+    with pytest.raises(ValueError, match="level 7"):
+        Perturbation.parse("camera-7")
+
+
+def test_policy_replans_every_k_steps_and_ensembles(run):
+    policy = WamPolicy(run, replan=3)
+    env = MetaWorldEnv("push-v3", image_size=SIZE)
+    try:
+        obs = env.reset(5)
+        torch.manual_seed(0)
+        policy.reset()
+        first = []
+        for _ in range(7):
+            a = policy.act(obs)
+            assert a.dtype == np.float32 and a.shape == (4,) and np.isfinite(a).all()
+            first.append(a)
+        assert len(policy.replan_ms) == 3  # steps 0, 3, 6
+        torch.manual_seed(0)
+        policy.reset()
+        assert all(np.array_equal(policy.act(obs), x) for x in first)  # same seed, same observation
+
+        ens = WamPolicy(run, replan=1, ensemble=0.5)
+        torch.manual_seed(1)
+        ens.reset()
+        ens.act(obs)
+        c0 = ens._chunks[0][1].copy()
+        got = ens.act(obs)
+        c1 = ens._chunks[1][1]
+        w = np.exp(-0.5 * np.arange(2))
+        np.testing.assert_allclose(got, (w[0] * c0[1] + w[1] * c1[0]) / w.sum(), rtol=1e-6)
+        with pytest.raises(PolicyError, match="observation.images.gripper"):
+            policy.reset()
+            policy.act({k: v for k, v in obs.items() if k != "observation.images.gripper"})
+    finally:
+        env.close()
+    with pytest.raises(PolicyError, match="between 1 and the action horizon"):
+        WamPolicy(run, replan=99)
+    with pytest.raises(PolicyError, match="not a wamkit run directory"):
+        WamPolicy(run / "nope")
+
+
+def test_harness_writes_results_resumes_and_refuses(tmp_path):
+    out = tmp_path / "expert"
+    spec = EvalSpec(tasks=("push-v3",), episodes=2, max_steps=150, cells=("clean", "noise-1"), videos=1)
+    s = evaluate(PolicySpec("expert"), spec, out, log=lambda m: None)
+    assert s["episodes"] == 4 and s["throughput"]["episodes_run"] == 4
+    assert s["cells"]["clean"]["success"] == 1.0  # the scripted expert solves push
+    rec = json.loads(episode_path(out, "noise-1", "push-v3", 1).read_text())
+    assert {"seed", "success", "steps", "latency_ms", "instruction"} <= set(rec)
+    assert rec["seed"] == json.loads(episode_path(out, "clean", "push-v3", 1).read_text())["seed"]  # paired cells
+    assert (out / "summary.md").read_text().count("|") > 10 and (out / "robustness.png").stat().st_size > 0
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "videos" / "clean__push-v3__000.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == json.loads(episode_path(out, "clean", "push-v3", 0).read_text())["steps"] + 1
+    cap.release()
+
+    keep = episode_path(out, "clean", "push-v3", 0)
+    mtime = keep.stat().st_mtime_ns
+    episode_path(out, "noise-1", "push-v3", 0).unlink()
+    s2 = evaluate(PolicySpec("expert"), spec, out, log=lambda m: None)
+    assert s2["throughput"]["episodes_run"] == 1 and s2["episodes"] == 4
+    assert keep.stat().st_mtime_ns == mtime  # a finished episode is never rerun
+    more = EvalSpec(tasks=("push-v3",), episodes=3, max_steps=150, cells=("clean",))
+    assert evaluate(PolicySpec("expert"), more, out, log=lambda m: None)["throughput"]["episodes_run"] == 1
+    with pytest.raises(EvalError, match=r"spec.max_steps: 150 -> 50"):
+        evaluate(PolicySpec("expert"), EvalSpec(tasks=("push-v3",), episodes=2, max_steps=50), out, log=lambda m: None)
+
+
+def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run, tmp_path):
+    spec = EvalSpec(tasks=("push-v3",), episodes=2, max_steps=20, videos=0)
+    pol = PolicySpec("wamkit", str(run), {"replan": 4})
+    a = evaluate(pol, spec, tmp_path / "a", workers=0, threads=1, log=lambda m: None)
+    b = evaluate(pol, spec, tmp_path / "b", workers=2, threads=1, log=lambda m: None)
+    assert a["episodes"] == b["episodes"] == 2
+    for k in range(2):
+        ra = json.loads(episode_path(tmp_path / "a", "clean", "push-v3", k).read_text())
+        rb = json.loads(episode_path(tmp_path / "b", "clean", "push-v3", k).read_text())
+        assert (ra["actions_sha1"], ra["steps"], ra["success"]) == (rb["actions_sha1"], rb["steps"], rb["success"])
+    assert a["latency_ms"]["replan_mean"] > 0
+
+    from safetensors.torch import load_file, save_file
+    from wamkit.train.checkpoint import latest
+
+    weights = latest(run) / "model.safetensors"
+    original = weights.read_bytes()
+    try:
+        sd = load_file(str(weights))
+        name = next(iter(sd))
+        sd[name] = sd[name] + 1
+        save_file(sd, str(weights))
+        with pytest.raises(EvalError, match="policy.sha256"):
+            evaluate(pol, spec, tmp_path / "a", log=lambda m: None)
+    finally:
+        weights.write_bytes(original)
+    with pytest.raises(EvalError, match="policy.options"):
+        evaluate(PolicySpec("wamkit", str(run), {"replan": 2}), spec, tmp_path / "a", log=lambda m: None)
+
+
+def test_lerobot_rollout_drives_the_adapter_like_the_harness(run):
+    """lerobot's own rollout loop runs a wamkit checkpoint and executes the actions `act` gives."""
+    import gymnasium as gym
+    from lerobot.processor import PolicyProcessorPipeline
+    from lerobot.scripts.lerobot_eval import rollout
+
+    from wamkit.eval.lerobot_policy import MetaWorldGymEnv, WamLeRobotPolicy, identity_processors
+
+    policy = WamLeRobotPolicy(run, replan=4)
+    assert policy.config.n_action_steps == 4 and isinstance(policy, torch.nn.Module)
+    venv = gym.vector.SyncVectorEnv([lambda: MetaWorldGymEnv("push-v3", image_size=SIZE, max_steps=10)])
+    pre, post = identity_processors()
+    torch.manual_seed(3)
+    out = rollout(venv, policy, PolicyProcessorPipeline(steps=[]), PolicyProcessorPipeline(steps=[]), pre, post,
+                  seeds=[21])
+    venv.close()
+    assert out["action"].shape == (1, 10, 4) and len(policy.wam.replan_ms) == 3
+
+    plain = WamPolicy(run, replan=4)
+    env = MetaWorldEnv("push-v3", image_size=SIZE, max_steps=10)
+    try:
+        torch.manual_seed(3)
+        obs = env.reset(21)
+        mine = []
+        for _ in range(10):
+            mine.append(plain.act(obs))
+            obs, _, _ = env.step(mine[-1])
+    finally:
+        env.close()
+    np.testing.assert_allclose(out["action"][0].numpy(), np.stack(mine), atol=1e-5)
+
+    chunk = policy.predict_action_chunk({"observation.images.corner": torch.rand(2, 3, *SIZE),
+                                         "observation.images.gripper": torch.rand(2, 3, *SIZE),
+                                         "observation.state": torch.zeros(2, 4), "task": "push the puck"})
+    assert chunk.shape == (2, plain.horizon, 4)
+
+
+def test_load_policy_and_cli(run, tmp_path):
+    import wamkit
+
+    p = wamkit.load_policy(run, replan=2)
+    assert p.name == "fast-wam" and p.cameras == ["corner", "gripper"] and p.image_size == SIZE
+    exe = Path(sys.executable).with_name("wamkit")
+    bad = subprocess.run([str(exe), "eval", "--checkpoint", str(tmp_path / "missing")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "neither a wamkit run" in bad.stderr
+    bad = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--levels", "4"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--levels" in bad.stderr
+    ok = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--tasks", "reach-v3", "--episodes", "1",
+                         "--suite", "robustness", "--axes", "language", "--levels", "3", "--workers", "0",
+                         "--out", str(tmp_path / "cli")], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "| language |" in ok.stdout and "episodes/min" in ok.stdout
+    rec = json.loads(episode_path(tmp_path / "cli", "language-3", "reach-v3", 0).read_text())
+    assert rec["instruction"] != demo.task_text("reach-v3")
