@@ -1,0 +1,464 @@
+#!/usr/bin/env python
+"""Train the lerobot peers, ACT and Diffusion Policy, on the wamkit demo dataset (CPU, offline).
+
+    .venv/bin/python scripts/train_peers.py --policy act          # -> runs/peers/act
+    .venv/bin/python scripts/train_peers.py --policy diffusion    # -> runs/peers/diffusion
+    .venv/bin/python scripts/train_peers.py --policy act --dry-run   # print the command only
+
+Each run is one ``lerobot-train`` (lerobot 0.6.1) on the demo dataset (``wamkit data demo``:
+repo_id ``wamkit/metaworld-demo``, 5 Meta-World tasks, 50 episodes, 3641 frames, 20 fps,
+cameras ``corner`` + ``gripper`` 64×64, state [4], action [4] in [-1, 1]). The output folder is
+lerobot's: ``<out>/checkpoints/last/pretrained_model`` holds ``config.json``,
+``model.safetensors`` and the saved ``policy_preprocessor.json`` / ``policy_postprocessor.json``
+that :class:`wamkit.eval.peers.LeRobotPeerPolicy` loads. Beside it the script writes
+``<out>/train_peers.log`` (lerobot's full output) and ``<out>/peer_summary.json`` (command,
+parameter count, steps, batch size, wall time, the logged loss curve and the final loss).
+
+The exact command (``--policy act``; ``$ROOT`` is the demo dataset folder,
+``~/.cache/wamkit/datasets/metaworld-demo-42e7938af9`` for the default build)::
+
+    HF_HUB_OFFLINE=1 WANDB_MODE=disabled lerobot-train \\
+      --dataset.repo_id=wamkit/metaworld-demo --dataset.root=$ROOT \\
+      --dataset.use_imagenet_stats=false \\
+      --output_dir=runs/peers/act --job_name=peer-act --seed=1000 \\
+      --steps=800 --batch_size=16 --num_workers=1 --log_freq=50 --save_freq=0 \\
+      --env_eval_freq=0 --eval_steps=0 --wandb.enable=false \\
+      --policy.type=act --policy.device=cpu --policy.push_to_hub=false \\
+      --policy.chunk_size=16 --policy.n_action_steps=8 \\
+      --policy.vision_backbone=resnet18 --policy.pretrained_backbone_weights=null \\
+      --policy.dim_model=256 --policy.n_heads=8 --policy.dim_feedforward=1024 \\
+      --policy.n_encoder_layers=4 --policy.n_decoder_layers=1 \\
+      --policy.use_vae=true --policy.latent_dim=32 --policy.n_vae_encoder_layers=4 \\
+      --policy.kl_weight=10 --policy.dropout=0.1 \\
+      --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4 --policy.optimizer_weight_decay=1e-4
+
+and for ``--policy diffusion`` the same first five lines (``runs/peers/diffusion``,
+``peer-diffusion``) with::
+
+      --policy.type=diffusion --policy.device=cpu --policy.push_to_hub=false \\
+      --policy.n_obs_steps=2 --policy.horizon=16 --policy.n_action_steps=8 --policy.drop_n_last_frames=7 \\
+      --policy.vision_backbone=resnet18 --policy.pretrained_backbone_weights=null \\
+      --policy.use_group_norm=true --policy.use_separate_rgb_encoder_per_camera=false \\
+      --policy.spatial_softmax_num_keypoints=32 --policy.crop_shape=[56,56] --policy.crop_is_random=true \\
+      --policy.down_dims=[64,128,256] --policy.kernel_size=5 --policy.n_groups=8 \\
+      --policy.diffusion_step_embed_dim=64 \\
+      --policy.noise_scheduler_type=DDIM --policy.num_train_timesteps=100 --policy.num_inference_steps=10 \\
+      --policy.prediction_type=epsilon --policy.clip_sample=true \\
+      --policy.optimizer_lr=1e-4 --policy.scheduler_name=cosine --policy.scheduler_warmup_steps=40
+
+The choices (lerobot's defaults are for 96-480 px images, ImageNet-pretrained backbones,
+GPUs and 100 k+ steps):
+
+* **Geometry as wamkit**: action chunk 16, replanning every 8 steps (ACT ``chunk_size`` 16 /
+  ``n_action_steps`` 8; Diffusion ``horizon`` 16 / ``n_action_steps`` 8 with the usual
+  ``n_obs_steps`` 2, and ``drop_n_last_frames`` = horizon − n_action_steps − n_obs_steps + 1 = 7).
+  Both cameras, the state, no language (neither policy reads ``task``).
+* **No pretrained weights**: ImageNet ResNet weights cannot be downloaded here, so
+  ``pretrained_backbone_weights=null`` (random init) and ``dataset.use_imagenet_stats=false``
+  (the images are normalised with the dataset's own statistics, not ImageNet's). ResNet-18 is
+  the smallest backbone either policy accepts (both require a torchvision ``resnet*``); at 64×64
+  it gives a 2×2 feature map (4 tokens per camera for ACT). ACT keeps its FrozenBatchNorm
+  backbone; Diffusion uses GroupNorm (``use_group_norm``, the original recipe without
+  pretrained weights), one encoder shared by both cameras, and a random 56×56 crop (the
+  original 84/96 ratio; centre crop at inference).
+* **Scaled down**: ACT ``dim_model`` 512 → 256, ``dim_feedforward`` 3200 → 1024 (layer counts
+  kept: 4 encoder, 1 decoder, 4 VAE encoder layers); Diffusion U-Net ``down_dims``
+  (512, 1024, 2048) → (64, 128, 256), timestep embedding 128 → 64. Diffusion samples with DDIM in
+  10 steps (trained on the 100-step DDPM schedule; the same training loss), as wamkit denoises
+  in 10 steps.
+* **Optimiser**: wamkit's peak lr 1e-4 for both. ACT: AdamW (its preset), constant lr, backbone
+  lr raised from 1e-5 to 1e-4 since the backbone trains from scratch. Diffusion: Adam (its
+  preset) with a cosine schedule, warm-up 5 % of the steps (wamkit's ``warmup_frac``; lerobot's
+  500-step default is longer than the whole run).
+* **CPU budget comparable to wamkit's default run** (800 steps × batch 16, ≈ 7 min on the
+  2-core dev machine): the same 800 steps × batch 16 for both (each step ~0.45-0.5 s on a quiet
+  machine for either policy: ResNet-18 on 2 cameras dominates; Diffusion encodes 2 frames per
+  sample but at 56×56 crops), one DataLoader worker (a second one only competes with training for
+  the 2 cores), a final checkpoint only (``save_freq=0``). ``scheduler_warmup_steps`` follows
+  ``--steps`` (5 %, 40 at 800).
+* **Off**: Weights & Biases (``--wandb.enable=false``, and ``WANDB_MODE=disabled``), the Hub
+  (``--policy.push_to_hub=false``, ``HF_HUB_OFFLINE=1``), simulation eval during training
+  (``--env_eval_freq=0``, no ``--env``), held-out loss (``--eval_steps=0``).
+
+**accelerate**: ``lerobot-train`` needs the ``accelerate`` package (``lerobot[training]``), which
+is not in wamkit's lock. Where it is installed this script runs the ``lerobot-train`` executable
+itself. Where it is not (this venv), it runs lerobot's own entry point
+(``lerobot.scripts.lerobot_train.main``, unchanged: the same CLI, dataset, sampler, processors,
+optimiser and checkpoint format) in a child process ``python scripts/train_peers.py
+lerobot-train <the flags above>``, with a minimal single-process CPU stand-in for
+``accelerate.Accelerator`` (:func:`install_cpu_accelerate_shim`: ``prepare`` returns its
+arguments, ``backward`` is ``loss.backward()``, no mixed precision, one process). Either way
+the flags are the ones printed by ``--dry-run``.
+
+Extra ``lerobot-train`` flags can be appended after ``--`` (they come last, so they override):
+``scripts/train_peers.py --policy act --steps 3 -- --policy.dim_model=32``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import enum
+import importlib.machinery
+import importlib.util
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+from typing import Any, Sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+POLICIES = ("act", "diffusion")
+REPO_ID = "wamkit/metaworld-demo"
+DEFAULT_STEPS = {"act": 800, "diffusion": 800}
+DEFAULT_BATCH = 16
+SUMMARY = "peer_summary.json"
+LOG = "train_peers.log"
+
+POLICY_FLAGS: dict[str, list[str]] = {
+    "act": [
+        "--policy.type=act",
+        "--policy.chunk_size=16",
+        "--policy.n_action_steps=8",
+        "--policy.vision_backbone=resnet18",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.dim_model=256",
+        "--policy.n_heads=8",
+        "--policy.dim_feedforward=1024",
+        "--policy.n_encoder_layers=4",
+        "--policy.n_decoder_layers=1",
+        "--policy.use_vae=true",
+        "--policy.latent_dim=32",
+        "--policy.n_vae_encoder_layers=4",
+        "--policy.kl_weight=10",
+        "--policy.dropout=0.1",
+        "--policy.optimizer_lr=1e-4",
+        "--policy.optimizer_lr_backbone=1e-4",
+        "--policy.optimizer_weight_decay=1e-4",
+    ],
+    "diffusion": [
+        "--policy.type=diffusion",
+        "--policy.n_obs_steps=2",
+        "--policy.horizon=16",
+        "--policy.n_action_steps=8",
+        "--policy.drop_n_last_frames=7",
+        "--policy.vision_backbone=resnet18",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.use_group_norm=true",
+        "--policy.use_separate_rgb_encoder_per_camera=false",
+        "--policy.spatial_softmax_num_keypoints=32",
+        "--policy.crop_shape=[56,56]",
+        "--policy.crop_is_random=true",
+        "--policy.down_dims=[64,128,256]",
+        "--policy.kernel_size=5",
+        "--policy.n_groups=8",
+        "--policy.diffusion_step_embed_dim=64",
+        "--policy.noise_scheduler_type=DDIM",
+        "--policy.num_train_timesteps=100",
+        "--policy.num_inference_steps=10",
+        "--policy.prediction_type=epsilon",
+        "--policy.clip_sample=true",
+        "--policy.optimizer_lr=1e-4",
+        "--policy.scheduler_name=cosine",
+        # --policy.scheduler_warmup_steps is added from --steps (5 %)
+    ],
+}
+
+
+def default_dataset_root() -> Path:
+    """The default demo build's folder (``wamkit.data.demo.default_demo_root()``)."""
+    from wamkit.data.demo import default_demo_root
+
+    return default_demo_root()
+
+
+def lerobot_train_flags(policy: str, dataset_root: str | os.PathLike, output_dir: str | os.PathLike, *,
+                        steps: int | None = None, batch_size: int = DEFAULT_BATCH, num_workers: int = 1,
+                        log_freq: int = 50, seed: int = 1000, repo_id: str = REPO_ID,
+                        extra: Sequence[str] = ()) -> list[str]:
+    """The ``lerobot-train`` flags of one peer run (``extra`` last, so it overrides)."""
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    steps = DEFAULT_STEPS[policy] if steps is None else int(steps)
+    flags = [
+        f"--dataset.repo_id={repo_id}",
+        f"--dataset.root={Path(dataset_root)}",
+        "--dataset.use_imagenet_stats=false",
+        f"--output_dir={Path(output_dir)}",
+        f"--job_name=peer-{policy}",
+        f"--seed={seed}",
+        f"--steps={steps}",
+        f"--batch_size={batch_size}",
+        f"--num_workers={num_workers}",
+        f"--log_freq={log_freq}",
+        "--save_freq=0",
+        "--env_eval_freq=0",
+        "--eval_steps=0",
+        "--wandb.enable=false",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        *POLICY_FLAGS[policy],
+    ]
+    if policy == "diffusion":
+        flags.append(f"--policy.scheduler_warmup_steps={max(1, round(0.05 * steps))}")
+    return flags + list(extra)
+
+
+def accelerate_available() -> bool:
+    return importlib.util.find_spec("accelerate") is not None
+
+
+def lerobot_train_executable() -> str | None:
+    """``lerobot-train`` beside this interpreter, else on PATH."""
+    beside = Path(sys.executable).parent / "lerobot-train"
+    return str(beside) if beside.exists() else shutil.which("lerobot-train")
+
+
+def command(flags: Sequence[str]) -> list[str]:
+    """The process to run: ``lerobot-train`` itself, or lerobot's entry point under the CPU
+    accelerate stand-in when ``accelerate`` is not installed."""
+    exe = lerobot_train_executable()
+    if accelerate_available() and exe:
+        return [exe, *flags]
+    return [sys.executable, str(Path(__file__).resolve()), "lerobot-train", *flags]
+
+
+def train_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
+    return env
+
+
+# ---------------------------------------------------------------------------------------------
+# A single-process CPU stand-in for accelerate (used only when accelerate is not installed)
+# ---------------------------------------------------------------------------------------------
+
+def install_cpu_accelerate_shim() -> None:
+    """Register minimal ``accelerate`` / ``accelerate.utils`` modules: just what
+    ``lerobot.scripts.lerobot_train`` touches in a single-process CPU run."""
+    import torch
+
+    class DistributedType(str, enum.Enum):
+        NO = "NO"
+        MULTI_CPU = "MULTI_CPU"
+        MULTI_GPU = "MULTI_GPU"
+        FSDP = "FSDP"
+        DEEPSPEED = "DEEPSPEED"
+
+    class DistributedDataParallelKwargs:
+        def __init__(self, **kwargs: Any):
+            self.kwargs = kwargs
+
+    class Accelerator:
+        """One process, no mixed precision, everything on the CPU."""
+
+        def __init__(self, step_scheduler_with_optimizer: bool = True, mixed_precision: str | None = None,
+                     kwargs_handlers: Any = None, cpu: bool = True, **_: Any):
+            if mixed_precision not in (None, "no"):
+                raise ValueError(f"the CPU accelerate stand-in has no mixed precision ({mixed_precision!r})")
+            self.device = torch.device("cpu")
+            self.is_main_process = True
+            self.is_local_main_process = True
+            self.num_processes = 1
+            self.process_index = 0
+            self.distributed_type = DistributedType.NO
+            self.mixed_precision = "no"
+
+        def prepare(self, *objs: Any) -> Any:
+            return objs[0] if len(objs) == 1 else objs
+
+        def autocast(self) -> contextlib.AbstractContextManager:
+            return contextlib.nullcontext()
+
+        def backward(self, loss: torch.Tensor, **kwargs: Any) -> None:
+            loss.backward(**kwargs)
+
+        def clip_grad_norm_(self, parameters: Any, max_norm: float, norm_type: float = 2.0) -> torch.Tensor:
+            return torch.nn.utils.clip_grad_norm_(parameters, max_norm, norm_type=norm_type)
+
+        def unwrap_model(self, model: Any, keep_fp32_wrapper: bool = True) -> Any:
+            return model
+
+        def wait_for_everyone(self) -> None:
+            pass
+
+        def reduce(self, tensor: Any, reduction: str = "sum", scale: float = 1.0) -> Any:
+            return tensor
+
+        def gather(self, tensor: Any) -> Any:
+            return tensor
+
+        def get_state_dict(self, model: Any, unwrap: bool = True) -> dict:
+            return model.state_dict()
+
+        def end_training(self) -> None:
+            pass
+
+    def set_seed(seed: int, device_specific: bool = False, deterministic: bool = False) -> None:
+        import random
+
+        import numpy as np
+
+        random.seed(seed)
+        np.random.seed(seed)
+        torch.manual_seed(seed)
+
+    acc = types.ModuleType("accelerate")
+    utils = types.ModuleType("accelerate.utils")
+    acc.__spec__ = importlib.machinery.ModuleSpec("accelerate", None, is_package=True)
+    utils.__spec__ = importlib.machinery.ModuleSpec("accelerate.utils", None)
+    acc.Accelerator, acc.utils, acc.__version__ = Accelerator, utils, "0.0.0+wamkit-cpu-shim"
+    utils.DistributedType, utils.DistributedDataParallelKwargs, utils.set_seed = (
+        DistributedType, DistributedDataParallelKwargs, set_seed)
+    sys.modules["accelerate"], sys.modules["accelerate.utils"] = acc, utils
+    from lerobot.utils import import_utils
+
+    import_utils._require_package_cache["accelerate"] = True
+
+
+def run_lerobot_train(flags: Sequence[str]) -> None:
+    """``lerobot-train <flags>`` in this process (with the stand-in if accelerate is missing)."""
+    os.environ.update(train_env())
+    shim = not accelerate_available()
+    # Import lerobot (and diffusers, transformers, which probe for accelerate at import) first,
+    # so that only lerobot_train's own late `from accelerate import ...` sees the stand-in.
+    from lerobot.scripts.lerobot_train import main as lerobot_train_main
+
+    if shim:
+        install_cpu_accelerate_shim()
+
+    sys.argv = ["lerobot-train", *flags]
+    lerobot_train_main()
+
+
+# ---------------------------------------------------------------------------------------------
+# One run: the process, its log, a summary
+# ---------------------------------------------------------------------------------------------
+
+_LOG_LINE = re.compile(r"step:(\S+) smpl:\S+ ep:\S+ epch:(\S+) loss:(\S+)")
+_PARAMS = re.compile(r"num_learnable_params=(\d+)")
+_TOTAL = re.compile(r"num_total_params=(\d+)")
+
+
+def _big(s: str) -> int:
+    """Undo lerobot's ``format_big_number`` (``1K`` → 1000)."""
+    units = {"K": 1e3, "M": 1e6, "B": 1e9, "T": 1e12, "Q": 1e15}
+    return int(round(float(s[:-1]) * units[s[-1]])) if s and s[-1] in units else int(float(s))
+
+
+def parse_log(text: str) -> dict[str, Any]:
+    curve = [{"step": _big(m[1]), "epoch": float(m[2]), "loss": float(m[3])} for m in _LOG_LINE.finditer(text)]
+    params = _PARAMS.search(text)
+    total = _TOTAL.search(text)
+    return {"learnable_params": int(params[1]) if params else None,
+            "total_params": int(total[1]) if total else None,
+            "loss_curve": curve, "final_loss": curve[-1]["loss"] if curve else None}
+
+
+def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.PathLike | None = None, *,
+          steps: int | None = None, batch_size: int = DEFAULT_BATCH, num_workers: int = 1, log_freq: int = 50,
+          seed: int = 1000, repo_id: str = REPO_ID, extra: Sequence[str] = (), nice: int = 0,
+          timeout: float | None = None, quiet: bool = False, threads: int | None = None) -> dict[str, Any]:
+    """Run one peer training; returns (and writes to ``<output_dir>/peer_summary.json``) the summary.
+    ``threads`` sets ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` of the run (default: torch's choice)."""
+    out = Path(output_dir).resolve()
+    if out.exists():
+        raise FileExistsError(f"{out} exists (lerobot-train will not overwrite it); remove it or pass --overwrite")
+    root = Path(dataset_root) if dataset_root is not None else default_dataset_root()
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json); build it with `wamkit data demo`")
+    flags = lerobot_train_flags(policy, root, out, steps=steps, batch_size=batch_size, num_workers=num_workers,
+                                log_freq=log_freq, seed=seed, repo_id=repo_id, extra=extra)
+    cmd = command(flags)
+    if nice:
+        cmd = ["nice", "-n", str(nice), *cmd]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log_path = out.parent / f".{out.name}.{os.getpid()}.log"
+    env = train_env()
+    if threads:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    t0 = time.perf_counter()
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                cwd=str(ROOT), text=True, bufsize=1)
+        try:
+            assert proc.stdout is not None
+            for line in proc.stdout:
+                log.write(line)
+                if not quiet:
+                    sys.stdout.write(line)
+                    sys.stdout.flush()
+                if timeout is not None and time.perf_counter() - t0 > timeout:
+                    proc.kill()
+                    break
+            rc = proc.wait()
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+    wall = time.perf_counter() - t0
+    text = log_path.read_text()
+    if rc != 0 or not (out / "checkpoints" / "last" / "pretrained_model").is_dir():
+        tail = "\n".join(text.splitlines()[-30:])
+        raise RuntimeError(f"lerobot-train failed (exit {rc}), log {log_path}:\n{tail}")
+    shutil.move(str(log_path), out / LOG)
+    summary = {"policy": policy, "steps": steps if steps is not None else DEFAULT_STEPS[policy],
+               "batch_size": batch_size, "num_workers": num_workers, "wall_s": round(wall, 1),
+               "dataset_root": str(root), "output_dir": str(out),
+               "pretrained_model": str(out / "checkpoints" / "last" / "pretrained_model"),
+               "command": cmd, **parse_log(text)}
+    (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["lerobot-train"]:
+        run_lerobot_train(argv[1:])
+        return 0
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", choices=POLICIES, required=True)
+    p.add_argument("--output-dir", type=Path, help="default runs/peers/<policy>")
+    p.add_argument("--dataset-root", type=Path, help="default: the default demo build (wamkit data demo)")
+    p.add_argument("--repo-id", default=REPO_ID)
+    p.add_argument("--steps", type=int, help=f"default {DEFAULT_STEPS}")
+    p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH)
+    p.add_argument("--num-workers", type=int, default=1)
+    p.add_argument("--log-freq", type=int, default=50)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--nice", type=int, default=0, help="run lerobot-train under `nice -n N`")
+    p.add_argument("--threads", type=int, help="OMP_NUM_THREADS of the run (default: torch's, all cores)")
+    p.add_argument("--timeout", type=float, help="kill the run after this many seconds")
+    p.add_argument("--overwrite", action="store_true", help="remove an existing output folder first")
+    p.add_argument("--dry-run", action="store_true", help="print the command and exit")
+    p.add_argument("--quiet", action="store_true", help="do not echo lerobot's output")
+    a = p.parse_args(argv)
+    out = a.output_dir or ROOT / "runs" / "peers" / a.policy
+    if a.dry_run:
+        root = a.dataset_root or default_dataset_root()
+        flags = lerobot_train_flags(a.policy, root, out, steps=a.steps, batch_size=a.batch_size,
+                                    num_workers=a.num_workers, log_freq=a.log_freq, seed=a.seed,
+                                    repo_id=a.repo_id, extra=extra)
+        print(" \\\n  ".join(command(flags)))
+        return 0
+    if a.overwrite and Path(out).exists():
+        shutil.rmtree(out)
+    s = train(a.policy, out, a.dataset_root, steps=a.steps, batch_size=a.batch_size, num_workers=a.num_workers,
+              log_freq=a.log_freq, seed=a.seed, repo_id=a.repo_id, extra=extra, nice=a.nice, timeout=a.timeout,
+              quiet=a.quiet, threads=a.threads)
+    print(json.dumps({k: v for k, v in s.items() if k not in ("loss_curve", "command")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
