@@ -428,8 +428,9 @@ class CoTracker3Teacher(Teacher):
     queries mapped by (size_model − 1)/(size_in − 1), a ``support_grid``² grid of extra points
     tracked along (not returned), as the official predictor, and the tracks mapped back.
     ``visible``: σ(vis)·σ(conf) > ``visibility_threshold`` (σ(vis) alone with
-    ``use_confidence: false``), and the point inside fk. Non-finite tracks (never seen with
-    trained weights) would be returned as 0 and invisible. Float32, deterministic.
+    ``use_confidence: false``), and the point inside fk. A non-finite track (a guard, so the
+    output is always finite as ``lk-tracker``'s) is returned as 0 and invisible. Float32,
+    deterministic.
     """
 
     name = "cotracker3"
