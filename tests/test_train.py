@@ -215,3 +215,24 @@ def test_fsdp_two_processes_match_one_and_resume(tmp_path, dataset):
     wa = load_file(str(ck.latest(tmp_path / "runs" / "one") / "model.safetensors"))
     wb = load_file(str(ck.latest(tmp_path / "runs" / "fsdp") / "model.safetensors"))
     assert set(wa) == set(wb) and all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+
+
+@pytest.mark.parametrize("preset", ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5",
+                                    "mt-wam-branch-m10", "mt-wam-branch-m20"])
+def test_mt_wam_ablation_presets_train(tmp_path, dataset, preset):
+    """Each ablation trains end to end (real teachers, real data) with its own targets and branch depth."""
+    import math
+
+    from wamkit.train.plot import read_metrics
+
+    cfg = resolve(preset, [_overlay(tmp_path, dataset, steps=2, save_every=2, log_every=1)])
+    trainer = Trainer(cfg, tmp_path / "runs" / preset, log=lambda m: None)
+    trainer.train()
+    rows = read_metrics(tmp_path / "runs" / preset)
+    want = {"video", "action", "motion"} | ({"features"} if preset != "mt-wam-no-features" else set())
+    assert {k.split("/", 1)[1] for k in rows[-1] if k.startswith("loss/")} == want
+    assert all(math.isfinite(r[k]) for r in rows for k in r if k.startswith("loss"))
+    layers = cfg.model.dims.num_layers
+    depth = cfg.model.branch.depth or max(1, round(cfg.model.branch.fraction * layers))
+    assert trainer.model.branch.fork_layer == layers - depth
+    assert ck.latest(tmp_path / "runs" / preset).name == "0000002"

@@ -39,8 +39,9 @@ Teachers here:
 * ``efficientnet-lite0`` (the offline feature default): an ImageNet EfficientNet-Lite0
   feature map whose weights ship in a PyPI package (:class:`EfficientNetLite0Teacher`).
 
-The paper's CoTracker3 tracker is not here: no installable package ships its model
-code beside wamkit's pins (see ``benchmarks/README.md``, "Teachers").
+The paper's CoTracker3 tracker is ``cotracker3`` in :mod:`wamkit.teachers_cotracker` (wamkit's own
+implementation in the official checkpoint's key layout, loaded from a local file: no installable
+package ships its model code beside wamkit's pins, see ``benchmarks/README.md``, "Teachers").
 """
 
 from __future__ import annotations
