@@ -1,0 +1,80 @@
+"""The closed-loop results table (docs/results.md) from `wamkit eval` results dirs.
+
+    .venv/bin/python benchmarks/results_table.py NAME=DIR [NAME=DIR ...] [--out docs/results.md]
+
+Each DIR holds a standard eval (``clean``, N episodes per task) and optionally a robustness
+suite extending it (same dir). The table lists, per policy: clean success per task and overall
+(all clean episodes), each perturbation axis (levels pooled) and all perturbed cells, with the
+episode counts, plus the eval throughput.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from wamkit.eval.harness import load_episodes  # noqa: E402
+from wamkit.eval.perturb import AXES, Perturbation  # noqa: E402
+
+
+def _rate(rows) -> str:
+    if not rows:
+        return "–"
+    k = sum(r["success"] for r in rows)
+    return f"{100 * k / len(rows):.0f} % ({k}/{len(rows)})"
+
+
+def table(named: dict[str, Path]) -> str:
+    data = {n: load_episodes(d) for n, d in named.items()}
+    tasks = sorted({r["task"] for rows in data.values() for r in rows if r["cell"] == "clean"})
+    lines = ["### Clean scene", "",
+             "| policy | " + " | ".join(t.removesuffix("-v3") for t in tasks) + " | all |",
+             "|---" * (len(tasks) + 2) + "|"]
+    for n, rows in data.items():
+        clean = [r for r in rows if r["cell"] == "clean"]
+        lines.append(f"| {n} | " + " | ".join(_rate([r for r in clean if r["task"] == t]) for t in tasks)
+                     + f" | {_rate(clean)} |")
+    axes = [a for a in AXES if any(Perturbation.parse(r["cell"]).axis == a for rows in data.values() for r in rows)]
+    if axes:
+        lines += ["", "### Robustness (levels pooled; clean = the same episode seeds unperturbed)", "",
+                  "| policy | clean | " + " | ".join(a.replace("_", " ") for a in axes) + " | all perturbed |",
+                  "|---" * (len(axes) + 3) + "|"]
+        for n, rows in data.items():
+            pert = [r for r in rows if r["cell"] != "clean"]
+            if not pert:
+                continue
+            k = max(r["episode"] for r in pert) + 1
+            clean = [r for r in rows if r["cell"] == "clean" and r["episode"] < k]
+            cells = [_rate([r for r in pert if Perturbation.parse(r["cell"]).axis == a]) for a in axes]
+            lines.append(f"| {n} | {_rate(clean)} | " + " | ".join(cells) + f" | {_rate(pert)} |")
+        levels = sorted({Perturbation.parse(r["cell"]).level for rows in data.values() for r in rows} - {0})
+        lines += ["", "### Robustness by level (all axes pooled)", "",
+                  "| policy | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---" * (len(levels) + 1) + "|"]
+        for n, rows in data.items():
+            lines.append(f"| {n} | " + " | ".join(
+                _rate([r for r in rows if Perturbation.parse(r["cell"]).level == lv]) for lv in levels) + " |")
+    lines += ["", "### Eval cost", "", "| policy | episodes | mean steps | mean act ms | mean replan ms |",
+              "|---|---|---|---|---|"]
+    for n, rows in data.items():
+        steps = sum(r["steps"] for r in rows) / max(1, len(rows))
+        act = sum(r["latency_ms"]["act_mean"] for r in rows) / max(1, len(rows))
+        rp = [r["latency_ms"]["replan_mean"] for r in rows if r["latency_ms"].get("replan_mean")]
+        lines.append(f"| {n} | {len(rows)} | {steps:.0f} | {act:.1f} | "
+                     f"{(sum(rp) / len(rp)) if rp else float('nan'):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dirs", nargs="+", metavar="NAME=DIR")
+    ap.add_argument("--out")
+    args = ap.parse_args()
+    named = dict(s.split("=", 1) for s in args.dirs)
+    text = table({n: Path(d) for n, d in named.items()})
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
