@@ -343,9 +343,14 @@ def check_text_encoder_shapes(cls, env):
 
 
 def check_teacher_outputs(cls, env):
-    """extract(frames) returns exactly the declared ``outputs`` keys with their shapes."""
+    """extract(frames) returns exactly the declared ``outputs`` keys with their shapes, on
+    frames of the teacher's ``inputs`` kind: RGB in [0, 1], or depth ``[.., 1, H, W]`` in metres."""
     teacher = cls.build(env.config(cls), env.ctx).freeze()
-    frames = torch.rand(env.batch_size, 3, 3, 32, 32)
+    g = torch.Generator().manual_seed(0)
+    if teacher.inputs == "depth":
+        frames = 0.2 + 2.0 * torch.rand(env.batch_size, 3, 1, 32, 32, generator=g)
+    else:
+        frames = torch.rand(env.batch_size, 3, 3, 32, 32, generator=g)
     with torch.no_grad():
         out = teacher.extract(frames)
     if set(out) != set(teacher.outputs):
