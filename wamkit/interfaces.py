@@ -334,6 +334,32 @@ class PredictionTarget(Component):
         h = self.head()
         return carrier_out if h is None else h(carrier_out)
 
+    # -- targets fed by a teacher: their config has ``teacher`` (a key of ``model.teachers``)
+    def expected(self) -> dict[str, tuple[int, ...]]:
+        """Per-sample shapes this target needs from its teacher's ``outputs`` (none by default)."""
+        return {}
+
+    def check_teacher(self, name: str, outputs: Mapping[str, tuple[int, ...]]) -> None:
+        """Raise a ConfigError naming both config paths when the teacher's outputs do not fit
+        :meth:`expected` (checked before training starts)."""
+        from .config.presets import ConfigError
+
+        teacher = getattr(self.config, "teacher", None)
+        for key, want in self.expected().items():
+            got = tuple(outputs.get(key, ()))
+            if got != want:
+                raise ConfigError([f"model.teachers.{teacher}: gives {key} {got or 'nothing'}, target "
+                                   f"model.targets.{name} needs {want}{self.shape_hint()}"])
+
+    def shape_hint(self) -> str:
+        """Extra words for :meth:`check_teacher`'s error (e.g. the horizon and grid behind the shapes)."""
+        return ""
+
+    def from_teacher(self, outputs: Mapping[str, torch.Tensor], spatial_factor: int) -> dict[str, torch.Tensor]:
+        """Batch entries from the teacher's outputs stacked per camera (``[B, cameras, ...]``);
+        ``spatial_factor`` is the latent codec's γ (for pixel quantities)."""
+        raise NotImplementedError(f"target {self.name!r} names a teacher but does not implement from_teacher()")
+
 
 # --------------------------------------------------------------------------- frozen encoders
 

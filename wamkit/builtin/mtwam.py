@@ -74,21 +74,8 @@ class _StreamTarget(PredictionTarget):
     def points(self) -> int:
         return self.config.grid[0] * self.config.grid[1]
 
-    def expected(self) -> dict[str, tuple[int, ...]]:
-        """Per-sample shapes this target needs from its teacher."""
-        raise NotImplementedError
-
-    def check_teacher(self, name: str, outputs: Mapping[str, tuple[int, ...]]) -> None:
-        """Raise a ConfigError naming the fields when the teacher's outputs do not fit."""
-        from ..config.presets import ConfigError
-
-        teacher = self.config.teacher
-        for key, want in self.expected().items():
-            got = tuple(outputs.get(key, ()))
-            if got != want:
-                raise ConfigError([f"model.teachers.{teacher}: gives {key} {got or 'nothing'}, target "
-                                   f"model.targets.{name} needs {want} (horizon = {self.horizon} future latent "
-                                   f"frame(s), grid {tuple(self.config.grid)})"])
+    def shape_hint(self) -> str:
+        return f" (horizon = {self.horizon} future latent frame(s), grid {tuple(self.config.grid)})"
 
 
 class MotionTarget(_StreamTarget):

@@ -120,9 +120,8 @@ class BatchEncoder:
 
         for name, target in assemble(config, reg, geometry).targets.items():
             teacher = getattr(target.config, "teacher", None)
-            if teacher is not None and hasattr(target, "from_teacher"):
-                if hasattr(target, "check_teacher"):
-                    target.check_teacher(name, self.teachers[teacher].outputs)
+            if teacher is not None:
+                target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)
 
     def prompt(self, text: str) -> torch.Tensor:

@@ -244,16 +244,8 @@ class FutureDepth(PredictionTarget):
         """Per-sample shapes this target needs from its teacher."""
         return {"depth": (self.horizon, self.points, 1)}
 
-    def check_teacher(self, name: str, outputs: Mapping[str, tuple[int, ...]]) -> None:
-        """Raise a ConfigError naming the fields when the teacher's outputs do not fit."""
-        from wamkit.config.presets import ConfigError
-
-        for key, want in self.expected().items():
-            got = tuple(outputs.get(key, ()))
-            if got != want:
-                raise ConfigError([f"model.teachers.{self.config.teacher}: gives {key} {got or 'nothing'}, target "
-                                   f"model.targets.{name} needs {want} (horizon = {self.horizon} future latent "
-                                   f"frame(s), grid {tuple(self.config.grid)})"])
+    def shape_hint(self) -> str:
+        return f" (horizon = {self.horizon} future latent frame(s), grid {tuple(self.config.grid)})"
 
 
 # --------------------------------------------------------------------------- hooks
