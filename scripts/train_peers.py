@@ -1,9 +1,10 @@
 #!/usr/bin/env python
 """Train the lerobot peers, ACT and Diffusion Policy, on the wamkit demo dataset (CPU, offline).
 
-    .venv/bin/python scripts/train_peers.py --policy act          # -> runs/peers/act
-    .venv/bin/python scripts/train_peers.py --policy diffusion    # -> runs/peers/diffusion
+    .venv/bin/python scripts/train_peers.py --policy act --nice 10         # -> runs/peers/act
+    .venv/bin/python scripts/train_peers.py --policy diffusion --nice 10   # -> runs/peers/diffusion
     .venv/bin/python scripts/train_peers.py --policy act --dry-run   # print the command only
+    .venv/bin/python scripts/train_peers.py check runs/peers/act     # open-loop action MAE on the data
 
 Each run is one ``lerobot-train`` (lerobot 0.6.1) on the demo dataset (``wamkit data demo``:
 repo_id ``wamkit/metaworld-demo``, 5 Meta-World tasks, 50 episodes, 3641 frames, 20 fps,
@@ -17,11 +18,11 @@ parameter count, steps, batch size, wall time, the logged loss curve and the fin
 The exact command (``--policy act``; ``$ROOT`` is the demo dataset folder,
 ``~/.cache/wamkit/datasets/metaworld-demo-42e7938af9`` for the default build)::
 
-    HF_HUB_OFFLINE=1 WANDB_MODE=disabled lerobot-train \\
+    HF_HUB_OFFLINE=1 WANDB_MODE=disabled OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 nice -n 10 lerobot-train \\
       --dataset.repo_id=wamkit/metaworld-demo --dataset.root=$ROOT \\
       --dataset.use_imagenet_stats=false \\
       --output_dir=runs/peers/act --job_name=peer-act --seed=1000 \\
-      --steps=800 --batch_size=16 --num_workers=1 --log_freq=50 --save_freq=0 \\
+      --steps=560 --batch_size=16 --num_workers=1 --log_freq=20 --save_freq=280 \\
       --env_eval_freq=0 --eval_steps=0 --wandb.enable=false \\
       --policy.type=act --policy.device=cpu --policy.push_to_hub=false \\
       --policy.chunk_size=16 --policy.n_action_steps=8 \\
@@ -44,7 +45,7 @@ and for ``--policy diffusion`` the same first five lines (``runs/peers/diffusion
       --policy.diffusion_step_embed_dim=64 \\
       --policy.noise_scheduler_type=DDIM --policy.num_train_timesteps=100 --policy.num_inference_steps=10 \\
       --policy.prediction_type=epsilon --policy.clip_sample=true \\
-      --policy.optimizer_lr=1e-4 --policy.scheduler_name=cosine --policy.scheduler_warmup_steps=40
+      --policy.optimizer_lr=1e-4 --policy.scheduler_name=cosine --policy.scheduler_warmup_steps=28
 
 The choices (lerobot's defaults are for 96-480 px images, ImageNet-pretrained backbones,
 GPUs and 100 k+ steps):
@@ -71,11 +72,14 @@ GPUs and 100 k+ steps):
   preset) with a cosine schedule, warm-up 5 % of the steps (wamkit's ``warmup_frac``; lerobot's
   500-step default is longer than the whole run).
 * **CPU budget comparable to wamkit's default run** (800 steps × batch 16, ≈ 7 min on the
-  2-core dev machine): the same 800 steps × batch 16 for both (each step ~0.45-0.5 s on a quiet
-  machine for either policy: ResNet-18 on 2 cameras dominates; Diffusion encodes 2 frames per
-  sample but at 56×56 crops), one DataLoader worker (a second one only competes with training for
-  the 2 cores), a final checkpoint only (``save_freq=0``). ``scheduler_warmup_steps`` follows
-  ``--steps`` (5 %, 40 at 800).
+  2-core dev machine): batch 16 and 560 steps for both, 7.3 / 7.7 min of wall time. One torch
+  thread (``OMP_NUM_THREADS=1``, ``--threads``): the 2 cores are shared with other jobs, and with
+  2 threads under load a step went from 0.45 s (load ~2) to 2-12 s (thread
+  oversubscription), while one thread holds 0.72 s (ACT) / 0.78 s (Diffusion) per step under the
+  same load. Either policy's step is dominated by ResNet-18 on 2 cameras (Diffusion encodes 2
+  frames per sample, but as 56×56 crops). One DataLoader worker (a second one only competes with
+  training for the cores); a checkpoint half-way (``save_freq`` = steps / 2, a fallback should the
+  run be cut) and the final one. ``scheduler_warmup_steps`` follows ``--steps`` (5 %, 28 at 560).
 * **Off**: Weights & Biases (``--wandb.enable=false``, and ``WANDB_MODE=disabled``), the Hub
   (``--policy.push_to_hub=false``, ``HF_HUB_OFFLINE=1``), simulation eval during training
   (``--env_eval_freq=0``, no ``--env``), held-out loss (``--eval_steps=0``).
@@ -89,6 +93,11 @@ lerobot-train <the flags above>``, with a minimal single-process CPU stand-in fo
 ``accelerate.Accelerator`` (:func:`install_cpu_accelerate_shim`: ``prepare`` returns its
 arguments, ``backward`` is ``loss.backward()``, no mixed precision, one process). Either way
 the flags are the ones printed by ``--dry-run``.
+
+Results of the default runs (2026-12-13, shared 2-core CPU; details in benchmarks/README.md,
+"Peers"): ACT 18.7 M parameters, 560 × 16 in 437 s, final loss 0.712 (L1 0.199), open-loop action
+MAE 0.117 (constant mean action: 0.517); Diffusion 16.2 M parameters, 560 × 16 in 464 s, final
+loss 0.212, MAE 0.623 (under-trained at this budget).
 
 Extra ``lerobot-train`` flags can be appended after ``--`` (they come last, so they override):
 ``scripts/train_peers.py --policy act --steps 3 -- --policy.dim_model=32``.
@@ -115,7 +124,8 @@ from typing import Any, Sequence
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = ("act", "diffusion")
 REPO_ID = "wamkit/metaworld-demo"
-DEFAULT_STEPS = {"act": 800, "diffusion": 800}
+DEFAULT_STEPS = {"act": 560, "diffusion": 560}
+DEFAULT_THREADS = 1
 DEFAULT_BATCH = 16
 SUMMARY = "peer_summary.json"
 LOG = "train_peers.log"
@@ -179,12 +189,14 @@ def default_dataset_root() -> Path:
 
 def lerobot_train_flags(policy: str, dataset_root: str | os.PathLike, output_dir: str | os.PathLike, *,
                         steps: int | None = None, batch_size: int = DEFAULT_BATCH, num_workers: int = 1,
-                        log_freq: int = 50, seed: int = 1000, repo_id: str = REPO_ID,
-                        extra: Sequence[str] = ()) -> list[str]:
-    """The ``lerobot-train`` flags of one peer run (``extra`` last, so it overrides)."""
+                        log_freq: int = 20, save_freq: int | None = None, seed: int = 1000,
+                        repo_id: str = REPO_ID, extra: Sequence[str] = ()) -> list[str]:
+    """The ``lerobot-train`` flags of one peer run (``extra`` last, so it overrides).
+    ``save_freq`` defaults to half the steps (0: the final checkpoint only)."""
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     steps = DEFAULT_STEPS[policy] if steps is None else int(steps)
+    save_freq = steps // 2 if save_freq is None else int(save_freq)
     flags = [
         f"--dataset.repo_id={repo_id}",
         f"--dataset.root={Path(dataset_root)}",
@@ -196,7 +208,7 @@ def lerobot_train_flags(policy: str, dataset_root: str | os.PathLike, output_dir
         f"--batch_size={batch_size}",
         f"--num_workers={num_workers}",
         f"--log_freq={log_freq}",
-        "--save_freq=0",
+        f"--save_freq={save_freq}",
         "--env_eval_freq=0",
         "--eval_steps=0",
         "--wandb.enable=false",
@@ -230,7 +242,8 @@ def command(flags: Sequence[str]) -> list[str]:
 
 def train_env() -> dict[str, str]:
     env = dict(os.environ)
-    env.update(HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
+    env.update(HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false",
+               PYTHONUNBUFFERED="1")
     return env
 
 
@@ -351,8 +364,21 @@ def _big(s: str) -> int:
     return int(round(float(s[:-1]) * units[s[-1]])) if s and s[-1] in units else int(float(s))
 
 
+_METRIC = re.compile(r"([\w/]+):(-?[0-9.]+(?:e[-+]?\d+)?)\b")
+
+
+def _log_entry(line: str) -> dict[str, Any]:
+    m = _LOG_LINE.search(line)
+    entry: dict[str, Any] = {"step": _big(m[1]), "epoch": float(m[2]), "loss": float(m[3])}
+    for k, v in _METRIC.findall(line[m.end():]):  # grdn, lr, updt_s, data_s, l1_loss, kld_loss, ...
+        entry[k] = float(v)
+    return entry
+
+
 def parse_log(text: str) -> dict[str, Any]:
-    curve = [{"step": _big(m[1]), "epoch": float(m[2]), "loss": float(m[3])} for m in _LOG_LINE.finditer(text)]
+    """Parameter counts and the loss curve (every logged metric) from lerobot-train's output."""
+    lines = [ln for ln in text.replace("\r", "\n").splitlines() if _LOG_LINE.search(ln)]
+    curve = [_log_entry(ln) for ln in lines]
     params = _PARAMS.search(text)
     total = _TOTAL.search(text)
     return {"learnable_params": int(params[1]) if params else None,
@@ -361,11 +387,13 @@ def parse_log(text: str) -> dict[str, Any]:
 
 
 def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.PathLike | None = None, *,
-          steps: int | None = None, batch_size: int = DEFAULT_BATCH, num_workers: int = 1, log_freq: int = 50,
-          seed: int = 1000, repo_id: str = REPO_ID, extra: Sequence[str] = (), nice: int = 0,
-          timeout: float | None = None, quiet: bool = False, threads: int | None = None) -> dict[str, Any]:
+          steps: int | None = None, batch_size: int = DEFAULT_BATCH, num_workers: int = 1, log_freq: int = 20,
+          save_freq: int | None = None, seed: int = 1000, repo_id: str = REPO_ID, extra: Sequence[str] = (),
+          nice: int = 0, timeout: float | None = None, quiet: bool = False,
+          threads: int | None = DEFAULT_THREADS) -> dict[str, Any]:
     """Run one peer training; returns (and writes to ``<output_dir>/peer_summary.json``) the summary.
-    ``threads`` sets ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` of the run (default: torch's choice)."""
+    ``threads`` sets ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` of the run (None or 0: torch's choice,
+    all cores)."""
     out = Path(output_dir).resolve()
     if out.exists():
         raise FileExistsError(f"{out} exists (lerobot-train will not overwrite it); remove it or pass --overwrite")
@@ -373,7 +401,7 @@ def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.Pat
     if not (root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json); build it with `wamkit data demo`")
     flags = lerobot_train_flags(policy, root, out, steps=steps, batch_size=batch_size, num_workers=num_workers,
-                                log_freq=log_freq, seed=seed, repo_id=repo_id, extra=extra)
+                                log_freq=log_freq, save_freq=save_freq, seed=seed, repo_id=repo_id, extra=extra)
     cmd = command(flags)
     if nice:
         cmd = ["nice", "-n", str(nice), *cmd]
@@ -390,6 +418,7 @@ def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.Pat
             assert proc.stdout is not None
             for line in proc.stdout:
                 log.write(line)
+                log.flush()
                 if not quiet:
                     sys.stdout.write(line)
                     sys.stdout.flush()
@@ -408,7 +437,8 @@ def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.Pat
         raise RuntimeError(f"lerobot-train failed (exit {rc}), log {log_path}:\n{tail}")
     shutil.move(str(log_path), out / LOG)
     summary = {"policy": policy, "steps": steps if steps is not None else DEFAULT_STEPS[policy],
-               "batch_size": batch_size, "num_workers": num_workers, "wall_s": round(wall, 1),
+               "batch_size": batch_size, "num_workers": num_workers, "threads": threads, "nice": nice,
+               "wall_s": round(wall, 1),
                "dataset_root": str(root), "output_dir": str(out),
                "pretrained_model": str(out / "checkpoints" / "last" / "pretrained_model"),
                "command": cmd, **parse_log(text)}
@@ -416,10 +446,74 @@ def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.Pat
     return summary
 
 
+def sanity_check(model: str | os.PathLike, dataset_root: str | os.PathLike | None = None, *,
+                 episodes: Sequence[int] | None = None, repo_id: str = REPO_ID, threads: int = 1) -> dict[str, Any]:
+    """Open-loop check of a trained peer through :class:`wamkit.eval.peers.LeRobotPeerPolicy`:
+    each episode's recorded observations in order (``reset()`` first), the policy's action vs the
+    recorded action at every frame. Mean absolute error overall, per dimension and per task,
+    beside two references: always the dataset's mean action, and always zero."""
+    import numpy as np
+    import torch
+
+    from wamkit.eval.peers import load_peer
+
+    os.environ.update(HF_HUB_OFFLINE="1")
+    torch.set_num_threads(threads)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(dataset_root) if dataset_root is not None else default_dataset_root()
+    ds = LeRobotDataset(repo_id, root=root)
+    peer = load_peer(model)
+    eps = ds.meta.episodes
+    if episodes is None:  # the first episode of each task
+        seen: dict[str, int] = {}
+        for i in range(ds.meta.total_episodes):
+            seen.setdefault(str(eps["tasks"][i][0]), i)
+        episodes = sorted(seen.values())
+    mean_action = np.asarray(ds.meta.stats["action"]["mean"], np.float32)
+    errs, per_task, n_act, t_act = [], {}, 0, 0.0
+    for e in episodes:
+        lo, hi = int(eps["dataset_from_index"][e]), int(eps["dataset_to_index"][e])
+        peer.reset()
+        ep_err = []
+        for i in range(lo, hi):
+            fr = ds[i]
+            obs = {k: (fr[k].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                   for k in fr if k.startswith("observation.images.")}
+            obs["observation.state"] = fr["observation.state"].numpy()
+            obs["task"] = fr["task"]
+            t0 = time.perf_counter()
+            a = peer.act(obs)
+            t_act += time.perf_counter() - t0
+            n_act += 1
+            target = fr["action"].numpy()
+            ep_err.append(np.abs(a - target))
+            errs.append((np.abs(a - target), np.abs(mean_action - target), np.abs(target)))
+        per_task[str(fr["task"])] = round(float(np.mean(ep_err)), 4)
+    pol, mean_ref, zero_ref = (np.stack(x) for x in zip(*errs))
+    return {"model": str(peer.path), "policy": peer.name, "n_action_steps": peer.n_action_steps,
+            "episodes": list(map(int, episodes)), "frames": len(errs),
+            "mae": round(float(pol.mean()), 4), "mae_per_dim": [round(float(x), 4) for x in pol.mean(0)],
+            "mae_per_task": per_task, "mae_mean_action": round(float(mean_ref.mean()), 4),
+            "mae_zero_action": round(float(zero_ref.mean()), 4),
+            "act_ms_mean": round(1000 * t_act / max(n_act, 1), 2), "threads": threads}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["lerobot-train"]:
         run_lerobot_train(argv[1:])
+        return 0
+    if argv[:1] == ["check"]:
+        p = argparse.ArgumentParser(prog="train_peers.py check", description=sanity_check.__doc__)
+        p.add_argument("model", type=Path, help="a run folder or pretrained_model folder")
+        p.add_argument("--dataset-root", type=Path)
+        p.add_argument("--repo-id", default=REPO_ID)
+        p.add_argument("--episodes", type=int, nargs="*", help="default: the first episode of each task")
+        p.add_argument("--threads", type=int, default=1)
+        a = p.parse_args(argv[1:])
+        r = sanity_check(a.model, a.dataset_root, episodes=a.episodes, repo_id=a.repo_id, threads=a.threads)
+        print(json.dumps(r, indent=2))
         return 0
     extra: list[str] = []
     if "--" in argv:
@@ -434,10 +528,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--steps", type=int, help=f"default {DEFAULT_STEPS}")
     p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH)
     p.add_argument("--num-workers", type=int, default=1)
-    p.add_argument("--log-freq", type=int, default=50)
+    p.add_argument("--log-freq", type=int, default=20)
+    p.add_argument("--save-freq", type=int, help="checkpoint every N steps (default steps/2; 0: final only)")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--nice", type=int, default=0, help="run lerobot-train under `nice -n N`")
-    p.add_argument("--threads", type=int, help="OMP_NUM_THREADS of the run (default: torch's, all cores)")
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                   help=f"OMP_NUM_THREADS of the run (default {DEFAULT_THREADS}; 0: torch's choice, all cores)")
     p.add_argument("--timeout", type=float, help="kill the run after this many seconds")
     p.add_argument("--overwrite", action="store_true", help="remove an existing output folder first")
     p.add_argument("--dry-run", action="store_true", help="print the command and exit")
@@ -447,14 +543,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.dry_run:
         root = a.dataset_root or default_dataset_root()
         flags = lerobot_train_flags(a.policy, root, out, steps=a.steps, batch_size=a.batch_size,
-                                    num_workers=a.num_workers, log_freq=a.log_freq, seed=a.seed,
-                                    repo_id=a.repo_id, extra=extra)
-        print(" \\\n  ".join(command(flags)))
+                                    num_workers=a.num_workers, log_freq=a.log_freq, save_freq=a.save_freq,
+                                    seed=a.seed, repo_id=a.repo_id, extra=extra)
+        env = f"OMP_NUM_THREADS={a.threads} MKL_NUM_THREADS={a.threads} " if a.threads else ""
+        nice = f"nice -n {a.nice} " if a.nice else ""
+        print(f"HF_HUB_OFFLINE=1 WANDB_MODE=disabled {env}{nice}" + " \\\n  ".join(command(flags)))
         return 0
     if a.overwrite and Path(out).exists():
         shutil.rmtree(out)
     s = train(a.policy, out, a.dataset_root, steps=a.steps, batch_size=a.batch_size, num_workers=a.num_workers,
-              log_freq=a.log_freq, seed=a.seed, repo_id=a.repo_id, extra=extra, nice=a.nice, timeout=a.timeout,
+              log_freq=a.log_freq, save_freq=a.save_freq, seed=a.seed, repo_id=a.repo_id, extra=extra, nice=a.nice, timeout=a.timeout,
               quiet=a.quiet, threads=a.threads)
     print(json.dumps({k: v for k, v in s.items() if k not in ("loss_curve", "command")}, indent=2))
     return 0

@@ -51,7 +51,7 @@ def runs(script, dataset, tmp_path_factory):
     def run(policy):
         try:
             results[policy] = script.train(policy, out / policy, dataset, repo_id="test/tiny", steps=2,
-                                           batch_size=2, num_workers=0, log_freq=1, extra=TINY[policy],
+                                           batch_size=2, num_workers=0, log_freq=1, save_freq=0, extra=TINY[policy],
                                            quiet=True, timeout=240, threads=1)
         except Exception as e:  # noqa: BLE001 - re-raised below
             errors[policy] = e

@@ -21,6 +21,10 @@ interval) where the policy has it and does not ensemble.
 Sampling policies (Diffusion Policy) draw noise: with ``seed`` (default 0) every call runs under a
 forked torch RNG seeded from a generator that :meth:`~LeRobotPeerPolicy.reset` re-seeds, so an
 episode is reproducible and the global RNG is left alone; ``seed=None`` uses the global RNG.
+
+Speed: one ``act`` is all batch-1 small ops; on a shared 2-core CPU run it with one torch thread
+(``torch.set_num_threads(1)``): with two under load a Diffusion replan went from ~0.07 s to
+several seconds (thread oversubscription). The adapter does not change the process's threads.
 """
 
 from __future__ import annotations
