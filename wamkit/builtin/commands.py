@@ -263,6 +263,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="results dir (default: <run>/eval-<suite>, or runs/eval/<name>-<suite>)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                    help="parallel worker processes, each with the policy loaded once (0: in this process)")
+    p.add_argument("--threads", type=int, help="torch threads per worker (default: CPU cores / workers); "
+                                                 "keep workers x threads <= cores, oversubscribed CPUs thrash")
     p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (default: 200)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
     p.add_argument("--videos", type=int, default=1, help="episodes per task and cell saved as MP4 (default: 1)")
@@ -300,7 +302,7 @@ def _eval_run(args: argparse.Namespace) -> int:
             out = Path(args.checkpoint) / f"eval-{args.suite}"
         else:
             out = Path("runs") / "eval" / f"{Path(args.checkpoint).name or kind}-{args.suite}"
-        summary = evaluate(policy, spec, out, workers=args.workers)
+        summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads)
     except (EvalError, PolicyError, ValueError) as exc:
         print(f"wamkit eval: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -239,7 +239,17 @@ class _Runner:
             env.close()
 
 
-def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int) -> None:
+def _parent_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+
+
+def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int) -> None:
     import torch
 
     warnings.filterwarnings("ignore")
@@ -248,8 +258,13 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int) 
     try:
         runner = _Runner(spec, eval_spec)
         while True:
-            job = jobs.get()
-            if job is None:
+            try:
+                job = jobs.get(timeout=2)
+            except queue_mod.Empty:
+                if not _parent_alive(parent):  # the evaluation was killed: do not linger
+                    break
+                continue
+            if job is None or not _parent_alive(parent):
                 break
             try:
                 rec, frames = runner(job)
@@ -371,7 +386,8 @@ def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
     ctx = mp.get_context("forkserver")
     jq, rq = ctx.Queue(), ctx.Queue()
     threads = threads or max(1, (os.cpu_count() or 1) // n)
-    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads), daemon=True) for _ in range(n)]
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid()), daemon=True)
+             for _ in range(n)]
     for p in procs:
         p.start()
     for job in jobs:
