@@ -4,14 +4,16 @@
 
 Each DIR holds a standard eval (``clean``, N episodes per task) and optionally a robustness
 suite extending it (same dir). The table lists, per policy: clean success per task and overall
-(all clean episodes), each perturbation axis (levels pooled) and all perturbed cells, with the
-episode counts, plus the eval throughput.
+(all clean episodes, with a 95 % Wilson interval), each perturbation axis (levels pooled) and all
+perturbed cells, with the episode counts; paired comparisons of every two policies over the
+episodes both ran (exact McNemar test on the discordant pairs); the eval cost.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import itertools
+import math
 import sys
 from pathlib import Path
 
@@ -28,6 +30,34 @@ def _rate(rows) -> str:
     return f"{100 * k / len(rows):.0f} % ({k}/{len(rows)})"
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k/n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def _rate_ci(rows) -> str:
+    if not rows:
+        return "–"
+    k, n = sum(r["success"] for r in rows), len(rows)
+    lo, hi = wilson(k, n)
+    return f"{100 * k / n:.0f} % ({k}/{n}; {100 * lo:.0f}–{100 * hi:.0f})"
+
+
+def mcnemar_p(b: int, c: int) -> float:
+    """Two-sided exact McNemar test: discordant pairs b (A only) vs c (B only)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(0, min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
 def table(named: dict[str, Path]) -> str:
     data = {n: load_episodes(d) for n, d in named.items()}
     tasks = sorted({r["task"] for rows in data.values() for r in rows if r["cell"] == "clean"})
@@ -37,7 +67,7 @@ def table(named: dict[str, Path]) -> str:
     for n, rows in data.items():
         clean = [r for r in rows if r["cell"] == "clean"]
         lines.append(f"| {n} | " + " | ".join(_rate([r for r in clean if r["task"] == t]) for t in tasks)
-                     + f" | {_rate(clean)} |")
+                     + f" | {_rate_ci(clean)} |")
     axes = [a for a in AXES if any(Perturbation.parse(r["cell"]).axis == a for rows in data.values() for r in rows)]
     if axes:
         lines += ["", "### Robustness (levels pooled; clean = the same episode seeds unperturbed)", "",
@@ -50,13 +80,22 @@ def table(named: dict[str, Path]) -> str:
             k = max(r["episode"] for r in pert) + 1
             clean = [r for r in rows if r["cell"] == "clean" and r["episode"] < k]
             cells = [_rate([r for r in pert if Perturbation.parse(r["cell"]).axis == a]) for a in axes]
-            lines.append(f"| {n} | {_rate(clean)} | " + " | ".join(cells) + f" | {_rate(pert)} |")
+            lines.append(f"| {n} | {_rate(clean)} | " + " | ".join(cells) + f" | {_rate_ci(pert)} |")
         levels = sorted({Perturbation.parse(r["cell"]).level for rows in data.values() for r in rows} - {0})
         lines += ["", "### Robustness by level (all axes pooled)", "",
                   "| policy | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---" * (len(levels) + 1) + "|"]
         for n, rows in data.items():
             lines.append(f"| {n} | " + " | ".join(
                 _rate([r for r in rows if Perturbation.parse(r["cell"]).level == lv]) for lv in levels) + " |")
+    lines += ["", "### Paired comparisons (the same episodes: cell, task, seed)", "",
+              "| A | B | episodes | A only | B only | exact McNemar p |", "|---|---|---|---|---|---|"]
+    for (na, ra), (nb, rb) in itertools.combinations(data.items(), 2):
+        ka = {(r["cell"], r["task"], r["episode"]): r["success"] for r in ra}
+        kb = {(r["cell"], r["task"], r["episode"]): r["success"] for r in rb}
+        both = sorted(set(ka) & set(kb))
+        b = sum(ka[k] and not kb[k] for k in both)
+        c = sum(kb[k] and not ka[k] for k in both)
+        lines.append(f"| {na} | {nb} | {len(both)} | {b} | {c} | {mcnemar_p(b, c):.3f} |")
     lines += ["", "### Eval cost", "", "| policy | episodes | mean steps | mean act ms | mean replan ms |",
               "|---|---|---|---|---|"]
     for n, rows in data.items():
