@@ -468,16 +468,22 @@ def summary_markdown(s: dict[str, Any]) -> str:
         lines.append(f"| {cell} | " + " | ".join(_pct(v["per_task"][t]["success"]) for t in tasks)
                      + f" | {_pct(v['success'])} | {v['episodes']} |")
     if s["axes"]:
-        lines += ["", "| axis | " + " | ".join(f"level {lv}" for lv in LEVELS) + " | all |",
-                  "|---" * (len(LEVELS) + 2) + "|"]
+        levels = _levels(s)
+        lines += ["", "| axis | " + " | ".join(f"level {lv}" for lv in levels) + " | all |",
+                  "|---" * (len(levels) + 2) + "|"]
         for axis, v in s["axes"].items():
-            lines.append(f"| {axis} | " + " | ".join(_pct(v["levels"].get(str(lv))) for lv in LEVELS)
+            lines.append(f"| {axis} | " + " | ".join(_pct(v["levels"].get(str(lv))) for lv in levels)
                          + f" | {_pct(v['success'])} |")
         lines.append(f"\nclean {_pct(s['clean'])}, perturbed (all axes) {_pct(s['perturbed'])}")
     lat = s["latency_ms"]
     lines.append(f"\n{s['episodes']} episodes; mean replan latency {lat['replan_mean']} ms, "
                  f"mean per-step act {lat['act_mean']} ms")
     return "\n".join(lines) + "\n"
+
+
+def _levels(s: dict[str, Any]) -> list[int]:
+    """The perturbation levels present in a summary, ascending."""
+    return sorted({int(lv) for v in s["axes"].values() for lv in v["levels"]})
 
 
 def plot_robustness(s: dict[str, Any], path: Path) -> Path:
@@ -487,15 +493,17 @@ def plot_robustness(s: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     axes = list(s["axes"])
+    levels = _levels(s)
     fig, ax = plt.subplots(figsize=(1.3 * len(axes) + 2.5, 3.2))
-    width = 0.8 / len(LEVELS)
-    for i, lv in enumerate(LEVELS):
+    width = 0.8 / max(1, len(levels))
+    for i, lv in enumerate(levels):
         vals = [100 * (s["axes"][a]["levels"].get(str(lv)) or 0) for a in axes]
-        ax.bar(np.arange(len(axes)) + (i - (len(LEVELS) - 1) / 2) * width, vals, width, label=f"level {lv}")
+        ax.bar(np.arange(len(axes)) + (i - (len(levels) - 1) / 2) * width, vals, width, label=f"level {lv}")
     if s.get("clean") is not None:
         ax.axhline(100 * s["clean"], color="k", ls="--", lw=1, label="clean")
     ax.set_xticks(np.arange(len(axes)), [a.replace("_", " ") for a in axes], rotation=20)
     ax.set_ylabel("success %")
+    ax.set_title(f"{Path(s['out']).name}: success per perturbation axis ({s['episodes']} episodes)", fontsize=9)
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=4)
     fig.tight_layout()
