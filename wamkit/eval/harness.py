@@ -261,11 +261,14 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
             try:
                 job = jobs.get(timeout=2)
             except queue_mod.Empty:
-                if not _parent_alive(parent):  # the evaluation was killed: do not linger
-                    break
-                continue
-            if job is None or not _parent_alive(parent):
+                job = ...
+            if not _parent_alive(parent):  # the evaluation was killed: do not linger, and do not
+                results.cancel_join_thread()  # wait at exit to flush results nobody will read
                 break
+            if job is None:
+                break
+            if job is ...:
+                continue
             try:
                 rec, frames = runner(job)
                 results.put(("ok", job, rec, frames))
