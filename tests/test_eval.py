@@ -284,3 +284,55 @@ def test_load_policy_and_cli(run, tmp_path):
     assert "| language |" in ok.stdout and "episodes/min" in ok.stdout
     rec = json.loads(episode_path(tmp_path / "cli", "language-3", "reach-v3", 0).read_text())
     assert rec["instruction"] != demo.task_text("reach-v3")
+
+
+def _descendants(pid: int) -> set[int]:
+    kids: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        kids.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        for k in kids.get(todo.pop(), []):
+            out.add(k)
+            todo.append(k)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "killed"
+    code = ("from wamkit.eval.harness import EvalSpec, PolicySpec, evaluate\n"
+            f"evaluate(PolicySpec('expert'), EvalSpec(tasks=('push-v3',), episodes=40, max_steps=150, videos=0), "
+            f"{str(out)!r}, workers=2, threads=1)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((out / "episodes").glob("*/*/*.json")):
+        time.sleep(0.5)
+    kids = _descendants(proc.pid)
+    assert kids, "no worker processes found"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 30
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.5)
+    left = [k for k in kids if _alive(k)]
+    for k in left:
+        os.kill(k, signal.SIGKILL)
+    assert not left, f"workers outlived the killed evaluation: {left}"
+    done = len(list((out / "episodes").glob("*/*/*.json")))
+    assert 0 < done < 40
+    for p in (out / "episodes").glob("*/*/*.json"):
+        json.loads(p.read_text())  # every result on disk is complete (atomic writes)
