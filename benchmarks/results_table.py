@@ -1,6 +1,9 @@
 """The closed-loop results table (docs/results.md) from `wamkit eval` results dirs.
 
-    .venv/bin/python benchmarks/results_table.py NAME=DIR [NAME=DIR ...] [--out docs/results.md]
+    .venv/bin/python benchmarks/results_table.py NAME=DIR[,DIR...] [NAME=...] [--out FILE]
+
+Several dirs for one NAME pool its runs (e.g. training seeds); paired comparisons then pair
+run i of one policy with run i of the other.
 
 Each DIR holds a standard eval (``clean``, N episodes per task) and optionally a robustness
 suite extending it (same dir). The table lists, per policy: clean success per task and overall
@@ -58,8 +61,13 @@ def mcnemar_p(b: int, c: int) -> float:
     return min(1.0, 2 * tail)
 
 
-def table(named: dict[str, Path]) -> str:
-    data = {n: load_episodes(d) for n, d in named.items()}
+def load(dirs: list[Path]) -> list[dict]:
+    """Episodes of one policy from one or more results dirs (e.g. training seeds); ``run`` = dir index."""
+    return [{**r, "run": i} for i, d in enumerate(dirs) for r in load_episodes(d)]
+
+
+def table(named: dict[str, list[Path]]) -> str:
+    data = {n: load(d) for n, d in named.items()}
     tasks = sorted({r["task"] for rows in data.values() for r in rows if r["cell"] == "clean"})
     lines = ["### Clean scene", "",
              "| policy | " + " | ".join(t.removesuffix("-v3") for t in tasks) + " | all |",
@@ -90,8 +98,8 @@ def table(named: dict[str, Path]) -> str:
     lines += ["", "### Paired comparisons (the same episodes: cell, task, seed)", "",
               "| A | B | episodes | A only | B only | exact McNemar p |", "|---|---|---|---|---|---|"]
     for (na, ra), (nb, rb) in itertools.combinations(data.items(), 2):
-        ka = {(r["cell"], r["task"], r["episode"]): r["success"] for r in ra}
-        kb = {(r["cell"], r["task"], r["episode"]): r["success"] for r in rb}
+        ka = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in ra}
+        kb = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in rb}
         both = sorted(set(ka) & set(kb))
         b = sum(ka[k] and not kb[k] for k in both)
         c = sum(kb[k] and not ka[k] for k in both)
@@ -113,7 +121,7 @@ if __name__ == "__main__":
     ap.add_argument("--out")
     args = ap.parse_args()
     named = dict(s.split("=", 1) for s in args.dirs)
-    text = table({n: Path(d) for n, d in named.items()})
+    text = table({n: [Path(x) for x in d.split(",")] for n, d in named.items()})
     if args.out:
         Path(args.out).write_text(text)
     print(text)
