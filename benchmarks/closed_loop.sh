@@ -6,14 +6,17 @@
 #   benchmarks/closed_loop.sh [NAME=CHECKPOINT ...]
 #
 # Default policies: the default-budget runs in runs/results/ (`wamkit train --preset fast-wam|mt-wam
-# --set train.run_dir=runs/results`) and the lerobot peers (`scripts/train_peers.py --policy act|diffusion`).
+# --set train.run_dir=runs/results`, and the same with `--set train.seed=1 --set train.name=<preset>-s1`)
+# and the lerobot peers (`scripts/train_peers.py --policy act|diffusion`). The table pools the two
+# training seeds of each wamkit preset (pass NAME=DIR1,DIR2 to results_table.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=.venv/bin/wamkit
 OUT=runs/results/eval
 POLICIES=("$@")
 if [ ${#POLICIES[@]} -eq 0 ]; then
-  POLICIES=(fast-wam=runs/results/fast-wam mt-wam=runs/results/mt-wam act=runs/peers/act diffusion=runs/peers/diffusion)
+  POLICIES=(fast-wam=runs/results/fast-wam fast-wam-s1=runs/results/fast-wam-s1 mt-wam=runs/results/mt-wam
+            mt-wam-s1=runs/results/mt-wam-s1 act=runs/peers/act diffusion=runs/peers/diffusion)
 fi
 COMMON=(--max-steps 150 --workers 2 --threads 1 --videos 1)
 args=()
@@ -23,4 +26,7 @@ for p in "${POLICIES[@]}"; do
   $W eval --checkpoint "$ckpt" --suite robustness --levels 1 3 --episodes 3 "${COMMON[@]}" --out "$OUT/$name" | tail -n 2
   args+=("$name=$OUT/$name")
 done
+if [ $# -eq 0 ]; then
+  args=(fast-wam=$OUT/fast-wam,$OUT/fast-wam-s1 mt-wam=$OUT/mt-wam,$OUT/mt-wam-s1 act=$OUT/act diffusion=$OUT/diffusion)
+fi
 .venv/bin/python benchmarks/results_table.py "${args[@]}"

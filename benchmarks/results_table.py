@@ -115,13 +115,48 @@ def table(named: dict[str, list[Path]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def chart(named: dict[str, list[Path]], path: Path) -> None:
+    """Grouped bars: success on the clean subset and per axis (levels pooled), one bar per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    data = {n: load(d) for n, d in named.items()}
+    axes = [a for a in AXES if any(Perturbation.parse(r["cell"]).axis == a for rows in data.values() for r in rows)]
+    groups = ["clean"] + axes
+    fig, ax = plt.subplots(figsize=(1.4 * len(groups) + 2, 3.8))
+    width = 0.8 / len(data)
+    for i, (n, rows) in enumerate(data.items()):
+        pert = [r for r in rows if r["cell"] != "clean"]
+        k = max((r["episode"] for r in pert), default=-1) + 1
+        vals = []
+        for g in groups:
+            sel = ([r for r in rows if r["cell"] == "clean" and r["episode"] < k] if g == "clean"
+                   else [r for r in pert if Perturbation.parse(r["cell"]).axis == g])
+            vals.append(100 * sum(r["success"] for r in sel) / len(sel) if sel else 0)
+        ax.bar(np.arange(len(groups)) + (i - (len(data) - 1) / 2) * width, vals, width, label=n)
+    ax.set_xticks(np.arange(len(groups)), [g.replace("_", " ") for g in groups], rotation=15)
+    ax.set_ylabel("success %")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=len(data), loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
+    ax.set_title("Meta-World demo tasks: clean vs each perturbation axis (levels 1 and 3 pooled)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("dirs", nargs="+", metavar="NAME=DIR")
     ap.add_argument("--out")
+    ap.add_argument("--png", help="also draw the grouped bar chart here")
     args = ap.parse_args()
     named = dict(s.split("=", 1) for s in args.dirs)
     text = table({n: [Path(x) for x in d.split(",")] for n, d in named.items()})
     if args.out:
         Path(args.out).write_text(text)
+    if args.png:
+        chart({n: [Path(x) for x in d.split(",")] for n, d in named.items()}, Path(args.png))
     print(text)
