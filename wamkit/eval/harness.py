@@ -416,6 +416,9 @@ def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
+        for q in (jq, rq):
+            q.close()
+            q.join_thread()
 
 
 # --------------------------------------------------------------------------- summary
