@@ -336,3 +336,24 @@ def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
     assert 0 < done < 40
     for p in (out / "episodes").glob("*/*/*.json"):
         json.loads(p.read_text())  # every result on disk is complete (atomic writes)
+
+
+def test_libero_env_without_the_package_is_a_clear_error(tmp_path):
+    pytest.importorskip("wamkit.eval.libero")
+    from wamkit.eval.libero import _import_libero, LiberoUnavailable
+
+    try:
+        _import_libero()
+        pytest.skip("LIBERO is installed here")
+    except LiberoUnavailable:
+        pass
+    exe = Path(sys.executable).with_name("wamkit")
+    r = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--env", "libero", "--tasks", "libero_goal/0",
+                        "--out", str(tmp_path / "lib")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--env libero" in r.stderr and "not installed" in r.stderr, r.stderr
+    r = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--env", "libero"], capture_output=True, text=True)
+    assert r.returncode == 2 and "<suite>/<task id>" in r.stderr
+    with pytest.raises(ValueError, match="axis 'fog'"):  # unknown cells are refused before anything runs
+        evaluate(PolicySpec("expert"), EvalSpec(env="metaworld", tasks=("push-v3",), episodes=1,
+                                                cells=("clean", "fog-1")), tmp_path / "x", log=lambda m: None)
+    assert not (tmp_path / "x").exists()

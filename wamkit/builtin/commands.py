@@ -251,7 +251,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, metavar="PATH",
                    help="wamkit run dir or checkpoint folder, a lerobot pretrained_model folder (or its "
                         "lerobot-train output dir), or `expert` (Meta-World's scripted expert, an oracle)")
-    p.add_argument("--env", default="metaworld", help="simulator (default: metaworld)")
+    p.add_argument("--env", default="metaworld", choices=["metaworld", "libero"],
+                   help="simulator (default: metaworld; libero needs the `libero` extra and its assets, "
+                        "tasks as <suite>/<task id>)")
     p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), metavar="TASK", help="tasks to run")
     p.add_argument("--episodes", type=int, default=10, help="episodes per task and cell (default: 10)")
     p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
@@ -286,6 +288,8 @@ def _eval_run(args: argparse.Namespace) -> int:
         kind = detect_kind(args.checkpoint)
         if args.episodes <= 0 or args.max_steps <= 0:
             raise EvalError("--episodes and --max-steps must be positive")
+        if args.env == "libero" and not all("/" in t for t in args.tasks):
+            raise EvalError("--env libero: give --tasks as <suite>/<task id>, e.g. libero_spatial/0 libero_spatial/1")
         options: dict = {}
         if kind == "wamkit":
             options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,

@@ -105,4 +105,27 @@ class ExpertPolicy:
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
 
 
-ENVS = {"metaworld": MetaWorldEnv}
+def make_libero(task: str, image_size: Sequence[int] = (256, 256), cameras: Sequence[str] = (),
+                max_steps: int | None = None, perturbation: Perturbation | None = None):
+    """A LIBERO task named ``<suite>/<task id>`` (e.g. ``libero_spatial/0``) for the harness."""
+    from .libero import make_libero_env
+
+    suite, _, tid = task.partition("/")
+    if not tid.isdigit():
+        raise ValueError(f"LIBERO task {task!r}: expected '<suite>/<task id>', e.g. libero_spatial/0")
+    return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
+
+
+def check_env(name: str) -> None:
+    """Raise a clear error before any worker starts when ``name`` cannot run here."""
+    if name == "libero":
+        from .libero import _import_libero, find_assets
+
+        _import_libero()
+        find_assets(None)
+    elif name not in ENVS:
+        raise ValueError(f"unknown env {name!r} (allowed: {', '.join(ENVS)})")
+
+
+ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero}
+"""Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""

@@ -162,7 +162,7 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
     t_start = time.perf_counter()
-    obs = env.reset(seed)
+    obs = env.reset(seed, init_state=episode) if getattr(env, "episode_indexed", False) else env.reset(seed)
     policy.reset()
     if hasattr(policy, "replan_ms"):
         policy.replan_ms.clear()
@@ -217,6 +217,10 @@ class _Runner:
 
         names = {v: k for k, v in CAMERA_KEYS.items()}
         cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
+        if self.eval_spec.env != "metaworld":
+            if cell != "clean":
+                raise EvalError(f"perturbation cells are Meta-World only (env {self.eval_spec.env!r}, cell {cell!r})")
+            cameras = ()
 
         if task not in self.envs:
             if self.eval_spec.env not in ENVS:
@@ -224,7 +228,8 @@ class _Runner:
             self.envs[task] = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
                                                        max_steps=self.eval_spec.max_steps)
         env = self.envs[task]
-        env.perturbation = Perturbation.parse(cell)
+        if hasattr(env, "perturbation"):
+            env.perturbation = Perturbation.parse(cell)
         return env
 
     def __call__(self, job: dict[str, Any]):
@@ -334,6 +339,15 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     out = Path(out)
     for c in spec.cells:
         Perturbation.parse(c)
+    from .envs import check_env
+    from .libero import LiberoError
+
+    try:
+        check_env(spec.env)
+    except (LiberoError, ValueError) as exc:
+        raise EvalError(f"--env {spec.env}: {exc}") from None
+    if spec.env != "metaworld" and spec.cells != ("clean",):
+        raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}
     check_results_dir(out, manifest)
     jobs = []

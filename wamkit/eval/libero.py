@@ -546,6 +546,10 @@ def _import_libero() -> Any:
 class LiberoEnv:
     """One LIBERO task, observations and actions in wamkit's layout (see the module doc)."""
 
+    episode_indexed = True
+    """The harness passes the episode index as ``init_state`` (the official protocol: episode k
+    starts from init state k)."""
+
     def __init__(self, task: LiberoTask, sim: Any, init_states: np.ndarray | None,
                  max_steps: int, cameras: Mapping[str, str] | None = None,
                  settle_steps: int = SETTLE_STEPS) -> None:
