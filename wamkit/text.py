@@ -53,9 +53,16 @@ class _HFTextEncoder(TextEncoder):
     def _load(self, model_cls: Any, path: Path, tokenizer_path: Path, ctx: BuildContext | None,
               dtype: torch.dtype = torch.float32) -> None:
         from transformers import AutoTokenizer
+        from transformers.utils import logging as hf_logging
 
         self.tokenizer = AutoTokenizer.from_pretrained(str(tokenizer_path), local_files_only=True)
-        self.model = model_cls.from_pretrained(str(path), local_files_only=True, dtype=dtype)
+        bars = hf_logging.is_progress_bar_enabled()
+        hf_logging.disable_progress_bar()  # no "Loading weights" bar per process (eval workers, loaders)
+        try:
+            self.model = model_cls.from_pretrained(str(path), local_files_only=True, dtype=dtype)
+        finally:
+            if bars:
+                hf_logging.enable_progress_bar()
         self.source = str(path.resolve())
         if ctx is not None:
             self.model.to(ctx.device)
