@@ -241,10 +241,15 @@ class _TaskSim:
                 out[f"observation.depth.{key}"] = np.minimum(d, DEPTH_MAX_M)[..., None]
         return out
 
-    def reset(self, ep_seed: int) -> np.ndarray:
-        """Pick the goal variation and reset, both from ``ep_seed``; returns the first observation."""
+    def reset(self, ep_seed: int, before_reset: Callable[[], None] | None = None) -> np.ndarray:
+        """Pick the goal variation and reset, both from ``ep_seed``; returns the first observation.
+
+        ``before_reset`` runs between choosing the variation and the env's reset (evaluation
+        edits the scene there)."""
         rng = np.random.default_rng(ep_seed)
         self.env.unwrapped.set_task(self.variations[int(rng.integers(len(self.variations)))])
+        if before_reset is not None:
+            before_reset()
         obs, _ = self.env.reset(seed=ep_seed)
         return obs
 

@@ -57,12 +57,9 @@ class MetaWorldEnv:
     def reset(self, seed: int) -> dict[str, Any]:
         p = self.perturbation
         self._rng = p.rng(seed)
-        rng = np.random.default_rng(seed)
         sim = self.sim
         with _quiet():
-            sim.env.unwrapped.set_task(sim.variations[int(rng.integers(len(sim.variations)))])
-            self.editor.before_reset(p, self._rng)
-            obs, _ = sim.env.reset(seed=seed)
+            obs = sim.reset(seed, lambda: self.editor.before_reset(p, self._rng))
         # Meta-World moves the goal site in the model after its last mj_forward, so the first
         # render would show the previous episode's goal; recompute the derived positions.
         import mujoco

@@ -93,24 +93,19 @@ def episode_seed(seed: int, task: str, episode: int) -> int:
 
 
 def detect_kind(path: str) -> str:
-    p = Path(path).expanduser()
     if path == "expert":
         return "expert"
-    if (p / "config.yaml").is_file() or (p / "model.safetensors").is_file() and (p / "trainer.json").is_file():
-        return "wamkit"
-    if (p / "config.json").is_file() or (p / "pretrained_model" / "config.json").is_file() \
-            or (p / "checkpoints" / "last" / "pretrained_model" / "config.json").is_file():
-        return "lerobot"
-    raise EvalError(f"{path}: neither a wamkit run/checkpoint (config.yaml, model.safetensors) nor a lerobot "
-                    "policy (pretrained_model/config.json)")
-
-
-def lerobot_model_dir(path: str) -> Path:
     p = Path(path).expanduser()
-    for cand in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
-        if (cand / "config.json").is_file():
-            return cand
-    raise EvalError(f"{path}: no lerobot pretrained_model folder")
+    if (p / "config.yaml").is_file() or ((p / "model.safetensors").is_file() and (p / "trainer.json").is_file()):
+        return "wamkit"
+    from .peers import resolve_pretrained_path
+
+    try:
+        resolve_pretrained_path(p)
+    except PolicyError as exc:
+        raise EvalError(f"{path}: neither a wamkit run/checkpoint (config.yaml, model.safetensors) nor a lerobot "
+                        f"policy ({exc})") from None
+    return "lerobot"
 
 
 def build_policy(spec: PolicySpec, task: str | None = None):
@@ -121,7 +116,7 @@ def build_policy(spec: PolicySpec, task: str | None = None):
     if spec.kind == "lerobot":
         from .peers import load_peer
 
-        return load_peer(str(lerobot_model_dir(spec.path)), **spec.options)
+        return load_peer(spec.path, **spec.options)
     if spec.kind == "expert":
         from .envs import ExpertPolicy
 
@@ -133,16 +128,14 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
     """What the results were produced by: kind, resolved weights file and its SHA-256."""
     if spec.kind == "expert":
         return {"kind": "expert"}
-    if spec.kind == "wamkit":
-        from .policy import resolve_checkpoint
+    from .peers import resolve_pretrained_path
+    from .policy import resolve_checkpoint
 
-        try:
-            run, ckpt = resolve_checkpoint(spec.path)
-        except PolicyError as exc:
-            raise EvalError(str(exc)) from None
-        weights = ckpt / "model.safetensors"
-    else:
-        weights = lerobot_model_dir(spec.path) / "model.safetensors"
+    try:
+        weights = (resolve_checkpoint(spec.path)[1] if spec.kind == "wamkit"
+                   else resolve_pretrained_path(spec.path)) / "model.safetensors"
+    except PolicyError as exc:
+        raise EvalError(str(exc)) from None
     h = hashlib.sha256()
     with open(weights, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):

@@ -53,11 +53,8 @@ class WamPolicy:
                  ensemble: float | None = None, denoise_steps: int = 10) -> None:
         from ..config.presets import ConfigError
         from ..data.normalize import Normalizer, StatsError
-        from ..interfaces import BuildContext
-        from ..plugins import registry
         from ..train.checkpoint import read_run_config
-        from ..train.pipeline import cache_root
-        from ..cache import TensorCache, fingerprint
+        from ..train.pipeline import FrozenEncoders
         from ..wam import WorldActionModel
         from ..weights import CheckpointError, load_strict
 
@@ -74,13 +71,8 @@ class WamPolicy:
         except (CheckpointError, StatsError) as exc:
             raise PolicyError(str(exc)) from None
         geom = self.model.asm.geometry
-        ctx = BuildContext(dims=cfg.model.dims, geometry=geom)
-        reg = registry()
-        m = cfg.model
-        self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(self.device)
-        self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(self.device)
-        self.text_cache = TensorCache(cache_root() / "text", fingerprint(m.text_encoder.type, m.text_encoder))
-        self._prompts: dict[str, torch.Tensor] = {}
+        self.encoders = FrozenEncoders(cfg, self.device, geom)
+        self.codec = self.encoders.codec
         self.cameras = list(cfg.data.cameras)
         self.image_size = tuple(int(x) for x in cfg.data.image_size)
         self.horizon = geom.action_horizon
@@ -96,14 +88,7 @@ class WamPolicy:
     # ----------------------------------------------------------------- pipeline
     def prompt(self, task: str) -> torch.Tensor:
         """Text context ``[Lt, D]`` of the run's prompt for ``task`` (memory, disk cache, encoder)."""
-        text = self.config.data.prompt_template.format(task=task)
-        if text not in self._prompts:
-            def compute():
-                c, mask = self.text.encode([text])
-                return {"context": c[0], "mask": mask[0]}
-
-            self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"].to(self.device)
-        return self._prompts[text]
+        return self.encoders.prompt(self.config.data.prompt_template.format(task=task)).to(self.device)
 
     def inputs(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]):
         """Model inputs from a batch: ``images[cam]`` float ``[B, 3, H, W]`` in [0, 1], ``state``
@@ -113,9 +98,8 @@ class WamPolicy:
         missing = [c for c in self.cameras if c not in images]
         if missing:
             raise PolicyError(f"observation lacks camera(s) {missing} (the run was trained on {self.cameras})")
-        views = [images[c].to(self.device, torch.float32) for c in self.cameras]
-        video = torch.stack([side_by_side([v[i:i + 1] for v in views], self.image_size)
-                             for i in range(views[0].shape[0])])  # [B, 3, 1, H, C*W]
+        views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
+        video = side_by_side(views, self.image_size).transpose(0, 1)[:, :, None]  # [B, 3, 1, H, C*W]
         ref = self.codec.encode(to_model_range(video))
         key = self.config.data.state_key
         proprio = self.normalizer.normalize(key, state.to(self.device, torch.float32))

@@ -83,12 +83,11 @@ def collate(items: list[dict]) -> dict[str, Any]:
     return out
 
 
-class BatchEncoder:
-    """Raw windows → the model's training batch, with the frozen encoders.
+class FrozenEncoders:
+    """The config's frozen latent codec and text encoder, with the prompt cache.
 
-    ``latents`` from the codec (cached per window when ``cache_latents``), ``text`` from the
-    text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
-    """
+    Shared by training (:class:`BatchEncoder`) and evaluation (``wamkit.eval.policy``), so both
+    encode observations and prompts with the same components and cache entries."""
 
     def __init__(self, config: Any, device: torch.device, geometry) -> None:
         reg = registry()
@@ -97,18 +96,44 @@ class BatchEncoder:
 
         ctx = BuildContext(dims=m.dims, geometry=geometry)
         if m.latent_codec is None or m.text_encoder is None:
-            raise ValueError("model.latent_codec and model.text_encoder are needed to encode training data")
+            raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
         self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
         self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(device)
         if self.text.dim != m.dims.text_dim:
             raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "
                              f"gives {self.text.dim}-d states; set model.dims.text_dim={self.text.dim}")
         self.device = device
-        self.tf = self.codec.temporal_factor
         self.text_cache = TensorCache(cache_root() / "text", fingerprint(m.text_encoder.type, m.text_encoder))
+        self._prompts: dict[str, torch.Tensor] = {}
+
+    def prompt(self, text: str) -> torch.Tensor:
+        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
+        if text not in self._prompts:
+            def compute():
+                ctx, mask = self.text.encode([text])
+                return {"context": ctx[0], "mask": mask[0]}
+
+            self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
+        return self._prompts[text]
+
+
+class BatchEncoder(FrozenEncoders):
+    """Raw windows → the model's training batch, with the frozen encoders.
+
+    ``latents`` from the codec (cached per window when ``cache_latents``), ``text`` from the
+    text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
+    """
+
+    def __init__(self, config: Any, device: torch.device, geometry) -> None:
+        super().__init__(config, device, geometry)
+        reg = registry()
+        m = config.model
+        from ..interfaces import BuildContext
+
+        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        self.tf = self.codec.temporal_factor
         self.latent_cache = (TensorCache(cache_root() / "latents", fingerprint(m.latent_codec.type, m.latent_codec))
                              if config.data.cache_latents else None)
-        self._prompts: dict[str, torch.Tensor] = {}
         self.data_cfg = config.data
         self.cameras = len(config.data.cameras)
         self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
@@ -123,16 +148,6 @@ class BatchEncoder:
             if teacher is not None:
                 target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)
-
-    def prompt(self, text: str) -> torch.Tensor:
-        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
-        if text not in self._prompts:
-            def compute():
-                ctx, mask = self.text.encode([text])
-                return {"context": ctx[0], "mask": mask[0]}
-
-            self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
-        return self._prompts[text]
 
     @torch.no_grad()
     def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
