@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import tempfile
 import time
 
@@ -24,6 +23,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import torch
 
+from _timing import median_seconds as timed  # noqa: E402  (benchmarks/ is on sys.path)
 from wamkit.codecs import SpaceToDepth
 from wamkit.config.sections import DataConfig
 from wamkit.text import MiniLMText, TextEmbeddingCache
@@ -31,16 +31,6 @@ from wamkit.text import MiniLMText, TextEmbeddingCache
 TASKS = ["push the puck to the goal", "open the drawer", "close the window", "press the button from the top",
          "pick up the red block and place it in the bin", "turn the faucet left", "slide the plate into the rack",
          "reach the green target"]
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:

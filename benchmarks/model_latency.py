@@ -11,12 +11,11 @@ Training step = forward + backward of the video and action flow losses (batch 8)
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 import warnings
 
 import torch
 
+from _timing import median_seconds  # benchmarks/ is on sys.path
 from wamkit.config.presets import resolve
 from wamkit.wam import WorldActionModel
 
@@ -24,13 +23,8 @@ warnings.filterwarnings("ignore", message=".*autocast.*")
 
 
 def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1000
+    """Median milliseconds of ``fn()``."""
+    return median_seconds(fn, repeats) * 1000
 
 
 def inputs(model: WorldActionModel, b: int):

@@ -56,15 +56,14 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import statistics
 import tempfile
-import time
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np
 import torch
 
+from _timing import median_seconds as timed  # noqa: E402  (benchmarks/ is on sys.path)
 from wamkit.teachers import DINOv2Teacher, EfficientNetLite0Teacher, LKTracker
 
 CAMERAS = ("observation.images.corner", "observation.images.gripper")
@@ -451,16 +450,6 @@ def run_features(args) -> None:
         fps = 8 / timed(lambda: fn(x), args.repeats)
         print(f"{name:16s} {side:2d}x{side:<2d} {a.shape[-1]:4d}  {np.mean(hit):.3f}  {np.mean(near):.3f}     "
               f"{np.mean(hit_t):.3f}            {float(signal / nuisance):6.2f}        {fps:7.0f}")
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 # --------------------------------------------------------------------------- throughput
