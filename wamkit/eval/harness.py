@@ -205,19 +205,16 @@ class _Runner:
         return self.policies[key]
 
     def env(self, task: str, cell: str, image_size, camera_keys):
-        from ..data.demo import CAMERA_KEYS, DEFAULT_CAMERAS
-        from .envs import ENVS
-
-        names = {v: k for k, v in CAMERA_KEYS.items()}
-        cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
-        if self.eval_spec.env != "metaworld":
-            if cell != "clean":
-                raise EvalError(f"perturbation cells are Meta-World only (env {self.eval_spec.env!r}, cell {cell!r})")
-            cameras = ()
-
+        """The task's env (built on first use), set to ``cell``; :func:`evaluate` has checked that
+        the env exists and that only Meta-World gets perturbation cells."""
         if task not in self.envs:
-            if self.eval_spec.env not in ENVS:
-                raise EvalError(f"unknown env {self.eval_spec.env!r} (allowed: {', '.join(ENVS)})")
+            from ..data.demo import CAMERA_KEYS, DEFAULT_CAMERAS
+            from .envs import ENVS
+
+            cameras: tuple[str, ...] = ()
+            if self.eval_spec.env == "metaworld":  # policy camera keys -> MuJoCo camera names
+                names = {v: k for k, v in CAMERA_KEYS.items()}
+                cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
             self.envs[task] = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
                                                        max_steps=self.eval_spec.max_steps)
         env = self.envs[task]
