@@ -89,8 +89,41 @@ def test_unregistered_slot_and_yaml_spacing():
 def test_geometry_errors_name_the_field():
     from wamkit.assembly import assemble
 
-    with pytest.raises(ConfigError, match=r"data.image_size: 40x40 with 2 cameras"):
+    with pytest.raises(ConfigError, match=r"data.image_size: 40x40 per camera .*spatial factor 8"):
         assemble(resolve("fast-wam", sets=["data.image_size=[40, 40]"]))
+
+
+def test_geometry_follows_the_component_configs():
+    """Codec factors and the backbone patch come from their configs, not class defaults."""
+    from wamkit.assembly import geometry
+
+    base = geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth}"]))
+    assert (base.latent_channels, base.grid) == (768, (4, 8))
+    g = geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth, spatial_factor: 4}"]))
+    assert (g.latent_channels, g.grid, g.frame_tokens) == (192, (8, 16), 128)
+    g = geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth, temporal_factor: 2}"]))
+    assert (g.latent_channels, g.future_frames) == (384, 2)
+    g = geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth}", "model.backbone.patch=[1, 4, 4]"]))
+    assert g.grid == (2, 4)
+    with pytest.raises(ConfigError, match=r"data.num_frames: .*temporal factor"):
+        geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth, temporal_factor: 3}"]))
+
+
+def test_text_width_is_checked_against_the_encoder():
+    from wamkit.assembly import check_encoders
+
+    with pytest.raises(ConfigError, match=r"model.dims.text_dim: 4096, but model.text_encoder \('minilm'\) gives 384"):
+        check_encoders(resolve("fast-wam", sets=["model.text_encoder={type: minilm}", "model.dims.text_dim=4096"]))
+    check_encoders(resolve("fast-wam", sets=["model.text_encoder={type: minilm}"]))
+
+
+def test_pretrained_backbone_keeps_velocity(tmp_path):
+    from wamkit.assembly import assemble
+
+    cfg = ["model.backbone.checkpoint=/nowhere/wan.safetensors"]
+    with pytest.raises(ConfigError, match=r"model.targets.video.predict: 'residual', .*predict=velocity"):
+        assemble(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=residual"]))
+    assemble(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=velocity"]))
 
 
 def test_bad_mask_rule_is_a_config_error():

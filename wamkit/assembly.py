@@ -11,7 +11,7 @@ from typing import Any
 import torch
 
 from .config.dims import ModelDims
-from .interfaces import BuildContext, Geometry, MaskPolicy, PredictionTarget
+from .interfaces import BuildContext, CodecGeometry, Geometry, MaskPolicy, PredictionTarget
 from .config.presets import ConfigError
 from .masks import MaskRuleError, check_inference_closed, check_mask
 from .plugins import Registry, registry as live_registry
@@ -19,39 +19,40 @@ from .tokens import TokenGroup, TokenLayout
 
 # Used only when a config names no latent codec / backbone yet (e.g. `wamkit check`):
 # the Wan2.2 VAE's compression and the Wan DiT's patch.
-NOMINAL_SPATIAL_FACTOR = 16
-NOMINAL_TEMPORAL_FACTOR = 4
+NOMINAL_CODEC = CodecGeometry(channels=48, spatial_factor=16, temporal_factor=4)
 NOMINAL_PATCH = (1, 2, 2)
-NOMINAL_CHANNELS = 48
 
 
-def _attr(reg: Registry, kind: str, cfg: Any, attr: str, default: Any) -> Any:
-    if cfg is None:
-        return default
-    return getattr(reg.get(kind, cfg.type), attr, default)
+def codec_geometry(config: Any, reg: Registry | None = None) -> CodecGeometry:
+    """Channels and factors that ``model.latent_codec`` declares (computed from its config)."""
+    reg = reg or live_registry()
+    lc = config.model.latent_codec
+    return NOMINAL_CODEC if lc is None else reg.get("latent_codec", lc.type).declared(lc)
 
 
 def geometry(config: Any, reg: Registry | None = None) -> Geometry:
-    """Token geometry of one training window for ``config``."""
+    """Token geometry of one training window for ``config``, computed from the component
+    configs' declarations (codec channels and factors, backbone patch), never from class
+    attributes, so every configurable factor is honoured or refused here."""
     reg = reg or live_registry()
     m, d = config.model, config.data
-    sf = _attr(reg, "latent_codec", m.latent_codec, "spatial_factor", NOMINAL_SPATIAL_FACTOR)
-    tf = _attr(reg, "latent_codec", m.latent_codec, "temporal_factor", NOMINAL_TEMPORAL_FACTOR)
-    patch = _attr(reg, "backbone", m.backbone, "patch", NOMINAL_PATCH)
-    channels = _attr(reg, "latent_codec", m.latent_codec, "channels", NOMINAL_CHANNELS)
+    codec = codec_geometry(config, reg)
+    sf, tf, channels = codec.spatial_factor, codec.temporal_factor, codec.channels
+    patch = NOMINAL_PATCH if m.backbone is None else reg.get("backbone", m.backbone.type).patch_of(m.backbone)
     h, w = d.image_size
     cams = len(d.cameras)
     ph, pw = sf * patch[1], sf * patch[2]
-    if h % ph or (w * cams) % pw:
+    if h % ph or w % pw:
         raise ConfigError([
-            f"data.image_size: {h}x{w} with {cams} cameras side by side is not divisible by the "
-            f"codec factor x patch ({ph}x{pw})"
+            f"data.image_size: {h}x{w} per camera is not divisible by the codec factor x patch ({ph}x{pw}) "
+            f"(model.latent_codec spatial factor {sf}, model.backbone patch {patch[1]}x{patch[2]})"
         ])
     sampled = 1 + (d.num_frames - 1) // d.video_stride
     if (sampled - 1) % tf:
         raise ConfigError([
             f"data.num_frames: {sampled} sampled frames (num_frames={d.num_frames}, video_stride="
-            f"{d.video_stride}) do not fill whole latent frames of {tf}: need (sampled - 1) % {tf} == 0"
+            f"{d.video_stride}) do not fill whole latent frames of {tf} (model.latent_codec temporal factor): "
+            f"need (sampled - 1) % {tf} == 0"
         ])
     grid = (h // ph, w * cams // pw)
     return Geometry(
@@ -60,6 +61,20 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
         action_dim=d.action_dim, proprio_dim=d.proprio_dim,
         cameras=cams, latent_channels=channels,
     )
+
+
+def check_encoders(config: Any, reg: Registry | None = None) -> None:
+    """The frozen encoders' declared widths agree with the model's (``wamkit check`` and the
+    training/eval pipelines call this before any weights are loaded)."""
+    reg = reg or live_registry()
+    m = config.model
+    te = m.text_encoder
+    if te is not None:
+        width = reg.get("text_encoder", te.type).width_of(te)
+        if width != m.dims.text_dim:
+            raise ConfigError([f"model.dims.text_dim: {m.dims.text_dim}, but model.text_encoder ({te.type!r}) gives "
+                               f"{width}-d token states; set model.dims.text_dim={width} or choose a text encoder "
+                               f"of width {m.dims.text_dim}"])
 
 
 @dataclass
@@ -105,6 +120,7 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
         if isinstance(teacher, str) and teacher not in config.model.teachers:
             raise ConfigError([f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
                                f"(have: {', '.join(config.model.teachers) or 'none'})"])
+    _check_prediction(config, targets, reg)
     layout = TokenLayout.of(groups)
     asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
     try:
@@ -115,3 +131,16 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
     except MaskRuleError as exc:
         raise ConfigError([f"model.mask_policy: {exc}"]) from None
     return asm
+
+
+def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:
+    """Pretrained backbone weights keep the parameterisation they were trained for."""
+    bb = config.model.backbone
+    want = None if bb is None else reg.get("backbone", bb.type).pretrained_prediction(bb)
+    if want is None:
+        return
+    for name, t in targets.items():
+        got = getattr(t, "parameterisation", None)
+        if t.carrier == "video" and got is not None and got != want:
+            raise ConfigError([f"model.targets.{name}.predict: {got!r}, but model.backbone.checkpoint holds weights "
+                               f"trained to predict {want!r}; set model.targets.{name}.predict={want}"])

@@ -5,12 +5,9 @@
 * ``wan22-vae``: the Wan2.2 VAE (48 channels, ×4 in time, ×16 in space) from a local
   diffusers folder, with Wan's per-channel latent normalisation.
 
-Geometry note: :func:`wamkit.assembly.geometry` reads ``channels``, ``spatial_factor`` and
-``temporal_factor`` from the registered **class**, so the class attributes hold the values
-of the default config (nominal Wan2.2 values for ``wan22-vae``). A built instance reports
-its own config's (or checkpoint's) values. TODO(lead): a geometry that follows a
-non-default codec config needs the instance (or a classmethod of the config), not the
-class attributes.
+Geometry: each codec declares its channels and factors as a function of its config
+(:meth:`LatentCodec.declared`), which :func:`wamkit.assembly.geometry` reads before any
+weights exist; a built instance reports the same values.
 """
 
 from __future__ import annotations
@@ -21,7 +18,7 @@ from typing import Literal
 import torch
 from pydantic import Field
 
-from .interfaces import BuildContext, ComponentConfig, LatentCodec
+from .interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
 from .io import model_folder_problem
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
@@ -68,8 +65,6 @@ class SpaceToDepth(LatentCodec):
     grid, **32 tokens per latent frame** (4×8), where the Wan2.2 VAE gives 4×8 latents and 8
     tokens per frame; the input width of the patch embedding is ``C·4 = 3072`` (vs 192).
 
-    Geometry reads the class attributes, i.e. the default config; an instance reports its
-    own config's factors (see the module docstring).
     """
 
     name = "space-to-depth"
@@ -87,6 +82,11 @@ class SpaceToDepth(LatentCodec):
         scale: float = Field(default=1.0, gt=0, description=(
             "Latents are the rearranged pixels multiplied by this (decode divides by it); pixels "
             "in [-1, 1] give latents in [-scale, scale]. Exact round trip for 1 or a power of two."))
+
+    @classmethod
+    def declared(cls, config: "SpaceToDepth.Config") -> CodecGeometry:
+        s, tf = config.spatial_factor, config.temporal_factor
+        return CodecGeometry(3 * tf * s * s, s, tf)
 
     def __init__(self, config: "SpaceToDepth.Config", ctx: BuildContext | None = None) -> None:
         super().__init__()
@@ -128,8 +128,8 @@ class Wan22VAE(LatentCodec):
     ``(mu - latents_mean) / latents_std`` with the checkpoint config's statistics;
     ``decode`` undoes the normalisation and runs the decoder (output clamped to [-1, 1]).
     ``channels`` (``z_dim``), ``spatial_factor`` (``scale_factor_spatial``) and
-    ``temporal_factor`` (``scale_factor_temporal``) come from the loaded config; the class
-    attributes give Wan2.2's nominal 48 / 16 / 4, which is what geometry reads.
+    ``temporal_factor`` (``scale_factor_temporal``) come from the folder's ``config.json``
+    (read without loading weights for the geometry; Wan2.2's 48 / 16 / 4 when it is absent).
     Latents are returned in float32 whatever the VAE's ``dtype``.
     """
 
@@ -145,6 +145,18 @@ class Wan22VAE(LatentCodec):
             "e.g. the `vae/` folder of Wan2.2-TI2V-5B-Diffusers. Never downloaded."))
         dtype: Literal["float32", "bfloat16", "float16"] = Field(
             default="float32", description="Dtype of the VAE weights and its computation.")
+
+    @classmethod
+    def declared(cls, config: "Wan22VAE.Config") -> CodecGeometry:
+        import json
+
+        cfg_file = Path(config.path).expanduser() / "config.json"
+        try:
+            vc = json.loads(cfg_file.read_text())
+            return CodecGeometry(int(vc.get("z_dim", cls.channels)), int(vc.get("scale_factor_spatial", cls.spatial_factor)),
+                                 int(vc.get("scale_factor_temporal", cls.temporal_factor)))
+        except (OSError, ValueError, TypeError, AttributeError):  # a missing folder is reported when the codec is built
+            return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
 
     def __init__(self, config: "Wan22VAE.Config", ctx: BuildContext | None = None) -> None:
         super().__init__()

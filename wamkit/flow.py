@@ -64,6 +64,15 @@ class FlowMatching:
         """Training target ``ε − x0``."""
         return noise - x0
 
+    def velocity_from_x0(self, x_sigma: torch.Tensor, x0_hat: torch.Tensor, sigma: torch.Tensor,
+                         sigma_min: float) -> torch.Tensor:
+        """The velocity implied by a clean-sample prediction: ``v̂ = (x_σ − x̂0) / max(σ, σ_min)``.
+
+        Exact for σ ≥ σ_min (``x_σ − x0 = σ·(ε − x0)``); the clamp bounds the ``1/σ`` gain
+        near the data end of the path (Li & He 2025 clip the same denominator at 0.05)."""
+        s = self._bcast(sigma.clamp_min(sigma_min), x_sigma)
+        return (x_sigma - x0_hat) / s
+
     def weight(self, sigma: torch.Tensor) -> torch.Tensor:
         """Per-sample loss weight ``[B]`` (mean 1 under the shifted training distribution)."""
         y = self._bell(sigma.double() * self.T)  # on sigma's device

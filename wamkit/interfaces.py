@@ -61,6 +61,16 @@ class Geometry:
     latent_channels: int = 4
 
 
+@dataclass(frozen=True)
+class CodecGeometry:
+    """What a latent codec config declares: latent ``channels`` C and its ``spatial_factor``
+    s and ``temporal_factor`` tf (latents ``[B, C, 1 + (T-1)/tf, H/s, W/s]``)."""
+
+    channels: int
+    spatial_factor: int
+    temporal_factor: int
+
+
 @dataclass
 class BuildContext:
     """What a component may read while it is built."""
@@ -209,7 +219,19 @@ class Backbone(Expert, Component):
 
     kind = "backbone"
     patch: ClassVar[tuple[int, int, int]] = (1, 2, 2)
-    """Patch size (frames, rows, cols) of the patch embedding: one token per patch."""
+    """Default patch size (frames, rows, cols); a built instance has its config's."""
+
+    @classmethod
+    def patch_of(cls, config: ComponentConfig) -> tuple[int, int, int]:
+        """Patch size (frames, rows, cols) under ``config``: one token per patch. Geometry
+        is computed from this, before any weights exist."""
+        return tuple(getattr(config, "patch", cls.patch))
+
+    @classmethod
+    def pretrained_prediction(cls, config: ComponentConfig) -> str | None:
+        """What the pretrained weights ``config`` loads were trained to predict (``"velocity"``...),
+        or None when it loads none; the video flow target's ``predict`` must agree."""
+        return None
 
     @abstractmethod
     def embed(self, inputs: list[tuple[TokenGroup, torch.Tensor, torch.Tensor]],
@@ -388,6 +410,14 @@ class LatentCodec(Frozen, Component):
     spatial_factor: int
     temporal_factor: int
 
+    @classmethod
+    def declared(cls, config: ComponentConfig) -> "CodecGeometry":
+        """Channels and compression factors under ``config``, without building the codec
+        (geometry and ``wamkit check`` use this). The default reads the class attributes,
+        so a codec whose factors are configurable must override it; a built instance must
+        report the same values (a contract check)."""
+        return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
+
     def latent_frames(self, frames: int) -> int:
         return 1 + (frames - 1) // self.temporal_factor
 
@@ -404,6 +434,12 @@ class TextEncoder(Frozen, Component):
     kind = "text_encoder"
     dim: int
     max_len: int
+
+    @classmethod
+    def width_of(cls, config: ComponentConfig) -> int:
+        """Width of the token states under ``config``, without loading the encoder (``model.dims.text_dim``
+        must equal it); the default reads the class attribute ``dim``."""
+        return int(cls.dim)
 
     @abstractmethod
     def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]: ...

@@ -103,11 +103,26 @@ class WorldActionModel(nn.Module):
 
         return enter
 
-    def _flow(self, carrier: str) -> FlowMatching:
+    def _flow_target(self, carrier: str):
         for t in self.targets.values():
             if t.carrier == carrier and hasattr(t, "flow"):
-                return t.flow
-        return FlowMatching()
+                return t
+        return None
+
+    def _flow(self, carrier: str) -> FlowMatching:
+        t = self._flow_target(carrier)
+        return t.flow if t is not None else FlowMatching()
+
+    def as_velocity(self, carrier: str, raw: torch.Tensor, x: torch.Tensor, t: torch.Tensor,
+                    ref: torch.Tensor | None = None) -> torch.Tensor:
+        """Velocity from the head output ``raw`` of ``carrier`` ("video" or "action") under its
+        flow target's ``predict`` parameterisation; ``x`` the noisy input at network time ``t``
+        ``[B]``, ``ref`` the reference latents ``[B, C, Tr, h, w]`` (video)."""
+        target = self._flow_target(carrier)
+        if target is None or not hasattr(target, "to_velocity"):
+            return raw
+        flow = target.flow
+        return target.to_velocity(raw, x, t / flow.T, None if ref is None else ref[:, :, -1:])
 
     # ------------------------------------------------------------------ inputs
     def context(self, text: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
@@ -178,7 +193,14 @@ class WorldActionModel(nn.Module):
                   "video.sigma": sig_v,
                   "action.target": self.action_flow.velocity(actions, eps_a), "action.valid": batch["actions_valid"],
                   "action.sigma": sig_a}
-        outputs = {name: t.loss(self._predict(states, name, t), tbatch) for name, t in self.targets.items()}
+        noisy_in = {"video": (noisy_fut, self.video_flow.timestep(sig_v)),
+                    "action": (noisy_act, self.action_flow.timestep(sig_a))}
+        outputs = {}
+        for name, t in self.targets.items():
+            pred = self._predict(states, name, t)
+            if t.carrier in noisy_in and t is self._flow_target(t.carrier):
+                pred = self.as_velocity(t.carrier, pred, *noisy_in[t.carrier], ref=ref)
+            outputs[name] = t.loss(pred, tbatch)
         total = sum((t.weight * outputs[n].loss for n, t in self.targets.items()), torch.zeros((), device=dev))
         return total, outputs
 
@@ -208,7 +230,7 @@ class WorldActionModel(nn.Module):
         inf = self.inference_layout()
         states = {"action": self.action_expert.embed(actions, t, ctx, context_cache)}
         states = self.mot.forward_cached(states, cache, inf, restrict(self.mask, self.layout, inf))
-        return self.action_expert.predict(states["action"])
+        return self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t)
 
     def velocities_full(self, ref: torch.Tensor, future: torch.Tensor, t_video: torch.Tensor,
                         actions: torch.Tensor, t_action: torch.Tensor, ctx: torch.Tensor,
@@ -220,8 +242,10 @@ class WorldActionModel(nn.Module):
         states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout),
                                      enter=self._enter(layout))
         noisy = [g.name for g in layout if g.expert == "video" and g.noisy]
-        video = self.backbone.predict(states["video"], noisy[0]) if noisy else None
-        return video, self.action_expert.predict(states["action"])
+        video = None
+        if noisy:
+            video = self.as_velocity("video", self.backbone.predict(states["video"], noisy[0]), future, t_video, ref)
+        return video, self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t_action)
 
     @torch.no_grad()
     def sample_actions(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
@@ -252,7 +276,8 @@ class WorldActionModel(nn.Module):
     def _video_only(self, ref, video, t, ctx, layout):
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
         states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
-        return self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
+        raw = self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
+        return self.as_velocity("video", raw, video, t, ref)
 
     def _sample_joint(self, ref, video, actions, ctx, steps):
         grid = self.action_flow.sigmas(steps).tolist()

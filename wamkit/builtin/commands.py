@@ -87,10 +87,11 @@ def _plugins_run(args: argparse.Namespace) -> int:
 
 
 def _check_run(args: argparse.Namespace) -> int:
-    from ..assembly import assemble
+    from ..assembly import assemble, check_encoders
 
     cfg = config_from_args(args)
     asm = assemble(cfg)
+    check_encoders(cfg)
     m = cfg.model
     targets = ", ".join(f"{n} ({t.type}, λ={t.weight:g})" for n, t in m.targets.items()) or "none"
     print(f"ok: {cfg.name} — size {m.size} (hidden {m.dims.hidden_dim}, {m.dims.num_layers} layers), "

@@ -5,6 +5,20 @@ the training step that noises the inputs (see :class:`wamkit.flow.FlowMatching`)
 
 * ``<name>.target`` velocity ``ε − x0``; ``<name>.valid`` validity of each frame/step;
   ``<name>.sigma`` ``[B]`` the sample's noise level (for the bell-shaped weight).
+
+**Prediction parameterisation** (``predict``): what the carrier's head outputs. The loss,
+the Euler sampler and every inference mode stay velocity-based; :meth:`_FlowTarget.to_velocity`
+converts the head output first:
+
+* ``velocity``: the head predicts ``v = ε − x0`` directly (Wan2.2's pretrained weights);
+* ``x0``: the head predicts the clean sample ``x̂0``; ``v̂ = (x_σ − x̂0) / max(σ, σ_min)``;
+* ``residual`` (video only): ``x̂0 = reference latent + head output``, so a zero head (Wan
+  init) starts at "copy the reference frame".
+
+Why: with few model dims per token value (128-wide model, 3 072 values per token under
+space-to-depth) a velocity head cannot represent the noise ε it must output, so the loss
+has a floor no budget crosses; the clean sample lies on a low-dimensional manifold and can
+be predicted (Li & He 2025, "Back to Basics: Let Denoising Generative Models Denoise").
 """
 
 from __future__ import annotations
@@ -21,6 +35,8 @@ from ..interfaces import BuildContext, ComponentConfig, PredictionTarget, Target
 
 class _FlowConfig(ComponentConfig):
     weight: float = Field(default=1.0, ge=0, description="λ of this loss in the total loss.")
+    sigma_min: float = Field(default=0.05, gt=0, le=1, description=(
+        "σ_min of the x0 → velocity conversion v̂ = (x_σ − x̂0) / max(σ, σ_min) (unused for predict: velocity)."))
     shift: float = Field(default=5.0, gt=0, description="Time shift s of σ = s·u / (1 + (s−1)·u).")
     time_weighting: bool = Field(default=True, description="Multiply each sample's loss by the bell-shaped weight w(t).")
 
@@ -31,6 +47,27 @@ class _FlowTarget(PredictionTarget):
     def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
         super().__init__(config, ctx)
         self.flow = FlowMatching(shift=config.shift)
+
+    @property
+    def parameterisation(self) -> str:
+        """What the carrier's head predicts: ``velocity``, ``x0`` or ``residual``."""
+        return getattr(self.config, "predict", "velocity")
+
+    def to_velocity(self, raw: torch.Tensor, x_sigma: torch.Tensor, sigma: torch.Tensor,
+                    reference: torch.Tensor | None = None) -> torch.Tensor:
+        """Velocity ``[B, ...]`` from the head output ``raw`` (same shape as ``x_sigma``).
+
+        ``x_sigma``: the noisy input the head saw; ``sigma`` ``[B]``; ``reference``: the
+        last reference frame ``[B, C, 1, h, w]`` (broadcast over future frames), needed for
+        ``residual``."""
+        mode = self.parameterisation
+        if mode == "velocity":
+            return raw
+        if mode == "residual":
+            if reference is None:
+                raise ValueError(f"{self.name}: predict 'residual' needs the reference latent")
+            raw = raw + reference.to(raw.dtype)
+        return self.flow.velocity_from_x0(x_sigma.to(raw.dtype), raw, sigma.to(raw.device), self.config.sigma_min)
 
     def _finish(self, per_sample: torch.Tensor, sigma: torch.Tensor) -> TargetOutput:
         raw = per_sample.mean()
@@ -61,6 +98,10 @@ class VideoFlowTarget(_FlowTarget):
 
     class Config(_FlowConfig):
         type: Literal["video-flow"] = Field(default="video-flow", description="Future video latent flow matching.")
+        predict: Literal["velocity", "x0", "residual"] = Field(default="velocity", description=(
+            "What the video head outputs: `velocity` ε − x0 (what Wan2.2 weights were trained for), `x0` the "
+            "clean future latent, or `residual` the future latent minus the reference latent (zero head = copy "
+            "the reference). x0/residual are converted to a velocity, so loss, sampler and inference are unchanged."))
 
     def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
         """``prediction``/``video.target`` ``[B, C, Tf, h, w]`` (future frames only),
@@ -88,6 +129,8 @@ class ActionFlowTarget(_FlowTarget):
 
     class Config(_FlowConfig):
         type: Literal["action-flow"] = Field(default="action-flow", description="Action chunk flow matching.")
+        predict: Literal["velocity", "x0"] = Field(default="velocity", description=(
+            "What the action head outputs: `velocity` ε − x0, or `x0` the clean chunk (converted to a velocity)."))
 
     def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
         """``prediction``/``action.target`` ``[B, Ha, A]``, ``action.valid`` ``[B, Ha]``."""

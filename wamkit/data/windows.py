@@ -133,6 +133,12 @@ class WindowDataset(Dataset):
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
+    def window_episodes(self) -> np.ndarray:
+        """``[N]`` a global episode id of every window (dataset ``d``'s episodes offset by ``d·10⁶``),
+        read from the tables without decoding any video."""
+        return np.concatenate([np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"]).astype(np.int64)
+                               + d * 1_000_000 for d, ds in enumerate(self.datasets)])
+
     def locate(self, index: int) -> tuple[int, int]:
         if not 0 <= index < len(self):
             raise IndexError(f"window {index} out of range [0, {len(self)})")

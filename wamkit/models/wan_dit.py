@@ -22,7 +22,7 @@ from __future__ import annotations
 from typing import Literal, Optional
 
 import torch
-from pydantic import Field
+from pydantic import Field, field_validator
 from torch import nn
 
 from ..interfaces import Backbone, BuildContext, ComponentConfig, ExpertState
@@ -61,6 +61,20 @@ class WanVideoDiT(Backbone):
         checkpoint: Optional[str] = Field(
             default=None, description="Local path of a Wan2.2 DiT checkpoint (a .safetensors file or a folder of "
                                       "shards) in the original key layout, loaded strictly after init.")
+        patch: tuple[Literal[1], int, int] = Field(default=(1, 2, 2), description=(
+            "Patch (frames, rows, cols) of the patch embedding; one token per patch (Wan2.2: 1x2x2). Frames "
+            "must be 1: reference and future latent frames are separate token groups."))
+
+        @field_validator("patch")
+        @classmethod
+        def _positive(cls, v):
+            if min(v) < 1:
+                raise ValueError(f"patch sizes must be >= 1, got {tuple(v)}")
+            return v
+
+    @classmethod
+    def pretrained_prediction(cls, config: Config) -> str | None:
+        return "velocity" if config.checkpoint else None
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()
@@ -69,6 +83,7 @@ class WanVideoDiT(Backbone):
         self.dim, self.freq_dim = d.hidden_dim, d.freq_dim
         self.num_layers, self.num_heads, self.head_dim = d.num_layers, d.num_heads, d.head_dim
         self.channels = g.latent_channels
+        self.patch = tuple(config.patch)
         self.patch_embedding = nn.Conv3d(self.channels, d.hidden_dim, kernel_size=self.patch, stride=self.patch)
         self.text_embedding = text_mlp(d.text_dim, d.hidden_dim)
         self.time_embedding, self.time_projection = time_mlps(d.freq_dim, d.hidden_dim)

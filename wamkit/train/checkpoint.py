@@ -43,8 +43,16 @@ def versions() -> dict[str, Any]:
             "plugins": {n: i.version for n, i in registry().plugins.items()}}
 
 
+CODEC_FILE = "codec.safetensors"
+"""A data-fitted latent codec's weights inside the run folder (the run config names it relatively)."""
+
+
 def write_run_config(run: Path, config: Any) -> None:
-    data = {"versions": versions(), "config": config.model_dump(mode="json")}
+    cfg = config.model_dump(mode="json")
+    lc = cfg["model"].get("latent_codec") or {}
+    if lc.get("weights") and Path(lc["weights"]).resolve() == (Path(run) / CODEC_FILE).resolve():
+        lc["weights"] = CODEC_FILE  # relative: the run folder can move
+    data = {"versions": versions(), "config": cfg}
     write_text_atomic(run / "config.yaml", yaml.safe_dump(data, sort_keys=False))
 
 
@@ -58,7 +66,11 @@ def read_run_config(run: Path) -> Any:
     data = yaml.safe_load(path.read_text()) or {}
     if "config" not in data:
         raise ConfigError([f"{path}: no `config` section"])
-    return validate(data["config"])
+    cfg = data["config"]
+    lc = (cfg.get("model") or {}).get("latent_codec") if isinstance(cfg, dict) else None
+    if isinstance(lc, dict) and isinstance(lc.get("weights"), str) and not Path(lc["weights"]).is_absolute():
+        lc["weights"] = str(Path(run).resolve() / lc["weights"])  # relative to the run folder
+    return validate(cfg)
 
 
 def latest(run: Path) -> Path | None:

@@ -94,10 +94,18 @@ class FrozenEncoders:
         m = config.model
         from ..interfaces import BuildContext
 
+        from ..assembly import check_encoders, codec_geometry
+
         ctx = BuildContext(dims=m.dims, geometry=geometry)
         if m.latent_codec is None or m.text_encoder is None:
             raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
+        check_encoders(config, reg)
         self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
+        built = (self.codec.channels, self.codec.spatial_factor, self.codec.temporal_factor)
+        declared = codec_geometry(config, reg)
+        if built != (declared.channels, declared.spatial_factor, declared.temporal_factor):
+            raise ValueError(f"latent codec {m.latent_codec.type!r} declared {declared} for its config but built "
+                             f"channels/spatial/temporal {built} (a plugin bug: declared() must follow the config)")
         self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(device)
         if self.text.dim != m.dims.text_dim:
             raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "

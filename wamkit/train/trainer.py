@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -82,6 +83,8 @@ class Trainer:
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
         self.dataset, self.sources = open_dataset(config, normalizer, self._say)
         self.normalizer = self.dataset.normalizer
+        if not resume:
+            self.cfg = config = self._fitted_codec(config)
         self.model = WorldActionModel(config).to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
@@ -108,6 +111,29 @@ class Trainer:
             self.normalizer.save(self.run / "normalization.json")
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
+
+    def _fitted_codec(self, config: Any) -> Any:
+        """A codec fitted on the data (``conv-vae`` with ``weights: null``): fitted or taken from
+        the cache, copied into the run folder, and named by the run's config."""
+        from ..codec_fit import ensure_codec
+
+        if self.world > 1 and not self.main:
+            dist.barrier()  # rank 0 fits (or finds) the codec first
+        resolved = ensure_codec(config, self.dataset, self._say)
+        if self.world > 1 and self.main:
+            dist.barrier()
+        if resolved is config:
+            return config
+        src = Path(resolved.model.latent_codec.weights)
+        dst = self.run / ck.CODEC_FILE
+        if self.main:
+            self.run.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, dst)
+        data = resolved.model_dump(mode="json")
+        data["model"]["latent_codec"]["weights"] = str(dst.resolve())
+        return type(config).model_validate(data)
 
     def _wrap(self) -> torch.nn.Module | None:
         """DDP, or FSDP (``fully_shard``) with one shard unit per transformer block — both
