@@ -18,8 +18,8 @@ from wamkit.config.presets import resolve
 from wamkit.wam import WorldActionModel
 
 PAPER = ["model.size=paper", "data.image_size=[224, 224]", "data.num_frames=33", "data.action_dim=7",
-         "data.proprio_dim=8", "model.action_expert.init=wan", "model.latent_codec.type=wan22-vae",
-         "model.latent_codec.path=/not/loaded"]  # geometry reads the VAE's factors; nothing is loaded
+         "data.proprio_dim=8", "model.action_expert.init=wan", "model.latent_codec.path=/not/loaded",
+         "model.text_encoder.path=/not/loaded"]  # the paper profile's Wan VAE and umT5; nothing is loaded
 
 
 def replan_flops(preset: str, steps: int = 10) -> tuple[float, dict[str, int]]:

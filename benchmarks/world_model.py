@@ -30,18 +30,6 @@ from pathlib import Path
 import torch
 
 
-def heldout_config(cfg, seed: int, episodes: int, data_root: str | None):
-    data = cfg.model_dump(mode="json")
-    if data_root:
-        data["data"]["datasets"] = [{"root": data_root, "repo_id": "local/heldout"}]
-    elif not data["data"]["datasets"]:
-        data["data"]["demo"]["seed"] = seed
-        data["data"]["demo"]["episodes"] = episodes
-    else:
-        raise SystemExit("the run trained on its own datasets: give held-out data with --data ROOT")
-    return type(cfg).model_validate(data)
-
-
 def floor_of(model) -> float:
     geom, d = model.asm.geometry, model.config.model.dims
     target = model._flow_target("video")
@@ -53,6 +41,7 @@ def floor_of(model) -> float:
 
 def evaluate(run: Path, args) -> dict:
     from wamkit.data.normalize import Normalizer
+    from wamkit.imagine import full_windows, heldout_config
     from wamkit.train.checkpoint import read_run_config
     from wamkit.train.pipeline import BatchEncoder, collate, open_dataset
     from wamkit.wam import WorldActionModel
@@ -61,8 +50,8 @@ def evaluate(run: Path, args) -> dict:
     cfg = read_run_config(run)
     hcfg = heldout_config(cfg, args.heldout_seed, args.heldout_episodes, args.data)
     ds, sources = open_dataset(hcfg, Normalizer.load(run / "normalization.json"))
-    n = min(args.samples, len(ds))
-    idx = torch.linspace(0, len(ds) - 1, n).round().long().tolist()  # spread over every held-out episode
+    idx = full_windows(ds, args.samples)  # spread over every held-out episode, futures inside the episode
+    n = len(idx)
     raw = collate([ds[i] for i in idx])
     torch.manual_seed(cfg.train.seed)
     model = WorldActionModel(cfg).eval()

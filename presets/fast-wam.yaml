@@ -1,5 +1,7 @@
 # Fast-WAM (Yuan et al. 2026): video DiT + action expert trained jointly; actions are
 # denoised from a one-pass KV cache of the current observation (the `uncond` mask).
+# The size profile (model.size) picks the latent codec and text encoder: at `cpu` a conv VAE
+# fitted on the dataset's frames and MiniLM; at `paper` the Wan2.2 VAE and umT5 (local paths).
 name: fast-wam
 description: Fast-WAM — video co-training, actions from the one-pass video KV cache
 model:
@@ -8,16 +10,13 @@ model:
     type: wan22-dit
   action_expert:
     type: action-dit
-  latent_codec:
-    type: space-to-depth
-  text_encoder:
-    type: minilm
   mask_policy:
     type: uncond
   targets:
     video:
       type: video-flow
       weight: 1.0
+      predict: residual   # the head predicts future - reference (chosen by measurement: benchmarks/README.md)
     action:
       type: action-flow
       weight: 1.0

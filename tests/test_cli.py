@@ -45,7 +45,8 @@ def test_presets_list_and_show():
     assert r.returncode == 0
     names = [line.split()[0] for line in r.stdout.splitlines()[1:]]
     assert {"fast-wam", "mt-wam", "mt-wam-proprio"} <= set(names)
-    r = run("presets", "show", "mt-wam", "--set", "model.size=paper")
+    r = run("presets", "show", "mt-wam", "--set", "model.size=paper", "--set", "model.latent_codec.path=/x",
+            "--set", "model.text_encoder.path=/y")
     data = yaml.safe_load(r.stdout)
     assert data["model"]["dims"]["hidden_dim"] == 3072 and data["model"]["mask_policy"]["type"] == "mt-wam"
     assert data["train"]["betas"] == [0.9, 0.95]

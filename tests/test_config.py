@@ -8,6 +8,9 @@ from wamkit.config.presets import ConfigError, compose, deep_merge, dump_yaml, r
 from wamkit.plugins import registry
 
 
+PAPER_PATHS = ["model.latent_codec.path=/unused/vae", "model.text_encoder.path=/unused/umt5"]  # validated, not loaded
+
+
 def test_builtin_presets_validate():
     names = registry().names("preset")
     assert {"fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"} <= set(names)
@@ -37,10 +40,10 @@ def test_precedence_defaults_preset_file_set(tmp_path):
 
 
 def test_size_profile_and_explicit_dims():
-    paper = resolve("fast-wam", sets=["model.size=paper"]).model.dims
+    paper = resolve("fast-wam", sets=["model.size=paper", *PAPER_PATHS]).model.dims
     assert (paper.hidden_dim, paper.num_layers, paper.num_heads, paper.head_dim, paper.ffn_dim) == (3072, 30, 24, 128, 14336)
     assert paper.action_hidden_dim == 1024 and paper.attn_dim == 3072
-    mixed = resolve("fast-wam", sets=["model.size=paper", "model.dims.num_layers=2"]).model.dims
+    mixed = resolve("fast-wam", sets=["model.size=paper", "model.dims.num_layers=2", *PAPER_PATHS]).model.dims
     assert mixed.num_layers == 2 and mixed.hidden_dim == 3072
     assert resolve("fast-wam").model.dims.hidden_dim == SIZES["cpu"]["hidden_dim"]
 
@@ -147,7 +150,7 @@ def test_extends_cycle(temp_plugin):
 
 
 def test_resolved_yaml_round_trips():
-    cfg = resolve("mt-wam", sets=["model.size=paper"])
+    cfg = resolve("mt-wam", sets=["model.size=paper", *PAPER_PATHS])
     again = validate(yaml.safe_load(dump_yaml(cfg)))
     assert again == cfg
 

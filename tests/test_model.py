@@ -128,8 +128,8 @@ def test_loss_is_deterministic_under_a_seed():
 
 def test_paper_size_parameter_counts_on_meta_device():
     cfg = resolve("fast-wam", sets=["model.size=paper", "data.image_size=[224, 224]", "data.num_frames=33",
-                                    "data.action_dim=7", "data.proprio_dim=8", "model.latent_codec.type=wan22-vae",
-                                    "model.latent_codec.path=/not/loaded"])
+                                    "data.action_dim=7", "data.proprio_dim=8", "model.latent_codec.path=/not/loaded",
+                                    "model.text_encoder.path=/not/loaded"])
     with torch.device("meta"):
         model = WorldActionModel(cfg)
     video = sum(p.numel() for p in model.backbone.parameters())

@@ -16,7 +16,8 @@ warnings.filterwarnings("ignore", message=".*autocast.*")
 
 @pytest.fixture(scope="module")
 def pair():
-    model = tiny_model("fast-wam", "data.cameras=[a]", "data.image_size=[64, 32]")
+    model = tiny_model("fast-wam", "data.cameras=[a]", "data.image_size=[64, 32]",
+                       "model.targets.video.predict=velocity")  # lerobot's Fast-WAM predicts velocity
     video, action, mot = lerobot_fastwam(model.config.model.dims, model.asm.geometry, std=0.1, seed=1)
     mot.eval()
     missing, unexpected = model.load_state_dict(convert_fastwam_state_dict(mot.state_dict()), strict=False)

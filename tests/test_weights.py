@@ -152,7 +152,7 @@ def test_config_checkpoint_loads_backbone_then_interpolates_action_expert(tmp_pa
     sd = _wan_reference(tiny_model()).state_dict()
     save_file({k: v.contiguous() for k, v in sd.items()}, str(tmp_path / "wan.safetensors"))
     cfg = resolve("fast-wam", sets=[*TINY, f"model.backbone.checkpoint={tmp_path / 'wan.safetensors'}",
-                                    "model.action_expert.init=from-backbone"])
+                                    "model.action_expert.init=from-backbone", "model.targets.video.predict=velocity"])
     model = WorldActionModel(cfg)
     assert torch.equal(model.backbone.blocks[0].ffn[0].bias, sd["blocks.0.ffn.0.bias"])
     want = resize_linear(sd["blocks.0.ffn.0.bias"], (cfg.model.dims.action_ffn_dim,))

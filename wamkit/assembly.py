@@ -64,10 +64,21 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
 
 
 def check_encoders(config: Any, reg: Registry | None = None) -> None:
-    """The frozen encoders' declared widths agree with the model's (``wamkit check`` and the
+    """Every component's :meth:`~wamkit.interfaces.Component.preflight` (local weight paths...)
+    and the frozen encoders' declared widths against the model's (``wamkit check`` and the
     training/eval pipelines call this before any weights are loaded)."""
     reg = reg or live_registry()
     m = config.model
+    problems = []
+    for kind, path in (("latent_codec", "model.latent_codec"), ("text_encoder", "model.text_encoder"),
+                       ("backbone", "model.backbone")):
+        cfg = getattr(m, kind)
+        if cfg is not None:
+            problems += [f"{path}.{p}" for p in reg.get(kind, cfg.type).preflight(cfg)]
+    for name, cfg in m.teachers.items():
+        problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
+    if problems:
+        raise ConfigError(problems)
     te = m.text_encoder
     if te is not None:
         width = reg.get("text_encoder", te.type).width_of(te)

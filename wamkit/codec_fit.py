@@ -114,7 +114,7 @@ def fit_conv_vae(config: Any, video: torch.Tensor, log: Callable[[str], None] = 
         ema = m if ema is None else 0.98 * ema + 0.02 * m
         if (step + 1) % max(1, fit.steps // 10) == 0 or step + 1 == fit.steps:
             log(f"codec fit {step + 1}/{fit.steps} | mse {ema:.5f} (psnr {10 * math.log10(4 / max(ema, 1e-12)):.2f} dB) | "
-                f"kl {float(kl):.3f} | {(step + 1) / (time.perf_counter() - t0):.1f} steps/s")
+                f"kl {kl.item():.3f} | {(step + 1) / (time.perf_counter() - t0):.1f} steps/s")
     codec.freeze()
     with torch.no_grad():  # per-channel statistics of the posterior means of every group
         mus = torch.cat([codec.encoder(groups[i:i + 64].float())[0] for i in range(0, n, 64)])

@@ -19,7 +19,7 @@ import torch
 from pydantic import Field
 
 from .interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
-from .io import model_folder_problem
+from .io import missing_path, model_folder_problem
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -157,6 +157,10 @@ class Wan22VAE(LatentCodec):
                                  int(vc.get("scale_factor_temporal", cls.temporal_factor)))
         except (OSError, ValueError, TypeError, AttributeError):  # a missing folder is reported when the codec is built
             return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
+
+    @classmethod
+    def preflight(cls, config: "Wan22VAE.Config") -> list[str]:
+        return missing_path("path", config.path)
 
     def __init__(self, config: "Wan22VAE.Config", ctx: BuildContext | None = None) -> None:
         super().__init__()

@@ -104,6 +104,12 @@ class Component(ABC):
         return cls.Config()
 
     @classmethod
+    def preflight(cls, config: ComponentConfig) -> list[str]:
+        """Problems ``wamkit check`` can see without building: ``"field: what is wrong"`` per
+        problem (e.g. a local weights path that does not exist). Default: none."""
+        return []
+
+    @classmethod
     def summary(cls) -> str:
         """First line of the class docstring."""
         return (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""

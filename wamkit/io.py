@@ -29,3 +29,13 @@ def model_folder_problem(path: Path) -> str | None:
     if (path / "config.json").is_file():
         return None
     return "does not exist" if not path.exists() else "has no config.json"
+
+
+def missing_path(field: str, path: str | None, folder: bool = True) -> list[str]:
+    """``["<field>: ... does not exist"]`` when a configured local model path is unusable
+    (a folder without config.json, or a missing file), else ``[]``; for ``preflight``."""
+    if not path:
+        return []
+    p = Path(path).expanduser()
+    what = model_folder_problem(p) if folder else (None if p.is_file() else "does not exist")
+    return [f"{field}: {str(p)!r} {what}"] if what else []

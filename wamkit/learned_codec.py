@@ -123,12 +123,18 @@ class ConvVAE(LatentCodec):
         @classmethod
         def _power_of_two(cls, v: int) -> int:
             if v & (v - 1):
-                raise ValueError(f"must be a power of 2, got {v}")
+                raise ValueError("must be a power of 2")
             return v
 
     @classmethod
     def declared(cls, config: "ConvVAE.Config") -> CodecGeometry:
         return CodecGeometry(config.channels, config.spatial_factor, config.temporal_factor)
+
+    @classmethod
+    def preflight(cls, config: "ConvVAE.Config") -> list[str]:
+        from .io import missing_path
+
+        return missing_path("weights", config.weights, folder=False)
 
     def __init__(self, config: "ConvVAE.Config", ctx: BuildContext | None = None, *, untrained: bool = False) -> None:
         super().__init__()

@@ -35,6 +35,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.builtin.presets",
     "wamkit.builtin.commands",
     "wamkit.builtin.data",
+    "wamkit.builtin.world",
 )
 
 HOOK_KIND: dict[str, str] = {

@@ -487,6 +487,12 @@ class CoTracker3Teacher(Teacher):
                 raise ValueError(f"num_heads ({self.num_heads}) must divide hidden_size ({self.hidden_size})")
             return self
 
+    @classmethod
+    def preflight(cls, config) -> list[str]:
+        from .io import missing_path
+
+        return missing_path("checkpoint", config.checkpoint, folder=False)
+
     def __init__(self, config: "CoTracker3Teacher.Config", ctx: BuildContext | None = None) -> None:
         super().__init__()
         self.config = config

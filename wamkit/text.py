@@ -144,6 +144,12 @@ class MiniLMText(_HFTextEncoder):
         self.max_len = config.max_len
 
     @classmethod
+    def preflight(cls, config: "MiniLMText.Config") -> list[str]:
+        from .io import missing_path
+
+        return missing_path("path", config.path)
+
+    @classmethod
     def width_of(cls, config: "MiniLMText.Config") -> int:
         return _declared_width(config.path, "hidden_size", cls.dim)
 
@@ -187,6 +193,14 @@ class UMT5Text(_HFTextEncoder):
         self._load(UMT5EncoderModel, path, tok_path, ctx, _DTYPES[config.dtype])
         self.dim = int(self.model.config.d_model)
         self.max_len = config.max_len
+
+    @classmethod
+    def preflight(cls, config: "UMT5Text.Config") -> list[str]:
+        from .io import missing_path
+
+        return missing_path("path", config.path) + (
+            [f"tokenizer_path: {config.tokenizer_path!r} does not exist"]
+            if config.tokenizer_path and not Path(config.tokenizer_path).expanduser().is_dir() else [])
 
     @classmethod
     def width_of(cls, config: "UMT5Text.Config") -> int:

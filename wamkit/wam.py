@@ -28,7 +28,7 @@ from torch import nn
 from .assembly import assemble
 from .flow import FlowMatching, SampleNoise
 from .interfaces import BuildContext, ExpertState, TargetOutput
-from .masks import restrict
+from .masks import groups_seen_by, restrict
 from .mot import KVCache, MixtureOfTransformers
 from .plugins import Registry, registry as live_registry
 from .tokens import TokenGroup, TokenLayout
@@ -264,14 +264,50 @@ class WorldActionModel(nn.Module):
         fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
         video = torch.randn(fshape, generator=generator).to(ref.device, ref.dtype)
         if mode == "joint":
-            return self._sample_joint(ref, video, x, ctx, steps)
+            return self._sample_joint(ref, video, x, ctx, steps)[1]
         if mode == "two_stage":
-            stage1 = self.layout.select(lambda g: g.expert == "video" and not g.inference)
+            stage1 = self.world_layout()
             video = self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, stage1), video, steps)
             cache, text_cache = self.prefill(ref, ctx, future=video), {}
             return self.action_flow.sample(
                 lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
         raise ValueError(f"unknown inference mode {mode!r} of mask policy {self.asm.policy.name!r}")
+
+    def world_layout(self) -> TokenLayout:
+        """The noisy future-video group and the groups it reads under the mask: what imagines
+        the future without actions (every policy; IDM's first stage)."""
+        noisy = [g.name for g in self.layout if g.expert == "video" and g.noisy]
+        if not noisy:
+            raise ValueError(f"mask policy {self.asm.policy.name!r} has no noisy future-video group")
+        seen = set(groups_seen_by(self.mask, self.layout, noisy[0])) | {noisy[0]}
+        layout = self.layout.select(lambda g: g.name in seen)
+        other = [g.name for g in layout if g.expert != "video"]
+        if other:
+            raise ValueError(f"the future video reads {other} under mask policy {self.asm.policy.name!r}; "
+                             f"imagine it jointly (mode 'joint')")
+        return layout
+
+    @torch.no_grad()
+    def sample_video(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
+                     generator: torch.Generator | None = None, mode: str = "world"
+                     ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Imagine the future: latents ``[B, C, Tf, h, w]`` denoised from the reference latents
+        ``[B, C, Tr, h, w]`` (and the actions ``[B, Ha, A]`` when ``mode`` is ``joint``).
+
+        ``world``: the future-video group with what it reads (:meth:`world_layout`), no actions;
+        ``joint``: the whole training layout, video and actions denoised together on one grid."""
+        geom = self.asm.geometry
+        b = ref.shape[0]
+        ctx = self.context(text, proprio)
+        video = torch.randn((b, ref.shape[1], geom.future_frames, *ref.shape[3:]), generator=generator)
+        video = video.to(ref.device, ref.dtype)
+        if mode == "world":
+            layout = self.world_layout()
+            return self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, layout), video, steps), None
+        if mode == "joint":
+            x = torch.randn((b, geom.action_horizon, geom.action_dim), generator=generator).to(ref.device, ref.dtype)
+            return self._sample_joint(ref, video, x, ctx, steps)
+        raise ValueError(f"unknown imagination mode {mode!r} (allowed: world, joint)")
 
     def _video_only(self, ref, video, t, ctx, layout):
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
@@ -286,4 +322,4 @@ class WorldActionModel(nn.Module):
             v_vid, v_act = self.velocities_full(ref, video, t, actions, t, ctx)
             dt = grid[i + 1] - grid[i]
             video, actions = video + v_vid * dt, actions + v_act * dt
-        return actions
+        return video, actions

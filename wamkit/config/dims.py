@@ -4,11 +4,17 @@ Joint attention concatenates the q/k/v of every expert, so all experts share dep
 head count and head width; only hidden and FFN widths differ per expert. A *size
 profile* (``model.size``) fills every dimension; any field given explicitly under
 ``model.dims`` overrides its profile value.
+
+A profile also sets what belongs to its scale besides the widths (:data:`PROFILE_COMPONENTS`):
+the latent codec and text encoder of the slots the config leaves open (a config that names
+the profile's component type gets the profile's fields under its own), and per-type
+defaults of component fields (e.g. the MT-WAM heads' widths) that no config layer sets.
+``wamkit check`` then validates the whole composition (the codec's geometry, the text width).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -23,6 +29,50 @@ SIZES: dict[str, dict[str, int]] = {
     "paper": dict(hidden_dim=3072, num_layers=30, num_heads=24, head_dim=128, ffn_dim=14336,
                   action_hidden_dim=1024, action_ffn_dim=4096, text_dim=4096, freq_dim=256),
 }
+
+
+PROFILE_COMPONENTS: dict[str, dict[str, Any]] = {
+    # unit tests: the weight-free codec and the packaged text encoder
+    "tiny": {"slots": {"latent_codec": {"type": "space-to-depth"}, "text_encoder": {"type": "minilm"}}, "types": {}},
+    # the CPU default: the data-fitted conv VAE (64 values per token for a 128-wide model) and MiniLM
+    "cpu": {"slots": {"latent_codec": {"type": "conv-vae"}, "text_encoder": {"type": "minilm"}}, "types": {}},
+    # the paper: Wan2.2-TI2V-5B's VAE (48 channels, x16 / x4) and umT5-XXL (4096), heads of 512 x 2 blocks, 16 heads
+    "paper": {"slots": {"latent_codec": {"type": "wan22-vae"}, "text_encoder": {"type": "umt5"}},
+              "types": {t: {"head_dim": 512, "head_depth": 2, "head_heads": 16}
+                        for t in ("motion", "visual-features", "future-depth")}},
+}
+"""Per size: ``slots`` (component of each open slot) and ``types`` (field defaults by component type)."""
+
+
+def _fill_component(profile: dict[str, Any], value: Any) -> Any:
+    """Profile defaults by type under a component config dict (explicit fields win)."""
+    if isinstance(value, dict) and value.get("type") in profile["types"]:
+        return {**profile["types"][value["type"]], **value}
+    return value
+
+
+def apply_profile(size: str, data: dict[str, Any], registered: dict[str, list[str]] | None = None) -> dict[str, Any]:
+    """``data`` (a raw ``model`` dict) with the profile's components and per-type defaults;
+    a slot's component is filled only where ``registered`` (kind -> names) has it."""
+    profile = PROFILE_COMPONENTS.get(size)
+    if profile is None:
+        return data
+    data = dict(data)
+    for slot, comp in profile["slots"].items():
+        if registered is not None and comp["type"] not in registered.get(slot, ()):
+            continue
+        given = data.get(slot, "absent")
+        if given == "absent":
+            data[slot] = dict(comp)
+        elif isinstance(given, dict) and given.get("type", comp["type"]) == comp["type"]:
+            data[slot] = {**comp, **given}
+    for key in ("targets", "teachers"):
+        if isinstance(data.get(key), dict):
+            data[key] = {n: _fill_component(profile, v) for n, v in data[key].items()}
+    for slot in ("branch", "backbone", "action_expert", "mask_policy"):
+        if slot in data:
+            data[slot] = _fill_component(profile, data[slot])
+    return data
 
 
 class ModelDims(BaseModel):
@@ -54,7 +104,10 @@ def resolve_dims(size: str, overrides: dict[str, Any] | None) -> dict[str, Any]:
 
 
 class SizedDims(BaseModel):
-    """Mixin validator: fills ``dims`` from ``size`` before validation."""
+    """Mixin validator: fills ``dims`` (and the profile's components) from ``size`` before validation."""
+
+    registered_components: ClassVar[dict[str, list[str]] | None] = None
+    """Kind -> registered names of the schema's registry (set by the schema builder)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -63,5 +116,6 @@ class SizedDims(BaseModel):
             size = data.get("size", "cpu")
             # an unknown size is reported by the `size` field itself; fill from "cpu" so
             # that it is the only error
-            data = {**data, "dims": resolve_dims(size if size in SIZES else "cpu", data.get("dims"))}
+            size = size if size in SIZES else "cpu"
+            data = {**apply_profile(size, data, cls.registered_components), "dims": resolve_dims(size, data.get("dims"))}
         return data

@@ -116,6 +116,7 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
         __base__=ModelConfig,
         __validators__={"_targets": field_validator("targets", "teachers")(_drop_nulls)},
     )
+    ModelConfig.registered_components = {kind: reg.names(kind) for kind in SLOTS}
 
     WamConfig = create_model(
         "WamConfig",

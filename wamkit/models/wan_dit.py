@@ -73,6 +73,14 @@ class WanVideoDiT(Backbone):
             return v
 
     @classmethod
+    def preflight(cls, config: Config) -> list[str]:
+        from pathlib import Path
+
+        if config.checkpoint and not Path(config.checkpoint).expanduser().exists():
+            return [f"checkpoint: {config.checkpoint!r} does not exist"]
+        return []
+
+    @classmethod
     def pretrained_prediction(cls, config: Config) -> str | None:
         return "velocity" if config.checkpoint else None
 

@@ -1,0 +1,305 @@
+"""The world model can learn: the video prediction parameterisation, geometry from the
+component configs, the data-fitted conv VAE (fit, cache, strict load), complete size
+profiles, and `wamkit imagine` — through the paths training and inference really call."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from model_helpers import TINY, tiny_batch, tiny_model
+from wamkit.config.presets import ConfigError, resolve
+from wamkit.testing.datasets import write_tiny_dataset
+
+ZERO_HEAD = ["model.backbone.init=wan"]  # Wan init zeroes the video head
+
+
+def _zero_head_model(predict, preset="fast-wam", *sets):
+    return tiny_model(preset, *ZERO_HEAD, f"model.targets.video.predict={predict}", *sets, perturb=False)
+
+
+# --------------------------------------------------------------------------- parameterisation
+
+
+@pytest.mark.parametrize("predict", ["velocity", "x0", "residual"])
+def test_zero_head_losses_equal_their_baselines(predict):
+    """A zero head predicts v = 0, x0 = 0 or x0 = reference: the video loss is exactly that
+    baseline's velocity MSE, computed here by hand from the same noise."""
+    model = _zero_head_model(predict, "fast-wam", "model.targets.video.time_weighting=false")
+    batch = tiny_batch(model, batch_size=3)
+    from wamkit.flow import SampleNoise
+
+    _, outs = model.losses(batch, SampleNoise([1, 2, 3]))
+    g = model.asm.geometry
+    lat = batch["latents"]
+    ref, fut = lat[:, :, :g.ref_frames], lat[:, :, g.ref_frames:]
+    noise = SampleNoise([1, 2, 3])  # replay the draws of losses(): sigma_v, sigma_a, eps_v
+    sig = model.video_flow.sample_sigma(3, noise)
+    model.action_flow.sample_sigma(3, noise)
+    eps = noise.randn(tuple(fut.shape[1:]))
+    x = model.video_flow.add_noise(fut, eps, sig)
+    s = sig.clamp_min(0.05).view(-1, 1, 1, 1, 1)
+    pred = {"velocity": torch.zeros_like(fut), "x0": x / s, "residual": (x - ref[:, :, -1:]) / s}[predict]
+    want = ((pred - (eps - fut)) ** 2).mean()
+    torch.testing.assert_close(outs["video"].loss, want, rtol=1e-5, atol=1e-6)
+
+
+def test_residual_imagination_from_a_zero_head_is_the_reference():
+    """Euler on v = (x - ref)/σ contracts onto the reference: the sampler and the conversion agree."""
+    model = _zero_head_model("residual")
+    batch = tiny_batch(model)
+    g = model.asm.geometry
+    ref = batch["latents"][:, :, :g.ref_frames]
+    video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=6, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(video, ref[:, :, -1:].expand_as(video), rtol=0, atol=1e-5)
+    x0_model = _zero_head_model("x0")
+    video, _ = x0_model.sample_video(ref, batch["text"], batch["proprio"], steps=6)
+    torch.testing.assert_close(video, torch.zeros_like(video), rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("preset", ["fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"])
+@pytest.mark.parametrize("predict", ["x0", "residual"])
+def test_every_inference_mode_runs_with_x0_parameterisations(preset, predict):
+    model = tiny_model(preset, f"model.targets.video.predict={predict}", "model.targets.action.predict=x0")
+    batch = tiny_batch(model)
+    ref = batch["latents"][:, :, :model.asm.geometry.ref_frames]
+    a = model.sample_actions(ref, batch["text"], batch["proprio"], steps=3, generator=torch.Generator().manual_seed(0))
+    b = model.sample_actions(ref, batch["text"], batch["proprio"], steps=3, generator=torch.Generator().manual_seed(0))
+    assert torch.isfinite(a).all() and torch.equal(a, b)
+    for mode in ("world", "joint"):
+        video, actions = model.sample_video(ref, batch["text"], batch["proprio"], steps=3, mode=mode)
+        assert torch.isfinite(video).all() and video.shape[2] == model.asm.geometry.future_frames
+        assert (actions is not None) == (mode == "joint")
+
+
+def test_parameterisation_changes_the_velocity_but_not_the_loss_plumbing():
+    """The same weights give different video velocities under velocity / x0 / residual."""
+    vel = tiny_model("fast-wam", "model.targets.video.predict=velocity")
+    res = tiny_model("fast-wam", "model.targets.video.predict=residual")
+    res.load_state_dict(vel.state_dict())
+    batch = tiny_batch(vel)
+    g = vel.asm.geometry
+    lat = batch["latents"]
+    ref, fut = lat[:, :, :g.ref_frames], lat[:, :, g.ref_frames:]
+    t = torch.full((lat.shape[0],), 500.0)
+    ctx = vel.context(batch["text"], batch["proprio"])
+    act = batch["actions"]
+    v1, a1 = vel.velocities_full(ref, fut, t, act, t, ctx)
+    v2, a2 = res.velocities_full(ref, fut, t, act, t, ctx)
+    torch.testing.assert_close(a1, a2)  # the action head is unchanged
+    torch.testing.assert_close(v2, (fut - (v1 + ref)) / 0.5)  # raw head output reinterpreted as residual
+
+
+# --------------------------------------------------------------------------- codec geometry, conv-vae
+
+
+def test_conv_vae_geometry_is_declared_by_its_config():
+    from wamkit.assembly import geometry
+
+    cfg = resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, channels: 8, spatial_factor: 16}"])
+    g = geometry(cfg)
+    assert (g.latent_channels, g.grid) == (8, (2, 4))
+    with pytest.raises(ConfigError, match=r"model.latent_codec.*spatial_factor: must be a power of 2"):
+        resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, spatial_factor: 12}"])
+
+
+def _fitted(tmp_path, **fit):
+    from wamkit.codec_fit import fit_conv_vae, save_codec
+    from wamkit.learned_codec import ConvVAE, FitConfig
+
+    cfg = ConvVAE.Config(channels=4, width=8, fit=FitConfig(**{"steps": 150, "batch_size": 8, "crop": 16, "lr": 5e-3, **fit}))
+    g = torch.Generator().manual_seed(0)
+    coarse = torch.rand(6, 3, 4, 4, generator=g) * 2 - 1  # smooth, slowly fading frames: compressible
+    frames = torch.nn.functional.interpolate(coarse, size=(32, 32), mode="bilinear", align_corners=False)
+    video = torch.stack([frames * (1 - 0.1 * t) for t in range(5)], dim=2)
+    codec, report = fit_conv_vae(cfg, video, log=lambda m: None, holdout=video[:2])
+    return cfg, codec, report, video, save_codec(codec, tmp_path / "codec.safetensors")
+
+
+def test_conv_vae_fit_learns_and_round_trips_through_a_strict_load(tmp_path):
+    from wamkit.codec_fit import psnr
+    from wamkit.learned_codec import ConvVAE
+
+    cfg, codec, report, video, path = _fitted(tmp_path)
+    untrained = ConvVAE(cfg, untrained=True)
+    assert report["psnr_train"] > psnr(untrained.decode(untrained.encode(video)), video) + 3
+    lat = codec.encode(video)
+    assert lat.shape == (6, 4, 2, 4, 4)
+    per_channel = lat.permute(1, 0, 2, 3, 4).reshape(4, -1)
+    assert per_channel.mean(1).abs().max() < 0.3 and (per_channel.std(1) - 1).abs().max() < 0.3  # normalised
+    assert codec.decode(lat).shape == video.shape
+    loaded = ConvVAE(cfg.model_copy(update={"weights": str(path)}))
+    assert torch.equal(loaded.encode(video), lat)
+    other = cfg.model_copy(update={"channels": 8, "weights": str(path)})
+    with pytest.raises(Exception, match="shape|size"):
+        ConvVAE(other)
+    with pytest.raises(FileNotFoundError, match="model.latent_codec.weights"):
+        ConvVAE(cfg.model_copy(update={"weights": str(tmp_path / "nope.safetensors")}))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("wm-data") / "tiny", episodes=3, frames=20)
+
+
+def _overlay(tmp_path, dataset, model=None, **train):
+    cfg = {"model": {"size": "tiny", "dims": {"text_dim": 384}, **(model or {})},
+           "data": {"datasets": [{"root": str(dataset), "repo_id": "test/tiny"}], "image_size": [32, 32],
+                    "num_frames": 9, "video_stride": 2},
+           "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, "num_workers": 0,
+                     "run_dir": str(tmp_path / "runs"), **train}}
+    path = tmp_path / f"cfg-{len(list(tmp_path.glob('cfg-*')))}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+TINY_VAE = {"latent_codec": {"type": "conv-vae", "channels": 4, "width": 8,
+                             "fit": {"steps": 20, "batch_size": 4, "crop": 16, "windows": 12, "holdout_every": 3}}}
+
+
+def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path, dataset, monkeypatch):
+    from wamkit.codec_fit import dataset_fingerprint
+    from wamkit.train import checkpoint as ck
+    from wamkit.train.trainer import Trainer
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, TINY_VAE)])
+    logs: list[str] = []
+    t = Trainer(cfg, tmp_path / "runs" / "a", log=logs.append)
+    assert any("fitting on the training data" in m for m in logs)
+    t.train()
+    run_cfg = yaml.safe_load((tmp_path / "runs" / "a" / "config.yaml").read_text())["config"]
+    assert run_cfg["model"]["latent_codec"]["weights"] == ck.CODEC_FILE  # relative to the run folder
+    assert (tmp_path / "runs" / "a" / ck.CODEC_FILE).is_file()
+    logs.clear()
+    Trainer(cfg, tmp_path / "runs" / "b", log=logs.append)
+    assert any("fitted weights from the cache" in m for m in logs) and not any("fitting" in m for m in logs)
+    moved = tmp_path / "moved"
+    (tmp_path / "runs" / "a").rename(moved)  # the run folder can move: its codec travels with it
+    from wamkit.eval.policy import WamPolicy
+
+    assert WamPolicy(moved).codec.channels == 4
+    fp = dataset_fingerprint(dataset)
+    info = dataset / "meta" / "info.json"
+    info.write_text(info.read_text() + " ")
+    try:
+        assert dataset_fingerprint(dataset) != fp  # changed content, new key
+    finally:
+        info.write_text(info.read_text()[:-1])
+
+
+def test_codec_factor_from_the_config_trains(tmp_path, dataset):
+    """The issue's repro: a non-default spatial factor used to pass check and crash training."""
+    from wamkit.train.trainer import Trainer
+
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, {"latent_codec": {"type": "space-to-depth", "spatial_factor": 4}})])
+    last = Trainer(cfg, tmp_path / "runs" / "s4", log=lambda m: None).train()
+    assert last["step"] == 2 and last["loss/video"] == last["loss/video"]
+
+
+def _cli(*args, env=None):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "wamkit", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, timeout=600)
+
+
+def test_codec_train_cli_reports_and_then_reuses(tmp_path, dataset):
+    env = {"WAMKIT_CACHE": str(tmp_path / "cache")}
+    cfg = _overlay(tmp_path, dataset, TINY_VAE)
+    first = _cli("codec", "train", "--config", str(cfg), env=env)
+    assert first.returncode == 0, first.stderr
+    assert "psnr_holdout" in first.stdout and "encode_windows_per_s" in first.stdout
+    second = _cli("codec", "train", "--config", str(cfg), env=env)
+    assert second.returncode == 0 and "from the cache" in second.stderr
+    assert second.stdout.splitlines()[0] == first.stdout.splitlines()[0]
+    wrong = _cli("codec", "train", "--config", str(_overlay(tmp_path, dataset)), env=env)
+    assert wrong.returncode == 2 and "has nothing to fit" in wrong.stderr
+
+
+# --------------------------------------------------------------------------- size profiles
+
+
+def test_paper_profile_sets_its_components_and_check_validates_them(tmp_path):
+    cfg = resolve("mt-wam", sets=["model.size=paper", "model.latent_codec.path=/x", "model.text_encoder.path=/y"])
+    m = cfg.model
+    assert (m.latent_codec.type, m.text_encoder.type, m.dims.text_dim) == ("wan22-vae", "umt5", 4096)
+    assert (m.targets["motion"].head_dim, m.targets["features"].head_heads) == (512, 16)
+    cpu = resolve("mt-wam")
+    assert (cpu.model.latent_codec.type, cpu.model.text_encoder.type, cpu.model.targets["motion"].head_dim) == (
+        "conv-vae", "minilm", 64)
+    explicit = resolve("mt-wam", sets=["model.size=paper", "model.latent_codec={type: space-to-depth}",
+                                       "model.text_encoder.path=/y", "model.targets.motion.head_dim=128"])
+    assert explicit.model.latent_codec.type == "space-to-depth" and explicit.model.targets["motion"].head_dim == 128
+    r = _cli("check", "--preset", "mt-wam", "--set", "model.size=paper")
+    assert r.returncode == 2 and "model.latent_codec.wan22-vae.path" in r.stderr
+    r = _cli("check", "--preset", "mt-wam", "--set", "model.size=paper", "--set", f"model.latent_codec.path={tmp_path}/vae",
+             "--set", f"model.text_encoder.path={tmp_path}/t5")
+    assert r.returncode == 2
+    assert "model.latent_codec.path: " in r.stderr and "does not exist" in r.stderr
+    assert "model.text_encoder.path: " in r.stderr
+    r = _cli("check", "--preset", "mt-wam", "--set", "model.text_encoder={type: minilm}", "--set", "model.dims.text_dim=4096")
+    assert r.returncode == 2 and "model.dims.text_dim: 4096" in r.stderr
+
+
+def test_paper_profile_with_real_local_folders_checks_ok(tmp_path):
+    from wamkit.testing.checkpoints import write_tiny_umt5, write_tiny_wan_vae
+
+    vae, t5 = write_tiny_wan_vae(tmp_path / "vae"), write_tiny_umt5(tmp_path / "t5")
+    r = _cli("check", "--preset", "mt-wam", "--set", "model.size=paper", "--set", f"model.latent_codec.path={vae}",
+             "--set", f"model.text_encoder.path={t5}", "--set", "model.dims.text_dim=" + str(
+                 json.loads((Path(t5) / "config.json").read_text())["d_model"]))
+    assert r.returncode == 0, r.stderr
+    assert "size paper" in r.stdout
+
+
+# --------------------------------------------------------------------------- imagine
+
+
+@pytest.fixture(scope="module")
+def tiny_run(dataset, tmp_path_factory):
+    from wamkit.train.trainer import Trainer
+
+    tmp = tmp_path_factory.mktemp("wm-run")
+    cfg = resolve("fast-wam", [_overlay(tmp, dataset, steps=4, save_every=2, lr=5e-3, warmup_frac=0.0)])
+    Trainer(cfg, tmp / "runs" / "tiny", log=lambda m: None).train()
+    return tmp / "runs" / "tiny"
+
+
+def test_imagine_writes_the_models_sample_not_the_data(tiny_run, tmp_path):
+    from wamkit.imagine import imagine
+
+    def frames(out):
+        import cv2
+
+        return {p.name: cv2.imread(str(p)) for p in sorted(out.glob("*.png"))}
+
+    a = imagine(tiny_run, tmp_path / "a", clips=2, split="train", seed=0, steps=3, log=lambda m: None)
+    b = imagine(tiny_run, tmp_path / "b", clips=2, split="train", seed=0, steps=3, log=lambda m: None)
+    c = imagine(tiny_run, tmp_path / "c", clips=2, split="train", seed=1, steps=3, log=lambda m: None)
+    early = sorted((tiny_run / "checkpoints").iterdir())[0]
+    d = imagine(tiny_run, tmp_path / "d", clips=2, split="train", seed=0, steps=3, checkpoint=early, log=lambda m: None)
+    fa, fb, fc, fd = (frames(tmp_path / x) for x in "abcd")
+    assert fa.keys() == {"clip-000.png", "clip-001.png"} and all((tmp_path / "a" / f"clip-00{i}.mp4").stat().st_size > 0
+                                                                  for i in range(2))
+    h = fa["clip-000.png"].shape[0] // 2
+    assert all((fa[k] == fb[k]).all() for k in fa)                       # deterministic under the seed
+    assert any((fa[k][:h] != fc[k][:h]).any() for k in fa)               # the predicted row follows the seed
+    assert all((fa[k][h:] == fc[k][h:]).all() for k in fa)               # the real row does not
+    assert any((fa[k][:h] != fd[k][:h]).any() for k in fa)               # ... and the checkpoint
+    assert [r["mse"] for r in a] == [r["mse"] for r in b] and [r["mse"] for r in a] != [r["mse"] for r in c]
+    summary = json.loads((tmp_path / "a" / "imagine.json").read_text())
+    assert summary["clips"][0]["mse"] > 0 and summary["split"] == "train"
+
+
+def test_imagine_cli(tiny_run, tmp_path):
+    r = _cli("imagine", "--checkpoint", str(tiny_run), "--split", "train", "--clips", "1", "--steps", "2",
+             "--out", str(tmp_path / "o"))
+    assert r.returncode == 0, r.stderr
+    assert "clip-000" in r.stdout and (tmp_path / "o" / "clip-000.mp4").is_file()
+    r = _cli("imagine", "--checkpoint", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "not a wamkit run" in r.stderr
