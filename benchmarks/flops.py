@@ -5,8 +5,10 @@ meta device: no memory is allocated, every matmul / conv / attention is counted)
 
 One replan = encode the observation's latents once + 10 Euler steps of the action chunk
 (LIBERO geometry: two 224x224 cameras side by side → 98 tokens per latent frame, 32 actions,
-128 text tokens + 1 proprio token). Counts the DiT experts only: the frozen text encoder
-(umT5-XXL) and the VAE are outside.
+128 text tokens + 1 proprio token). The table counts the DiT experts; the lines below it add
+what runs once per replan outside them (the Wan2.2 VAE encode of the frame, counted on meta;
+umT5-XXL, analytic) and what the reference recomputes in every Euler step and wamkit does once
+(the action expert's text MLP and text K/V), for a like-for-like comparison with the paper.
 """
 
 from __future__ import annotations
@@ -45,12 +47,41 @@ def umt5_xxl_encoder_flops(tokens: int = 128) -> float:
     return (2 * 24 * per_layer * tokens + attn) / 1e12
 
 
+def wan_vae_encode_flops(h: int = 224, w: int = 448) -> float:
+    """Wan2.2-TI2V-5B VAE (diffusers AutoencoderKLWan, base 160, z 48) encoding one frame, on meta."""
+    from diffusers import AutoencoderKLWan
+
+    with torch.device("meta"):
+        vae = AutoencoderKLWan(base_dim=160, decoder_base_dim=256, z_dim=48, dim_mult=[1, 2, 4, 4], num_res_blocks=2,
+                               attn_scales=[], temperal_downsample=[False, True, True], is_residual=True,
+                               in_channels=12, out_channels=12, patch_size=2, scale_factor_spatial=16,
+                               scale_factor_temporal=4)
+    with FlopCounterMode(display=False) as counter:
+        vae.encode(torch.empty(1, 3, 1, h, w, device="meta"))
+    return counter.get_total_flops() / 1e12
+
+
+def recomputed_text_flops(steps: int = 10, tokens: int = 129, layers: int = 30, dim: int = 1024,
+                          attn: int = 3072, text: int = 4096) -> float:
+    """What the reference recomputes in every Euler step after the first and wamkit computes once:
+    the action expert's text MLP (text → dim → dim) and its cross-attention K/V per layer."""
+    per_step = 2 * tokens * (text * dim + dim * dim) + layers * 2 * 2 * tokens * dim * attn
+    return (steps - 1) * per_step / 1e12
+
+
 if __name__ == "__main__":
     print(f"{'preset':<16} {'TFLOPs/replan':>14}  paper")
     paper = {"fast-wam": 3.74, "fast-wam-joint": 30.67, "fast-wam-idm": None, "mt-wam": 5.14}
+    totals = {}
     for preset in ("fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"):
         tf, params = replan_flops(preset)
+        totals[preset] = tf
         ref = paper[preset]
         print(f"{preset:<16} {tf:>14.2f}  {ref if ref else '-'}")
     print(f"params at paper size: video {params['video'] / 1e9:.3f} B, action {params['action'] / 1e9:.3f} B")
-    print(f"umT5-XXL encoder on 128 tokens (not counted above): {umt5_xxl_encoder_flops():.2f} TFLOPs")
+    t5, vae, redo = umt5_xxl_encoder_flops(), wan_vae_encode_flops(), recomputed_text_flops()
+    print(f"umT5-XXL encoder on 128 tokens (not counted above): {t5:.2f} TFLOPs")
+    print(f"Wan2.2 VAE encode of one 224x448 frame (not counted above): {vae:.2f} TFLOPs")
+    print(f"recomputed per Euler step by the reference, once in wamkit (action text MLP + K/V): {redo:.2f} TFLOPs")
+    print("like for like (DiT + umT5 + VAE): " + ", ".join(f"{p} {totals[p] + t5 + vae:.2f}" for p in totals)
+          + f"; mt-wam / fast-wam = {(totals['mt-wam'] + t5 + vae) / (totals['fast-wam'] + t5 + vae):.3f}")

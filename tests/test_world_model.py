@@ -303,3 +303,44 @@ def test_imagine_cli(tiny_run, tmp_path):
     assert "clip-000" in r.stdout and (tmp_path / "o" / "clip-000.mp4").is_file()
     r = _cli("imagine", "--checkpoint", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "not a wamkit run" in r.stderr
+
+
+# --------------------------------------------------------------------------- video pretraining
+
+
+def test_video_pretrain_then_init_from_carries_the_world_model_and_its_codec(tmp_path, dataset, monkeypatch):
+    from safetensors.torch import load_file
+
+    from wamkit.train import checkpoint as ck
+    from wamkit.train.trainer import Trainer, TrainingError
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    pre_cfg = resolve("video-pretrain", [_overlay(tmp_path, dataset, TINY_VAE)])
+    assert set(pre_cfg.model.targets) == {"video"}
+    pre = Trainer(pre_cfg, tmp_path / "runs" / "pre", log=lambda m: None)
+    last = pre.train()
+    assert "loss/action" not in last and last["loss/video"] > 0
+    src = load_file(str(ck.latest(tmp_path / "runs" / "pre") / "model.safetensors"))
+    logs: list[str] = []
+    wam_cfg = resolve("mt-wam", [_overlay(tmp_path, dataset, {**TINY_VAE, "init_from": str(tmp_path / "runs" / "pre")})])
+    wam = Trainer(wam_cfg, tmp_path / "runs" / "wam", log=logs.append)
+    assert not any("fitting" in m for m in logs)  # the pretraining run's codec, not a new fit
+    state = wam.model.state_dict()
+    for k, v in src.items():
+        if k.startswith(("backbone.", "proprio_encoder.")):
+            assert torch.equal(state[k], v), k
+    fork = wam.model.branch.fork_layer  # the branch's hot start copies the *loaded* backbone
+    copied, donor = wam.model.branch.blocks[0].self_attn.state_dict(), wam.model.backbone.blocks[fork].self_attn.state_dict()
+    assert all(torch.equal(copied[k], donor[k]) for k in donor)
+    assert torch.equal(donor[next(iter(donor))], src[f"backbone.blocks.{fork}.self_attn.{next(iter(donor))}"])
+    assert torch.equal(load_file(str(tmp_path / "runs" / "wam" / ck.CODEC_FILE))["latent_mean"],
+                       load_file(str(tmp_path / "runs" / "pre" / ck.CODEC_FILE))["latent_mean"])
+    wam.train()
+    bad = resolve("fast-wam", [_overlay(tmp_path, dataset, {**TINY_VAE, "init_from": str(tmp_path / "runs" / "pre"),
+                                                             "dims": {"text_dim": 384, "hidden_dim": 48}})])
+    with pytest.raises(TrainingError, match=r"(?s)model.init_from .*shape of backbone\."):
+        Trainer(bad, tmp_path / "runs" / "bad", log=lambda m: None)
+    other = resolve("fast-wam", [_overlay(tmp_path, dataset, {"init_from": str(tmp_path / "runs" / "pre"),
+                                                               "latent_codec": {"type": "space-to-depth"}})])
+    with pytest.raises(TrainingError, match="model.init_from: .*latent codec 'conv-vae'"):
+        Trainer(other, tmp_path / "runs" / "other", log=lambda m: None)

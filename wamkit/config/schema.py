@@ -105,6 +105,9 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
             "Set an entry to null to drop an inherited target."))),
         teachers=(teacher_type, Field(default_factory=dict, description=(
             "Frozen teachers by name (targets refer to them by this name); each picks its plugin with `type`."))),
+        init_from=(Optional[str], Field(default=None, description=(
+            "A run folder (its last checkpoint) or checkpoint folder whose video expert and proprio encoder start "
+            "this model (e.g. a `video-pretrain` run); loaded strictly by `wamkit train`, not on resume."))),
         **slots,
     )
 

@@ -85,7 +85,15 @@ class Trainer:
         self.normalizer = self.dataset.normalizer
         if not resume:
             self.cfg = config = self._fitted_codec(config)
-        self.model = WorldActionModel(config).to(self.device)
+        self.model = WorldActionModel(config)
+        if config.model.init_from and ckpt is None:
+            from ..weights import CheckpointError
+
+            try:
+                self._say(f"model.init_from: video expert from {self.model.init_from_run(config.model.init_from)}")
+            except CheckpointError as exc:
+                raise TrainingError(str(exc)) from None
+        self.model = self.model.to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
         if frozen:
@@ -113,19 +121,28 @@ class Trainer:
         self.sinks = self._sinks() if self.main else []
 
     def _fitted_codec(self, config: Any) -> Any:
-        """A codec fitted on the data (``conv-vae`` with ``weights: null``): fitted or taken from
-        the cache, copied into the run folder, and named by the run's config."""
+        """A codec fitted on the data (``conv-vae``): its weights (fitted now or taken from the
+        cache when ``weights: null``, or those of ``model.init_from``'s run, or the named file)
+        are copied into the run folder, which the run's config then names."""
         from ..codec_fit import ensure_codec
 
+        config = self._codec_of_init_run(config)
         if self.world > 1 and not self.main:
             dist.barrier()  # rank 0 fits (or finds) the codec first
         resolved = ensure_codec(config, self.dataset, self._say)
         if self.world > 1 and self.main:
             dist.barrier()
-        if resolved is config:
-            return config
-        src = Path(resolved.model.latent_codec.weights)
+        from ..plugins import registry
+
+        lc = resolved.model.latent_codec
+        if not getattr(registry().get("latent_codec", lc.type), "fits_on_data", False) or lc.weights is None:
+            return resolved
+        src = Path(lc.weights)
+        if not src.is_file():
+            raise TrainingError(f"model.latent_codec.weights: {str(src)!r} does not exist")
         dst = self.run / ck.CODEC_FILE
+        if src.resolve() == dst.resolve():
+            return resolved
         if self.main:
             self.run.mkdir(parents=True, exist_ok=True)
             tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
@@ -133,6 +150,30 @@ class Trainer:
             os.replace(tmp, dst)
         data = resolved.model_dump(mode="json")
         data["model"]["latent_codec"]["weights"] = str(dst.resolve())
+        return type(config).model_validate(data)
+
+    def _codec_of_init_run(self, config: Any) -> Any:
+        """A model started from another run (``model.init_from``) must see the latents that run
+        learnt: its data-fitted codec is reused when the codec configs agree, and a different
+        codec is refused."""
+        src = config.model.init_from
+        lc = config.model.latent_codec
+        if not src:
+            return config
+        p = Path(src).expanduser()
+        run = p if (p / "config.yaml").is_file() else p.parent.parent
+        if not (run / "config.yaml").is_file():
+            return config  # init_from_run reports the bad path
+        theirs = ck.read_run_config(run).model.latent_codec
+        strip = lambda c: c.model_dump(mode="json", exclude={"weights"})  # noqa: E731
+        if theirs.type != lc.type or strip(theirs) != strip(lc):
+            raise TrainingError(f"model.init_from: {run} encodes video with latent codec {theirs.type!r} "
+                                f"{strip(theirs)}, this config with {lc.type!r} {strip(lc)}; use the same codec")
+        if getattr(lc, "weights", None) is not None or getattr(theirs, "weights", None) is None:
+            return config
+        self._say(f"latent codec {lc.type!r}: the weights of {run} (model.init_from)")
+        data = config.model_dump(mode="json")
+        data["model"]["latent_codec"]["weights"] = theirs.weights
         return type(config).model_validate(data)
 
     def _wrap(self) -> torch.nn.Module | None:
