@@ -10,7 +10,8 @@ from pydantic import Field
 import wamkit
 from wamkit.builtin.masks import UncondMask
 from wamkit.builtin.targets import ActionFlowTarget
-from wamkit.interfaces import ComponentConfig
+from wamkit.codecs import SpaceToDepth
+from wamkit.interfaces import ComponentConfig, LatentCodec
 from wamkit.plugins import load_registry
 from wamkit.testing import ContractEnv, ContractError, contract_cases
 
@@ -40,7 +41,26 @@ class NoisyLoss(ActionFlowTarget):
         return type(out)(out.loss + (time.perf_counter_ns() % 997 + 1) * 1e-3, out.metrics)
 
 
+class UndeclaredCodec(SpaceToDepth):
+    """Honours its spatial factor when built but keeps the base class's declaration."""
+
+    name = "undeclared"
+
+    class Config(SpaceToDepth.Config):
+        type: Literal["undeclared"] = Field(default="undeclared", description="broken on purpose")
+        spatial_factor: int = Field(default=4, ge=1, description="honoured by the instance only")
+
+    @classmethod
+    def declared(cls, config):
+        return LatentCodec.declared.__func__(cls, config)  # the class attributes: s = 8
+
+
 class BrokenPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_latent_codecs(register):
+        register(UndeclaredCodec)
+
     @staticmethod
     @wamkit.hookimpl
     def register_mask_policies(register):
@@ -78,6 +98,12 @@ def test_broken_target_is_caught(broken_registry):
     failed = _failures(broken_registry, NoisyLoss)
     assert "differs between two runs" in failed["check_target_loss_deterministic"]
     assert "loss does not require grad" in failed["check_target_gradients"]
+
+
+def test_codec_whose_declaration_lies_is_caught(broken_registry):
+    failed = _failures(broken_registry, UndeclaredCodec)
+    assert "declared(config) gives channels/spatial/temporal (768, 8, 4)" in failed["check_codec_declares_its_geometry"]
+    assert set(failed) == {"check_codec_declares_its_geometry"}
 
 
 def test_healthy_builtins_pass_every_check(broken_registry):

@@ -331,6 +331,25 @@ def check_codec_shapes(cls, env):
         _fail(cls, f"decode shape {tuple(back.shape)} != {tuple(video.shape)}")
 
 
+def check_codec_declares_its_geometry(cls, env):
+    """``declared(config)`` (what geometry and ``check`` read) equals what the built codec reports."""
+    cfg = env.config(cls)
+    codec = cls.build(cfg, env.ctx)
+    d = cls.declared(cfg)
+    built = (codec.channels, codec.spatial_factor, codec.temporal_factor)
+    if (d.channels, d.spatial_factor, d.temporal_factor) != built:
+        _fail(cls, f"declared(config) gives channels/spatial/temporal {(d.channels, d.spatial_factor, d.temporal_factor)}"
+                   f" but the built codec has {built}")
+
+
+def check_text_encoder_width(cls, env):
+    """``width_of(config)`` (what ``check`` compares with ``model.dims.text_dim``) equals the built ``dim``."""
+    cfg = env.config(cls)
+    enc = cls.build(cfg, env.ctx)
+    if cls.width_of(cfg) != enc.dim:
+        _fail(cls, f"width_of(config) = {cls.width_of(cfg)} but the built encoder has dim {enc.dim}")
+
+
 def check_text_encoder_shapes(cls, env):
     """encode(prompts) → context [B, max_len, dim] and boolean mask [B, max_len]."""
     enc = cls.build(env.config(cls), env.ctx).freeze()
@@ -370,8 +389,8 @@ CHECKS: dict[str, list[Check]] = {
     "backbone": _COMMON + _MODULE + [check_backbone_shapes],
     "action_expert": _COMMON + _MODULE + [check_action_expert_shapes],
     "branch": _COMMON + _MODULE,
-    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes],
-    "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes],
+    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry],
+    "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width],
     "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs],
 }
 """Checks per component kind."""
