@@ -80,7 +80,10 @@ def evaluate(run: Path, args) -> dict:
 
     copy_pix = float(((video[:, :, :1] - real_future) ** 2 * frame_valid).sum()
                      / (frame_valid.sum() * 3 * video.shape[3] * video.shape[4]))
-    out = {"run": str(run), "preset": cfg.name, "codec": cfg.model.latent_codec.type,
+    from wamkit.codec_fit import psnr
+
+    recon = psnr(enc.codec.decode(lat), video)
+    out = {"run": str(run), "preset": cfg.name, "codec": cfg.model.latent_codec.type, "codec_psnr": recon,
            "predict": model._flow_target("video").parameterisation, "windows": n,
            "heldout_episodes": int(len(set(zip(raw["dataset_index"], raw["episode_index"])))),
            "sigmas": args.sigmas, "floor": floor_of(model), "baselines": {}, "checkpoints": {},
@@ -111,8 +114,8 @@ def evaluate(run: Path, args) -> dict:
 
 def report(res: dict) -> str:
     sig = res["sigmas"]
-    lines = [f"## {res['run']} — {res['preset']}, codec {res['codec']}, predict {res['predict']} "
-             f"({res['windows']} held-out windows, {res['heldout_episodes']} episodes)", "",
+    lines = [f"## {res['run']} — {res['preset']}, codec {res['codec']} (held-out PSNR {res['codec_psnr']:.2f} dB), "
+             f"predict {res['predict']} ({res['windows']} held-out windows, {res['heldout_episodes']} episodes)", "",
              "| velocity MSE | " + " | ".join(f"σ={s}" for s in sig) + " |", "|---|" + "---|" * len(sig)]
     for name in ("zero velocity", "x0 = 0", "copy reference"):
         lines.append(f"| {name} | " + " | ".join(f"{res['baselines'][str(s)][name]:.4f}" for s in sig) + " |")

@@ -11,6 +11,7 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
+from model_helpers import run_overlay
 from wamkit.config.presets import resolve
 from wamkit.testing.datasets import write_tiny_dataset
 from wamkit.train import checkpoint as ck
@@ -24,14 +25,7 @@ def dataset(tmp_path_factory):
 
 
 def _overlay(tmp_path, dataset, **train):
-    cfg = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
-           "data": {"datasets": [{"root": str(dataset), "repo_id": "test/tiny"}], "image_size": [32, 32],
-                    "num_frames": 9, "video_stride": 2},
-           "train": {"steps": 6, "batch_size": 4, "save_every": 3, "log_every": 3, "num_workers": 0,
-                     "run_dir": str(tmp_path / "runs"), **train}}
-    path = tmp_path / f"cfg-{len(list(tmp_path.glob('cfg-*')))}.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
+    return run_overlay(tmp_path, dataset, **train)
 
 
 def _losses(run):

@@ -11,7 +11,7 @@ import pytest
 import torch
 import yaml
 
-from model_helpers import TINY, tiny_batch, tiny_model
+from model_helpers import run_overlay, tiny_batch, tiny_model
 from wamkit.config.presets import ConfigError, resolve
 from wamkit.testing.datasets import write_tiny_dataset
 
@@ -147,14 +147,7 @@ def dataset(tmp_path_factory):
 
 
 def _overlay(tmp_path, dataset, model=None, **train):
-    cfg = {"model": {"size": "tiny", "dims": {"text_dim": 384}, **(model or {})},
-           "data": {"datasets": [{"root": str(dataset), "repo_id": "test/tiny"}], "image_size": [32, 32],
-                    "num_frames": 9, "video_stride": 2},
-           "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, "num_workers": 0,
-                     "run_dir": str(tmp_path / "runs"), **train}}
-    path = tmp_path / f"cfg-{len(list(tmp_path.glob('cfg-*')))}.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
+    return run_overlay(tmp_path, dataset, model, **{"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, **train})
 
 
 TINY_VAE = {"latent_codec": {"type": "conv-vae", "channels": 4, "width": 8,
