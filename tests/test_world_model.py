@@ -44,8 +44,26 @@ def test_zero_head_losses_equal_their_baselines(predict):
     x = model.video_flow.add_noise(fut, eps, sig)
     s = sig.clamp_min(0.05).view(-1, 1, 1, 1, 1)
     pred = {"velocity": torch.zeros_like(fut), "x0": x / s, "residual": (x - ref[:, :, -1:]) / s}[predict]
-    want = ((pred - (eps - fut)) ** 2).mean()
+    target = eps - fut if predict == "velocity" else (x - fut) / s  # x0 heads: the target is clamped alike
+    want = ((pred - target) ** 2).mean()
     torch.testing.assert_close(outs["video"].loss, want, rtol=1e-5, atol=1e-6)
+    if predict != "velocity":  # = |x̂0 − x0|² / max(σ, σ_min)²: a perfect x̂0 would score 0 at every σ
+        x0_hat = {"x0": torch.zeros_like(fut), "residual": ref[:, :, -1:].expand_as(fut)}[predict]
+        torch.testing.assert_close(want, ((x0_hat - fut) ** 2 / s**2).mean(), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("preset", ["fast-wam", "fast-wam-joint", "fast-wam-idm"])
+def test_action_x0_head_is_converted_in_every_sampler(preset):
+    """A zero action head under predict x0 means x̂0 = 0: cached, joint and two-stage sampling
+    must all contract the chunk onto 0 — a sampler that skipped the conversion would not."""
+    model = tiny_model(preset, "model.targets.action.predict=x0", "model.targets.video.predict=residual")
+    with torch.no_grad():
+        model.action_expert.head.weight.zero_()
+        model.action_expert.head.bias.zero_()
+    batch = tiny_batch(model)
+    ref = batch["latents"][:, :, :model.asm.geometry.ref_frames]
+    a = model.sample_actions(ref, batch["text"], batch["proprio"], steps=5, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(a, torch.zeros_like(a), rtol=0, atol=1e-5)
 
 
 def test_residual_imagination_from_a_zero_head_is_the_reference():
@@ -105,6 +123,12 @@ def test_conv_vae_geometry_is_declared_by_its_config():
     assert (g.latent_channels, g.grid) == (8, (2, 4))
     with pytest.raises(ConfigError, match=r"model.latent_codec.*spatial_factor: must be a power of 2"):
         resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, spatial_factor: 12}"])
+    with pytest.raises(ConfigError, match=r"model.latent_codec.*fit.crop \(32\) must be a multiple of spatial_factor \(64\)"):
+        resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, spatial_factor: 64}"])
+    from wamkit.learned_codec import ConvVAE
+
+    odd = ConvVAE(ConvVAE.Config(width=12), untrained=True)  # any width builds (norm groups divide it)
+    assert odd.encode(torch.zeros(1, 3, 5, 16, 16)).shape == (1, 16, 2, 2, 2)
 
 
 def _fitted(tmp_path, **fit):
@@ -333,6 +357,12 @@ def test_video_pretrain_then_init_from_carries_the_world_model_and_its_codec(tmp
                                                              "dims": {"text_dim": 384, "hidden_dim": 48}})])
     with pytest.raises(TrainingError, match=r"(?s)model.init_from .*shape of backbone\."):
         Trainer(bad, tmp_path / "runs" / "bad", log=lambda m: None)
+    vel = resolve("mt-wam", [_overlay(tmp_path, dataset, {**TINY_VAE, "init_from": str(tmp_path / "runs" / "pre")})],
+                  sets=["model.targets.video.predict=velocity"])
+    with pytest.raises(TrainingError, match="model.targets.video: .* predict='residual'.*predict='velocity'"):
+        Trainer(vel, tmp_path / "runs" / "vel", log=lambda m: None)
+    r = _cli("check", "--preset", "mt-wam", "--set", f"model.init_from={tmp_path / 'nowhere'}")
+    assert r.returncode == 2 and "model.init_from: " in r.stderr
     other = resolve("fast-wam", [_overlay(tmp_path, dataset, {"init_from": str(tmp_path / "runs" / "pre"),
                                                                "latent_codec": {"type": "space-to-depth"}})])
     with pytest.raises(TrainingError, match="model.init_from: .*latent codec 'conv-vae'"):

@@ -77,6 +77,13 @@ def check_encoders(config: Any, reg: Registry | None = None) -> None:
             problems += [f"{path}.{p}" for p in reg.get(kind, cfg.type).preflight(cfg)]
     for name, cfg in m.teachers.items():
         problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
+    if m.init_from:
+        from pathlib import Path
+
+        src = Path(m.init_from).expanduser()
+        if not ((src / "config.yaml").is_file() or (src / "model.safetensors").is_file()):
+            problems.append(f"model.init_from: {str(src)!r} is neither a run folder (config.yaml) nor a checkpoint "
+                            f"folder (model.safetensors)")
     if problems:
         raise ConfigError(problems)
     te = m.text_encoder

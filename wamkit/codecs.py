@@ -150,13 +150,18 @@ class Wan22VAE(LatentCodec):
     def declared(cls, config: "Wan22VAE.Config") -> CodecGeometry:
         import json
 
+        import inspect
+
         cfg_file = Path(config.path).expanduser() / "config.json"
         try:
             vc = json.loads(cfg_file.read_text())
-            return CodecGeometry(int(vc.get("z_dim", cls.channels)), int(vc.get("scale_factor_spatial", cls.spatial_factor)),
-                                 int(vc.get("scale_factor_temporal", cls.temporal_factor)))
-        except (OSError, ValueError, TypeError, AttributeError):  # a missing folder is reported when the codec is built
+        except (OSError, ValueError):  # a missing folder is reported by preflight / when the codec is built
             return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
+        from diffusers import AutoencoderKLWan  # keys a config.json leaves out take diffusers' defaults
+
+        defaults = {k: p.default for k, p in inspect.signature(AutoencoderKLWan.__init__).parameters.items()}
+        get = lambda k: int(vc.get(k, defaults[k]))  # noqa: E731
+        return CodecGeometry(get("z_dim"), get("scale_factor_spatial"), get("scale_factor_temporal"))
 
     @classmethod
     def preflight(cls, config: "Wan22VAE.Config") -> list[str]:

@@ -31,7 +31,7 @@ from typing import Callable, Literal, Optional
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from torch import nn
 
 from .interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
@@ -53,11 +53,15 @@ class FitConfig(BaseModel):
     seed: int = Field(default=0, description="Seed of the initialisation, crops and noise.")
 
 
+def _norm(c: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(8, c), c)  # up to 8 groups that divide the width
+
+
 class _Res(nn.Module):
     def __init__(self, c: int) -> None:
         super().__init__()
-        self.body = nn.Sequential(nn.GroupNorm(min(8, c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
-                                  nn.GroupNorm(min(8, c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
+        self.body = nn.Sequential(_norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
+                                  _norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.body(x)
@@ -74,7 +78,7 @@ class _Encoder(nn.Module):
         layers: list[nn.Module] = [nn.PixelUnshuffle(2), nn.Conv2d(4 * cin, w[0], 3, padding=1)]
         for i in range(stages):
             layers += [_Res(w[i]), nn.Conv2d(w[i], w[i + 1], 3, stride=2, padding=1)]
-        layers += [_Res(w[-1]), nn.GroupNorm(min(8, w[-1]), w[-1]), nn.SiLU(), nn.Conv2d(w[-1], 2 * latent, 3, padding=1)]
+        layers += [_Res(w[-1]), _norm(w[-1]), nn.SiLU(), nn.Conv2d(w[-1], 2 * latent, 3, padding=1)]
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -89,7 +93,7 @@ class _Decoder(nn.Module):
         layers: list[nn.Module] = [nn.Conv2d(latent, w[-1], 3, padding=1), _Res(w[-1])]
         for i in reversed(range(stages)):
             layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(w[i + 1], w[i], 3, padding=1), _Res(w[i])]
-        layers += [nn.GroupNorm(min(8, w[0]), w[0]), nn.SiLU(), nn.Conv2d(w[0], 4 * cout, 3, padding=1),
+        layers += [_norm(w[0]), nn.SiLU(), nn.Conv2d(w[0], 4 * cout, 3, padding=1),
                    nn.PixelShuffle(2)]
         self.net = nn.Sequential(*layers)
 
@@ -125,6 +129,12 @@ class ConvVAE(LatentCodec):
             if v & (v - 1):
                 raise ValueError("must be a power of 2")
             return v
+
+        @model_validator(mode="after")
+        def _crop(self) -> "ConvVAE.Config":
+            if self.fit.crop % self.spatial_factor:
+                raise ValueError(f"fit.crop ({self.fit.crop}) must be a multiple of spatial_factor ({self.spatial_factor})")
+            return self
 
     @classmethod
     def declared(cls, config: "ConvVAE.Config") -> CodecGeometry:

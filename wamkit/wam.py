@@ -148,6 +148,14 @@ class WorldActionModel(nn.Module):
         t = self._flow_target(carrier)
         return t.flow if t is not None else FlowMatching()
 
+    def _target(self, carrier: str, x0: torch.Tensor, noise: torch.Tensor, x_sigma: torch.Tensor,
+                sigma: torch.Tensor) -> torch.Tensor:
+        """Velocity target of ``carrier`` (clamped like its prediction for x0 parameterisations)."""
+        target = self._flow_target(carrier)
+        if target is None or not hasattr(target, "velocity_target"):
+            return FlowMatching.velocity(x0, noise)
+        return target.velocity_target(x0, noise, x_sigma, sigma)
+
     def as_velocity(self, carrier: str, raw: torch.Tensor, x: torch.Tensor, t: torch.Tensor,
                     ref: torch.Tensor | None = None) -> torch.Tensor:
         """Velocity from the head output ``raw`` of ``carrier`` ("video" or "action") under its
@@ -224,10 +232,10 @@ class WorldActionModel(nn.Module):
         }
         states, _ = self.mot.forward(states, self.layout, self.mask, enter=self._enter(self.layout))
         tbatch = {**batch, "future.valid": batch["latents_valid"],
-                  "video.target": self.video_flow.velocity(fut, eps_v), "video.valid": batch["latents_valid"],
-                  "video.sigma": sig_v,
-                  "action.target": self.action_flow.velocity(actions, eps_a), "action.valid": batch["actions_valid"],
-                  "action.sigma": sig_a}
+                  "video.target": self._target("video", fut, eps_v, noisy_fut, sig_v),
+                  "video.valid": batch["latents_valid"], "video.sigma": sig_v,
+                  "action.target": self._target("action", actions, eps_a, noisy_act, sig_a),
+                  "action.valid": batch["actions_valid"], "action.sigma": sig_a}
         noisy_in = {"video": (noisy_fut, self.video_flow.timestep(sig_v)),
                     "action": (noisy_act, self.action_flow.timestep(sig_a))}
         outputs = {}

@@ -63,11 +63,21 @@ class _FlowTarget(PredictionTarget):
         mode = self.parameterisation
         if mode == "velocity":
             return raw
+        raw = raw.float()  # (x_σ − x̂0)/σ amplifies rounding by up to 1/σ_min: never in bf16
         if mode == "residual":
             if reference is None:
                 raise ValueError(f"{self.name}: predict 'residual' needs the reference latent")
-            raw = raw + reference.to(raw.dtype)
-        return self.flow.velocity_from_x0(x_sigma.to(raw.dtype), raw, sigma.to(raw.device), self.config.sigma_min)
+            raw = raw + reference.float()
+        return self.flow.velocity_from_x0(x_sigma.float(), raw, sigma.to(raw.device), self.config.sigma_min)
+
+    def velocity_target(self, x0: torch.Tensor, noise: torch.Tensor, x_sigma: torch.Tensor,
+                        sigma: torch.Tensor) -> torch.Tensor:
+        """The training target ``ε − x0``; for x0 / residual heads with the same σ_min clamp as the
+        prediction, ``(x_σ − x0) / max(σ, σ_min)``, so a perfect x̂0 has zero loss at every σ and
+        the loss is ``|x̂0 − x0|² / max(σ, σ_min)²`` (Li & He 2025 clip both sides)."""
+        if self.parameterisation == "velocity":
+            return self.flow.velocity(x0, noise)
+        return self.flow.velocity_from_x0(x_sigma.float(), x0.float(), sigma.to(x0.device), self.config.sigma_min)
 
     def _finish(self, per_sample: torch.Tensor, sigma: torch.Tensor) -> TargetOutput:
         raw = per_sample.mean()

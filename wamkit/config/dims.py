@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 SIZES: dict[str, dict[str, int]] = {
     # contract tests and unit tests: a few thousand parameters
     "tiny": dict(hidden_dim=32, num_layers=4, num_heads=2, head_dim=16, ffn_dim=64,
-                 action_hidden_dim=16, action_ffn_dim=32, text_dim=32, freq_dim=32),
+                 action_hidden_dim=16, action_ffn_dim=32, text_dim=384, freq_dim=32),
     # the default: trains on 2 CPU cores in minutes
     "cpu": dict(hidden_dim=128, num_layers=6, num_heads=4, head_dim=32, ffn_dim=384,
                 action_hidden_dim=64, action_ffn_dim=192, text_dim=384, freq_dim=64),

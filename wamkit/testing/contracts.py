@@ -264,8 +264,9 @@ def _run_alone(expert, state):
 def check_backbone_shapes(cls, env):
     """embed → every layer → predict keeps each video group's tokens and latent shape."""
     torch.manual_seed(env.seed)
-    bb = cls.build(env.config(cls), env.ctx)
-    geom, (pt, ph, pw) = env.ctx.geometry, cls.patch
+    cfg = env.config(cls)
+    bb = cls.build(cfg, env.ctx)
+    geom, (pt, ph, pw) = env.ctx.geometry, cls.patch_of(cfg)
     groups = [g for g in _trunk(env) if g.expert == "video"]
     b, c = env.batch_size, geom.latent_channels
     h, w = geom.grid[0] * ph, geom.grid[1] * pw

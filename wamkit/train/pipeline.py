@@ -75,6 +75,21 @@ def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size
     return SampleNoise([base + rank * batch_size + i for i in range(batch_size)])
 
 
+def codec_producer(lc: Any) -> str:
+    """Cache identity of a latent codec: its config, with a named weights file by content (a refit
+    written to the same path must not serve stale latents)."""
+    weights = getattr(lc, "weights", None)
+    if not weights:
+        return fingerprint(lc.type, lc)
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(Path(weights).expanduser(), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return fingerprint(lc.type, {**lc.model_dump(mode="json", exclude={"weights"}), "weights_sha256": h.hexdigest()})
+
+
 def collate(items: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k in items[0]:
@@ -140,7 +155,7 @@ class BatchEncoder(FrozenEncoders):
 
         ctx = BuildContext(dims=m.dims, geometry=geometry)
         self.tf = self.codec.temporal_factor
-        self.latent_cache = (TensorCache(cache_root() / "latents", fingerprint(m.latent_codec.type, m.latent_codec))
+        self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec))
                              if config.data.cache_latents else None)
         self.data_cfg = config.data
         self.cameras = len(config.data.cameras)

@@ -148,6 +148,8 @@ class Trainer:
             tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
             shutil.copyfile(src, tmp)
             os.replace(tmp, dst)
+        if self.world > 1:
+            dist.barrier()  # the copy is in place before any rank loads it
         data = resolved.model_dump(mode="json")
         data["model"]["latent_codec"]["weights"] = str(dst.resolve())
         return type(config).model_validate(data)
@@ -164,7 +166,17 @@ class Trainer:
         run = p if (p / "config.yaml").is_file() else p.parent.parent
         if not (run / "config.yaml").is_file():
             return config  # init_from_run reports the bad path
-        theirs = ck.read_run_config(run).model.latent_codec
+        their_cfg = ck.read_run_config(run)
+        theirs = their_cfg.model.latent_codec
+        for name, t in config.model.targets.items():
+            if t.type != "video-flow":
+                continue
+            for other in their_cfg.model.targets.values():
+                if other.type == t.type and (other.predict, other.shift, other.sigma_min) != (t.predict, t.shift, t.sigma_min):
+                    raise TrainingError(
+                        f"model.targets.{name}: {run} trained its video head with predict={other.predict!r}, "
+                        f"shift={other.shift}, sigma_min={other.sigma_min}; this config has predict={t.predict!r}, "
+                        f"shift={t.shift}, sigma_min={t.sigma_min} (model.init_from)")
         strip = lambda c: c.model_dump(mode="json", exclude={"weights"})  # noqa: E731
         if theirs.type != lc.type or strip(theirs) != strip(lc):
             raise TrainingError(f"model.init_from: {run} encodes video with latent codec {theirs.type!r} "
@@ -182,7 +194,10 @@ class Trainer:
         root. Returns the module to call (DDP), or None when the model is sharded in place."""
         dev = self.device if self.device.type == "cuda" else None
         if not self.fsdp:
-            return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None)
+            # an expert that no target reads (video-pretrain: no action loss) gets no gradient
+            unused = not any(t.carrier == "action" for t in self.model.targets.values())
+            return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None,
+                                                             find_unused_parameters=unused)
         from torch.distributed.device_mesh import init_device_mesh
         from torch.distributed.fsdp import fully_shard
 
