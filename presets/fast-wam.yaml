@@ -20,3 +20,8 @@ model:
     action:
       type: action-flow
       weight: 1.0
+train:
+  # Chosen by measurement at the CPU default (from scratch, benchmarks/README.md, issue 11): lr 3e-4
+  # halves the held-out video error's distance to copying and raised clean success 30 % -> 50 %
+  # over 1e-4. The paper fine-tunes pretrained Wan2.2 weights at 1e-4: set train.lr=1e-4 there.
+  lr: 3.0e-4

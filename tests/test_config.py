@@ -29,11 +29,12 @@ def test_extends_chain_merges():
 
 def test_precedence_defaults_preset_file_set(tmp_path):
     overlay = tmp_path / "o.yaml"
-    overlay.write_text("train: {lr: 3.0e-4, steps: 50}\nmodel: {targets: {video: {weight: 0.5}}}\n")
+    overlay.write_text("train: {lr: 2.0e-4, steps: 50}\nmodel: {targets: {video: {weight: 0.5}}}\n")
     base = resolve("fast-wam")
-    assert base.train.lr == 1e-4 and base.train.steps == 800           # component defaults
+    assert base.train.lr == 3e-4 and base.train.steps == 800           # preset over component defaults
+    assert base.train.betas == (0.9, 0.95)                               # component defaults
     cfg = resolve("fast-wam", [overlay])
-    assert cfg.train.lr == 3e-4 and cfg.model.targets["video"].weight == 0.5   # file over preset
+    assert cfg.train.lr == 2e-4 and cfg.model.targets["video"].weight == 0.5   # file over preset
     cfg = resolve("fast-wam", [overlay], ["train.lr=1e-3", "model.targets.video.weight=0.25"])
     assert cfg.train.lr == 1e-3 and cfg.train.steps == 50                # --set over file
     assert cfg.model.targets["video"].weight == 0.25
