@@ -138,8 +138,10 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.2, 0.5, 0.8])
     ap.add_argument("--samples", type=int, default=96)
-    ap.add_argument("--heldout-seed", type=int, default=1000)
-    ap.add_argument("--heldout-episodes", type=int, default=3)
+    from wamkit.imagine import HELDOUT_EPISODES, HELDOUT_SEED
+
+    ap.add_argument("--heldout-seed", type=int, default=HELDOUT_SEED)
+    ap.add_argument("--heldout-episodes", type=int, default=HELDOUT_EPISODES)
     ap.add_argument("--data", default=None, help="held-out LeRobot dataset folder (runs on their own data)")
     ap.add_argument("--last", action="store_true", help="only the initial model and the last checkpoint")
     ap.add_argument("--json", type=Path, default=None)

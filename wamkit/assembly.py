@@ -78,12 +78,13 @@ def check_encoders(config: Any, reg: Registry | None = None) -> None:
     for name, cfg in m.teachers.items():
         problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
     if m.init_from:
-        from pathlib import Path
+        from .train.checkpoint import resolve
+        from .weights import CheckpointError
 
-        src = Path(m.init_from).expanduser()
-        if not ((src / "config.yaml").is_file() or (src / "model.safetensors").is_file()):
-            problems.append(f"model.init_from: {str(src)!r} is neither a run folder (config.yaml) nor a checkpoint "
-                            f"folder (model.safetensors)")
+        try:
+            resolve(m.init_from)
+        except CheckpointError as exc:
+            problems.append(f"model.init_from: {exc}")
     if problems:
         raise ConfigError(problems)
     te = m.text_encoder

@@ -83,34 +83,34 @@ class WorldActionModel(nn.Module):
 
     def _init_from_declarations(self) -> None:
         """Pretrained video expert (strict), then the action expert from it (method-notes C.4)."""
-        from .weights import init_action_expert_from_backbone, load_wan22_dit
+        from .weights import load_wan22_dit
 
         ckpt = getattr(self.backbone.config, "checkpoint", None)
         if ckpt:
             load_wan22_dit(self.backbone, ckpt)
+        self._action_from_backbone()
+
+    def _action_from_backbone(self) -> None:
+        """An action expert with ``init: from-backbone`` interpolated from the current backbone."""
         if getattr(self.action_expert.config, "init", None) == "from-backbone":
+            from .weights import init_action_expert_from_backbone
+
             init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
 
     INIT_PREFIXES = ("backbone.", "proprio_encoder.")
     """What ``model.init_from`` carries over: the video expert and the proprio token encoder."""
 
-    def init_from_run(self, path: str | Path) -> Path:
-        """Start from another run's world model (e.g. a ``video-pretrain`` run): load its video
-        expert and proprio encoder strictly — every key present, every shape equal, all named
-        otherwise, nothing loaded — then re-derive what is initialised from the backbone (the
-        branch's hot-start copy, an action expert with ``init: from-backbone``). Returns the
-        checkpoint folder read."""
+    def init_from_run(self, ckpt: Path) -> None:
+        """Start from another run's world model (e.g. a ``video-pretrain`` run), given its
+        checkpoint folder: load its video expert and proprio encoder strictly — every key
+        present, every shape equal, all named otherwise, nothing loaded — then re-derive what is
+        initialised from the backbone (the branch's hot-start copy, an action expert with
+        ``init: from-backbone``)."""
         from safetensors.torch import load_file
 
-        from .train.checkpoint import latest
-        from .weights import CheckpointError, check_keys, read_shapes
+        from .weights import check_keys, read_shapes
 
-        p = Path(path).expanduser()
-        ckpt = latest(p) if (p / "config.yaml").is_file() else p
-        file = None if ckpt is None else ckpt / "model.safetensors"
-        if file is None or not file.is_file():
-            raise CheckpointError(f"model.init_from: {p} is neither a run with a complete checkpoint nor a "
-                                  f"checkpoint folder (model.safetensors)")
+        file = Path(ckpt) / "model.safetensors"
         found = {k: s for k, (s, _) in read_shapes([file]).items() if k.startswith(self.INIT_PREFIXES)}
         expected = {k: v for k, v in self.state_dict().items() if k.startswith(self.INIT_PREFIXES)}
         check_keys(expected, found, where=f"model.init_from {file}")
@@ -119,11 +119,7 @@ class WorldActionModel(nn.Module):
         assert not set(expected) & set(missing)
         if self.branch is not None:
             self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
-        if getattr(self.action_expert.config, "init", None) == "from-backbone":
-            from .weights import init_action_expert_from_backbone
-
-            init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
-        return ckpt
+        self._action_from_backbone()
 
     def _enter(self, layout: TokenLayout):
         """Hook that forks the branch's streams (those in ``layout``) off the video state."""

@@ -31,19 +31,14 @@ from .protocol import Observation, PolicyError
 
 
 def resolve_checkpoint(path: str | Path) -> tuple[Path, Path]:
-    """``(run dir, checkpoint dir)`` for a run directory or a checkpoint folder."""
-    from ..train.checkpoint import latest
+    """``(run dir, checkpoint dir)`` for a run directory or a checkpoint folder (``PolicyError`` otherwise)."""
+    from ..train.checkpoint import resolve
+    from ..weights import CheckpointError
 
-    p = Path(path).expanduser().absolute()
-    if (p / "config.yaml").is_file():
-        ckpt = latest(p)
-        if ckpt is None:
-            raise PolicyError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
-        return p, ckpt
-    if (p / "model.safetensors").is_file() and (p.parent.parent / "config.yaml").is_file():
-        return p.parent.parent, p
-    raise PolicyError(f"{p}: not a wamkit run directory (config.yaml) or checkpoint folder "
-                      "(model.safetensors inside runs/<name>/checkpoints/<step>)")
+    try:
+        return resolve(path)
+    except CheckpointError as exc:
+        raise PolicyError(str(exc)) from None
 
 
 class WamPolicy:

@@ -73,6 +73,21 @@ def read_run_config(run: Path) -> Any:
     return validate(cfg)
 
 
+def resolve(path: str | Path) -> tuple[Path, Path]:
+    """``(run dir, checkpoint dir)`` for a run directory (its last checkpoint) or one checkpoint
+    folder inside a run; ``CheckpointError`` naming the path otherwise."""
+    p = Path(path).expanduser().absolute()
+    if (p / "config.yaml").is_file():
+        ckpt = latest(p)
+        if ckpt is None:
+            raise CheckpointError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
+        return p, ckpt
+    if (p / "model.safetensors").is_file() and (p.parent.parent / "config.yaml").is_file():
+        return p.parent.parent, p
+    raise CheckpointError(f"{p}: not a wamkit run directory (config.yaml) or checkpoint folder "
+                          "(model.safetensors inside runs/<name>/checkpoints/<step>)")
+
+
 def latest(run: Path) -> Path | None:
     pointer = run / "last"
     if not pointer.is_file():

@@ -31,6 +31,7 @@ import torch.distributed as dist
 
 from ..data.normalize import Normalizer
 from ..io import write_text_atomic
+from ..weights import CheckpointError
 from ..wam import WorldActionModel
 from . import checkpoint as ck
 from .pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
@@ -83,16 +84,16 @@ class Trainer:
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
         self.dataset, self.sources = open_dataset(config, normalizer, self._say)
         self.normalizer = self.dataset.normalizer
+        init = self._init_run(config) if not resume else None
         if not resume:
-            self.cfg = config = self._fitted_codec(config)
+            self.cfg = config = self._fitted_codec(config, init)
         self.model = WorldActionModel(config)
-        if config.model.init_from and ckpt is None:
-            from ..weights import CheckpointError
-
+        if init is not None:
             try:
-                self._say(f"model.init_from: video expert from {self.model.init_from_run(config.model.init_from)}")
-            except CheckpointError as exc:
+                self.model.init_from_run(init[1])
+            except CheckpointError as exc:  # names "model.init_from <file>" and every bad key
                 raise TrainingError(str(exc)) from None
+            self._say(f"model.init_from: video expert from {init[1]}")
         self.model = self.model.to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
@@ -120,13 +121,24 @@ class Trainer:
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
 
-    def _fitted_codec(self, config: Any) -> Any:
+    @staticmethod
+    def _init_run(config: Any) -> tuple[Path, Path] | None:
+        """``(run, checkpoint)`` that ``model.init_from`` names, or None."""
+        if not config.model.init_from:
+            return None
+        try:
+            return ck.resolve(config.model.init_from)
+        except CheckpointError as exc:
+            raise TrainingError(f"model.init_from: {exc}") from None
+
+    def _fitted_codec(self, config: Any, init: tuple[Path, Path] | None) -> Any:
         """A codec fitted on the data (``conv-vae``): its weights (fitted now or taken from the
         cache when ``weights: null``, or those of ``model.init_from``'s run, or the named file)
         are copied into the run folder, which the run's config then names."""
         from ..codec_fit import ensure_codec
 
-        config = self._codec_of_init_run(config)
+        if init is not None:
+            config = self._codec_of_init_run(config, init[0])
         if self.world > 1 and not self.main:
             dist.barrier()  # rank 0 fits (or finds) the codec first
         resolved = ensure_codec(config, self.dataset, self._say)
@@ -154,18 +166,11 @@ class Trainer:
         data["model"]["latent_codec"]["weights"] = str(dst.resolve())
         return type(config).model_validate(data)
 
-    def _codec_of_init_run(self, config: Any) -> Any:
+    def _codec_of_init_run(self, config: Any, run: Path) -> Any:
         """A model started from another run (``model.init_from``) must see the latents that run
         learnt: its data-fitted codec is reused when the codec configs agree, and a different
-        codec is refused."""
-        src = config.model.init_from
+        codec or video parameterisation is refused."""
         lc = config.model.latent_codec
-        if not src:
-            return config
-        p = Path(src).expanduser()
-        run = p if (p / "config.yaml").is_file() else p.parent.parent
-        if not (run / "config.yaml").is_file():
-            return config  # init_from_run reports the bad path
         their_cfg = ck.read_run_config(run)
         theirs = their_cfg.model.latent_codec
         for name, t in config.model.targets.items():
