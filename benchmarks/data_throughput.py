@@ -14,9 +14,9 @@ import time
 
 import torch
 
-from wamkit.config.presets import resolve
-from wamkit.train.pipeline import BatchEncoder, make_loader, open_dataset
-from wamkit.wam import WorldActionModel
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset
+from wamkit.runtime.wam import WorldActionModel
 
 
 def main() -> None:

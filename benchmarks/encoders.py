@@ -22,11 +22,11 @@ import time
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import torch
-
 from _timing import median_seconds as timed  # noqa: E402  (benchmarks/ is on sys.path)
-from wamkit.codecs import SpaceToDepth
-from wamkit.config.sections import DataConfig
-from wamkit.text import MiniLMText, TextEmbeddingCache
+
+from wamkit.components.codecs.fixed import SpaceToDepth
+from wamkit.components.text import MiniLMText, TextEmbeddingCache
+from wamkit.core.config.sections import DataConfig
 
 TASKS = ["push the puck to the goal", "open the drawer", "close the window", "press the button from the top",
          "pick up the red block and place it in the bin", "turn the faucet left", "slide the plate into the rack",

@@ -16,8 +16,8 @@ from __future__ import annotations
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from wamkit.config.presets import resolve
-from wamkit.wam import WorldActionModel
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.wam import WorldActionModel
 
 PAPER = ["model.size=paper", "data.image_size=[224, 224]", "data.num_frames=33", "data.action_dim=7",
          "data.proprio_dim=8", "model.action_expert.init=wan", "model.latent_codec.path=/not/loaded",

@@ -14,10 +14,10 @@ import argparse
 import warnings
 
 import torch
-
 from _timing import median_seconds  # benchmarks/ is on sys.path
-from wamkit.config.presets import resolve
-from wamkit.wam import WorldActionModel
+
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.wam import WorldActionModel
 
 warnings.filterwarnings("ignore", message=".*autocast.*")
 

@@ -22,8 +22,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from model_latency import inputs  # noqa: E402
 
-from wamkit.config.presets import resolve  # noqa: E402
-from wamkit.wam import WorldActionModel  # noqa: E402
+from wamkit.core.config.presets import resolve  # noqa: E402
+from wamkit.runtime.wam import WorldActionModel  # noqa: E402
 
 
 def _clock(fn) -> float:

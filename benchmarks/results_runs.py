@@ -129,8 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     peers_dir = out / "peers"
     tp = [str(BIN / "python"), str(ROOT / "scripts" / "train_peers.py")]
     sys.path.insert(0, str(ROOT))
-    from wamkit.data.demo import default_demo_root
-    from wamkit.imagine import HELDOUT_EPISODES, HELDOUT_SEED
+    from wamkit.runtime.data.demo import default_demo_root
+    from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
 
     heldout = str(default_demo_root(seed=HELDOUT_SEED, episodes=HELDOUT_EPISODES))
     if want("peers"):

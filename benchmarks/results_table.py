@@ -22,8 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from wamkit.eval.harness import load_episodes  # noqa: E402
-from wamkit.eval.perturb import AXES, Perturbation  # noqa: E402
+from wamkit.runtime.eval.perturb import AXES, Perturbation  # noqa: E402
+from wamkit.runtime.eval.summary import load_episodes  # noqa: E402
 
 
 def _rate(rows) -> str:

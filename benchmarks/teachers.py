@@ -62,9 +62,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np
 import torch
-
 from _timing import median_seconds as timed  # noqa: E402  (benchmarks/ is on sys.path)
-from wamkit.teachers import DINOv2Teacher, EfficientNetLite0Teacher, LKTracker
+
+from wamkit.components.teachers.classic import DINOv2Teacher, EfficientNetLite0Teacher, LKTracker
 
 CAMERAS = ("observation.images.corner", "observation.images.gripper")
 
@@ -77,7 +77,7 @@ def demo_clips(max_clips: int, gap: int = 16, every: int = 20, dense: bool = Fal
     (``dense``: every frame 0..2·gap, ``[N, 2·gap + 1, 3, 64, 64]``)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from wamkit.data.demo import REPO_ID, default_demo_root
+    from wamkit.runtime.data.demo import REPO_ID, default_demo_root
 
     root = default_demo_root()
     if not (root / "meta" / "info.json").is_file():
@@ -191,7 +191,7 @@ def lk_real(cfg: LKTracker.Config, clips: torch.Tensor):
     fraction visible, and the displacement of visible points in static regions (mean, 95th percentile)."""
     import torch.nn.functional as F
 
-    from wamkit.teachers import resize_frames, to_gray_u8
+    from wamkit.components.teachers.classic import resize_frames, to_gray_u8
 
     tracker = LKTracker(cfg)
     scale = cfg.image_size[1] / clips.shape[-1]
@@ -252,7 +252,7 @@ def lk_dense_reference(cfg: LKTracker.Config, dense: torch.Tensor, gap: int = 16
     teacher sees frames 0, gap, 2·gap only. Per camera and future frame: mean / median distance (camera
     px) to the reference over points both keep, and the fraction of the reference's kept points the
     teacher marks visible. ``ref``: the reference's output, to reuse between candidates."""
-    from wamkit.teachers import resize_frames, to_gray_u8
+    from wamkit.components.teachers.classic import resize_frames, to_gray_u8
 
     if ref is None:
         rt = LKTracker(REFERENCE)

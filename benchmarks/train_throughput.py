@@ -18,8 +18,8 @@ import warnings
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from wamkit.config.presets import resolve
-from wamkit.wam import WorldActionModel
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.wam import WorldActionModel
 
 warnings.filterwarnings("ignore", message=".*autocast.*")
 

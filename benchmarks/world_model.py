@@ -40,12 +40,12 @@ def floor_of(model) -> float:
 
 
 def evaluate(run: Path, args) -> dict:
-    from wamkit.data.normalize import Normalizer
-    from wamkit.imagine import full_windows, heldout_config
-    from wamkit.train.checkpoint import read_run_config
-    from wamkit.train.pipeline import BatchEncoder, collate, open_dataset
-    from wamkit.wam import WorldActionModel
-    from wamkit.weights import load_strict
+    from wamkit.core.weights import load_strict
+    from wamkit.runtime.data.normalize import Normalizer
+    from wamkit.runtime.imagine import full_windows, heldout_config
+    from wamkit.runtime.train.checkpoint import read_run_config
+    from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
+    from wamkit.runtime.wam import WorldActionModel
 
     cfg = read_run_config(run)
     hcfg = heldout_config(cfg, args.heldout_seed, args.heldout_episodes, args.data)
@@ -80,7 +80,7 @@ def evaluate(run: Path, args) -> dict:
 
     copy_pix = float(((video[:, :, :1] - real_future) ** 2 * frame_valid).sum()
                      / (frame_valid.sum() * 3 * video.shape[3] * video.shape[4]))
-    from wamkit.codec_fit import psnr
+    from wamkit.runtime.codec_cache import psnr
 
     recon = psnr(enc.codec.decode(lat), video)
     out = {"run": str(run), "preset": cfg.name, "codec": cfg.model.latent_codec.type, "codec_psnr": recon,
@@ -138,7 +138,7 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.2, 0.5, 0.8])
     ap.add_argument("--samples", type=int, default=96)
-    from wamkit.imagine import HELDOUT_EPISODES, HELDOUT_SEED
+    from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
 
     ap.add_argument("--heldout-seed", type=int, default=HELDOUT_SEED)
     ap.add_argument("--heldout-episodes", type=int, default=HELDOUT_EPISODES)

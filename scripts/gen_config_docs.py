@@ -4,10 +4,10 @@
     .venv/bin/python scripts/gen_config_docs.py            # write docs/config-reference.md
     .venv/bin/python scripts/gen_config_docs.py --check    # exit 1 if the file is stale
 
-The schema is built from the registry (``wamkit.config.schema.build_schema``), so the
+The schema is built from the registry (``wamkit.core.config.schema.build_schema``), so the
 reference follows the code: one table per config section (``field | type | default |
 description``, from each field's ``description``), the size profiles of
-``wamkit.config.dims.SIZES``, and one table per registered component config.
+``wamkit.core.config.dims.SIZES``, and one table per registered component config.
 
 Which plugins are documented: the built-ins, plus the entry-point plugins named in
 ``DOCUMENTED_PLUGINS`` or ``--plugins``. Other installed plugins are not loaded, so the
@@ -119,7 +119,7 @@ class Formatter:
         from pydantic import BaseModel
         from pydantic_core import PydanticUndefined
 
-        from wamkit.interfaces import ComponentConfig
+        from wamkit.core.interfaces import ComponentConfig
 
         if info.default_factory is not None:
             val = info.default_factory()
@@ -155,7 +155,7 @@ def _sections(model: type, path: str) -> list[tuple[str, type]]:
     """``(path, model)`` for ``model`` and every nested section model, depth first."""
     from pydantic import BaseModel
 
-    from wamkit.interfaces import ComponentConfig
+    from wamkit.core.interfaces import ComponentConfig
 
     out = [(path, model)]
     for name, info in model.model_fields.items():
@@ -166,10 +166,10 @@ def _sections(model: type, path: str) -> list[tuple[str, type]]:
 
 
 def generate() -> str:
-    from wamkit.config.dims import SIZES, ModelDims
-    from wamkit.config.schema import SCHEMA_VERSION, SLOTS, build_schema
-    from wamkit.interfaces import KINDS
-    from wamkit.plugins import registry
+    from wamkit.core.config.dims import SIZES, ModelDims
+    from wamkit.core.config.schema import SCHEMA_VERSION, SLOTS, build_schema
+    from wamkit.core.interfaces import KINDS
+    from wamkit.core.registry import registry
 
     reg = registry()
     schema = build_schema(reg)
@@ -210,7 +210,7 @@ def generate() -> str:
         "",
         "A component slot holds a mapping whose `type` names a registered component; the other",
         "keys are that component's config. Changing `type` in an overlay or `--set` replaces the",
-        "whole mapping. Kinds are listed in the order of `wamkit.interfaces.KINDS`, components",
+        "whole mapping. Kinds are listed in the order of `wamkit.core.interfaces.KINDS`, components",
         "by name.",
         "",
     ]
@@ -238,7 +238,7 @@ def _size_profiles(sizes: dict[str, dict[str, int]], dims_model: type) -> list[s
         "### Size profiles",
         "",
         "`model.size` fills every field of `model.dims` from one of these profiles (in the",
-        "order of `wamkit.config.dims.SIZES`); a field given explicitly under `model.dims`",
+        "order of `wamkit.core.config.dims.SIZES`); a field given explicitly under `model.dims`",
         "overrides the profile's value.",
         "",
         "| field | " + " | ".join(f"`{n}`" for n in names) + " |",

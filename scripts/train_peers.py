@@ -11,7 +11,7 @@ repo_id ``wamkit/metaworld-demo``, 5 Meta-World tasks, 50 episodes, 3641 frames,
 cameras ``corner`` + ``gripper`` 64×64, state [4], action [4] in [-1, 1]). The output folder is
 lerobot's: ``<out>/checkpoints/last/pretrained_model`` holds ``config.json``,
 ``model.safetensors`` and the saved ``policy_preprocessor.json`` / ``policy_postprocessor.json``
-that :class:`wamkit.eval.peers.LeRobotPeerPolicy` loads. Beside it the script writes
+that :class:`wamkit.runtime.eval.peers.LeRobotPeerPolicy` loads. Beside it the script writes
 ``<out>/train_peers.log`` (lerobot's full output) and ``<out>/peer_summary.json`` (command,
 parameter count, steps, batch size, wall time, the logged loss curve and the final loss).
 
@@ -181,8 +181,8 @@ POLICY_FLAGS: dict[str, list[str]] = {
 
 
 def default_dataset_root() -> Path:
-    """The default demo build's folder (``wamkit.data.demo.default_demo_root()``)."""
-    from wamkit.data.demo import default_demo_root
+    """The default demo build's folder (``wamkit.runtime.data.demo.default_demo_root()``)."""
+    from wamkit.runtime.data.demo import default_demo_root
 
     return default_demo_root()
 
@@ -448,14 +448,14 @@ def train(policy: str, output_dir: str | os.PathLike, dataset_root: str | os.Pat
 
 def sanity_check(model: str | os.PathLike, dataset_root: str | os.PathLike | None = None, *,
                  episodes: Sequence[int] | None = None, repo_id: str = REPO_ID, threads: int = 1) -> dict[str, Any]:
-    """Open-loop check of a trained peer through :class:`wamkit.eval.peers.LeRobotPeerPolicy`:
+    """Open-loop check of a trained peer through :class:`wamkit.runtime.eval.peers.LeRobotPeerPolicy`:
     each episode's recorded observations in order (``reset()`` first), the policy's action vs the
     recorded action at every frame. Mean absolute error overall, per dimension and per task,
     beside two references: always the dataset's mean action, and always zero."""
     import numpy as np
     import torch
 
-    from wamkit.eval.peers import load_peer
+    from wamkit.runtime.eval.peers import load_peer
 
     os.environ.update(HF_HUB_OFFLINE="1")
     torch.set_num_threads(threads)

@@ -2,8 +2,8 @@
 
 import torch
 
-from wamkit.config.presets import resolve
-from wamkit.wam import WorldActionModel
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.wam import WorldActionModel
 
 TINY = ["model.size=tiny", "model.backbone.init=random", "model.action_expert.init=random",
         "data.image_size=[64, 64]", "data.num_frames=17"]
@@ -48,7 +48,7 @@ from typing import Literal
 from pydantic import Field
 
 import wamkit
-from wamkit.interfaces import ComponentConfig, Teacher
+from wamkit.core.interfaces import ComponentConfig, Teacher
 
 
 class GridMeans(Teacher):
@@ -92,7 +92,7 @@ MTWAM = ["model.branch={type: dual-stream}",
 
 @contextlib.contextmanager
 def stand_in_registry():
-    from wamkit.plugins import load_registry, using_registry
+    from wamkit.core.registry import load_registry, using_registry
 
     with using_registry(load_registry(extra=(StandInTeachers,))) as reg:
         yield reg

@@ -5,7 +5,7 @@ import os
 
 import torch
 
-from wamkit.cache import TensorCache, fingerprint
+from wamkit.core.cache import TensorCache, fingerprint
 
 
 def _cache(tmp_path, **cfg):

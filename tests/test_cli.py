@@ -55,8 +55,8 @@ def test_presets_list_and_show():
 def test_plugins_json_lists_builtins_and_entry_points():
     r = run("plugins", "--json")
     rows = {p["name"]: p for p in json.loads(r.stdout)}
-    assert rows["wamkit.builtin.masks"]["builtin"] is True
-    assert rows["wamkit.builtin.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "uncond"]
+    assert rows["wamkit.components.masks"]["builtin"] is True
+    assert rows["wamkit.components.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "uncond"]
     assert rows["testplugin"]["components"]["target"] == ["future-proprio"]
     assert rows["testplugin"]["hooks"] == ["register_presets", "register_targets"]
 

@@ -8,9 +8,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import pytest
 import torch
 
-from wamkit.codecs import SpaceToDepth, Wan22VAE
-from wamkit.plugins import registry
-from wamkit.testing.checkpoints import write_tiny_wan_vae
+from wamkit.components.codecs.fixed import SpaceToDepth, Wan22VAE
+from wamkit.components.tiny_checkpoints import write_tiny_wan_vae
+from wamkit.core.registry import registry
 
 
 def s2d(**cfg):

@@ -3,10 +3,9 @@
 import pytest
 import yaml
 
-from wamkit.config.dims import SIZES
-from wamkit.config.presets import ConfigError, compose, deep_merge, dump_yaml, resolve, validate
-from wamkit.plugins import registry
-
+from wamkit.core.config.dims import SIZES
+from wamkit.core.config.presets import ConfigError, compose, deep_merge, dump_yaml, resolve, validate
+from wamkit.core.registry import registry
 
 PAPER_PATHS = ["model.latent_codec.path=/unused/vae", "model.text_encoder.path=/unused/umt5"]  # validated, not loaded
 
@@ -81,7 +80,7 @@ def test_error_lines_name_path_and_allowed_values():
 
 
 def test_unregistered_slot_and_yaml_spacing():
-    from wamkit.plugins import Registry
+    from wamkit.core.registry import Registry
 
     with pytest.raises(ConfigError) as err:
         validate({"model": {"backbone": {"type": "x"}}}, Registry())  # a registry with nothing in it
@@ -91,7 +90,7 @@ def test_unregistered_slot_and_yaml_spacing():
 
 
 def test_geometry_errors_name_the_field():
-    from wamkit.assembly import assemble
+    from wamkit.core.plan import assemble
 
     with pytest.raises(ConfigError, match=r"data.image_size: 40x40 per camera .*spatial factor 8"):
         assemble(resolve("fast-wam", sets=["data.image_size=[40, 40]"]))
@@ -99,7 +98,7 @@ def test_geometry_errors_name_the_field():
 
 def test_geometry_follows_the_component_configs():
     """Codec factors and the backbone patch come from their configs, not class defaults."""
-    from wamkit.assembly import geometry
+    from wamkit.core.plan import geometry
 
     base = geometry(resolve("fast-wam", sets=["model.latent_codec={type: space-to-depth}"]))
     assert (base.latent_channels, base.grid) == (768, (4, 8))
@@ -114,7 +113,7 @@ def test_geometry_follows_the_component_configs():
 
 
 def test_text_width_is_checked_against_the_encoder():
-    from wamkit.assembly import check_encoders
+    from wamkit.core.plan import check_encoders
 
     with pytest.raises(ConfigError, match=r"model.dims.text_dim: 4096, but model.text_encoder \('minilm'\) gives 384"):
         check_encoders(resolve("fast-wam", sets=["model.text_encoder={type: minilm}", "model.dims.text_dim=4096"]))
@@ -122,7 +121,7 @@ def test_text_width_is_checked_against_the_encoder():
 
 
 def test_pretrained_backbone_keeps_velocity(tmp_path):
-    from wamkit.assembly import assemble
+    from wamkit.core.plan import assemble
 
     cfg = ["model.backbone.checkpoint=/nowhere/wan.safetensors"]
     with pytest.raises(ConfigError, match=r"model.targets.video.predict: 'residual', .*predict=velocity"):

@@ -8,11 +8,11 @@ import torch
 from pydantic import Field
 
 import wamkit
-from wamkit.builtin.masks import UncondMask
-from wamkit.builtin.targets import ActionFlowTarget
-from wamkit.codecs import SpaceToDepth
-from wamkit.interfaces import ComponentConfig, LatentCodec
-from wamkit.plugins import load_registry
+from wamkit.components.codecs.fixed import SpaceToDepth
+from wamkit.components.masks import UncondMask
+from wamkit.components.targets import ActionFlowTarget
+from wamkit.core.interfaces import ComponentConfig, LatentCodec
+from wamkit.core.registry import load_registry
 from wamkit.testing import ContractEnv, ContractError, contract_cases
 
 
@@ -115,7 +115,7 @@ def test_expected_failed_checks_in_a_pytest_run(pytester):
     """What a plugin author writes: failures are reported per (component, check), and
     declared known failures are strict xfails."""
     pytester.makepyfile(test_mine='''
-        from wamkit.plugins import load_registry
+        from wamkit.core.registry import load_registry
         from wamkit.testing import parametrize_with_contracts
         from test_contracts_catch import BrokenPlugin, LeakyMask, NoisyLoss
 

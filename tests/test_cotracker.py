@@ -12,13 +12,23 @@ import torch.nn.functional as F
 import yaml
 from safetensors.torch import save_file
 
-from wamkit.plugins import registry
-from wamkit.teachers import LKTracker, grid_points
-from wamkit.teachers_cotracker import (CoTracker3Dims, CoTracker3Offline, CoTracker3Teacher, correlation,
-                                       neighbourhood, patch_offsets, points_on_grid, posenc, read_state_dict,
-                                       sample_points, sincos_embedding)
-from wamkit.testing.checkpoints import TINY_COTRACKER3, write_tiny_cotracker3
-from wamkit.weights import CheckpointError
+from wamkit.components.teachers.classic import LKTracker, grid_points
+from wamkit.components.teachers.cotracker import CoTracker3Teacher
+from wamkit.components.teachers.cotracker_net import (
+    CoTracker3Dims,
+    CoTracker3Offline,
+    correlation,
+    neighbourhood,
+    patch_offsets,
+    points_on_grid,
+    posenc,
+    read_state_dict,
+    sample_points,
+    sincos_embedding,
+)
+from wamkit.components.tiny_checkpoints import TINY_COTRACKER3, write_tiny_cotracker3
+from wamkit.core.registry import registry
+from wamkit.core.weights import CheckpointError
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -320,10 +330,10 @@ def test_time_embedding_is_stored_and_resampled(ckpt):
 
 
 def test_mtwam_trains_two_steps_with_cotracker3(tmp_path, ckpt, monkeypatch):
-    from wamkit.config.presets import resolve
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.train.plot import read_metrics
+    from wamkit.runtime.train.trainer import Trainer
     from wamkit.testing.datasets import write_tiny_dataset
-    from wamkit.train.plot import read_metrics
-    from wamkit.train.trainer import Trainer
 
     data = write_tiny_dataset(tmp_path / "data", episodes=2, frames=20)
     tracker = {"type": "cotracker3", "checkpoint": str(ckpt), "horizon": 1, "grid": [8, 8],

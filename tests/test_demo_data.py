@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from wamkit.cli import main
-from wamkit.data import demo  # sets MUJOCO_GL=egl before anything imports mujoco
+from wamkit.runtime.data import demo  # sets MUJOCO_GL=egl before anything imports mujoco
 
 if importlib.util.find_spec("metaworld") is None or importlib.util.find_spec("mujoco") is None:
     pytest.skip("needs the sim extra (metaworld, mujoco)", allow_module_level=True)
@@ -80,7 +80,7 @@ def test_episodes_are_successful_and_replay(built):
         s = success[lo:hi]
         first = int(np.argmax(s))
         assert s[first] and first == (hi - lo) - 1 - demo.POST_SUCCESS_STEPS and s[first:].all()
-        sim = demo._TaskSim(log["task"], SMALL["seed"], (8, 8), ("corner",), depth=False)
+        sim = demo.TaskSim(log["task"], SMALL["seed"], (8, 8), ("corner",), depth=False)
         try:
             obs = sim.reset(log["seed"])
             for t in range(hi - lo):
@@ -125,7 +125,7 @@ def test_depth_features(tmp_path):
     assert float(g.min()) < float(d.min())  # the wrist camera is close to the table
     assert x["observation.images.corner"].shape == (3, 32, 32)
     # round trip: re-render the first frame from the recorded seed; 12-bit log codes lose < 1 mm
-    sim = demo._TaskSim("reach-v3", 0, (32, 32), demo.DEFAULT_CAMERAS, depth=True)
+    sim = demo.TaskSim("reach-v3", 0, (32, 32), demo.DEFAULT_CAMERAS, depth=True)
     try:
         sim.reset(demo.read_marker(out)["episode_seeds"][0]["seed"])
         ref = sim.render()

@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from wamkit import hookspecs
+from wamkit.core import hookspecs
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,12 +13,12 @@ import pytest
 import torch
 import yaml
 
-from wamkit.data import demo
-from wamkit.eval.envs import MetaWorldEnv
-from wamkit.eval.harness import EvalError, EvalSpec, PolicySpec, episode_path, evaluate
-from wamkit.eval.perturb import AXES, Perturbation
-from wamkit.eval.policy import WamPolicy
-from wamkit.eval.protocol import PolicyError
+from wamkit.runtime.data import demo
+from wamkit.runtime.eval.envs import MetaWorldEnv
+from wamkit.runtime.eval.harness import EvalError, EvalSpec, PolicySpec, episode_path, evaluate
+from wamkit.runtime.eval.perturb import AXES, Perturbation
+from wamkit.runtime.eval.policy import WamPolicy
+from wamkit.runtime.eval.protocol import PolicyError
 
 pytestmark = pytest.mark.sim
 
@@ -34,8 +34,8 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run(data, tmp_path_factory):
-    from wamkit.config.presets import resolve
-    from wamkit.train.trainer import Trainer
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.train.trainer import Trainer
 
     tmp = tmp_path_factory.mktemp("run")
     overlay = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
@@ -85,8 +85,8 @@ def test_env_reproduces_a_recorded_episode(data):
 
 def test_policy_inputs_equal_training_inputs(data, run):
     """An observation of frame t gives the model exactly what the training window of frame t gave it."""
-    from wamkit.data.windows import Source, WindowDataset
-    from wamkit.train.pipeline import BatchEncoder
+    from wamkit.runtime.data.windows import Source, WindowDataset
+    from wamkit.runtime.train.pipeline import BatchEncoder
 
     policy = WamPolicy(run)
     cfg = policy.config
@@ -213,7 +213,8 @@ def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run,
     assert a["latency_ms"]["replan_mean"] > 0
 
     from safetensors.torch import load_file, save_file
-    from wamkit.train.checkpoint import latest
+
+    from wamkit.runtime.train.checkpoint import latest
 
     weights = latest(run) / "model.safetensors"
     original = weights.read_bytes()
@@ -236,7 +237,7 @@ def test_lerobot_rollout_drives_the_adapter_like_the_harness(run):
     from lerobot.processor import PolicyProcessorPipeline
     from lerobot.scripts.lerobot_eval import rollout
 
-    from wamkit.eval.lerobot_policy import MetaWorldGymEnv, WamLeRobotPolicy, identity_processors
+    from wamkit.runtime.eval.lerobot_policy import MetaWorldGymEnv, WamLeRobotPolicy, identity_processors
 
     policy = WamLeRobotPolicy(run, replan=4)
     assert policy.config.n_action_steps == 4 and isinstance(policy, torch.nn.Module)
@@ -314,7 +315,7 @@ def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
     import time
 
     out = tmp_path / "killed"
-    code = ("from wamkit.eval.harness import EvalSpec, PolicySpec, evaluate\n"
+    code = ("from wamkit.runtime.eval.harness import EvalSpec, PolicySpec, evaluate\n"
             f"evaluate(PolicySpec('expert'), EvalSpec(tasks=('push-v3',), episodes=40, max_steps=150, videos=0), "
             f"{str(out)!r}, workers=2, threads=1)\n")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -339,8 +340,8 @@ def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
 
 
 def test_libero_env_without_the_package_is_a_clear_error(tmp_path):
-    pytest.importorskip("wamkit.eval.libero")
-    from wamkit.eval.libero import _import_libero, LiberoUnavailable
+    pytest.importorskip("wamkit.runtime.eval.libero")
+    from wamkit.runtime.eval.libero import LiberoUnavailable, _import_libero
 
     try:
         _import_libero()

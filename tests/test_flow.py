@@ -2,7 +2,7 @@
 
 import torch
 
-from wamkit.flow import FlowMatching, masked_mean, shift_sigma
+from wamkit.core.flow import FlowMatching, masked_mean, shift_sigma
 
 
 def test_interpolant_and_target():
@@ -57,7 +57,7 @@ def test_masked_mean():
 
 
 def test_sample_noise_is_independent_of_batch_split():
-    from wamkit.flow import SampleNoise
+    from wamkit.core.flow import SampleNoise
 
     whole = SampleNoise([10, 11, 12, 13])
     a, b = SampleNoise([10, 11]), SampleNoise([12, 13])

@@ -1,4 +1,4 @@
-"""LIBERO support (wamkit.eval.libero) on files written here in the official formats.
+"""LIBERO support (wamkit.runtime.eval.libero) on files written here in the official formats.
 
 The LIBERO simulator and its scene assets are not needed: the task files, init states and the
 observation / action mapping are tested on data with the real layouts, the env wrapper on a
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from wamkit.eval import libero as L
+from wamkit.runtime.eval import libero as L
 
 # A BDDL problem in LIBERO's grammar (own wording, same structure as the shipped files).
 BDDL = """\

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from wamkit.masks import MaskRule, MaskRuleError, build_mask, check_mask, groups_seen_by, render_text
-from wamkit.plugins import registry
+from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, check_mask, groups_seen_by, render_text
+from wamkit.core.registry import registry
+from wamkit.core.tokens import TokenGroup, TokenLayout
 from wamkit.testing import tiny_context
-from wamkit.tokens import TokenGroup, TokenLayout
 
 
 def _policy(name, **cfg):

@@ -3,10 +3,10 @@ flow follows the mask, every mode samples, gradients reach every parameter."""
 
 import pytest
 import torch
-
 from model_helpers import tiny_batch, tiny_model
-from wamkit.config.presets import resolve
-from wamkit.wam import WorldActionModel
+
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.wam import WorldActionModel
 
 
 def _inputs(model, seed=0):

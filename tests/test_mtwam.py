@@ -2,9 +2,9 @@
 
 import pytest
 import torch
-
 from model_helpers import MTWAM, stand_in_registry, stream_batch, tiny_batch, tiny_model
-from wamkit.masks import groups_seen_by
+
+from wamkit.core.masks import groups_seen_by
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_actions_read_features_ablation(reg):
 
 
 def test_branch_depth_and_missing_branch(reg):
-    from wamkit.config.presets import ConfigError
+    from wamkit.core.config.presets import ConfigError
 
     assert _model(reg, "model.branch.depth=3").branch.fork_layer == 1
     with pytest.raises(ConfigError, match="adds the branch stream 'motion', which needs model.branch"):

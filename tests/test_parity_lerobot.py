@@ -5,10 +5,10 @@ import warnings
 
 import pytest
 import torch
-
 from model_helpers import tiny_model
+
+from wamkit.core.weights import convert_fastwam_state_dict
 from wamkit.testing.reference import joint_mask_rows, lerobot_fastwam
-from wamkit.weights import convert_fastwam_state_dict
 
 wan = pytest.importorskip("lerobot.policies.fastwam.wan")
 warnings.filterwarnings("ignore", message=".*autocast.*")

@@ -1,6 +1,6 @@
 """lerobot peers: ``scripts/train_peers.py`` trains tiny ACT and Diffusion Policy models for 2 steps
 (lerobot's own training entry point) on a tiny real LeRobot dataset, and
-:class:`wamkit.eval.peers.LeRobotPeerPolicy` drives them through the harness protocol."""
+:class:`wamkit.runtime.eval.peers.LeRobotPeerPolicy` drives them through the harness protocol."""
 
 import importlib.util
 import json
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from wamkit.eval.peers import LeRobotPeerPolicy, load_peer, resolve_pretrained_path
-from wamkit.eval.protocol import Policy, PolicyError
+from wamkit.runtime.eval.peers import LeRobotPeerPolicy, load_peer, resolve_pretrained_path
+from wamkit.runtime.eval.protocol import Policy, PolicyError
 from wamkit.testing.datasets import write_tiny_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

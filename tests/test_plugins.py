@@ -6,9 +6,9 @@ import pytest
 from pydantic import Field
 
 import wamkit
-from wamkit.builtin.masks import UncondMask
-from wamkit.interfaces import ComponentConfig, MaskPolicy
-from wamkit.plugins import DEFAULT_PLUGINS, PluginError, load_registry, registry
+from wamkit.components.masks import UncondMask
+from wamkit.core.interfaces import ComponentConfig, MaskPolicy
+from wamkit.core.registry import DEFAULT_PLUGINS, PluginError, load_registry, registry
 
 
 def test_builtins_register_through_the_hooks():
@@ -16,7 +16,7 @@ def test_builtins_register_through_the_hooks():
     for mod in DEFAULT_PLUGINS:
         assert reg.plugins[mod].builtin
         assert reg.plugins[mod].hooks, f"{mod} implemented no hook"
-    assert reg.entry("mask_policy", "uncond").plugin == "wamkit.builtin.masks"
+    assert reg.entry("mask_policy", "uncond").plugin == "wamkit.components.masks"
     assert set(reg.names("mask_policy")) >= {"uncond", "joint", "idm", "mt-wam"}
 
 
@@ -45,7 +45,7 @@ def test_duplicate_name_names_both_plugins():
     with pytest.raises(PluginError) as err:
         load_registry(extra=(DupPlugin,))
     msg = str(err.value)
-    assert "'uncond'" in msg and "wamkit.builtin.masks" in msg and "DupPlugin" in msg
+    assert "'uncond'" in msg and "wamkit.components.masks" in msg and "DupPlugin" in msg
 
 
 class RaisingPlugin:
@@ -105,7 +105,7 @@ class _WrongTag(MaskPolicy):
 @pytest.mark.parametrize("cls, message", [
     (_NoDescription, "fields without a description: type"),
     (_WrongTag, "Literal['wrongtag']"),
-    (int, "must be a subclass of wamkit.interfaces.MaskPolicy"),
+    (int, "must be a subclass of wamkit.core.interfaces.MaskPolicy"),
 ])
 def test_registration_contract(cls, message):
     with pytest.raises(PluginError) as err:

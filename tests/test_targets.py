@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from wamkit.plugins import registry
+from wamkit.core.registry import registry
 from wamkit.testing import tiny_context
 
 

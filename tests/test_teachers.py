@@ -8,10 +8,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from wamkit.plugins import registry
-from wamkit.teachers import (IMAGENET_MEAN, IMAGENET_STD, DINOv2Teacher, EfficientNetLite0Teacher, LKTracker,
-                             grid_points)
-from wamkit.testing.checkpoints import write_tiny_dinov2
+from wamkit.components.teachers.classic import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    DINOv2Teacher,
+    EfficientNetLite0Teacher,
+    LKTracker,
+    grid_points,
+)
+from wamkit.components.tiny_checkpoints import write_tiny_dinov2
+from wamkit.core.registry import registry
 
 
 def texture(seed: int = 0, size: int = 192) -> np.ndarray:

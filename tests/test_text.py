@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from wamkit.plugins import registry
-from wamkit.testing.checkpoints import write_tiny_umt5
-from wamkit.text import MiniLMText, TextEmbeddingCache, UMT5Text
+from wamkit.components.text import MiniLMText, TextEmbeddingCache, UMT5Text
+from wamkit.components.tiny_checkpoints import write_tiny_umt5
+from wamkit.core.registry import registry
 
 PROMPTS = ["push the puck to the goal", "open the drawer"]
 
@@ -200,13 +200,13 @@ def test_cache_writes_are_atomic(counted, tmp_path, monkeypatch):
     files = sorted(p.name for p in tmp_path.rglob("*") if p.is_file())
     assert len(files) == 2 and all(f.endswith(".safetensors") and not f.startswith(".") for f in files)
 
-    import wamkit.weights
+    import wamkit.core.weights
 
     def broken(tensors, filename, metadata=None):
         Path(filename).write_bytes(b"half a file")
         raise OSError("disk full")
 
-    monkeypatch.setattr(wamkit.weights, "save_file", broken)
+    monkeypatch.setattr(wamkit.core.weights, "save_file", broken)
     with pytest.raises(OSError, match="disk full"):
         cache.encode(["pick the red block"])
     assert not cache.path("pick the red block").exists()

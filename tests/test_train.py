@@ -9,14 +9,14 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from model_helpers import run_overlay
 from safetensors.torch import load_file
 
-from model_helpers import run_overlay
-from wamkit.config.presets import resolve
+from wamkit.core.config.presets import resolve
+from wamkit.core.weights import CheckpointError
+from wamkit.runtime.train import checkpoint as ck
+from wamkit.runtime.train.trainer import Trainer, TrainingError, lr_lambda
 from wamkit.testing.datasets import write_tiny_dataset
-from wamkit.train import checkpoint as ck
-from wamkit.train.trainer import Trainer, TrainingError, lr_lambda
-from wamkit.weights import CheckpointError
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def _overlay(tmp_path, dataset, **train):
 
 
 def _losses(run):
-    from wamkit.train.plot import read_metrics
+    from wamkit.runtime.train.plot import read_metrics
 
     return [(r["step"], r["loss"], r["loss/video"], r["loss/action"]) for r in read_metrics(run)]
 
@@ -173,7 +173,7 @@ def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):
 
 
 def test_loader_workers_after_the_parent_decoded(tmp_path, dataset):
-    from wamkit.train.pipeline import make_loader, open_dataset
+    from wamkit.runtime.train.pipeline import make_loader, open_dataset
 
     cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, num_workers=2)])
     ds, _ = open_dataset(cfg)
@@ -217,7 +217,7 @@ def test_mt_wam_ablation_presets_train(tmp_path, dataset, preset):
     """Each ablation trains end to end (real teachers, real data) with its own targets and branch depth."""
     import math
 
-    from wamkit.train.plot import read_metrics
+    from wamkit.runtime.train.plot import read_metrics
 
     cfg = resolve(preset, [_overlay(tmp_path, dataset, steps=2, save_every=2, log_every=1)])
     trainer = Trainer(cfg, tmp_path / "runs" / preset, log=lambda m: None)

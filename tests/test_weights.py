@@ -8,12 +8,19 @@ import warnings
 
 import pytest
 import torch
+from model_helpers import tiny_model
 from safetensors.torch import load_file, save_file
 
-from model_helpers import tiny_model
+from wamkit.core.weights import (
+    CheckpointError,
+    import_fastwam,
+    init_action_expert_from_backbone,
+    load_strict,
+    load_wan22_dit,
+    resize_linear,
+    save_atomic,
+)
 from wamkit.testing.reference import lerobot_fastwam
-from wamkit.weights import (CheckpointError, import_fastwam, init_action_expert_from_backbone, load_strict,
-                            load_wan22_dit, resize_linear, save_atomic)
 
 wan = pytest.importorskip("lerobot.policies.fastwam.wan")
 warnings.filterwarnings("ignore", message=".*autocast.*")
@@ -146,8 +153,9 @@ def test_action_expert_init_interpolates_with_fan_in_scaling():
 
 def test_config_checkpoint_loads_backbone_then_interpolates_action_expert(tmp_path):
     from model_helpers import TINY
-    from wamkit.config.presets import resolve
-    from wamkit.wam import WorldActionModel
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.wam import WorldActionModel
 
     sd = _wan_reference(tiny_model()).state_dict()
     save_file({k: v.contiguous() for k, v in sd.items()}, str(tmp_path / "wan.safetensors"))

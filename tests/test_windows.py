@@ -6,9 +6,9 @@ import shutil
 import pytest
 import torch
 
-from wamkit.config.presets import resolve
-from wamkit.data.normalize import Normalizer, StatsError, compute_stats
-from wamkit.data.windows import DatasetError, Source, WindowDataset
+from wamkit.core.config.presets import resolve
+from wamkit.runtime.data.normalize import Normalizer, StatsError, compute_stats
+from wamkit.runtime.data.windows import DatasetError, Source, WindowDataset
 from wamkit.testing.datasets import write_tiny_dataset
 
 

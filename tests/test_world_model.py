@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-
 from model_helpers import run_overlay, tiny_batch, tiny_model
-from wamkit.config.presets import ConfigError, resolve
+
+from wamkit.core.config.presets import ConfigError, resolve
 from wamkit.testing.datasets import write_tiny_dataset
 
 ZERO_HEAD = ["model.backbone.init=wan"]  # Wan init zeroes the video head
@@ -31,7 +31,7 @@ def test_zero_head_losses_equal_their_baselines(predict):
     baseline's velocity MSE, computed here by hand from the same noise."""
     model = _zero_head_model(predict, "fast-wam", "model.targets.video.time_weighting=false")
     batch = tiny_batch(model, batch_size=3)
-    from wamkit.flow import SampleNoise
+    from wamkit.core.flow import SampleNoise
 
     _, outs = model.losses(batch, SampleNoise([1, 2, 3]))
     g = model.asm.geometry
@@ -116,7 +116,7 @@ def test_parameterisation_changes_the_velocity_but_not_the_loss_plumbing():
 
 
 def test_conv_vae_geometry_is_declared_by_its_config():
-    from wamkit.assembly import geometry
+    from wamkit.core.plan import geometry
 
     cfg = resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, channels: 8, spatial_factor: 16}"])
     g = geometry(cfg)
@@ -125,15 +125,15 @@ def test_conv_vae_geometry_is_declared_by_its_config():
         resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, spatial_factor: 12}"])
     with pytest.raises(ConfigError, match=r"model.latent_codec.*fit.crop \(32\) must be a multiple of spatial_factor \(64\)"):
         resolve("fast-wam", sets=["model.latent_codec={type: conv-vae, spatial_factor: 64}"])
-    from wamkit.learned_codec import ConvVAE
+    from wamkit.components.codecs.conv_vae import ConvVAE
 
     odd = ConvVAE(ConvVAE.Config(width=12), untrained=True)  # any width builds (norm groups divide it)
     assert odd.encode(torch.zeros(1, 3, 5, 16, 16)).shape == (1, 16, 2, 2, 2)
 
 
 def _fitted(tmp_path, **fit):
-    from wamkit.codec_fit import fit_conv_vae, save_codec
-    from wamkit.learned_codec import ConvVAE, FitConfig
+    from wamkit.components.codecs.conv_vae import ConvVAE, FitConfig
+    from wamkit.runtime.codec_cache import fit_conv_vae, save_codec
 
     cfg = ConvVAE.Config(channels=4, width=8, fit=FitConfig(**{"steps": 150, "batch_size": 8, "crop": 16, "lr": 5e-3, **fit}))
     g = torch.Generator().manual_seed(0)
@@ -145,8 +145,8 @@ def _fitted(tmp_path, **fit):
 
 
 def test_conv_vae_fit_learns_and_round_trips_through_a_strict_load(tmp_path):
-    from wamkit.codec_fit import psnr
-    from wamkit.learned_codec import ConvVAE
+    from wamkit.components.codecs.conv_vae import ConvVAE
+    from wamkit.runtime.codec_cache import psnr
 
     cfg, codec, report, video, path = _fitted(tmp_path)
     untrained = ConvVAE(cfg, untrained=True)
@@ -179,9 +179,9 @@ TINY_VAE = {"latent_codec": {"type": "conv-vae", "channels": 4, "width": 8,
 
 
 def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path, dataset, monkeypatch):
-    from wamkit.codec_fit import dataset_fingerprint
-    from wamkit.train import checkpoint as ck
-    from wamkit.train.trainer import Trainer
+    from wamkit.runtime.codec_cache import dataset_fingerprint
+    from wamkit.runtime.train import checkpoint as ck
+    from wamkit.runtime.train.trainer import Trainer
 
     monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
     cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, TINY_VAE)])
@@ -197,7 +197,7 @@ def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path
     assert any("fitted weights from the cache" in m for m in logs) and not any("fitting" in m for m in logs)
     moved = tmp_path / "moved"
     (tmp_path / "runs" / "a").rename(moved)  # the run folder can move: its codec travels with it
-    from wamkit.eval.policy import WamPolicy
+    from wamkit.runtime.eval.policy import WamPolicy
 
     assert WamPolicy(moved).codec.channels == 4
     fp = dataset_fingerprint(dataset)
@@ -211,7 +211,7 @@ def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path
 
 def test_codec_factor_from_the_config_trains(tmp_path, dataset):
     """The issue's repro: a non-default spatial factor used to pass check and crash training."""
-    from wamkit.train.trainer import Trainer
+    from wamkit.runtime.train.trainer import Trainer
 
     cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, {"latent_codec": {"type": "space-to-depth", "spatial_factor": 4}})])
     last = Trainer(cfg, tmp_path / "runs" / "s4", log=lambda m: None).train()
@@ -264,7 +264,7 @@ def test_paper_profile_sets_its_components_and_check_validates_them(tmp_path):
 
 
 def test_paper_profile_with_real_local_folders_checks_ok(tmp_path):
-    from wamkit.testing.checkpoints import write_tiny_umt5, write_tiny_wan_vae
+    from wamkit.components.tiny_checkpoints import write_tiny_umt5, write_tiny_wan_vae
 
     vae, t5 = write_tiny_wan_vae(tmp_path / "vae"), write_tiny_umt5(tmp_path / "t5")
     r = _cli("check", "--preset", "mt-wam", "--set", "model.size=paper", "--set", f"model.latent_codec.path={vae}",
@@ -279,7 +279,7 @@ def test_paper_profile_with_real_local_folders_checks_ok(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_run(dataset, tmp_path_factory):
-    from wamkit.train.trainer import Trainer
+    from wamkit.runtime.train.trainer import Trainer
 
     tmp = tmp_path_factory.mktemp("wm-run")
     cfg = resolve("fast-wam", [_overlay(tmp, dataset, steps=4, save_every=2, lr=5e-3, warmup_frac=0.0)])
@@ -288,7 +288,7 @@ def tiny_run(dataset, tmp_path_factory):
 
 
 def test_imagine_writes_the_models_sample_not_the_data(tiny_run, tmp_path):
-    from wamkit.imagine import imagine
+    from wamkit.runtime.imagine import imagine
 
     def frames(out):
         import cv2
@@ -328,8 +328,8 @@ def test_imagine_cli(tiny_run, tmp_path):
 def test_video_pretrain_then_init_from_carries_the_world_model_and_its_codec(tmp_path, dataset, monkeypatch):
     from safetensors.torch import load_file
 
-    from wamkit.train import checkpoint as ck
-    from wamkit.train.trainer import Trainer, TrainingError
+    from wamkit.runtime.train import checkpoint as ck
+    from wamkit.runtime.train.trainer import Trainer, TrainingError
 
     monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
     pre_cfg = resolve("video-pretrain", [_overlay(tmp_path, dataset, TINY_VAE)])

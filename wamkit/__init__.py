@@ -1,19 +1,18 @@
 """wamkit: a plugin-based framework for World Action Models.
 
-Public surface: ``hookimpl`` / ``hookspec`` for plugin authors, the component
-interfaces in :mod:`wamkit.interfaces`, config resolution in :mod:`wamkit.config`.
+Public surface: :func:`load_policy` for users, :mod:`wamkit.api` for plugin authors (the
+interfaces, the hook markers, the helpers a plugin needs).
 """
 
-from .hookspecs import hookimpl, hookspec
-
-__version__ = "0.1.0"
+from wamkit.core import __version__
+from wamkit.core.hookspecs import hookimpl, hookspec
 
 __all__ = ["__version__", "hookimpl", "hookspec", "load_policy"]
 
 
 def load_policy(path, **kwargs):
-    """A trained run or checkpoint as a closed-loop policy (see :mod:`wamkit.eval.policy`):
+    """A trained run or checkpoint as a closed-loop policy (see :mod:`wamkit.runtime.eval.policy`):
     ``wamkit.load_policy("runs/mt-wam").act(observation)``."""
-    from .eval.policy import load_policy as _load
+    from wamkit.runtime.eval.policy import load_policy as _load
 
     return _load(path, **kwargs)

@@ -1,5 +1,5 @@
 """``python -m wamkit`` (also ``torchrun -m wamkit train ...``)."""
 
-from .cli import main
+from wamkit.cli import main
 
 raise SystemExit(main())

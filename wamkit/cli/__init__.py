@@ -1,6 +1,6 @@
 """The ``wamkit`` command: one console script, verbs contributed by plugins.
 
-Built-in verbs live in :mod:`wamkit.builtin.commands` and register through the same
+Built-in verbs live in :mod:`wamkit.cli.commands` and register through the same
 ``register_commands`` hook as any plugin's. Exit codes: 0 ok, 1 failure, 2 invalid
 config or usage, 3 broken plugin.
 """
@@ -35,7 +35,7 @@ def add_config_args(p: argparse.ArgumentParser, preset_required: bool = False) -
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    from ..config.presets import resolve
+    from wamkit.core.config.presets import resolve
 
     return resolve(args.preset, args.config, args.sets)
 
@@ -48,7 +48,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
-    from .. import __version__
+    from wamkit import __version__
 
     parser = _Parser(prog="wamkit", description="World Action Models: train, evaluate, inspect.")
     parser.add_argument("--version", action="version", version=f"wamkit {__version__}")
@@ -61,9 +61,9 @@ def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ..config.presets import ConfigError
-    from ..masks import MaskRuleError
-    from ..plugins import PluginError, UnknownComponent, registry
+    from wamkit.core.config.presets import ConfigError
+    from wamkit.core.masks import MaskRuleError
+    from wamkit.core.registry import PluginError, UnknownComponent, registry
 
     try:
         reg = registry()

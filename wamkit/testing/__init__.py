@@ -22,7 +22,7 @@ from __future__ import annotations
 from functools import partial
 from typing import Callable, Iterable, Mapping
 
-from .contracts import CHECKS, ContractEnv, ContractError, tiny_context, tiny_geometry
+from wamkit.testing.contracts import CHECKS, ContractEnv, ContractError, tiny_context, tiny_geometry
 
 __all__ = ["CHECKS", "ContractEnv", "ContractError", "contract_cases", "parametrize_with_contracts",
            "tiny_context", "tiny_geometry"]
@@ -30,7 +30,7 @@ __all__ = ["CHECKS", "ContractEnv", "ContractError", "contract_cases", "parametr
 
 def contract_cases(kind: str | None = None, components: Iterable[type] | None = None, registry=None):
     """``(component class, check name, bound check)`` for every applicable pair."""
-    from ..plugins import registry as live
+    from wamkit.core.registry import registry as live
 
     reg = registry or live()
     if components is None:

@@ -21,11 +21,11 @@ import torch
 import yaml
 from torch import nn
 
-from ..config.dims import SIZES, ModelDims
-from ..interfaces import BuildContext, Component, Geometry
-from ..masks import check_inference_closed, check_mask
-from ..plugins import Registry
-from ..tokens import TokenLayout
+from wamkit.core.config.dims import SIZES, ModelDims
+from wamkit.core.interfaces import BuildContext, Component, Geometry
+from wamkit.core.masks import check_inference_closed, check_mask
+from wamkit.core.registry import Registry
+from wamkit.core.tokens import TokenLayout
 
 
 class ContractError(AssertionError):
@@ -240,7 +240,7 @@ def check_target_groups(cls, env):
     names = {g.name for g in groups}
     if groups and cls.carrier not in names:
         _fail(cls, f"adds groups {sorted(names)} but its carrier {cls.carrier!r} is not among them")
-    from ..masks import parse_rules
+    from wamkit.core.masks import parse_rules
 
     for rule in parse_rules(t.rules()):
         if rule.query not in names and rule.key not in names:
@@ -251,8 +251,8 @@ def check_target_groups(cls, env):
 
 
 def _run_alone(expert, state):
-    from ..mot import MixtureOfTransformers
-    from ..tokens import TokenGroup
+    from wamkit.core.mot import MixtureOfTransformers
+    from wamkit.core.tokens import TokenGroup
 
     groups = [TokenGroup(n, "e", length) for n, length in zip(state.groups, state.lengths)]
     layout = TokenLayout.of(groups)
@@ -300,7 +300,7 @@ def check_action_expert_shapes(cls, env):
 
 
 def _trunk(env):
-    from ..builtin.masks import UncondMask
+    from wamkit.components.masks import UncondMask
 
     return UncondMask(UncondMask.Config()).trunk_groups(env.ctx.geometry)
 

@@ -22,14 +22,14 @@ import torch
 
 @pytest.fixture
 def wamkit_registry():
-    from wamkit.plugins import registry
+    from wamkit.core.registry import registry
 
     return registry()
 
 
 @pytest.fixture
 def temp_plugin():
-    from wamkit.plugins import load_registry, using_registry
+    from wamkit.core.registry import load_registry, using_registry
 
     with contextlib.ExitStack() as stack:
         def load(*plugins, entry_points: bool = True):
@@ -56,7 +56,7 @@ def tiny_geometry():
 
 @pytest.fixture
 def tiny_config():
-    from wamkit.config.presets import resolve
+    from wamkit.core.config.presets import resolve
 
     def make(preset: str = "fast-wam", **sets):
         overrides = ["model.size=tiny", *(f"{k.replace('__', '.')}={v}" for k, v in sets.items())]
@@ -68,7 +68,7 @@ def tiny_config():
 @pytest.fixture
 def tiny_batch():
     """``tiny_batch(config) -> {target name: (prediction, batch)}`` at the config's geometry."""
-    from wamkit.assembly import assemble
+    from wamkit.core.plan import assemble
 
     def make(config, batch_size: int = 2, seed: int = 0):
         g = torch.Generator().manual_seed(seed)

@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-
-from wamkit.assembly import assemble
-from wamkit.config.presets import preset_data, resolve
-from wamkit.masks import groups_seen_by
-from wamkit.testing import parametrize_with_contracts
 from wamkit_depth import FutureDepth, RenderedDepth, cell_depth
+
+from wamkit.core.config.presets import preset_data, resolve
+from wamkit.core.masks import groups_seen_by
+from wamkit.core.plan import assemble
+from wamkit.testing import parametrize_with_contracts
 
 WAMKIT = str(Path(sys.executable).with_name("wamkit"))
 TINY = ["model.size=tiny", "model.backbone.init=random", "model.action_expert.init=random",
@@ -138,7 +138,7 @@ def test_loss_is_masked_by_frame_validity():
 
 
 def test_teacher_shape_mismatch_names_the_fields():
-    from wamkit.config.presets import ConfigError
+    from wamkit.core.config.presets import ConfigError
     from wamkit.testing import tiny_context
 
     t = FutureDepth(FutureDepth.Config(), tiny_context())
@@ -152,7 +152,7 @@ def test_teacher_shape_mismatch_names_the_fields():
 
 
 def test_tiny_model_depth_loss_has_gradients():
-    from wamkit.wam import WorldActionModel
+    from wamkit.runtime.wam import WorldActionModel
 
     torch.manual_seed(0)
     model = WorldActionModel(resolve("mt-wam-depth", sets=[*TINY, *_only_depth()])).train()
@@ -190,7 +190,7 @@ needs_sim = pytest.mark.skipif(importlib.util.find_spec("metaworld") is None or 
 
 @pytest.fixture(scope="module")
 def depth_demo(tmp_path_factory):
-    from wamkit.data.demo import build_demo_dataset
+    from wamkit.runtime.data.demo import build_demo_dataset
 
     out = tmp_path_factory.mktemp("depth-demo") / "reach"
     return build_demo_dataset(out, tasks=("reach-v3",), episodes=2, image_size=(32, 32), depth=True, progress=False)
@@ -199,10 +199,10 @@ def depth_demo(tmp_path_factory):
 @needs_sim
 @pytest.mark.slow
 def test_train_mt_wam_depth_on_rendered_depth(tmp_path, depth_demo, monkeypatch):
-    from wamkit.data.demo import REPO_ID
-    from wamkit.train.pipeline import BatchEncoder, collate, open_dataset
-    from wamkit.train.plot import read_metrics
-    from wamkit.train.trainer import Trainer
+    from wamkit.runtime.data.demo import REPO_ID
+    from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
+    from wamkit.runtime.train.plot import read_metrics
+    from wamkit.runtime.train.trainer import Trainer
 
     monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")

@@ -12,7 +12,7 @@ touching wamkit's core:
   ``"branch"``, the branch reference copy's length), with the rule
   ``depth -> ref_branch, depth``. The actions do not read it unless ``action_reads``
   (then ``action -> depth`` is added and the stream is kept in the inference cache). A
-  mask-token head (:class:`wamkit.models.heads.MaskTokenHead`) decodes the stream into
+  mask-token head (:class:`wamkit.api.MaskTokenHead`) decodes the stream into
   ``[B, C, P, G, 1]``; the loss is a masked L1 (or scale-invariant log) per (sample,
   camera), masked by the frame validity ``future.valid``.
 * ``mt-wam-depth`` (preset): ``mt-wam`` + ``data.depth: true`` + the teacher and the target.
@@ -30,13 +30,17 @@ from typing import Literal, Mapping
 import torch
 import torch.nn.functional as F
 from pydantic import Field, field_validator, model_validator
-from torch import nn
 
-import wamkit
-from wamkit.config.dims import ModelDims
-from wamkit.interfaces import BuildContext, ComponentConfig, Geometry, PredictionTarget, TargetOutput, Teacher
-from wamkit.models.heads import MaskTokenHead, per_pair_mean
-from wamkit.tokens import TokenGroup
+from wamkit.api import (
+    BuildContext,
+    ComponentConfig,
+    StreamConfig,
+    StreamTarget,
+    TargetOutput,
+    Teacher,
+    hookimpl,
+    per_pair_mean,
+)
 
 try:
     __version__ = version("wamkit-depth")
@@ -149,20 +153,20 @@ class RenderedDepth(Teacher):
 # --------------------------------------------------------------------------- target
 
 
-class FutureDepth(PredictionTarget):
-    """Future per-cell depth, decoded from the branch's ``depth`` stream (masked L1 / SILog)."""
+class FutureDepth(StreamTarget):
+    """Future per-cell depth, decoded from the branch's ``depth`` stream (masked L1 / SILog).
+    The head, the stream's token group and its mask rules come from :class:`wamkit.api.StreamTarget`."""
 
     name = "future-depth"
     carrier = "depth"
     stream = "depth"
     requires = ("depth.targets", "future.valid")
+    out_dim_default = 1
 
-    class Config(ComponentConfig):
+    class Config(StreamConfig):
         type: Literal["future-depth"] = Field(default="future-depth", description="Future per-cell depth target.")
         weight: float = Field(default=0.1, ge=0, description="λ of this loss in the total loss.")
         teacher: str = Field(default="depth", description="Name of the depth teacher under `model.teachers`.")
-        grid: tuple[int, int] = Field(default=(8, 8), description="Target grid (gh, gw) per camera; must match "
-                                                                  "the teacher's.")
         loss: Literal["l1", "silog"] = Field(default="l1", description=(
             "l1: mean |prediction - target| per (sample, camera); silog: scale-invariant log loss "
             "mean(d²) - λ·mean(d)² with d = prediction - target (needs log-depth targets: teacher `log: true`)."))
@@ -170,9 +174,6 @@ class FutureDepth(PredictionTarget):
                                                                           "scale-invariant).")
         action_reads: bool = Field(default=False, description="Action queries attend to the depth stream (then it "
                                                               "is cached at inference).")
-        head_dim: int = Field(default=64, gt=0, description="Width of the mask-token decoder (a multiple of 4).")
-        head_depth: int = Field(default=2, gt=0, description="Transformer layers of the mask-token decoder.")
-        head_heads: int = Field(default=4, gt=0, description="Attention heads of the mask-token decoder.")
 
         @field_validator("grid")
         @classmethod
@@ -185,31 +186,6 @@ class FutureDepth(PredictionTarget):
             if v % 4:
                 raise ValueError("must be a multiple of 4 (the 2-D sine-cosine positions)")
             return v
-
-    def __init__(self, config: "FutureDepth.Config", ctx: BuildContext) -> None:
-        super().__init__(config, ctx)
-        g = ctx.geometry
-        self.horizon = max(1, g.future_frames)
-        self._head = MaskTokenHead(ctx.dims.hidden_dim, 1, self.horizon, config.grid, g.cameras, g.grid,
-                                   config.head_dim, config.head_depth, config.head_heads)
-
-    @property
-    def points(self) -> int:
-        return self.config.grid[0] * self.config.grid[1]
-
-    def head(self) -> nn.Module:
-        return self._head
-
-    def groups(self, geom: Geometry, dims: ModelDims) -> list[TokenGroup]:
-        """One branch stream of the branch reference copy's length (the assembly sets its
-        layer span from ``model.branch``); kept at inference only if the actions read it."""
-        n = geom.frame_tokens * geom.ref_frames
-        return [TokenGroup(self.stream, "branch", n, frame_size=geom.frame_tokens, first_frame=0, source="stream",
-                           inference=self.config.action_reads)]
-
-    def rules(self) -> tuple[str, ...]:
-        own = (f"{self.stream} -> ref_branch, {self.stream}",)
-        return own + ((f"action -> {self.stream}",) if self.config.action_reads else ())
 
     def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
         """``prediction``/``depth.targets`` ``[B, C, P, G, 1]``, ``future.valid`` ``[B, P]``."""
@@ -244,23 +220,20 @@ class FutureDepth(PredictionTarget):
         """Per-sample shapes this target needs from its teacher."""
         return {"depth": (self.horizon, self.points, 1)}
 
-    def shape_hint(self) -> str:
-        return f" (horizon = {self.horizon} future latent frame(s), grid {tuple(self.config.grid)})"
-
 
 # --------------------------------------------------------------------------- hooks
 
 
-@wamkit.hookimpl
+@hookimpl
 def register_teachers(register):
     register(RenderedDepth)
 
 
-@wamkit.hookimpl
+@hookimpl
 def register_targets(register):
     register(FutureDepth)
 
 
-@wamkit.hookimpl
+@hookimpl
 def register_presets(register):
     register(PRESET)

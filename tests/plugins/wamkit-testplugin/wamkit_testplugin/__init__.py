@@ -1,7 +1,6 @@
 """A third-party-style plugin: a `future-proprio` target and a preset that uses it.
 
-Written only against wamkit's public surface (``wamkit.hookimpl`` and
-``wamkit.interfaces``); wamkit's tests install it and expect it to show up in
+Written only against wamkit's public plugin API (:mod:`wamkit.api`); wamkit's tests install it and expect it to show up in
 ``wamkit plugins``, validate in a preset and pass the contract suite.
 """
 
@@ -14,8 +13,7 @@ import torch
 from pydantic import Field
 from torch import nn
 
-import wamkit
-from wamkit.interfaces import BuildContext, ComponentConfig, PredictionTarget, TargetOutput
+from wamkit.api import BuildContext, ComponentConfig, PredictionTarget, TargetOutput, hookimpl
 
 
 class FutureProprio(PredictionTarget):
@@ -56,11 +54,11 @@ class FutureProprio(PredictionTarget):
         return hidden.requires_grad_(True), batch
 
 
-@wamkit.hookimpl
+@hookimpl
 def register_targets(register):
     register(FutureProprio)
 
 
-@wamkit.hookimpl
+@hookimpl
 def register_presets(register):
     register(Path(__file__).with_name("mt-wam-proprio.yaml"))

@@ -1,0 +1,67 @@
+"""The public plugin API: everything a plugin needs, from one module.
+
+    from wamkit.api import PredictionTarget, TargetOutput, ComponentConfig, hookimpl
+
+What is here keeps its name and meaning across releases; everything else in the package
+(``wamkit.core.*``, ``wamkit.components.*``, ``wamkit.runtime.*``) may move. Groups:
+
+* **hooks**: :data:`hookimpl` (mark a hook implementation), :data:`hookspec`;
+* **interfaces** (subclass one, set ``name`` and a pydantic ``Config``): :class:`Backbone`,
+  :class:`ActionExpert`, :class:`Branch`, :class:`PredictionTarget`, :class:`MaskPolicy`,
+  :class:`LatentCodec`, :class:`TextEncoder`, :class:`Teacher`, with :class:`ComponentConfig`,
+  :class:`BuildContext`, :class:`Geometry`, :class:`CodecGeometry`, :class:`TargetOutput`,
+  :class:`ModelDims`;
+* **building blocks**: :class:`StreamTarget` / :class:`StreamConfig` (a target decoded from a
+  branch stream, as motion and visual features are), :class:`MaskTokenHead`,
+  :func:`per_pair_mean`; the built-in mask policies to extend (:class:`UncondMask`,
+  :class:`JointMask`, :class:`IdmMask`, :class:`MtWamMask`, with :class:`RulesConfig`,
+  :func:`video_group`, :func:`action_group`); tokens and mask rules (:class:`TokenGroup`,
+  :class:`TokenLayout`, :class:`MaskRule`, :func:`parse_rules`, :func:`build_mask`);
+* **errors**: :class:`ConfigError` (one ``path: message`` line per problem),
+  :class:`PluginError`, :class:`CheckpointError`, :class:`MaskRuleError`;
+* **commands** (``register_commands``): :class:`Command`, :func:`add_config_args`,
+  :func:`config_from_args`, :data:`EXIT_OK`, :data:`EXIT_FAIL`, :data:`EXIT_USAGE`;
+* **the registry and the plan**: :func:`registry`, :func:`load_registry`, :func:`assemble`.
+
+Contract tests for a plugin's components: :mod:`wamkit.testing` (``parametrize_with_contracts``).
+"""
+
+from __future__ import annotations
+
+from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_USAGE, Command, add_config_args, config_from_args
+from wamkit.components.masks import IdmMask, JointMask, MtWamMask, RulesConfig, UncondMask, action_group, video_group
+from wamkit.components.mtwam.heads import MaskTokenHead, per_pair_mean
+from wamkit.components.mtwam.streams import StreamConfig, StreamTarget
+from wamkit.core.config.dims import ModelDims
+from wamkit.core.errors import CheckpointError, ConfigError, PluginError
+from wamkit.core.hookspecs import hookimpl, hookspec
+from wamkit.core.interfaces import (
+                                     ActionExpert,
+                                     Backbone,
+                                     Branch,
+                                     BuildContext,
+                                     CodecGeometry,
+                                     Component,
+                                     ComponentConfig,
+                                     Geometry,
+                                     LatentCodec,
+                                     MaskPolicy,
+                                     PredictionTarget,
+                                     TargetOutput,
+                                     Teacher,
+                                     TextEncoder,
+)
+from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
+from wamkit.core.plan import assemble
+from wamkit.core.registry import load_registry, registry
+from wamkit.core.tokens import TokenGroup, TokenLayout
+
+__all__ = [
+    "EXIT_FAIL", "EXIT_OK", "EXIT_USAGE", "ActionExpert", "Backbone", "Branch", "BuildContext", "CheckpointError",
+    "CodecGeometry", "Command", "Component", "ComponentConfig", "ConfigError", "Geometry", "IdmMask", "JointMask",
+    "LatentCodec", "MaskPolicy", "MaskRule", "MaskRuleError", "MaskTokenHead", "ModelDims", "MtWamMask",
+    "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
+    "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "assemble",
+    "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
+    "registry", "video_group",
+]

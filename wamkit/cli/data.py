@@ -1,0 +1,63 @@
+"""Built-in CLI verb ``wamkit data``: build and inspect datasets (``wamkit data demo``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from wamkit.cli import EXIT_OK, EXIT_USAGE, Command
+from wamkit.core.hookspecs import hookimpl
+
+
+def _data_args(p: argparse.ArgumentParser) -> None:
+    from wamkit.runtime.data.demo import DEFAULT_CAMERAS, DEFAULT_TASKS
+
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    demo = sub.add_parser(
+        "demo", help="build (once) the Meta-World scripted-expert demo dataset",
+        description="Roll out Meta-World's scripted experts and write a LeRobot v3.0 dataset; "
+                    "an existing complete build with the same parameters is reused.")
+    demo.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), metavar="TASK",
+                      help=f"Meta-World v3 tasks (default: {' '.join(DEFAULT_TASKS)})")
+    demo.add_argument("--episodes", type=int, default=10, help="successful episodes per task (default: 10)")
+    demo.add_argument("--seed", type=int, default=0, help="rollout seed; the build is deterministic under it")
+    demo.add_argument("--out", type=Path, default=None, metavar="DIR",
+                      help="dataset folder (default: $WAMKIT_DATA or ~/.cache/wamkit/datasets, "
+                           "metaworld-demo-<hash of the parameters>)")
+    demo.add_argument("--depth", action="store_true", help="also store a depth video per camera")
+    demo.add_argument("--image-size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),
+                      help="rendered height and width per camera (default: 64 64)")
+    demo.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), metavar="CAMERA",
+                      help=f"MuJoCo cameras (default: {' '.join(DEFAULT_CAMERAS)}; gripperPOV is stored as 'gripper')")
+    demo.add_argument("--max-steps", type=int, default=150, help="steps before a rollout counts as failed")
+    demo.add_argument("--force", action="store_true", help="rebuild even when a complete dataset is there")
+    demo.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _data_run(args: argparse.Namespace) -> int:
+    from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
+
+    try:
+        out = ensure_demo_dataset(
+            root=args.out, progress=not args.no_progress, force=args.force, tasks=args.tasks,
+            episodes=args.episodes, seed=args.seed, image_size=tuple(args.image_size), cameras=args.cameras,
+            depth=args.depth, max_steps=args.max_steps)
+    except FileExistsError as exc:
+        print(f"wamkit data: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("wamkit data: interrupted; the partial build was removed", file=sys.stderr)
+        return 130
+    rec = read_marker(out) or {}
+    print(f"{out}")
+    print(f"    {REPO_ID}: {rec.get('episodes')} episodes, {rec.get('frames')} frames, "
+          f"{len(rec.get('per_task', {}))} tasks, {rec.get('fps')} fps")
+    for task, n in rec.get("per_task", {}).items():
+        print(f"    {task}: {n['episodes']} episodes ({n['attempts']} rollouts)")
+    return EXIT_OK
+
+
+@hookimpl
+def register_commands(register):
+    register(Command("data", "build datasets (`wamkit data demo`: the Meta-World demo)", _data_args, _data_run))

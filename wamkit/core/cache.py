@@ -1,0 +1,104 @@
+"""Content-addressed caches for latents, text embeddings and teacher targets.
+
+An entry's key is a sha256 over the *inputs* (a caller-given fingerprint: prompt text,
+dataset path + episode + frame indices...) and over the *producer* (component name,
+its config as canonical JSON, and a format version), so a changed input or a changed
+component never reads a stale entry. Entries are safetensors files written atomically
+(temp file + ``os.replace``); the metadata records the key, the producer and every
+tensor's shape and dtype, and is checked on read. A missing, corrupt or mismatching
+entry is recomputed and rewritten — never trusted.
+
+    cache = TensorCache(root, producer=fingerprint("minilm", cfg, version=1))
+    tensors = cache.get_or_compute({"prompt": text}, lambda: {"context": ..., "mask": ...})
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import torch
+from safetensors import safe_open
+
+from wamkit.core.weights import save_atomic
+
+FORMAT = "wamkit-cache-1"
+
+
+def canonical(obj: Any) -> str:
+    """Deterministic JSON of configs and input descriptions (pydantic models included)."""
+    if hasattr(obj, "model_dump"):
+        obj = obj.model_dump(mode="json")
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def fingerprint(name: str, config: Any = None, version: int | str = 1) -> str:
+    """Identity of a producing component: name, config, format version."""
+    return canonical({"name": name, "config": config, "version": version})
+
+
+def digest(*parts: Any) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(canonical(p).encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+class TensorCache:
+    """A folder of content-addressed safetensors entries for one producer."""
+
+    def __init__(self, root: str | os.PathLike, producer: str) -> None:
+        self.root = Path(root)
+        self.producer = producer
+        self.hits = self.misses = self.rejected = 0
+
+    def key(self, inputs: Any) -> str:
+        return digest(FORMAT, self.producer, inputs)
+
+    def path(self, inputs: Any) -> Path:
+        k = self.key(inputs)
+        return self.root / k[:2] / f"{k}.safetensors"
+
+    def read(self, inputs: Any, expect: Mapping[str, tuple[int, ...]] | None = None) -> dict[str, torch.Tensor] | None:
+        """The entry's tensors, or None when missing or invalid (invalid entries are counted)."""
+        path = self.path(inputs)
+        if not path.exists():
+            return None
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+                tensors = {k: f.get_tensor(k) for k in f.keys()}
+            ok = (meta.get("format") == FORMAT and meta.get("key") == self.key(inputs)
+                  and meta.get("producer") == self.producer
+                  and json.loads(meta.get("shapes", "{}")) == {k: list(v.shape) for k, v in tensors.items()})
+            if ok and expect is not None:
+                ok = set(expect) == set(tensors) and all(tuple(tensors[k].shape) == tuple(s) for k, s in expect.items())
+        except Exception:
+            ok, tensors = False, {}
+        if not ok:
+            self.rejected += 1
+            return None
+        return tensors
+
+    def write(self, inputs: Any, tensors: Mapping[str, torch.Tensor]) -> Path:
+        path = self.path(inputs)
+        meta = {"format": FORMAT, "key": self.key(inputs), "producer": self.producer,
+                "shapes": json.dumps({k: list(v.shape) for k, v in tensors.items()})}
+        save_atomic(tensors, path, meta)
+        return path
+
+    def get_or_compute(self, inputs: Any, compute: Callable[[], Mapping[str, torch.Tensor]],
+                       expect: Mapping[str, tuple[int, ...]] | None = None) -> dict[str, torch.Tensor]:
+        """Cached tensors for ``inputs``; computed (and stored) on a miss or a bad entry."""
+        hit = self.read(inputs, expect)
+        if hit is not None:
+            self.hits += 1
+            return hit
+        self.misses += 1
+        tensors = {k: v.detach().cpu().contiguous() for k, v in compute().items()}
+        self.write(inputs, tensors)
+        return tensors

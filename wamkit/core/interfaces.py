@@ -1,0 +1,484 @@
+"""Component interfaces: what a plugin implements for each kind.
+
+Every component is a class with a unique ``name`` (its config's ``type`` tag) and a
+pydantic ``Config``. The core builds it as ``cls.build(config, ctx)`` and assembles the
+model from the declarations alone: token groups, mask rules, the expert that carries
+each target, the batch keys each target needs. Nothing in the core names a concrete
+component.
+
+Shape letters: B batch, S joint sequence, L tokens of one group, H heads, Dh head
+width, D hidden width, C latent channels, T frames, h/w latent grid, Ha action horizon,
+A action dim, P future frames of a target, G target grid points.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Mapping
+
+import torch
+from pydantic import BaseModel, ConfigDict
+from torch import nn
+
+from wamkit.core.config.dims import ModelDims
+from wamkit.core.tokens import TokenGroup, TokenLayout
+
+
+class ComponentConfig(BaseModel):
+    """Base of every component config. Subclasses add ``type: Literal["<name>"]``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Token geometry of one training window, derived from data + codec config.
+
+    Attributes:
+        frame_tokens: tokens per latent frame after patchify (all cameras together).
+        grid: ``(h, w)`` token grid of one latent frame.
+        ref_frames: clean reference latent frames (the current observation).
+        future_frames: noisy future latent frames (training only).
+        action_horizon: actions per chunk Ha.
+        action_dim: A.
+        proprio_dim: proprio state width.
+        cameras: camera views laid side by side in the frame.
+        text_len: text context tokens.
+        latent_channels: channels C of the latent codec.
+    """
+
+    frame_tokens: int
+    grid: tuple[int, int]
+    ref_frames: int = 1
+    future_frames: int = 2
+    action_horizon: int = 8
+    action_dim: int = 4
+    proprio_dim: int = 4
+    cameras: int = 1
+    text_len: int = 8
+    latent_channels: int = 4
+
+
+@dataclass(frozen=True)
+class CodecGeometry:
+    """What a latent codec config declares: latent ``channels`` C and its ``spatial_factor``
+    s and ``temporal_factor`` tf (latents ``[B, C, 1 + (T-1)/tf, H/s, W/s]``)."""
+
+    channels: int
+    spatial_factor: int
+    temporal_factor: int
+
+
+@dataclass
+class BuildContext:
+    """What a component may read while it is built."""
+
+    dims: ModelDims
+    geometry: Geometry
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    dtype: torch.dtype = torch.float32
+
+
+class Component(ABC):
+    """Common surface of every registered component."""
+
+    kind: ClassVar[str] = ""
+    name: ClassVar[str] = ""
+    Config: ClassVar[type[ComponentConfig]]
+
+    @classmethod
+    def build(cls, config: ComponentConfig, ctx: BuildContext) -> "Component":
+        """Instantiate from a validated config. Override when construction needs more."""
+        return cls(config, ctx)  # type: ignore[call-arg]
+
+    @classmethod
+    def contract_config(cls, workdir: Path) -> ComponentConfig:
+        """A config the contract suite can build (default: ``cls.Config()``).
+
+        Override when the default config cannot build, e.g. because it needs a local
+        checkpoint path: write a tiny checkpoint under ``workdir`` (an empty folder owned
+        by the suite, one per component) and return a config pointing at it.
+        """
+        return cls.Config()
+
+    @classmethod
+    def preflight(cls, config: ComponentConfig) -> list[str]:
+        """Problems ``wamkit check`` can see without building: ``"field: what is wrong"`` per
+        problem (e.g. a local weights path that does not exist). Default: none."""
+        return []
+
+    @classmethod
+    def summary(cls) -> str:
+        """First line of the class docstring."""
+        return (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+
+
+# --------------------------------------------------------------------------- masks
+
+
+class MaskPolicy(Component):
+    """Who may attend to whom, as block rules over named token groups.
+
+    A policy lays out the *trunk* groups (reference copies, future video, actions) for a
+    geometry and states its rules as ``"query -> key[, key]: pattern"`` strings (see
+    :mod:`wamkit.core.masks`). Targets that add groups (branch streams) contribute their own
+    rules; the config's ``extra_rules`` are applied last and win.
+
+    Contract: :meth:`mask` returns a boolean ``[S, S]`` tensor for the layout, and no
+    query row is empty.
+    """
+
+    kind = "mask_policy"
+    rules: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, config: ComponentConfig, ctx: BuildContext | None = None) -> None:
+        self.config = config
+
+    @abstractmethod
+    def trunk_groups(self, geom: Geometry) -> list[TokenGroup]:
+        """Trunk token groups in sequence order (video groups first, then actions)."""
+
+    def all_rules(self, target_rules: tuple[str, ...] = ()) -> list[str]:
+        """Policy rules, then target rules, then the config's ``extra_rules``."""
+        return [*self.rules, *target_rules, *getattr(self.config, "extra_rules", ())]
+
+    def mask(self, layout: TokenLayout, target_rules: tuple[str, ...] = ()) -> torch.Tensor:
+        """Boolean ``[S, S]`` mask for ``layout`` (rows: queries, True: may attend)."""
+        from wamkit.core.masks import build_mask
+
+        return build_mask(self.all_rules(target_rules), layout)
+
+    def cond_noise_prob(self) -> float:
+        """Probability per sample that a clean conditioning copy of the future video
+        (source ``"future"``, not noisy) is noised at its own flow time in training."""
+        return 0.0
+
+    def inference(self) -> str:
+        """How actions are generated under this policy: ``"cached"`` (one-pass KV cache
+        of the video), ``"joint"`` (video and actions denoised together) or ``"two_stage"``
+        (video first, then actions from its cache)."""
+        return "cached"
+
+
+# --------------------------------------------------------------------------- experts
+
+
+@dataclass
+class ExpertState:
+    """Per-forward state of one expert inside joint attention.
+
+    Attributes:
+        x: hidden states ``[B, L, D]`` of the expert's tokens (all its groups, in order).
+        groups: names of the expert's groups, in the order of ``x``.
+        lengths: tokens per group, same order (they sum to L).
+        extras: expert-specific tensors (time modulation, RoPE tables, text context...).
+    """
+
+    x: torch.Tensor
+    groups: tuple[str, ...]
+    lengths: tuple[int, ...]
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def span(self, name: str) -> slice:
+        """Token range of group ``name`` inside ``x``."""
+        start = 0
+        for g, n in zip(self.groups, self.lengths):
+            if g == name:
+                return slice(start, start + n)
+            start += n
+        raise KeyError(f"group {name!r} not in expert state (groups: {', '.join(self.groups)})")
+
+
+class Expert(nn.Module):
+    """A transformer stack that takes part in the per-layer joint attention.
+
+    The mixture-of-transformers runner (core) calls, for every layer ``i`` and every
+    expert active at that layer: ``q, k, v = attn_qkv(i, state)`` (each
+    ``[B, L, H, Dh]``, after q/k norm and rotary embedding), concatenates all experts'
+    q/k/v in layout order, runs one masked attention, slices the output back and calls
+    ``state = attn_post(i, state, out)`` with ``out`` ``[B, L, H*Dh]``. Experts never
+    share weights; only attention is joint.
+    """
+
+    num_layers: int
+    num_heads: int
+    head_dim: int
+
+    @abstractmethod
+    def attn_qkv(self, layer: int, state: ExpertState) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Query, key, value ``[B, L, H, Dh]`` of the expert's tokens at ``layer``."""
+
+    @abstractmethod
+    def attn_post(self, layer: int, state: ExpertState, attn_out: torch.Tensor) -> ExpertState:
+        """Output projection, residual, cross-attention and FFN after joint attention."""
+
+
+class Backbone(Expert, Component):
+    """The video expert (a Wan2.2-style video DiT).
+
+    ``embed`` patchifies, per video group, latents ``[B, C, Tg, h, w]`` at flow time
+    ``t`` ``[B]`` (0 for clean reference copies) into tokens placed at the group's frame
+    positions; ``predict`` maps final hidden states back to latent velocities.
+    """
+
+    kind = "backbone"
+    patch: ClassVar[tuple[int, int, int]] = (1, 2, 2)
+    """Default patch size (frames, rows, cols); a built instance has its config's."""
+
+    @classmethod
+    def patch_of(cls, config: ComponentConfig) -> tuple[int, int, int]:
+        """Patch size (frames, rows, cols) under ``config``: one token per patch. Geometry
+        is computed from this, before any weights exist."""
+        return tuple(getattr(config, "patch", cls.patch))
+
+    @classmethod
+    def pretrained_prediction(cls, config: ComponentConfig) -> str | None:
+        """What the pretrained weights ``config`` loads were trained to predict (``"velocity"``...),
+        or None when it loads none; the video flow target's ``predict`` must agree."""
+        return None
+
+    @abstractmethod
+    def embed(self, inputs: list[tuple[TokenGroup, torch.Tensor, torch.Tensor]],
+              context: torch.Tensor) -> ExpertState:
+        """Tokens of video groups.
+
+        Args:
+            inputs: ``(group, latents [B, C, Tg, h, w], t [B])`` per group, in layout order;
+                ``t`` is the network time 1000·σ (0 for clean frames).
+            context: ``[B, Lc, text_dim]`` text (+ proprio) context.
+        """
+
+    @abstractmethod
+    def predict(self, state: ExpertState, group: str) -> torch.Tensor:
+        """Velocity prediction ``[B, C, Tg, h, w]`` for the tokens of ``group``."""
+
+
+class ActionExpert(Expert, Component):
+    """The action expert: denoises an action chunk ``[B, Ha, A]`` at one flow time per sample."""
+
+    kind = "action_expert"
+
+    @abstractmethod
+    def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor) -> ExpertState:
+        """Tokens ``[B, Ha, D_a]`` of noisy ``actions`` at flow time ``timesteps`` ``[B]``."""
+
+    @abstractmethod
+    def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:
+        """Velocity prediction ``[B, Ha, A]``."""
+
+
+class Branch(Expert, Component):
+    """Extra expert running in the last layers, forked from the backbone.
+
+    A branch is entered at ``fork_layer`` from the hidden states of one backbone group
+    (``source_group``) and carries one or more *streams*, each a token group that a
+    target declares. Streams never see each other unless a rule says so.
+    """
+
+    kind = "branch"
+    fork_layer: int
+    source_group: str
+
+    @classmethod
+    def layer_span(cls, config: ComponentConfig, num_layers: int) -> tuple[int, int]:
+        """Layers ``(start, stop)`` in which the branch's streams exist."""
+        return 0, num_layers
+
+    @abstractmethod
+    def init_from(self, backbone: Backbone, streams: tuple[str, ...]) -> None:
+        """Initialise from the backbone (e.g. copy its last blocks) for these streams."""
+
+    @abstractmethod
+    def enter(self, source: ExpertState, streams: tuple[str, ...]) -> ExpertState:
+        """Branch state at ``fork_layer`` from the backbone state of ``source_group``."""
+
+
+# --------------------------------------------------------------------------- targets
+
+
+@dataclass(frozen=True)
+class TargetOutput:
+    """A target's loss and the scalars it reports (``metrics`` keys become ``loss/<name>``...)."""
+
+    loss: torch.Tensor
+    metrics: Mapping[str, float] = field(default_factory=dict)
+
+
+class PredictionTarget(Component):
+    """One training objective: what is predicted, from which tokens, against what.
+
+    Declarations the core reads:
+
+    * ``carrier``: the token group whose output the target reads: ``"video"`` (the noisy
+      future video), ``"action"``, or a branch stream group this target adds. Without a
+      :meth:`head` the prediction is that group's expert output (``Expert.predict``);
+      with one, :meth:`predict` gets the group's final hidden states ``[B, L, D]``.
+    * :meth:`groups` / :meth:`rules`: token groups it adds and their mask rules.
+    * ``requires``: batch keys it needs (e.g. ``"teacher.motion.tracks"``).
+    * ``config.weight``: λ in the total loss.
+    * ``config.teacher`` (optional): a teacher config that produces its targets.
+
+    Contract: :meth:`loss` is a finite scalar, deterministic for fixed inputs, with
+    gradients to the prediction.
+    """
+
+    kind = "target"
+    carrier: ClassVar[str] = "video"
+    requires: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
+        self.config = config
+        self.ctx = ctx
+
+    @property
+    def weight(self) -> float:
+        return float(getattr(self.config, "weight", 1.0))
+
+    def groups(self, geom: Geometry, dims: ModelDims) -> list[TokenGroup]:
+        """Token groups this target adds (default: none)."""
+        return []
+
+    def rules(self) -> tuple[str, ...]:
+        """Mask rules for the groups this target adds."""
+        return ()
+
+    def head(self) -> nn.Module | None:
+        """Trainable head mapping carrier hidden states to predictions (None: the
+        carrier expert's own output head is the prediction)."""
+        return None
+
+    @abstractmethod
+    def loss(self, prediction: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> TargetOutput:
+        """Loss of ``prediction`` against ``batch``."""
+
+    @abstractmethod
+    def example(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """A random carrier input (or prediction) and batch for contract checks."""
+
+    def predict(self, carrier_out: torch.Tensor) -> torch.Tensor:
+        """Prediction from the carrier output (through :meth:`head` when it has one)."""
+        h = self.head()
+        return carrier_out if h is None else h(carrier_out)
+
+    # -- targets fed by a teacher: their config has ``teacher`` (a key of ``model.teachers``)
+    def expected(self) -> dict[str, tuple[int, ...]]:
+        """Per-sample shapes this target needs from its teacher's ``outputs`` (none by default)."""
+        return {}
+
+    def check_teacher(self, name: str, outputs: Mapping[str, tuple[int, ...]]) -> None:
+        """Raise a ConfigError naming both config paths when the teacher's outputs do not fit
+        :meth:`expected` (checked before training starts)."""
+        from wamkit.core.errors import ConfigError
+
+        teacher = getattr(self.config, "teacher", None)
+        for key, want in self.expected().items():
+            got = tuple(outputs.get(key, ()))
+            if got != want:
+                raise ConfigError([f"model.teachers.{teacher}: gives {key} {got or 'nothing'}, target "
+                                   f"model.targets.{name} needs {want}{self.shape_hint()}"])
+
+    def shape_hint(self) -> str:
+        """Extra words for :meth:`check_teacher`'s error (e.g. the horizon and grid behind the shapes)."""
+        return ""
+
+    def from_teacher(self, outputs: Mapping[str, torch.Tensor], spatial_factor: int) -> dict[str, torch.Tensor]:
+        """Batch entries from the teacher's outputs stacked per camera (``[B, cameras, ...]``);
+        ``spatial_factor`` is the latent codec's γ (for pixel quantities)."""
+        raise NotImplementedError(f"target {self.name!r} names a teacher but does not implement from_teacher()")
+
+
+# --------------------------------------------------------------------------- frozen encoders
+
+
+class Frozen(nn.Module):
+    """A module that is never trained: ``train()`` is a no-op, gradients are off."""
+
+    def freeze(self) -> "Frozen":
+        for p in self.parameters():
+            p.requires_grad_(False)
+        return self.eval()
+
+    def train(self, mode: bool = True) -> "Frozen":  # noqa: D401
+        return super().train(False)
+
+
+class LatentCodec(Frozen, Component):
+    """Frozen video encoder/decoder between pixels and latents.
+
+    ``encode``: video ``[B, 3, T, H, W]`` in [-1, 1] → latents ``[B, C, T', H/s, W/s]``
+    with ``T' = 1 + (T - 1) // temporal_factor`` (causal: the first frame alone).
+    """
+
+    kind = "latent_codec"
+    channels: int
+    spatial_factor: int
+    temporal_factor: int
+
+    @classmethod
+    def declared(cls, config: ComponentConfig) -> "CodecGeometry":
+        """Channels and compression factors under ``config``, without building the codec
+        (geometry and ``wamkit check`` use this). The default reads the class attributes,
+        so a codec whose factors are configurable must override it; a built instance must
+        report the same values (a contract check)."""
+        return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
+
+    def latent_frames(self, frames: int) -> int:
+        return 1 + (frames - 1) // self.temporal_factor
+
+    @abstractmethod
+    def encode(self, video: torch.Tensor) -> torch.Tensor: ...
+
+    @abstractmethod
+    def decode(self, latents: torch.Tensor) -> torch.Tensor: ...
+
+
+class TextEncoder(Frozen, Component):
+    """Frozen text encoder: prompts → context ``[B, max_len, dim]`` and mask ``[B, max_len]``."""
+
+    kind = "text_encoder"
+    dim: int
+    max_len: int
+
+    @classmethod
+    def width_of(cls, config: ComponentConfig) -> int:
+        """Width of the token states under ``config``, without loading the encoder (``model.dims.text_dim``
+        must equal it); the default reads the class attribute ``dim``."""
+        return int(cls.dim)
+
+    @abstractmethod
+    def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+class Teacher(Frozen, Component):
+    """Frozen target extractor: frames ``[B, 1+P, 3, H, W]`` in [0, 1] → named targets.
+
+    ``outputs`` maps each produced key to its per-sample shape (without B), e.g.
+    ``{"tracks": (P, G, 2), "visible": (P, G)}``.
+    """
+
+    kind = "teacher"
+    inputs: ClassVar[str] = "rgb"
+    """What ``extract`` reads: ``"rgb"`` frames ``[B, 1+P, 3, H, W]`` in [0, 1], or ``"depth"``
+    frames ``[B, 1+P, 1, H, W]`` in metres (needs ``data.depth``)."""
+
+    @property
+    @abstractmethod
+    def outputs(self) -> dict[str, tuple[int, ...]]: ...
+
+    @abstractmethod
+    def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...
+
+
+KINDS: dict[str, type[Component]] = {
+    "backbone": Backbone,
+    "action_expert": ActionExpert,
+    "branch": Branch,
+    "target": PredictionTarget,
+    "mask_policy": MaskPolicy,
+    "latent_codec": LatentCodec,
+    "text_encoder": TextEncoder,
+    "teacher": Teacher,
+}
+"""Component kind → interface class. Hook ``register_<kind>s`` registers each kind."""

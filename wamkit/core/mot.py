@@ -1,0 +1,150 @@
+"""Mixture of transformers: per-layer joint attention over named token groups.
+
+Every layer, each expert with tokens active at that layer computes its own q/k/v
+(``Expert.attn_qkv``); the runner concatenates them in layout order, runs **one** masked
+attention (:func:`wamkit.core.attention.attention`) under the policy's mask restricted to the
+active groups, slices the output back and lets each expert apply its own o-projection,
+cross-attention and FFN (``Expert.attn_post``). Weights are never shared between experts.
+
+The same loop fills a :class:`KVCache` (``record=True``): per layer, the post-RoPE K/V of
+every token that took part. :meth:`MixtureOfTransformers.forward_cached` then runs only the
+query experts (the actions) against the cache — the one-pass inference of Fast-WAM and,
+with the branch's streams in the cache, MT-WAM's motion KV cache.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import torch
+
+from wamkit.core.attention import attention
+from wamkit.core.interfaces import Expert, ExpertState
+from wamkit.core.masks import restrict
+from wamkit.core.tokens import TokenLayout
+
+EnterHook = Callable[[int, dict[str, ExpertState]], None]
+
+
+@dataclass
+class KVCache:
+    """Per-layer keys/values ``[B, L_l, H, Dh]`` of the cached groups active at each layer."""
+
+    k: list[torch.Tensor] = field(default_factory=list)
+    v: list[torch.Tensor] = field(default_factory=list)
+    groups: list[tuple[str, ...]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+
+class MixtureOfTransformers:
+    """Runs experts (by name) through joint attention; holds no parameters of its own."""
+
+    def __init__(self, experts: Mapping[str, Expert], num_layers: int) -> None:
+        geometry = {(e.num_heads, e.head_dim) for e in experts.values()}
+        if len(geometry) != 1:
+            raise ValueError(f"all experts must share heads x head_dim for joint attention, got {geometry}")
+        for name, e in experts.items():
+            if e.num_layers != num_layers:
+                raise ValueError(f"expert {name!r} has {e.num_layers} layers, the model has {num_layers}")
+        self.experts = dict(experts)
+        self.num_layers = num_layers
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _active(layout: TokenLayout, layer: int, states: Mapping[str, ExpertState]) -> TokenLayout:
+        present = {g for s in states.values() for g in s.groups}
+        return layout.select(lambda g: g.active_at(layer) and g.name in present)
+
+    @staticmethod
+    def _runs(active: TokenLayout) -> list[tuple[str, tuple[str, ...]]]:
+        """Consecutive runs of groups of the same expert: ``[(expert, group names)]``."""
+        runs: list[tuple[str, list[str]]] = []
+        for g in active:
+            if runs and runs[-1][0] == g.expert:
+                runs[-1][1].append(g.name)
+            else:
+                if any(r[0] == g.expert for r in runs):
+                    raise ValueError(f"expert {g.expert!r}'s token groups must be contiguous in the layout "
+                                     f"(order: {', '.join(active.names)})")
+                runs.append((g.expert, [g.name]))
+        return [(e, tuple(n)) for e, n in runs]
+
+    @staticmethod
+    def _qkv(expert: Expert, layer: int, state: ExpertState, names: tuple[str, ...]):
+        if state.groups != names:
+            raise ValueError(f"expert state holds groups {state.groups}, layer {layer} needs {names}")
+        return expert.attn_qkv(layer, state)
+
+    # ------------------------------------------------------------------ joint pass
+    def forward(self, states: dict[str, ExpertState], layout: TokenLayout, mask: torch.Tensor,
+                record: bool = False, enter: EnterHook | None = None) -> tuple[dict[str, ExpertState], KVCache | None]:
+        """Run all layers jointly. ``mask`` is ``[S, S]`` over ``layout``; each layer uses
+        its block for the groups active there. ``enter(layer, states)`` may add expert
+        states before a layer (a branch forking from the backbone)."""
+        cache = KVCache() if record else None
+        masks: dict[tuple[str, ...], torch.Tensor] = {}  # one block per distinct active set
+        for layer in range(self.num_layers):
+            if enter is not None:
+                enter(layer, states)
+            active = self._active(layout, layer, states)
+            runs = self._runs(active)
+            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
+            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
+            key = tuple(active.names)
+            if key not in masks:
+                masks[key] = restrict(mask, layout, active)
+            m = masks[key]
+            out = attention(q, k, v, m)
+            start = 0
+            for (e, _), (qe, _, _) in zip(runs, qkv):
+                n = qe.shape[1]
+                states[e] = self.experts[e].attn_post(layer, states[e], out[:, start:start + n])
+                start += n
+            if cache is not None:
+                cache.k.append(k)
+                cache.v.append(v)
+                cache.groups.append(tuple(active.names))
+        return states, cache
+
+    # ------------------------------------------------------------------ cached pass
+    def forward_cached(self, states: dict[str, ExpertState], cache: KVCache, layout: TokenLayout,
+                       mask: torch.Tensor) -> dict[str, ExpertState]:
+        """Run only the experts in ``states`` (the queries) against ``cache``.
+
+        ``layout``/``mask`` describe the whole inference sequence (cached groups and
+        queries); the query rows of ``mask`` are reused, with columns ordered
+        ``[cached groups of the layer | query groups]``.
+        """
+        if len(cache) != self.num_layers:
+            raise ValueError(f"cache has {len(cache)} layers, the model has {self.num_layers}")
+        masks: dict[tuple, torch.Tensor] = {}
+        for layer in range(self.num_layers):
+            active = self._active(layout, layer, states)
+            runs = self._runs(active)
+            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
+            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
+            cached = cache.groups[layer]
+
+            def build(active=active, cached=cached):
+                cols = layout.select(lambda g: g.name in cached)
+                if [g.name for g in cols] != list(cached):
+                    raise ValueError(f"cached groups {cached} are not in layout order")
+                idx = lambda lay: torch.cat([torch.arange(layout.span(g.name).start,  # noqa: E731
+                                                          layout.span(g.name).stop) for g in lay])
+                rows, colidx = idx(active), torch.cat([idx(cols), idx(active)])
+                return mask[rows][:, colidx]
+
+            key = (tuple(active.names), cached)
+            if key not in masks:
+                masks[key] = build()
+            m = masks[key]
+            out = attention(q, torch.cat([cache.k[layer], k], 1), torch.cat([cache.v[layer], v], 1), m)
+            start = 0
+            for (e, _), (qe, _, _) in zip(runs, qkv):
+                n = qe.shape[1]
+                states[e] = self.experts[e].attn_post(layer, states[e], out[:, start:start + n])
+                start += n
+        return states

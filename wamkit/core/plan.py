@@ -1,0 +1,166 @@
+"""Assemble the declarative parts of a model from a validated config: geometry, token
+layout and attention mask. Nothing here names a concrete component; everything comes
+from the registry and the components' declarations. No weights are built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from wamkit.core.config.dims import ModelDims
+from wamkit.core.config.presets import ConfigError
+from wamkit.core.interfaces import BuildContext, CodecGeometry, Geometry, MaskPolicy, PredictionTarget
+from wamkit.core.masks import MaskRuleError, check_inference_closed, check_mask
+from wamkit.core.registry import Registry
+from wamkit.core.registry import registry as live_registry
+from wamkit.core.tokens import TokenGroup, TokenLayout
+
+# Used only when a config names no latent codec / backbone yet (e.g. `wamkit check`):
+# the Wan2.2 VAE's compression and the Wan DiT's patch.
+NOMINAL_CODEC = CodecGeometry(channels=48, spatial_factor=16, temporal_factor=4)
+NOMINAL_PATCH = (1, 2, 2)
+
+
+def codec_geometry(config: Any, reg: Registry | None = None) -> CodecGeometry:
+    """Channels and factors that ``model.latent_codec`` declares (computed from its config)."""
+    reg = reg or live_registry()
+    lc = config.model.latent_codec
+    return NOMINAL_CODEC if lc is None else reg.get("latent_codec", lc.type).declared(lc)
+
+
+def geometry(config: Any, reg: Registry | None = None) -> Geometry:
+    """Token geometry of one training window for ``config``, computed from the component
+    configs' declarations (codec channels and factors, backbone patch), never from class
+    attributes, so every configurable factor is honoured or refused here."""
+    reg = reg or live_registry()
+    m, d = config.model, config.data
+    codec = codec_geometry(config, reg)
+    sf, tf, channels = codec.spatial_factor, codec.temporal_factor, codec.channels
+    patch = NOMINAL_PATCH if m.backbone is None else reg.get("backbone", m.backbone.type).patch_of(m.backbone)
+    h, w = d.image_size
+    cams = len(d.cameras)
+    ph, pw = sf * patch[1], sf * patch[2]
+    if h % ph or w % pw:
+        raise ConfigError([
+            f"data.image_size: {h}x{w} per camera is not divisible by the codec factor x patch ({ph}x{pw}) "
+            f"(model.latent_codec spatial factor {sf}, model.backbone patch {patch[1]}x{patch[2]})"
+        ])
+    sampled = 1 + (d.num_frames - 1) // d.video_stride
+    if (sampled - 1) % tf:
+        raise ConfigError([
+            f"data.num_frames: {sampled} sampled frames (num_frames={d.num_frames}, video_stride="
+            f"{d.video_stride}) do not fill whole latent frames of {tf} (model.latent_codec temporal factor): "
+            f"need (sampled - 1) % {tf} == 0"
+        ])
+    grid = (h // ph, w * cams // pw)
+    return Geometry(
+        frame_tokens=grid[0] * grid[1], grid=grid, ref_frames=1,
+        future_frames=(sampled - 1) // tf, action_horizon=d.action_horizon,
+        action_dim=d.action_dim, proprio_dim=d.proprio_dim,
+        cameras=cams, latent_channels=channels,
+    )
+
+
+def check_encoders(config: Any, reg: Registry | None = None) -> None:
+    """Every component's :meth:`~wamkit.core.interfaces.Component.preflight` (local weight paths...)
+    and the frozen encoders' declared widths against the model's (``wamkit check`` and the
+    training/eval pipelines call this before any weights are loaded)."""
+    reg = reg or live_registry()
+    m = config.model
+    problems = []
+    for kind, path in (("latent_codec", "model.latent_codec"), ("text_encoder", "model.text_encoder"),
+                       ("backbone", "model.backbone")):
+        cfg = getattr(m, kind)
+        if cfg is not None:
+            problems += [f"{path}.{p}" for p in reg.get(kind, cfg.type).preflight(cfg)]
+    for name, cfg in m.teachers.items():
+        problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
+    if m.init_from:
+        from wamkit.core.runs import resolve
+        from wamkit.core.weights import CheckpointError
+
+        try:
+            resolve(m.init_from)
+        except CheckpointError as exc:
+            problems.append(f"model.init_from: {exc}")
+    if problems:
+        raise ConfigError(problems)
+    te = m.text_encoder
+    if te is not None:
+        width = reg.get("text_encoder", te.type).width_of(te)
+        if width != m.dims.text_dim:
+            raise ConfigError([f"model.dims.text_dim: {m.dims.text_dim}, but model.text_encoder ({te.type!r}) gives "
+                               f"{width}-d token states; set model.dims.text_dim={width} or choose a text encoder "
+                               f"of width {m.dims.text_dim}"])
+
+
+@dataclass
+class Assembly:
+    """The declarative model: geometry, components' declarations, layout and mask."""
+
+    geometry: Geometry
+    dims: ModelDims
+    policy: MaskPolicy
+    targets: dict[str, PredictionTarget]
+    layout: TokenLayout
+    target_rules: tuple[str, ...]
+
+    def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
+        return self.policy.mask(layout or self.layout, self.target_rules)
+
+
+def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> Assembly:
+    """Build layout and mask from ``config``; checks every mask rule against the layout."""
+    reg = reg or live_registry()
+    geom = geom or geometry(config, reg)
+    dims = config.model.dims
+    ctx = BuildContext(dims=dims, geometry=geom)
+    policy_cfg = config.model.mask_policy
+    policy: MaskPolicy = reg.get("mask_policy", policy_cfg.type).build(policy_cfg, ctx)
+    targets = {name: reg.get("target", t.type).build(t, ctx) for name, t in config.model.targets.items()}
+    groups = list(policy.trunk_groups(geom))
+    rules: list[str] = []
+    for name, t in targets.items():
+        for g in t.groups(geom, dims):
+            if g.expert == "branch":  # stream groups live where the branch does
+                b = config.model.branch
+                if b is None:
+                    raise ConfigError([f"model.targets.{name}: adds the branch stream {g.name!r}, which needs "
+                                       f"model.branch (registered: {', '.join(reg.names('branch'))})"])
+                span = reg.get("branch", b.type).layer_span(b, dims.num_layers)
+                g = TokenGroup(g.name, g.expert, g.length, g.frame_size, g.first_frame, g.source, g.noisy,
+                               g.inference, span)
+            groups.append(g)
+        rules += t.rules()
+    for name, tcfg in config.model.targets.items():
+        teacher = getattr(tcfg, "teacher", None)
+        if isinstance(teacher, str) and teacher not in config.model.teachers:
+            raise ConfigError([f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
+                               f"(have: {', '.join(config.model.teachers) or 'none'})"])
+    _check_prediction(config, targets, reg)
+    layout = TokenLayout.of(groups)
+    asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
+    try:
+        mask = asm.mask()
+        check_mask(mask, layout, where=f"mask policy {policy.name!r}")
+        if policy.inference() != "joint":
+            check_inference_closed(mask, layout)
+    except MaskRuleError as exc:
+        raise ConfigError([f"model.mask_policy: {exc}"]) from None
+    return asm
+
+
+def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:
+    """Pretrained backbone weights keep the parameterisation they were trained for."""
+    bb = config.model.backbone
+    want = None if bb is None else reg.get("backbone", bb.type).pretrained_prediction(bb)
+    if want is None:
+        return
+    for name, t in targets.items():
+        got = getattr(t, "parameterisation", None)
+        if t.carrier == "video" and got is not None and got != want:
+            raise ConfigError([f"model.targets.{name}.predict: {got!r}, but model.backbone.checkpoint holds weights "
+                               f"trained to predict {want!r}; set model.targets.{name}.predict={want}"])

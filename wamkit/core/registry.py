@@ -1,0 +1,275 @@
+"""Plugin manager and component registry.
+
+Loading order: the built-in modules of :data:`DEFAULT_PLUGINS`, then every plugin of the
+``wamkit`` entry-point group (optionally limited by ``WAMKIT_LOAD_PLUGINS``), then
+``check_pending()``. Each ``register_<kind>s`` hook implementation is then called once
+per plugin with a ``register`` callback bound to that plugin, so the registry knows who
+contributed each component, rejects duplicates naming both plugins, and reports a hook
+that raises with the plugin's name. ``WAMKIT_TRACE_PLUGINS=1`` prints every hook call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import sys
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import pluggy
+
+from wamkit.core import hookspecs
+from wamkit.core.errors import PluginError, UnknownComponent
+from wamkit.core.interfaces import KINDS, Component, ComponentConfig
+from wamkit.core.io import load_yaml
+
+ENTRY_POINT_GROUP = "wamkit"
+
+DEFAULT_PLUGINS: tuple[str, ...] = (
+    "wamkit.components.models",
+    "wamkit.components.encoders",
+    "wamkit.components.teachers",
+    "wamkit.components.masks",
+    "wamkit.components.targets",
+    "wamkit.components.mtwam.streams",
+    "wamkit.components.presets",
+    "wamkit.cli.commands",
+    "wamkit.cli.data",
+    "wamkit.cli.world",
+)
+
+HOOK_KIND: dict[str, str] = {
+    "register_backbones": "backbone",
+    "register_action_experts": "action_expert",
+    "register_branches": "branch",
+    "register_targets": "target",
+    "register_mask_policies": "mask_policy",
+    "register_latent_codecs": "latent_codec",
+    "register_text_encoders": "text_encoder",
+    "register_teachers": "teacher",
+    "register_presets": "preset",
+    "register_commands": "command",
+}
+"""Hook name → registry kind (every component kind of ``KINDS`` plus presets and commands)."""
+
+
+@dataclass
+class Registration:
+    kind: str
+    name: str
+    obj: Any
+    plugin: str
+
+
+@dataclass
+class PluginInfo:
+    name: str
+    version: str
+    module: str
+    builtin: bool
+    hooks: list[str] = field(default_factory=list)
+
+
+class Registry:
+    """Everything the loaded plugins registered, by kind and name."""
+
+    def __init__(self) -> None:
+        self._items: dict[str, dict[str, Registration]] = {k: {} for k in HOOK_KIND.values()}
+        self.plugins: dict[str, PluginInfo] = {}
+
+    # -- adding
+    def add(self, kind: str, name: str, obj: Any, plugin: str) -> None:
+        owner = self._items[kind].get(name)
+        if owner is not None:
+            raise PluginError(
+                f"duplicate {kind} name {name!r}: registered by plugin {owner.plugin!r} "
+                f"and again by plugin {plugin!r}"
+            )
+        self._items[kind][name] = Registration(kind, name, obj, plugin)
+
+    # -- reading
+    def names(self, kind: str) -> list[str]:
+        return sorted(self._items[kind])
+
+    def entries(self, kind: str) -> list[Registration]:
+        return [self._items[kind][n] for n in self.names(kind)]
+
+    def entry(self, kind: str, name: str) -> Registration:
+        if name not in self._items[kind]:
+            raise UnknownComponent(kind, name, self.names(kind))
+        return self._items[kind][name]
+
+    def get(self, kind: str, name: str) -> Any:
+        return self.entry(kind, name).obj
+
+    def contributed_by(self, plugin: str) -> dict[str, list[str]]:
+        out: dict[str, list[str]] = {}
+        for kind, items in self._items.items():
+            for reg in items.values():
+                if reg.plugin == plugin:
+                    out.setdefault(kind, []).append(reg.name)
+        return {k: sorted(v) for k, v in out.items()}
+
+
+def check_component(kind: str, cls: Any, plugin: str) -> str:
+    """Validate a component class against its kind's interface; returns its name."""
+    iface = KINDS[kind]
+    where = f"plugin {plugin!r}: {kind} {getattr(cls, '__name__', cls)!r}"
+    if not (isinstance(cls, type) and issubclass(cls, iface)):
+        raise PluginError(f"{where} must be a subclass of wamkit.core.interfaces.{iface.__name__}")
+    name = getattr(cls, "name", "")
+    if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "").isalnum():
+        raise PluginError(f"{where} needs a class attribute `name` (letters, digits, '-', '_')")
+    config = getattr(cls, "Config", None)
+    if not (isinstance(config, type) and issubclass(config, ComponentConfig)):
+        raise PluginError(f"{where} needs a `Config` subclass of wamkit.core.interfaces.ComponentConfig")
+    type_field = config.model_fields.get("type")
+    if type_field is None or getattr(type_field.annotation, "__args__", None) != (name,):
+        raise PluginError(f"{where}: Config must declare `type: Literal[{name!r}] = {name!r}`")
+    if config.model_config.get("extra") != "forbid":
+        raise PluginError(f"{where}: Config must keep extra='forbid'")
+    undocumented = [f for f, info in config.model_fields.items() if not info.description]
+    if undocumented:
+        raise PluginError(f"{where}: Config fields without a description: {', '.join(undocumented)}")
+    return name
+
+
+def _trace(msg: str) -> None:
+    if os.environ.get("WAMKIT_TRACE_PLUGINS") == "1":
+        print(f"[wamkit plugins] {msg}", file=sys.stderr)
+
+
+def _allowlist() -> set[str] | None:
+    raw = os.environ.get("WAMKIT_LOAD_PLUGINS")
+    if raw is None:
+        return None
+    return {p.strip() for p in raw.split(",") if p.strip()}
+
+
+def _dist_version(dist: Any) -> str:
+    try:
+        return dist.version if dist is not None else "unknown"
+    except Exception:  # pragma: no cover - broken metadata
+        return "unknown"
+
+
+def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True) -> tuple[pluggy.PluginManager, dict[str, PluginInfo]]:
+    """A plugin manager with built-ins, entry-point plugins and ``extra`` plugin objects."""
+    from wamkit.core import __version__
+
+    pm = pluggy.PluginManager("wamkit")
+    pm.add_hookspecs(hookspecs)
+    infos: dict[str, PluginInfo] = {}
+    for modname in DEFAULT_PLUGINS:
+        mod = importlib.import_module(modname)
+        pm.register(mod, name=modname)
+        infos[modname] = PluginInfo(modname, __version__, modname, builtin=True)
+    if entry_points:
+        allow = _allowlist()
+        for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+            if allow is not None and ep.name not in allow:
+                _trace(f"skip entry point {ep.name!r} (not in WAMKIT_LOAD_PLUGINS)")
+                continue
+            if pm.has_plugin(ep.name):
+                continue
+            try:
+                mod = ep.load()
+            except Exception as exc:
+                raise PluginError(f"plugin {ep.name!r} ({ep.value}) failed to import: {exc!r}") from exc
+            _trace(f"load entry point {ep.name!r} -> {ep.value}")
+            pm.register(mod, name=ep.name)
+            infos[ep.name] = PluginInfo(ep.name, _dist_version(ep.dist), ep.value, builtin=False)
+    for obj in extra:
+        name = getattr(obj, "__name__", None) or type(obj).__name__
+        pm.register(obj, name=name)
+        infos[name] = PluginInfo(name, "local", getattr(obj, "__module__", name), builtin=False)
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        raise PluginError(f"plugin {pm.get_name(exc.plugin)!r}: {exc}") from exc
+    return pm, infos
+
+
+def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True) -> Registry:
+    """Load all plugins and collect their registrations."""
+    pm, infos = make_plugin_manager(extra, entry_points)
+    reg = Registry()
+    reg.plugins = infos
+    for hook_name, kind in HOOK_KIND.items():
+        caller = getattr(pm.hook, hook_name)
+        for impl in caller.get_hookimpls():  # in registration order: built-ins first
+            plugin = pm.get_name(impl.plugin) or "?"
+            reg.plugins.setdefault(plugin, PluginInfo(plugin, "unknown", plugin, False)).hooks.append(hook_name)
+            _trace(f"call {hook_name} of plugin {plugin!r}")
+
+            def register(obj: Any, *, name: str | None = None, _kind: str = kind, _plugin: str = plugin) -> Any:
+                key = _registered_name(_kind, obj, name, _plugin)
+                _trace(f"  {_plugin} registers {_kind} {key!r}")
+                reg.add(_kind, key, obj, _plugin)
+                return obj
+
+            try:
+                impl.function(register=register)
+            except PluginError:
+                raise
+            except Exception as exc:
+                raise PluginError(f"plugin {plugin!r} raised in {hook_name}: {exc!r}") from exc
+    return reg
+
+
+def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:
+    if kind in KINDS:
+        if name is not None and name != getattr(obj, "name", None):
+            raise PluginError(f"plugin {plugin!r}: a component is registered under its class attribute "
+                              f"`name`; got name={name!r} for {getattr(obj, '__name__', obj)!r}")
+        return check_component(kind, obj, plugin)
+    if kind == "preset":
+
+        return preset_name(obj, name, plugin)
+    if kind == "command":
+        cname = name or getattr(obj, "name", None)
+        if not cname or not callable(getattr(obj, "run", None)):
+            raise PluginError(f"plugin {plugin!r}: a command needs a `name` and a `run(args)` method")
+        return cname
+    raise PluginError(f"unknown registration kind {kind!r}")  # pragma: no cover
+
+
+_REGISTRY: Registry | None = None
+
+
+def registry() -> Registry:
+    """The process-wide registry, loaded on first use."""
+    global _REGISTRY
+    if _REGISTRY is None:
+        _REGISTRY = load_registry()
+    return _REGISTRY
+
+
+@contextlib.contextmanager
+def using_registry(reg: Registry) -> Iterator[Registry]:
+    """Temporarily make ``reg`` the process-wide registry (tests, tools)."""
+    global _REGISTRY
+    old, _REGISTRY = _REGISTRY, reg
+    try:
+        yield reg
+    finally:
+        _REGISTRY = old
+
+
+def component(kind: str, name: str) -> type[Component]:
+    return registry().get(kind, name)
+
+
+def preset_name(obj: Any, name: str | None, plugin: str) -> str:
+    """Registered name of a preset given as a path or a mapping."""
+    if isinstance(obj, (str, Path)):
+        data = load_yaml(Path(obj))
+        return name or data.get("name") or Path(obj).stem
+    if isinstance(obj, Mapping):
+        if not (name or obj.get("name")):
+            raise PluginError(f"plugin {plugin!r}: a preset mapping needs a `name`")
+        return name or obj["name"]
+    raise PluginError(f"plugin {plugin!r}: a preset must be a YAML path or a mapping, got {type(obj).__name__}")

@@ -1,0 +1,49 @@
+"""Where a run keeps what: the folder layout, read by the plan (``model.init_from``), training,
+evaluation and ``wamkit imagine`` alike. Writing is :mod:`wamkit.runtime.train.checkpoint`'s job.
+
+::
+
+    runs/<name>/
+      config.yaml            the fully resolved config + wamkit, schema and plugin versions
+      normalization.json     action/state statistics
+      codec.safetensors      a data-fitted latent codec's weights (the config names it relatively)
+      metrics.jsonl          one JSON object per step
+      loss.png               loss curves (end of run, or `wamkit plot`)
+      last                   name of the newest complete checkpoint
+      checkpoints/<step>/    model.safetensors, optimizer.safetensors, trainer.json,
+                             normalization.json
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from wamkit.core.errors import CheckpointError
+
+CONFIG_FILE = "config.yaml"
+CODEC_FILE = "codec.safetensors"
+"""A data-fitted latent codec's weights inside the run folder (the run config names it relatively)."""
+
+
+def latest(run: Path) -> Path | None:
+    """The run's newest complete checkpoint folder (``last`` points at it), or None."""
+    pointer = Path(run) / "last"
+    if not pointer.is_file():
+        return None
+    ckpt = Path(run) / "checkpoints" / pointer.read_text().strip()
+    return ckpt if (ckpt / "trainer.json").is_file() else None
+
+
+def resolve(path: str | Path) -> tuple[Path, Path]:
+    """``(run dir, checkpoint dir)`` for a run directory (its last checkpoint) or one checkpoint
+    folder inside a run; ``CheckpointError`` naming the path otherwise."""
+    p = Path(path).expanduser().absolute()
+    if (p / CONFIG_FILE).is_file():
+        ckpt = latest(p)
+        if ckpt is None:
+            raise CheckpointError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
+        return p, ckpt
+    if (p / "model.safetensors").is_file() and (p.parent.parent / CONFIG_FILE).is_file():
+        return p.parent.parent, p
+    raise CheckpointError(f"{p}: not a wamkit run directory ({CONFIG_FILE}) or checkpoint folder "
+                          "(model.safetensors inside runs/<name>/checkpoints/<step>)")

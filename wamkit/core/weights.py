@@ -1,0 +1,240 @@
+"""Weights in and out: strict safetensors loading, Wan2.2 DiT and Fast-WAM imports, and
+the action-expert initialisation from the video expert.
+
+Every loader first checks the complete key set and every shape against the model and
+reports *all* problems by name (:class:`CheckpointError`) before a single weight changes.
+
+Key layouts understood by :func:`convert_fastwam_state_dict` (prefixes ``model.``,
+``mot.``, ``dit.`` are stripped):
+
+* official Fast-WAM release: ``mixtures.<video|action>.blocks.<i>.<rest>``;
+* lerobot ``fastwam`` policy: ``layers.<i>.blocks.<video|action>.<rest>``;
+* both: ``mixtures.<video|action>.<rest>`` and ``proprio_encoder.<rest>``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import torch
+import torch.nn.functional as F
+from safetensors import safe_open
+from safetensors.torch import save_file
+from torch import nn
+
+from wamkit.core.errors import CheckpointError
+
+# --------------------------------------------------------------------------- files
+
+
+def safetensors_files(path: str | os.PathLike) -> list[Path]:
+    """The ``.safetensors`` shards of ``path`` (a file, or a folder with or without an index)."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise CheckpointError(f"{p}: no such file or folder")
+    index = sorted(p.glob("*.safetensors.index.json"))
+    if index:
+        shards = sorted(set(json.loads(index[0].read_text())["weight_map"].values()))
+        return [p / s for s in shards]
+    files = sorted(p.glob("*.safetensors"))
+    if not files:
+        raise CheckpointError(f"{p}: no .safetensors files")
+    return files
+
+
+def read_shapes(files: Iterable[Path]) -> dict[str, tuple[tuple[int, ...], Path]]:
+    """Key → (shape, file) from the headers only (no tensor is read)."""
+    out: dict[str, tuple[tuple[int, ...], Path]] = {}
+    for f in files:
+        try:
+            with safe_open(str(f), framework="pt") as h:
+                for k in h.keys():
+                    out[k] = (tuple(h.get_slice(k).get_shape()), f)
+        except Exception as exc:  # corrupt header, truncated file...
+            raise CheckpointError(f"{f}: not a readable safetensors file ({exc})") from exc
+    return out
+
+
+def check_keys(expected: Mapping[str, torch.Tensor], found: Mapping[str, tuple[int, ...]], where: str,
+               rename: Mapping[str, str] | None = None) -> None:
+    """Raise :class:`CheckpointError` listing missing, unexpected and mis-shaped keys."""
+    rename = rename or {}
+    problems = []
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    bad = sorted(k for k in set(expected) & set(found) if tuple(expected[k].shape) != tuple(found[k]))
+    show = lambda k: rename.get(k, k)  # noqa: E731
+    if missing:
+        problems.append(f"missing {len(missing)} key(s): " + ", ".join(map(show, missing[:20]))
+                        + (" ..." if len(missing) > 20 else ""))
+    if unexpected:
+        problems.append(f"unexpected {len(unexpected)} key(s): " + ", ".join(map(show, unexpected[:20]))
+                        + (" ..." if len(unexpected) > 20 else ""))
+    for k in bad[:20]:
+        problems.append(f"shape of {show(k)}: checkpoint {tuple(found[k])}, model {tuple(expected[k].shape)}")
+    if problems:
+        raise CheckpointError(f"{where} does not match the model:\n  " + "\n  ".join(problems))
+
+
+def load_strict(module: nn.Module, path: str | os.PathLike,
+                key_map: Mapping[str, str] | None = None) -> None:
+    """Load safetensors weights into ``module``; all keys and shapes are checked first.
+
+    ``key_map`` maps checkpoint keys to module keys (identity when omitted).
+    """
+    files = safetensors_files(path)
+    shapes = read_shapes(files)
+    key_map = key_map or {k: k for k in shapes}
+    found = {key_map[k]: s for k, (s, _) in shapes.items() if k in key_map}
+    unmapped = [k for k in shapes if k not in key_map]
+    expected = module.state_dict()
+    inverse = {v: k for k, v in key_map.items()}
+    check_keys(expected, {**found, **{k: shapes[k][0] for k in unmapped}}, str(path), rename=inverse)
+    tensors: dict[str, torch.Tensor] = {}
+    for f in files:
+        with safe_open(str(f), framework="pt") as h:
+            for k in h.keys():
+                tensors[key_map[k]] = h.get_tensor(k)
+    with torch.no_grad():
+        for k, v in module.state_dict().items():
+            v.copy_(tensors[k].to(v.dtype))
+
+
+def save_atomic(tensors: Mapping[str, torch.Tensor], path: str | os.PathLike,
+                metadata: Mapping[str, str] | None = None) -> None:
+    """Write a safetensors file through a temp file + rename (never a half-written file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp, metadata=dict(metadata or {}))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# --------------------------------------------------------------------------- Wan2.2 DiT
+
+
+def load_wan22_dit(backbone: nn.Module, path: str | os.PathLike) -> None:
+    """Load a Wan2.2 DiT checkpoint (original key layout) into the video expert, strictly."""
+    load_strict(backbone, path)
+
+
+# --------------------------------------------------------------------------- Fast-WAM
+
+
+_EXPERT = {"video": "backbone", "action": "action_expert"}
+_PREFIXES = ("model.", "mot.", "dit.")
+_LEGACY = re.compile(r"^mixtures\.(video|action)\.blocks\.(\d+)\.(.+)$")
+_LEROBOT = re.compile(r"^layers\.(\d+)\.blocks\.(video|action)\.(.+)$")
+_MIXTURE = re.compile(r"^mixtures\.(video|action)\.(.+)$")
+
+
+def fastwam_key(key: str) -> str | None:
+    """wamkit key of a Fast-WAM checkpoint key (None when it is not a model weight)."""
+    changed = True
+    while changed:
+        changed = False
+        for p in _PREFIXES:
+            if key.startswith(p):
+                key, changed = key[len(p):], True
+    if key.startswith("proprio_encoder."):
+        return key
+    if m := _LEGACY.match(key):
+        return f"{_EXPERT[m[1]]}.blocks.{m[2]}.{m[3]}"
+    if m := _LEROBOT.match(key):
+        return f"{_EXPERT[m[2]]}.blocks.{m[1]}.{m[3]}"
+    if m := _MIXTURE.match(key):
+        return f"{_EXPERT[m[1]]}.{m[2]}"
+    return None
+
+
+def convert_fastwam_state_dict(sd: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Rename a Fast-WAM state dict (either layout) to wamkit keys; unknown keys are an error."""
+    out, unknown = {}, []
+    for k, v in sd.items():
+        new = fastwam_key(k)
+        (unknown.append(k) if new is None else out.__setitem__(new, v))
+    if unknown:
+        raise CheckpointError(f"keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
+    return out
+
+
+def import_fastwam(model: nn.Module, path: str | os.PathLike) -> None:
+    """Load a Fast-WAM checkpoint (official or lerobot layout, safetensors) into a
+    :class:`wamkit.runtime.wam.WorldActionModel`, strictly."""
+    shapes = read_shapes(safetensors_files(path))
+    key_map = {k: fastwam_key(k) for k in shapes}
+    unknown = [k for k, v in key_map.items() if v is None]
+    if unknown:
+        raise CheckpointError(f"{path}: keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
+    expected = {k for k in model.state_dict() if k.split(".")[0] in ("backbone", "action_expert", "proprio_encoder")}
+    sub = _Subset(model, expected)
+    load_strict(sub, path, key_map=key_map)
+
+
+class _Subset(nn.Module):
+    """A view of some of ``model``'s state-dict entries, for strict partial loads."""
+
+    def __init__(self, model: nn.Module, keys: set[str]) -> None:
+        super().__init__()
+        object.__setattr__(self, "_sd", {k: v for k, v in model.state_dict().items() if k in keys})
+
+    def state_dict(self, *a, **kw):  # type: ignore[override]
+        return self._sd
+
+
+# --------------------------------------------------------------------------- action expert init
+
+
+def resize_linear(t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """Resize each mismatched dimension in turn by 1-D linear interpolation (align_corners)."""
+    out = t.double()
+    for dim, size in enumerate(shape):
+        if out.shape[dim] == size:
+            continue
+        moved = out.movedim(dim, -1)
+        flat = moved.reshape(-1, 1, moved.shape[-1])
+        flat = F.interpolate(flat, size=size, mode="linear", align_corners=True)
+        out = flat.reshape(*moved.shape[:-1], size).movedim(-1, dim)
+    return out
+
+
+def init_action_expert_from_backbone(action_expert: nn.Module, backbone_state: Mapping[str, torch.Tensor],
+                                     skip_prefixes: tuple[str, ...] = ("action_encoder.", "head."),
+                                     alpha_scaling: bool = True) -> list[str]:
+    """Initialise the action expert from same-named video-expert tensors (method-notes C.4).
+
+    Each mismatched dimension is linearly interpolated; when the last (input) dimension
+    shrank and the tensor has ≥ 2 dims, it is multiplied by ``sqrt(d_src / d_tgt)`` to keep
+    a Linear's output variance. Returns the keys that were initialised.
+    """
+    target = action_expert.state_dict()
+    missing = [k for k in target if not k.startswith(skip_prefixes) and k not in backbone_state]
+    if missing:
+        raise CheckpointError(f"video expert lacks action-expert keys: {', '.join(missing[:20])}")
+    done = []
+    with torch.no_grad():
+        for k, v in target.items():
+            if k.startswith(skip_prefixes):
+                continue
+            src = backbone_state[k]
+            if src.ndim != v.ndim:
+                raise CheckpointError(f"{k}: video expert has {src.ndim} dims, action expert {v.ndim}")
+            new = resize_linear(src, tuple(v.shape))
+            if alpha_scaling and v.ndim >= 2 and src.shape[-1] != v.shape[-1]:
+                new = new * math.sqrt(src.shape[-1] / v.shape[-1])
+            v.copy_(new.to(v.dtype))
+            done.append(k)
+    return done

@@ -1,0 +1,117 @@
+"""Fitting latent codecs on the training data, content-addressed in the cache.
+
+A codec class that sets ``fits_on_data = True`` (``conv-vae``) is trained on the dataset's
+own windows the first time a config needs it with ``weights: null``. Its weights are keyed
+by the **content** of the datasets (:func:`dataset_fingerprint`), the data geometry
+(cameras, image size, window) and the codec config, so a regenerated dataset or a changed
+recipe never reuses stale weights, and every later run with the same inputs loads them.
+
+    config = ensure_codec(config, dataset, log)      # weights filled in, fitted if needed
+    wamkit codec train --preset mt-wam               # the same, explicitly, with a report
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from wamkit.components.codecs.conv_vae import fit_conv_vae, psnr, save_codec, throughput  # noqa: F401
+from wamkit.core.cache import TensorCache, fingerprint
+from wamkit.core.io import write_text_atomic
+from wamkit.core.registry import registry
+
+FIT_VERSION = 1
+
+
+def dataset_fingerprint(root: Path, chunk: int = 1 << 20) -> str:
+    """sha256 over a LeRobot dataset's content: every file under ``meta/`` and ``data/`` in
+    full, and each video file's size with its first and last ``chunk`` bytes (the videos
+    are large; their metadata and table rows change whenever they do)."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = path.relative_to(root).as_posix()
+        if rel.startswith((".", "wamkit")) or "/." in rel:
+            continue
+        h.update(rel.encode() + b"\0")
+        size = path.stat().st_size
+        h.update(str(size).encode() + b"\0")
+        with open(path, "rb") as f:
+            if rel.startswith(("meta/", "data/")) or size <= 2 * chunk:
+                h.update(f.read())
+            else:
+                h.update(f.read(chunk))
+                f.seek(size - chunk)
+                h.update(f.read(chunk))
+    return h.hexdigest()
+
+
+def collect_windows(dataset: Any, fit: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """``fit.windows`` training windows spread evenly over the episodes that are not held out,
+    and up to 64 windows of the held-out episodes (every ``fit.holdout_every``-th), as
+    ``[N, 3, T, H, W]``."""
+    episodes = dataset.window_episodes()                                    # [N] episode of each window
+    uniq = np.unique(episodes)
+    held = set(uniq[fit.holdout_every - 1::fit.holdout_every].tolist()) if len(uniq) >= fit.holdout_every else set()
+    is_held = np.isin(episodes, list(held))
+    train_idx, hold_idx = np.flatnonzero(~is_held), np.flatnonzero(is_held)
+
+    def spread(idx: np.ndarray, k: int) -> list[int]:
+        if len(idx) <= k:
+            return idx.tolist()
+        return idx[np.linspace(0, len(idx) - 1, k).round().astype(int)].tolist()
+
+    def load(idx: list[int]) -> torch.Tensor:
+        if not idx:
+            return torch.zeros(0)
+        return torch.stack([dataset[i]["video"] for i in idx])
+
+    return load(spread(train_idx, fit.windows)), load(spread(hold_idx, 64))
+
+
+def ensure_codec(config: Any, dataset: Any, log: Callable[[str], None] = print) -> Any:
+    """``config`` with ``model.latent_codec.weights`` filled in when its codec fits on data
+    and names no weights: the cached fit for this data and recipe, fitted now on a miss."""
+    path, _ = fitted_codec(config, dataset, log)
+    if path is None:
+        return config
+    data = config.model_dump(mode="json")
+    data["model"]["latent_codec"]["weights"] = str(path)
+    return type(config).model_validate(data)
+
+
+def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
+                 force: bool = False) -> tuple[Path | None, dict[str, Any]]:
+    """``(weights path, fit report)`` of the config's data-fitted codec (None when the codec
+    does not fit on data or already names its weights)."""
+    lc = config.model.latent_codec
+    cls = registry().get("latent_codec", lc.type)
+    if not getattr(cls, "fits_on_data", False) or getattr(lc, "weights", None) is not None:
+        return None, {}
+    from wamkit.runtime.train.pipeline import cache_root
+
+    d = config.data
+    inputs = {"datasets": [dataset_fingerprint(s.root) for s in dataset.sources], "cameras": list(d.cameras),
+              "image_size": list(d.image_size), "num_frames": d.num_frames, "video_stride": d.video_stride}
+    cache = TensorCache(cache_root() / "codecs", fingerprint(lc.type, lc.model_dump(mode="json", exclude={"weights"}),
+                                                             version=FIT_VERSION))
+    path, report_path = cache.path(inputs), cache.path(inputs).with_suffix(".json")
+    if not force and cache.read(inputs) is not None:
+        report = json.loads(report_path.read_text()) if report_path.is_file() else {}
+        log(f"latent codec {lc.type!r}: fitted weights from the cache ({path})")
+        return path, report
+    log(f"latent codec {lc.type!r}: fitting on the training data ({lc.fit.steps} steps; cached afterwards)")
+    train, held = collect_windows(dataset, lc.fit)
+    codec, report = cls.fit(lc, train, log, held)
+    state = {k: v.detach().cpu().contiguous() for k, v in codec.state_dict().items()}
+    cache.write(inputs, state)
+    write_text_atomic(report_path, json.dumps(report, indent=1))
+    held_txt = f", held-out PSNR {report['psnr_holdout']:.2f} dB" if "psnr_holdout" in report else ""
+    log(f"latent codec {lc.type!r}: fitted in {report['fit_seconds']:.0f} s, train PSNR {report['psnr_train']:.2f} dB"
+        f"{held_txt} → {path}")
+    return path, report

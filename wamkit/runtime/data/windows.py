@@ -1,0 +1,182 @@
+"""Training windows from LeRobot datasets (v3.0, read through ``LeRobotDataset``).
+
+One sample is the current frame and what follows it inside its episode:
+
+* ``video`` ``[3, n, H, C·W]`` in [−1, 1]: the current frame and every ``video_stride``-th
+  future frame up to ``num_frames − 1`` (n = 1 + (num_frames − 1)/video_stride), each
+  camera resized to ``image_size`` and laid side by side (the reference layout);
+* ``video_is_pad`` ``[n]``: frames past the episode end (clamped by LeRobot);
+* ``actions`` ``[Ha, A]`` (normalised) with ``actions_is_pad`` ``[Ha]``, Ha = num_frames − 1;
+* ``proprio`` ``[P]`` (normalised state at the current frame); ``task`` and ``prompt``;
+* ``dataset_index``, ``episode_index``, ``frame_index`` (for caches and teachers).
+
+Several datasets are concatenated; they must share fps, cameras and dims. Every mismatch is
+a :class:`DatasetError` naming the dataset, the key and the expected value.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import Dataset
+
+from wamkit.runtime.data.normalize import Normalizer, compute_stats
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot serve the configured windows."""
+
+
+@dataclass(frozen=True)
+class Source:
+    root: Path
+    repo_id: str
+
+
+def _open(src: Source, delta: dict[str, list[float]] | None):
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    if not (src.root / "meta" / "info.json").is_file():
+        raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: no LeRobot dataset there (meta/info.json missing)")
+    try:
+        return LeRobotDataset(src.repo_id, root=src.root, delta_timestamps=delta)
+    except DatasetError:
+        raise
+    except Exception as exc:
+        raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: cannot be opened ({type(exc).__name__}: {exc})") from exc
+
+
+def side_by_side(views: list[torch.Tensor], image_size, mode: str = "rgb") -> torch.Tensor:
+    """Camera views ``[n, ch, h0, w0]`` (float) → ``[ch, n, H, C·W]``: each resized to
+    ``image_size`` (bilinear with antialiasing for RGB, nearest for depth), then laid side by
+    side in the given camera order. Training windows and live evaluation observations both go
+    through this function, so the model sees the same pixels in both."""
+    h, w = image_size
+    out = []
+    for x in views:
+        if tuple(x.shape[-2:]) != (h, w):
+            x = (F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+                 if mode == "rgb" else F.interpolate(x, size=(h, w), mode="nearest"))
+        out.append(x)
+    return torch.cat(out, dim=-1).permute(1, 0, 2, 3).contiguous()
+
+
+def to_model_range(video: torch.Tensor) -> torch.Tensor:
+    """RGB in [0, 1] → the model's [−1, 1]."""
+    return video.clamp(0, 1) * 2 - 1
+
+
+class WindowDataset(Dataset):
+    """Fixed-shape training windows over one or more LeRobot datasets."""
+
+    def __init__(self, data_cfg: Any, sources: list[Source], normalizer: Normalizer | None = None) -> None:
+        if not sources:
+            raise DatasetError("no datasets given")
+        self.cfg = data_cfg
+        self.cameras = list(data_cfg.cameras)
+        self.image_keys = [f"observation.images.{c}" for c in self.cameras]
+        self.n_video = 1 + (data_cfg.num_frames - 1) // data_cfg.video_stride
+        self.horizon = data_cfg.num_frames - 1
+        plain = [_open(s, None) for s in sources]
+        fps = {s.repo_id: d.fps for s, d in zip(sources, plain)}
+        if len(set(fps.values())) > 1:
+            raise DatasetError(f"datasets must share one fps, got {fps}")
+        self.fps = next(iter(fps.values()))
+        for src, ds in zip(sources, plain):
+            self._validate(src, ds)
+        self.depth_keys = [f"observation.depth.{c}" for c in self.cameras] if data_cfg.depth else []
+        delta = {k: [i * data_cfg.video_stride / self.fps for i in range(self.n_video)]
+                 for k in self.image_keys + self.depth_keys}
+        delta[data_cfg.action_key] = [i / self.fps for i in range(self.horizon)]
+        self.sources = sources
+        self.datasets = [_open(s, delta) for s in sources]
+        self.offsets = np.cumsum([0] + [len(d) for d in self.datasets])
+        self.normalizer = normalizer or self.compute_normalizer()
+        self.normalizer.check_dims({data_cfg.action_key: data_cfg.action_dim, data_cfg.state_key: data_cfg.proprio_dim},
+                                   where="data normalisation stats")
+
+    def _validate(self, src: Source, ds) -> None:
+        feats = ds.meta.features
+        where = f"dataset {src.repo_id!r} at {src.root}"
+        for key in self.image_keys:
+            if key not in feats:
+                have = sorted(k for k in feats if k.startswith("observation.images."))
+                raise DatasetError(f"{where}: no camera {key!r} (data.cameras; the dataset has: {', '.join(have)})")
+        if self.cfg.depth:
+            for c in self.cameras:
+                if f"observation.depth.{c}" not in feats:
+                    raise DatasetError(f"{where}: data.depth is set but there is no 'observation.depth.{c}' "
+                                       f"(build the demo with depth, or turn data.depth off)")
+        for key, want, field in ((self.cfg.action_key, self.cfg.action_dim, "data.action_dim"),
+                                 (self.cfg.state_key, self.cfg.proprio_dim, "data.proprio_dim")):
+            if key not in feats:
+                raise DatasetError(f"{where}: no feature {key!r}")
+            got = tuple(feats[key]["shape"])
+            if got != (want,):
+                raise DatasetError(f"{where}: {key!r} has shape {got}, expected ({want},) ({field})")
+
+    def compute_normalizer(self) -> Normalizer:
+        """Exact statistics of actions and state over every frame of every dataset."""
+        stats = {}
+        for key in (self.cfg.action_key, self.cfg.state_key):
+            cols = [np.asarray(d.hf_dataset.with_format("numpy")[key]) for d in self.datasets]
+            stats[key] = compute_stats(cols)
+        return Normalizer(stats, self.cfg.normalization)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def window_episodes(self) -> np.ndarray:
+        """``[N]`` a global episode id of every window (dataset ``d``'s episodes offset by ``d·10⁶``),
+        read from the tables without decoding any video."""
+        return np.concatenate([np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"]).astype(np.int64)
+                               + d * 1_000_000 for d, ds in enumerate(self.datasets)])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"window {index} out of range [0, {len(self)})")
+        d = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        return d, index - int(self.offsets[d])
+
+    def _side_by_side(self, item: dict, keys: list[str], mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Frames ``[ch, n, H, C·W]`` of ``keys`` resized and laid side by side, and their pads."""
+        video = side_by_side([item[key].float() for key in keys], self.cfg.image_size, mode)
+        return video, torch.stack([item[f"{key}_is_pad"] for key in keys]).any(0)
+
+    def _frames(self, item: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        video, pad = self._side_by_side(item, self.image_keys, "rgb")
+        return to_model_range(video), pad
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        d, local = self.locate(index)
+        item = self.datasets[d][local]
+        video, video_pad = self._frames(item)
+        state = item[self.cfg.state_key]
+        state = state[0] if state.ndim == 2 else state
+        task = item.get("task", "")
+        extra = {}
+        if self.depth_keys:  # LeRobot decodes depth video to millimetres
+            extra["depth"] = self._side_by_side(item, self.depth_keys, "depth")[0] / 1000.0
+        return {
+            **extra,
+            "video": video, "video_is_pad": video_pad,
+            "actions": self.normalizer.normalize(self.cfg.action_key, item[self.cfg.action_key].float()),
+            "actions_is_pad": item[f"{self.cfg.action_key}_is_pad"],
+            "proprio": self.normalizer.normalize(self.cfg.state_key, state.float()),
+            "task": task, "prompt": self.cfg.prompt_template.format(task=task),
+            "dataset_index": d, "episode_index": int(item["episode_index"]), "frame_index": int(item["frame_index"]),
+        }
+
+    def tasks(self) -> list[str]:
+        """Every task string of every dataset."""
+        out: list[str] = []
+        for ds in self.datasets:
+            out += [t for t in ds.meta.tasks.index if t not in out]
+        return out

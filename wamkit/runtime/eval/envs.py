@@ -1,0 +1,128 @@
+"""Simulated evaluation environments with the training-time observation pipeline.
+
+Every env offers the same small interface the harness drives:
+
+* ``reset(seed) -> observation`` — the goal variation, start state and any perturbation are
+  functions of ``seed`` (and the env's :class:`~wamkit.runtime.eval.perturb.Perturbation`);
+* ``step(action) -> (observation, success, done)`` — ``success``: the env's success flag
+  after the action; ``done``: the episode cannot go on (truncated / terminated);
+* ``instruction`` (the current episode's task text) and ``close()``.
+
+Observations follow :mod:`wamkit.runtime.eval.protocol` and are rendered exactly as the demo dataset
+was recorded (:class:`wamkit.runtime.sim.metaworld.TaskSim`: same cameras, resolution, renderer settings,
+corner cameras turned the right way up), plus ``observation.environment_state`` (Meta-World's
+full 39-d observation) for oracle policies.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from wamkit.runtime.eval.perturb import Perturbation, SceneEditor
+from wamkit.runtime.sim.metaworld import TaskSim, quiet, task_text
+
+
+def eval_seed(seed: int, task_index: int, episode: int) -> int:
+    """Episode seeds of evaluation: disjoint streams from the demo build's ``[seed, task, attempt]``."""
+    return int(np.random.SeedSequence([seed, task_index, episode, 0xE7A1]).generate_state(1)[0])
+
+
+class MetaWorldEnv:
+    """One Meta-World v3 task rendered like the demo dataset, optionally perturbed."""
+
+    def __init__(self, task: str, image_size: Sequence[int] = (64, 64),
+                 cameras: Sequence[str] = ("corner", "gripperPOV"),
+                 perturbation: Perturbation | None = None, max_steps: int = 200) -> None:
+        with quiet():
+            self.sim = TaskSim(task, 0, image_size, cameras, depth=False)
+        self.task = task
+        self.perturbation = perturbation or Perturbation()
+        self.max_steps = max_steps
+        self.editor = SceneEditor(self.sim.env, tuple(cameras))
+        self.instruction = task_text(task)
+        self._rng = np.random.default_rng(0)
+        self._t = 0
+
+    def _observation(self, obs: np.ndarray) -> dict[str, Any]:
+        out = self.sim.render()
+        for k, img in out.items():
+            out[k] = self.editor.image(self.perturbation, img, self._rng)
+        out["observation.state"] = np.asarray(obs[:4], dtype=np.float32)
+        out["observation.environment_state"] = np.asarray(obs, dtype=np.float32)
+        out["task"] = self.instruction
+        return out
+
+    def reset(self, seed: int) -> dict[str, Any]:
+        p = self.perturbation
+        self._rng = p.rng(seed)
+        sim = self.sim
+        with quiet():
+            obs = sim.reset(seed, lambda: self.editor.before_reset(p, self._rng))
+        # Meta-World moves the goal site in the model after its last mj_forward, so the first
+        # render would show the previous episode's goal; recompute the derived positions.
+        import mujoco
+
+        mujoco.mj_forward(sim.model, sim.data)
+        self.instruction = self.editor.instruction(p, self.task, task_text(self.task))
+        self._t = 0
+        return self._observation(obs)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool, bool]:
+        a = np.clip(np.asarray(action, dtype=np.float32).reshape(-1), -1.0, 1.0)
+        with quiet():
+            obs, _, terminated, truncated, info = self.sim.env.step(a)
+        self._t += 1
+        done = bool(terminated or truncated) or self._t >= self.max_steps
+        return self._observation(obs), bool(info.get("success", 0.0)), done
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+class ExpertPolicy:
+    """Meta-World's scripted expert behind the policy protocol (an oracle for the harness)."""
+
+    cameras: list[str] = []
+    image_size = (64, 64)
+
+    def __init__(self, task: str) -> None:
+        from metaworld.policies import ENV_POLICY_MAP
+
+        self.name = "expert"
+        self.policy = ENV_POLICY_MAP[task]()
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, observation: dict[str, Any]) -> np.ndarray:
+        with quiet():
+            a = self.policy.get_action(observation["observation.environment_state"])
+        return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
+
+
+def make_libero(task: str, image_size: Sequence[int] = (256, 256), cameras: Sequence[str] = (),
+                max_steps: int | None = None, perturbation: Perturbation | None = None):
+    """A LIBERO task named ``<suite>/<task id>`` (e.g. ``libero_spatial/0``) for the harness."""
+    from wamkit.runtime.eval.libero import make_libero_env
+
+    suite, _, tid = task.partition("/")
+    if not tid.isdigit():
+        raise ValueError(f"LIBERO task {task!r}: expected '<suite>/<task id>', e.g. libero_spatial/0")
+    return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
+
+
+def check_env(name: str) -> None:
+    """Raise a clear error before any worker starts when ``name`` cannot run here."""
+    if name == "libero":
+        from wamkit.runtime.eval.libero import _import_libero, find_assets
+
+        _import_libero()
+        find_assets(None)
+    elif name not in ENVS:
+        raise ValueError(f"unknown env {name!r} (allowed: {', '.join(ENVS)})")
+
+
+ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero}
+"""Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""

@@ -1,0 +1,377 @@
+"""The closed-loop evaluation harness: episodes, workers, results on disk, resume, summary.
+
+::
+
+    <out>/
+      eval.json                      what was evaluated: policy identity (checkpoint hash), spec
+      episodes/<cell>/<task>/<k>.json one per finished episode (seed, success, steps, latency)
+      videos/<cell>__<task>__<k>.mp4 selected rollouts, cameras side by side
+      summary.json, summary.md       success per cell and task, per axis, throughput
+      robustness.png                 (suites with perturbations) success per axis and level
+
+A *cell* is a :class:`~wamkit.runtime.eval.perturb.Perturbation` label (``clean``, ``camera-2``, ...).
+Episode ``k`` of a task has the same seed in every cell, so cells are paired comparisons.
+Resuming: episodes whose JSON exists are never rerun; an existing ``eval.json`` that names
+another checkpoint or spec is refused (:class:`EvalError`) before anything runs.
+
+Workers (``workers`` > 0) are long-lived processes started from a forkserver; each loads the
+policy once and keeps one environment per task, and the parent writes every result
+atomically as it arrives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import sys
+import time
+import traceback
+import warnings
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from wamkit.core.io import write_text_atomic
+from wamkit.runtime.eval.perturb import Perturbation
+from wamkit.runtime.eval.protocol import PolicyError
+from wamkit.runtime.eval.spec import DEFAULT_TASKS, EvalError, EvalSpec, PolicySpec, episode_seed, suite_cells  # noqa: F401
+from wamkit.runtime.eval.summary import plot_robustness, summarize, summary_markdown  # noqa: F401
+
+# --------------------------------------------------------------------------- policies
+
+
+def detect_kind(path: str) -> str:
+    if path == "expert":
+        return "expert"
+    p = Path(path).expanduser()
+    if (p / "config.yaml").is_file() or ((p / "model.safetensors").is_file() and (p / "trainer.json").is_file()):
+        return "wamkit"
+    from wamkit.runtime.eval.peers import resolve_pretrained_path
+
+    try:
+        resolve_pretrained_path(p)
+    except PolicyError as exc:
+        raise EvalError(f"{path}: neither a wamkit run/checkpoint (config.yaml, model.safetensors) nor a lerobot "
+                        f"policy ({exc})") from None
+    return "lerobot"
+
+
+def build_policy(spec: PolicySpec, task: str | None = None):
+    if spec.kind == "wamkit":
+        from wamkit.runtime.eval.policy import WamPolicy
+
+        return WamPolicy(spec.path, **spec.options)
+    if spec.kind == "lerobot":
+        from wamkit.runtime.eval.peers import load_peer
+
+        return load_peer(spec.path, **spec.options)
+    if spec.kind == "expert":
+        from wamkit.runtime.eval.envs import ExpertPolicy
+
+        return ExpertPolicy(task)
+    raise EvalError(f"unknown policy kind {spec.kind!r} (allowed: wamkit, lerobot, expert)")
+
+
+def policy_identity(spec: PolicySpec) -> dict[str, Any]:
+    """What the results were produced by: kind, resolved weights file and its SHA-256."""
+    if spec.kind == "expert":
+        return {"kind": "expert"}
+    from wamkit.runtime.eval.peers import resolve_pretrained_path
+    from wamkit.runtime.eval.policy import resolve_checkpoint
+
+    try:
+        weights = (resolve_checkpoint(spec.path)[1] if spec.kind == "wamkit"
+                   else resolve_pretrained_path(spec.path)) / "model.safetensors"
+    except PolicyError as exc:
+        raise EvalError(str(exc)) from None
+    h = hashlib.sha256()
+    with open(weights, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return {"kind": spec.kind, "weights": str(weights.resolve()), "sha256": h.hexdigest(),
+            "options": dict(sorted(spec.options.items()))}
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_steps: int,
+                record: bool) -> tuple[dict[str, Any], list[np.ndarray]]:
+    """One rollout; returns its record and (when ``record``) the frames, cameras side by side."""
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
+    t_start = time.perf_counter()
+    obs = env.reset(seed, init_state=episode) if getattr(env, "episode_indexed", False) else env.reset(seed)
+    policy.reset()
+    if hasattr(policy, "replan_ms"):
+        policy.replan_ms.clear()
+    frames: list[np.ndarray] = []
+    cams = sorted(k for k in obs if k.startswith("observation.images."))
+
+    def snap(o):
+        if record:
+            frames.append(np.concatenate([o[k] for k in cams], axis=1))
+
+    snap(obs)
+    act_ms: list[float] = []
+    digest = hashlib.sha1()
+    success, steps = False, 0
+    for steps in range(1, max_steps + 1):
+        t0 = time.perf_counter()
+        action = policy.act(obs)
+        act_ms.append((time.perf_counter() - t0) * 1000)
+        digest.update(np.asarray(action, dtype=np.float32).tobytes())
+        obs, success, done = env.step(action)
+        snap(obs)
+        if success or done:
+            break
+    replan = list(getattr(policy, "replan_ms", []) or [])
+    rec = {
+        "task": task, "cell": cell, "episode": episode, "seed": seed, "instruction": env.instruction,
+        "success": bool(success), "steps": steps, "actions_sha1": digest.hexdigest(), "wall_s": round(time.perf_counter() - t_start, 3),
+        "latency_ms": {"act_mean": float(np.mean(act_ms)), "act_p50": float(np.percentile(act_ms, 50)),
+                       "act_p95": float(np.percentile(act_ms, 95)),
+                       "replan_mean": float(np.mean(replan)) if replan else None, "replans": len(replan)},
+    }
+    return rec, frames
+
+
+class _Runner:
+    """A policy plus one env per task (reused across cells and episodes)."""
+
+    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec) -> None:
+        self.spec, self.eval_spec = spec, eval_spec
+        self.policies: dict[str | None, Any] = {}
+        self.envs: dict[str, Any] = {}
+
+    def policy(self, task: str):
+        key = task if self.spec.kind == "expert" else None
+        if key not in self.policies:
+            self.policies[key] = build_policy(self.spec, task)
+        return self.policies[key]
+
+    def env(self, task: str, cell: str, image_size, camera_keys):
+        """The task's env (built on first use), set to ``cell``; :func:`evaluate` has checked that
+        the env exists and that only Meta-World gets perturbation cells."""
+        if task not in self.envs:
+            from wamkit.runtime.eval.envs import ENVS
+            from wamkit.runtime.sim.metaworld import CAMERA_KEYS, DEFAULT_CAMERAS
+
+            cameras: tuple[str, ...] = ()
+            if self.eval_spec.env == "metaworld":  # policy camera keys -> MuJoCo camera names
+                names = {v: k for k, v in CAMERA_KEYS.items()}
+                cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
+            self.envs[task] = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
+                                                       max_steps=self.eval_spec.max_steps)
+        env = self.envs[task]
+        if hasattr(env, "perturbation"):
+            env.perturbation = Perturbation.parse(cell)
+        return env
+
+    def __call__(self, job: dict[str, Any]):
+        policy = self.policy(job["task"])
+        env = self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
+                       list(getattr(policy, "cameras", []) or []))
+        return run_episode(policy, env, job["task"], job["cell"], job["episode"], job["seed"],
+                           self.eval_spec.max_steps, job["record"])
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
+def _parent_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+
+
+def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int) -> None:
+    import torch
+
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(threads)
+    runner = None
+    try:
+        runner = _Runner(spec, eval_spec)
+        while True:
+            try:
+                job = jobs.get(timeout=2)
+            except queue_mod.Empty:
+                job = ...
+            if not _parent_alive(parent):  # the evaluation was killed: do not linger, and do not
+                results.cancel_join_thread()  # wait at exit to flush results nobody will read
+                break
+            if job is None:
+                break
+            if job is ...:
+                continue
+            try:
+                rec, frames = runner(job)
+                results.put(("ok", job, rec, frames))
+            except Exception:
+                results.put(("error", job, traceback.format_exc(), None))
+    except Exception:
+        results.put(("error", None, traceback.format_exc(), None))
+    finally:
+        if runner is not None:
+            runner.close()
+
+
+# --------------------------------------------------------------------------- the whole evaluation
+
+
+def episode_path(out: Path, cell: str, task: str, episode: int) -> Path:
+    return out / "episodes" / cell / task / f"{episode:03d}.json"
+
+
+def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
+    """Refuse a results dir made by another policy or spec; write the manifest otherwise."""
+    path = out / "eval.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise EvalError(f"{path}: unreadable ({exc}); remove it or choose another --out") from None
+        diffs = [k for k in ("policy", "spec") if old.get(k) != manifest[k]]
+        if diffs:
+            detail = []
+            for k in diffs:
+                a, b = old.get(k) or {}, manifest[k]
+                keys = sorted({*a, *b})
+                detail += [f"{k}.{x}: {a.get(x)!r} -> {b.get(x)!r}" for x in keys if a.get(x) != b.get(x)]
+            raise EvalError(f"{out} holds results of another evaluation ({'; '.join(detail)}); "
+                            "use another --out, or delete the folder to start over")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(manifest, indent=1) + "\n")
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int = 3) -> None:
+    """MP4 (mp4v) of RGB frames ``[H, W, 3]``, upscaled ``scale``× (nearest), written atomically."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * scale, h * scale))
+    if not writer.isOpened():
+        raise EvalError(f"{path}: OpenCV cannot open an mp4v writer")
+    for f in frames:
+        big = cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+        writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    writer.release()
+    os.replace(tmp, path)
+
+
+def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
+             log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary."""
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    out = Path(out)
+    for c in spec.cells:
+        Perturbation.parse(c)
+    from wamkit.runtime.eval.envs import check_env
+    from wamkit.runtime.eval.libero import LiberoError
+
+    try:
+        check_env(spec.env)
+    except (LiberoError, ValueError) as exc:
+        raise EvalError(f"--env {spec.env}: {exc}") from None
+    if spec.env != "metaworld" and spec.cells != ("clean",):
+        raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
+    manifest = {"policy": policy_identity(policy), "spec": spec.key()}
+    check_results_dir(out, manifest)
+    jobs = []
+    for cell in spec.cells:
+        for task in spec.tasks:
+            for k in range(spec.episodes):
+                if not episode_path(out, cell, task, k).is_file():
+                    jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
+                                 "record": k < spec.videos})
+    total = len(spec.cells) * len(spec.tasks) * spec.episodes
+    log(f"eval: {len(jobs)} of {total} episodes to run ({total - len(jobs)} done) -> {out}")
+    t0 = time.perf_counter()
+    done = 0
+
+    def save(job, rec, frames):
+        nonlocal done
+        if frames:
+            name = f"{job['cell']}__{job['task']}__{job['episode']:03d}.mp4"
+            write_video(out / "videos" / name, frames)
+        write_text_atomic(episode_path(out, job["cell"], job["task"], job["episode"]), json.dumps(rec, indent=1))
+        done += 1
+        log(f"eval: [{done}/{len(jobs)}] {job['cell']} {job['task']} #{job['episode']}: "
+            f"{'success' if rec['success'] else 'fail'} in {rec['steps']} steps")
+
+    if jobs and workers <= 0:
+        import torch
+
+        before = torch.get_num_threads()
+        if threads:
+            torch.set_num_threads(threads)
+        runner = _Runner(policy, spec)
+        try:
+            for job in jobs:
+                rec, frames = runner(job)
+                save(job, rec, frames)
+        finally:
+            runner.close()
+            torch.set_num_threads(before)
+    elif jobs:
+        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save)
+    wall = time.perf_counter() - t0
+    summary = summarize(out, spec)
+    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
+                             "episodes_per_min": round(60 * len(jobs) / wall, 2) if jobs and wall > 0 else None}
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(out / "summary.md", summary_markdown(summary))
+    if len(spec.cells) > 1:
+        plot_robustness(summary, out / "robustness.png")
+    return summary
+
+
+def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
+    ctx = mp.get_context("forkserver")
+    jq, rq = ctx.Queue(), ctx.Queue()
+    threads = threads or max(1, (os.cpu_count() or 1) // n)
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid()), daemon=True)
+             for _ in range(n)]
+    for p in procs:
+        p.start()
+    for job in jobs:
+        jq.put(job)
+    for _ in procs:
+        jq.put(None)
+    pending = len(jobs)
+    try:
+        while pending:
+            try:
+                status, job, rec, frames = rq.get(timeout=5)
+            except queue_mod.Empty:
+                if not any(p.is_alive() for p in procs):
+                    raise EvalError(f"eval workers exited with {pending} episodes unfinished") from None
+                continue
+            if status == "error":
+                where = f"episode {job['cell']}/{job['task']}/{job['episode']}" if job else "worker start-up"
+                raise EvalError(f"eval: {where} failed:\n{rec}")
+            save(job, rec, frames)
+            pending -= 1
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=10)
+        for q in (jq, rq):
+            q.close()
+            q.join_thread()

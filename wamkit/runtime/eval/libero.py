@@ -1,0 +1,299 @@
+"""LIBERO benchmark support (optional extra: ``pip install -e '.[libero]'``).
+
+What works without the simulator (pure Python + numpy/torch, tested everywhere):
+
+* **Task suites** — :func:`list_suites`, :func:`list_tasks`, :func:`get_task`: the five
+  suites ``libero_spatial``, ``libero_object``, ``libero_goal``, ``libero_10``, ``libero_90``,
+  in the official task order (task order index 0, the one lerobot and the published
+  results use), read from the installed ``hf-libero`` package's files *without importing it*
+  (importing ``libero.libero`` writes ``~/.libero/config.yaml`` as a side effect), or from a
+  folder the user passes (the package's ``libero/libero`` layout: ``bddl_files/<suite>/``,
+  ``init_files/<suite>/`` and, for the official order, ``benchmark/libero_suite_task_map.py``).
+* **BDDL** — :func:`read_bddl` / :func:`parse_bddl`: problem, domain, the ``(:language ...)``
+  instruction, fixtures, objects, objects of interest and the goal, with LIBERO's
+  s-expression grammar (``;`` comments, parenthesised groups).
+* **Init states** — :func:`load_init_states`: the official ``<task>.pruned_init`` files, a
+  ``torch.save`` zip archive holding a pickled ``numpy.ndarray`` float64 ``[N, 1 + nq + nv]``
+  (N = 50; each row is a flattened MuJoCo state ``[time, qpos, qvel]`` as robosuite's
+  ``MjSimState.flatten()`` writes it). Loaded with ``weights_only=True`` and only the numpy
+  reconstruction globals allowed, so a file cannot run code.
+* **Observation / action mapping** — :func:`map_observation`, :func:`map_action`: lerobot's
+  LIBERO conventions (``lerobot.envs.libero`` + ``LiberoProcessorStep``), so a policy trained
+  on lerobot's LIBERO datasets sees what it saw in training:
+
+  =================================  ====================================================
+  wamkit key                         from the robosuite observation
+  =================================  ====================================================
+  ``observation.images.image``       ``agentview_image`` rotated 180° (``[::-1, ::-1]``)
+  ``observation.images.image2``      ``robot0_eye_in_hand_image`` rotated 180°
+  ``observation.state`` float32 [8]  ``robot0_eef_pos`` (3) + axis-angle of
+                                     ``robot0_eef_quat`` (x, y, z, w) (3) +
+                                     ``robot0_gripper_qpos`` (2)
+  ``task``                           the task's instruction
+  =================================  ====================================================
+
+  Actions are 7-d ``[dx, dy, dz, droll, dpitch, dyaw, gripper]`` for robosuite's OSC_POSE
+  controller in delta mode, each in ``[-1, 1]``; gripper ``-1`` opens, ``+1`` closes.
+
+What needs the simulator and LIBERO's scene assets (not on every machine) —
+:func:`make_libero_env` returns a :class:`LiberoEnv` with the same small interface as the
+Meta-World evaluation env (:class:`wamkit.runtime.eval.envs.MetaWorldEnv`):
+
+* ``reset(seed) -> observation`` — restores official init state ``seed % N`` (pass
+  ``init_state=i`` to choose it directly; the official protocol runs episode ``i`` from
+  init state ``i``), then steps 10 no-op actions so objects settle, as lerobot does;
+* ``step(action) -> (observation, success, done)`` — ``success``: LIBERO's goal check after
+  the action; ``done``: success, the env ended, or the suite's step budget
+  (:data:`MAX_STEPS`) is spent;
+* ``instruction`` (the task text) and ``close()``.
+
+The package is imported lazily; a missing package, missing robosuite or missing assets
+raise :class:`LiberoUnavailable` saying what to install and where assets are looked for.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the LIBERO API in one place)
+    ACTION_DIM,
+    ASSET_SUBDIRS,
+    CAMERAS,
+    INSTALL_HINT,
+    MAX_STEPS,
+    NOOP_ACTION,
+    SETTLE_STEPS,
+    STATE_DIM,
+    SUITES,
+    BDDLProblem,
+    LiberoError,
+    LiberoFiles,
+    LiberoTask,
+    LiberoUnavailable,
+    _check_suite,
+    _package_root,
+    get_task,
+    instruction_from_name,
+    libero_files,
+    list_suites,
+    list_tasks,
+    load_init_states,
+    parse_bddl,
+    read_bddl,
+)
+
+# --------------------------------------------------------------------------- observations, actions
+
+
+def quat2axisangle(quat: np.ndarray) -> np.ndarray:
+    """Axis-angle ``[3]`` of a quaternion ``(x, y, z, w)`` (robosuite's convention), computed in
+    float32 like lerobot's ``LiberoProcessorStep``."""
+    q = np.asarray(quat, dtype=np.float32).reshape(-1)
+    if q.shape != (4,):
+        raise LiberoError(f"robot0_eef_quat has shape {np.shape(quat)}, expected (4,) (x, y, z, w)")
+    w = np.clip(q[3], np.float32(-1.0), np.float32(1.0))
+    den = np.sqrt(np.maximum(np.float32(1.0) - w * w, np.float32(0.0)))
+    if den <= 1e-10:
+        return np.zeros(3, dtype=np.float32)
+    angle = np.float32(2.0) * np.arccos(w)
+    return (q[:3] / den * angle).astype(np.float32)
+
+
+def _vector(raw: Mapping[str, Any], key: str, n: int) -> np.ndarray:
+    if key not in raw:
+        raise LiberoError(f"raw LIBERO observation has no {key!r} (keys: {', '.join(sorted(raw))})")
+    v = np.asarray(raw[key], dtype=np.float32).reshape(-1)
+    if v.shape != (n,):
+        raise LiberoError(f"{key} has shape {np.shape(raw[key])}, expected ({n},)")
+    return v
+
+
+def libero_state(raw: Mapping[str, Any]) -> np.ndarray:
+    """float32 [8]: eef position (3), eef axis-angle (3), gripper finger qpos (2)."""
+    pos = _vector(raw, "robot0_eef_pos", 3)
+    quat = _vector(raw, "robot0_eef_quat", 4)
+    grip = _vector(raw, "robot0_gripper_qpos", 2)
+    return np.concatenate([pos, quat2axisangle(quat), grip]).astype(np.float32)
+
+
+def map_observation(raw: Mapping[str, Any], task: str,
+                    cameras: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """A robosuite/LIBERO observation dict -> wamkit's layout (:mod:`wamkit.runtime.eval.protocol`).
+
+    Images are rotated 180° (LIBERO renders them upside down; lerobot's datasets store them
+    rotated) and copied, uint8 ``[H, W, 3]``. ``cameras``: robosuite key -> wamkit camera key
+    (default :data:`CAMERAS`).
+    """
+    out: dict[str, Any] = {}
+    for src, dst in (CAMERAS if cameras is None else cameras).items():
+        if src not in raw:
+            raise LiberoError(f"raw LIBERO observation has no camera {src!r} "
+                              f"(keys: {', '.join(sorted(raw))})")
+        img = np.asarray(raw[src])
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise LiberoError(f"{src} has shape {img.shape}, expected [H, W, 3]")
+        if img.dtype != np.uint8:
+            raise LiberoError(f"{src} is {img.dtype}, expected uint8")
+        out[f"observation.images.{dst}"] = np.ascontiguousarray(img[::-1, ::-1])
+    out["observation.state"] = libero_state(raw)
+    out["task"] = str(task)
+    return out
+
+
+def map_action(action: Any) -> np.ndarray:
+    """A policy action (dataset units) -> the float64 [7] robosuite's OSC_POSE controller takes,
+    clipped to its ``[-1, 1]`` range. lerobot's LIBERO datasets store this action unchanged."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.ndim == 2 and a.shape[0] == 1:
+        a = a[0]
+    if a.shape != (ACTION_DIM,):
+        raise LiberoError(f"LIBERO action has shape {np.shape(action)}, expected ({ACTION_DIM},): "
+                          f"[dx, dy, dz, droll, dpitch, dyaw, gripper]")
+    if not np.all(np.isfinite(a)):
+        raise LiberoError(f"LIBERO action is not finite: {a}")
+    return np.clip(a, -1.0, 1.0)
+
+
+# --------------------------------------------------------------------------- environment
+
+
+def asset_locations(assets_dir: str | os.PathLike[str] | None = None) -> list[Path]:
+    """Where LIBERO's scene assets are looked for, in order: ``assets_dir``,
+    ``$WAMKIT_LIBERO_ASSETS``, the package's ``libero/libero/assets``, ``~/.cache/libero/assets``
+    (the last two are where ``libero.libero.get_assets_path`` looks)."""
+    locs: list[Path] = []
+    if assets_dir is not None:
+        locs.append(Path(assets_dir).expanduser())
+    if os.environ.get("WAMKIT_LIBERO_ASSETS"):
+        locs.append(Path(os.environ["WAMKIT_LIBERO_ASSETS"]).expanduser())
+    pkg = _package_root()
+    if pkg is not None:
+        locs.append(pkg / "assets")
+    locs.append(Path(os.path.expanduser("~")) / ".cache" / "libero" / "assets")
+    return locs
+
+
+def find_assets(assets_dir: str | os.PathLike[str] | None = None) -> Path:
+    """The first asset folder that has all of :data:`ASSET_SUBDIRS`, else :class:`LiberoUnavailable`."""
+    locs = asset_locations(assets_dir)
+    for loc in locs:
+        if all((loc / s).is_dir() for s in ASSET_SUBDIRS):
+            return loc
+    looked = "\n".join(f"  {p}" for p in locs)
+    raise LiberoUnavailable(
+        f"LIBERO's scene assets were not found. Looked in:\n{looked}\nEach needs the folders "
+        f"{', '.join(ASSET_SUBDIRS)} (the 'lerobot/libero-assets' data set, or the assets/ "
+        f"folder of a LIBERO checkout). Copy them to one of these places, or pass assets_dir= "
+        f"(or set WAMKIT_LIBERO_ASSETS).")
+
+
+def _import_libero() -> Any:
+    missing = [m for m in ("libero", "robosuite", "bddl") if importlib.util.find_spec(m) is None]
+    if missing or _package_root() is None:
+        raise LiberoUnavailable(f"the LIBERO simulator is not installed (missing: "
+                                f"{', '.join(missing) or 'libero.libero'}). Install it with "
+                                f"{INSTALL_HINT}; it also needs LIBERO's scene assets (see "
+                                f"find_assets).")
+    import libero.libero as ll
+
+    return ll
+
+
+class LiberoEnv:
+    """One LIBERO task, observations and actions in wamkit's layout (see the module doc)."""
+
+    episode_indexed = True
+    """The harness passes the episode index as ``init_state`` (the official protocol: episode k
+    starts from init state k)."""
+
+    def __init__(self, task: LiberoTask, sim: Any, init_states: np.ndarray | None,
+                 max_steps: int, cameras: Mapping[str, str] | None = None,
+                 settle_steps: int = SETTLE_STEPS) -> None:
+        self.task = task
+        self.sim = sim
+        self.init_states = init_states
+        self.max_steps = int(max_steps)
+        self.cameras = dict(CAMERAS if cameras is None else cameras)
+        self.settle_steps = int(settle_steps)
+        self.instruction = task.instruction
+        self._t = 0
+
+    def _observation(self, raw: Mapping[str, Any]) -> dict[str, Any]:
+        return map_observation(raw, self.instruction, self.cameras)
+
+    def reset(self, seed: int, init_state: int | None = None) -> dict[str, Any]:
+        self.sim.seed(int(seed))
+        raw = self.sim.reset()
+        if self.init_states is not None:
+            i = (int(seed) if init_state is None else int(init_state)) % len(self.init_states)
+            raw = self.sim.set_init_state(self.init_states[i])
+        for _ in range(self.settle_steps):
+            raw, _, _, _ = self.sim.step(NOOP_ACTION.copy())
+        self._t = 0
+        return self._observation(raw)
+
+    def step(self, action: Any) -> tuple[dict[str, Any], bool, bool]:
+        raw, _reward, done, _info = self.sim.step(map_action(action))
+        self._t += 1
+        success = bool(self.sim.check_success())
+        return self._observation(raw), success, bool(done) or success or self._t >= self.max_steps
+
+    def close(self) -> None:
+        if self.sim is not None:
+            try:
+                self.sim.close()
+            finally:
+                self.sim = None
+
+
+def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 256),
+                    root: str | os.PathLike[str] | None = None,
+                    assets_dir: str | os.PathLike[str] | None = None,
+                    init_states: bool = True, max_steps: int | None = None,
+                    cameras: Mapping[str, str] | None = None, control_freq: int = 20,
+                    **sim_kwargs: Any) -> LiberoEnv:
+    """Build a :class:`LiberoEnv` for ``suite``'s task ``task_id`` (official order).
+
+    ``image_size``: (H, W) of both cameras (lerobot's LIBERO datasets: 256 x 256).
+    ``root``: a folder with the task files (default: the installed package's).
+    ``assets_dir``: LIBERO's scene assets (see :func:`find_assets`). ``init_states=False``
+    starts from LIBERO's own random placement instead of the official init states. Extra
+    keyword arguments go to ``libero.libero.envs.OffScreenRenderEnv``.
+    """
+    _check_suite(suite)
+    ll = _import_libero()
+    assets = find_assets(assets_dir)
+    task = get_task(suite, task_id, root)
+    if not task.bddl_path.is_file():
+        raise LiberoError(f"BDDL file not found: {task.bddl_path}")
+    states = load_init_states(task.init_states_path) if init_states else None
+    # Point LIBERO's asset lookup at the folder found, so it never tries to download.
+    ll._assets_path_cache = str(assets)
+    from libero.libero.envs import OffScreenRenderEnv
+
+    h, w = (int(image_size[0]), int(image_size[1]))
+    sim = OffScreenRenderEnv(bddl_file_name=str(task.bddl_path), camera_heights=h, camera_widths=w,
+                             control_freq=control_freq, **sim_kwargs)
+    if states is not None:
+        dim = int(sim.get_sim_state().shape[0])
+        if states.shape[1] != dim:
+            sim.close()
+            raise LiberoError(f"{task.init_states_path}: init states have shape {states.shape}, "
+                              f"expected [N, {dim}] (this scene's MuJoCo state)")
+    return LiberoEnv(task, sim, states,
+                     MAX_STEPS.get(suite, 500) if max_steps is None else max_steps, cameras)
+
+
+__all__ = [
+    "ACTION_DIM", "ASSET_SUBDIRS", "BDDLProblem", "CAMERAS", "LiberoEnv", "LiberoError",
+    "LiberoFiles", "LiberoTask", "LiberoUnavailable", "MAX_STEPS", "NOOP_ACTION", "STATE_DIM",
+    "SUITES", "asset_locations", "find_assets", "get_task", "instruction_from_name",
+    "libero_files", "libero_state", "list_suites", "list_tasks", "load_init_states",
+    "make_libero_env", "map_action", "map_observation", "parse_bddl", "quat2axisangle",
+    "read_bddl",
+]

@@ -1,0 +1,162 @@
+"""A trained wamkit checkpoint as a closed-loop policy.
+
+``load_policy(path)`` takes a run directory (its newest checkpoint) or one checkpoint folder
+(``runs/<name>/checkpoints/<step>``) and returns a :class:`WamPolicy`:
+
+* observations go through the training pipeline — the run's cameras in the run's order,
+  :func:`wamkit.runtime.data.windows.side_by_side` (the function training windows use), the run's
+  latent codec, the run's prompt template and text encoder (each prompt encoded once), the
+  checkpoint's normalisation statistics for state and actions;
+* an action chunk ``[Ha, A]`` comes from :meth:`WorldActionModel.sample_actions`, i.e. the
+  policy's inference mode (``cached`` for Fast-WAM / MT-WAM: one pass of the video backbone
+  and branch fills the KV caches, then ``denoise_steps`` Euler steps of the action expert);
+* the first ``replan`` actions of a chunk are executed, then the policy re-plans; with
+  ``ensemble`` = m, every overlapping chunk's prediction for the current step is averaged
+  with weights ``exp(−m·i)`` (i = 0 for the oldest chunk, as ACT's temporal ensembling).
+
+Noise comes from torch's global generator: seed it (the harness does, per episode) for
+reproducible rollouts.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from wamkit.runtime.eval.protocol import Observation, PolicyError
+
+
+def resolve_checkpoint(path: str | Path) -> tuple[Path, Path]:
+    """``(run dir, checkpoint dir)`` for a run directory or a checkpoint folder (``PolicyError`` otherwise)."""
+    from wamkit.core.weights import CheckpointError
+    from wamkit.runtime.train.checkpoint import resolve
+
+    try:
+        return resolve(path)
+    except CheckpointError as exc:
+        raise PolicyError(str(exc)) from None
+
+
+class WamPolicy:
+    """A wamkit checkpoint behind :class:`~wamkit.runtime.eval.protocol.Policy` (see module doc)."""
+
+    def __init__(self, path: str | Path, device: str | torch.device = "cpu", replan: int | None = None,
+                 ensemble: float | None = None, denoise_steps: int = 10) -> None:
+        from wamkit.core.config.presets import ConfigError
+        from wamkit.core.weights import CheckpointError, load_strict
+        from wamkit.runtime.data.normalize import Normalizer, StatsError
+        from wamkit.runtime.train.checkpoint import read_run_config
+        from wamkit.runtime.train.pipeline import FrozenEncoders
+        from wamkit.runtime.wam import WorldActionModel
+
+        self.run, self.checkpoint = resolve_checkpoint(path)
+        try:
+            self.config = cfg = read_run_config(self.run)
+        except ConfigError as exc:
+            raise PolicyError(f"{self.run}: its config no longer validates: {exc}") from None
+        self.device = torch.device(device)
+        self.model = WorldActionModel(cfg).to(self.device).eval()
+        try:
+            load_strict(self.model, self.checkpoint / "model.safetensors")
+            self.normalizer = Normalizer.load(self.checkpoint / "normalization.json")
+        except (CheckpointError, StatsError) as exc:
+            raise PolicyError(str(exc)) from None
+        geom = self.model.asm.geometry
+        self.encoders = FrozenEncoders(cfg, self.device, geom)
+        self.codec = self.encoders.codec
+        self.cameras = list(cfg.data.cameras)
+        self.image_size = tuple(int(x) for x in cfg.data.image_size)
+        self.horizon = geom.action_horizon
+        self.replan = int(replan or max(1, self.horizon // 2))
+        if not 1 <= self.replan <= self.horizon:
+            raise PolicyError(f"replan={self.replan}: must be between 1 and the action horizon {self.horizon}")
+        self.ensemble = ensemble
+        self.denoise_steps = denoise_steps
+        self.name = cfg.name
+        self.replan_ms: list[float] = []
+        self.reset()
+
+    # ----------------------------------------------------------------- pipeline
+    def prompt(self, task: str) -> torch.Tensor:
+        """Text context ``[Lt, D]`` of the run's prompt for ``task`` (memory, disk cache, encoder)."""
+        return self.encoders.prompt(self.config.data.prompt_template.format(task=task)).to(self.device)
+
+    def inputs(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]):
+        """Model inputs from a batch: ``images[cam]`` float ``[B, 3, H, W]`` in [0, 1], ``state``
+        ``[B, S]`` (dataset units) → (reference latents ``[B, C, 1, h, w]``, text, proprio)."""
+        from wamkit.runtime.data.windows import side_by_side, to_model_range
+
+        missing = [c for c in self.cameras if c not in images]
+        if missing:
+            raise PolicyError(f"observation lacks camera(s) {missing} (the run was trained on {self.cameras})")
+        views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
+        video = side_by_side(views, self.image_size).transpose(0, 1)[:, :, None]  # [B, 3, 1, H, C*W]
+        ref = self.codec.encode(to_model_range(video))
+        key = self.config.data.state_key
+        proprio = self.normalizer.normalize(key, state.to(self.device, torch.float32))
+        text = torch.stack([self.prompt(t) for t in tasks])
+        return ref, text, proprio
+
+    @torch.no_grad()
+    def predict_chunk(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]) -> torch.Tensor:
+        """Action chunks ``[B, Ha, A]`` in dataset units."""
+        t0 = time.perf_counter()
+        ref, text, proprio = self.inputs(images, state, tasks)
+        actions = self.model.sample_actions(ref, text, proprio, steps=self.denoise_steps)
+        out = self.normalizer.unnormalize(self.config.data.action_key, actions.float())
+        self.replan_ms.append((time.perf_counter() - t0) * 1000)
+        return out
+
+    # ----------------------------------------------------------------- protocol
+    def reset(self) -> None:
+        self._chunks: list[tuple[int, np.ndarray]] = []  # (start step, [Ha, A])
+        self._t = 0
+        self._since = None
+
+    @staticmethod
+    def observation_batch(obs: Observation, cameras: list[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        images = {}
+        for c in cameras:
+            key = f"observation.images.{c}"
+            if key not in obs:
+                raise PolicyError(f"observation has no {key!r} (have: {', '.join(sorted(obs))})")
+            img = np.asarray(obs[key])
+            if img.dtype != np.uint8 or img.ndim != 3 or img.shape[-1] != 3:
+                raise PolicyError(f"{key}: expected uint8 [H, W, 3], got {img.dtype} {list(img.shape)}")
+            images[c] = torch.from_numpy(img.copy()).permute(2, 0, 1)[None].float() / 255.0
+        state = torch.as_tensor(np.asarray(obs["observation.state"], dtype=np.float32))[None]
+        return images, state
+
+    def act(self, observation: Observation) -> np.ndarray:
+        """One action ``float32 [A]``; re-plans every ``replan`` steps."""
+        if self._since is None or self._since >= self.replan:
+            images, state = self.observation_batch(observation, self.cameras)
+            chunk = self.predict_chunk(images, state, [observation.get("task", "")])[0].cpu().numpy()
+            self._chunks.append((self._t, chunk))
+            self._chunks = [(s, c) for s, c in self._chunks if self._t - s < len(c)]
+            if self.ensemble is None:
+                self._chunks = self._chunks[-1:]
+            self._since = 0
+        live = [(s, c) for s, c in self._chunks if self._t - s < len(c)]
+        if self.ensemble is None or len(live) == 1:
+            s, c = live[-1]
+            action = c[self._t - s]
+        else:
+            w = np.exp(-self.ensemble * np.arange(len(live)))
+            preds = np.stack([c[self._t - s] for s, c in live])
+            action = (w[:, None] * preds).sum(0) / w.sum()
+        self._t += 1
+        self._since += 1
+        return np.asarray(action, dtype=np.float32)
+
+
+def load_policy(path: str | Path, **kwargs: Any) -> WamPolicy:
+    """A wamkit run or checkpoint as a policy: ``load_policy("runs/mt-wam").act(observation)``.
+
+    Keyword arguments go to :class:`WamPolicy` (``device``, ``replan``, ``ensemble``,
+    ``denoise_steps``)."""
+    return WamPolicy(path, **kwargs)

@@ -1,0 +1,59 @@
+"""What an evaluation runs: the policy to build, the tasks, cells (clean + perturbations), episodes,
+seeds and step budget; the seed of every episode."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wamkit.runtime.eval.perturb import AXES, LEVELS, Perturbation
+
+DEFAULT_TASKS = ("reach-v3", "push-v3", "button-press-topdown-v3", "drawer-open-v3", "door-open-v3")
+
+
+class EvalError(RuntimeError):
+    """An evaluation that cannot start or continue (wrong results dir, bad policy path)."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How a worker builds the policy: ``kind`` wamkit | lerobot | expert, a path, options."""
+
+    kind: str
+    path: str = ""
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EvalSpec:
+    env: str = "metaworld"
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    episodes: int = 10
+    seed: int = 0
+    max_steps: int = 200
+    cells: tuple[str, ...] = ("clean",)
+    videos: int = 1
+    """Episodes recorded as MP4 per (cell, task): the first ``videos`` episodes."""
+
+    def key(self) -> dict[str, Any]:
+        """What each episode's result depends on (compared on resume). Tasks, cells and the
+        episode count only select episodes — seeds depend on (seed, task, k) alone — so a
+        results dir can be extended with more of them."""
+        return {"env": self.env, "seed": self.seed, "max_steps": self.max_steps}
+
+
+def suite_cells(suite: str, axes: tuple[str, ...] = AXES, levels: tuple[int, ...] = LEVELS) -> tuple[str, ...]:
+    """``standard``: the clean scene; ``robustness``: clean plus every axis at every level."""
+    if suite == "standard":
+        return ("clean",)
+    if suite == "robustness":
+        return ("clean",) + tuple(Perturbation(a, lv).label for a in axes for lv in levels)
+    raise EvalError(f"unknown suite {suite!r} (allowed: standard, robustness)")
+
+
+def episode_seed(seed: int, task: str, episode: int) -> int:
+    """Seed of episode ``episode`` of ``task``: the same in every cell, independent of the task list."""
+    return int(np.random.SeedSequence([seed, zlib.crc32(task.encode()), episode, 0xE7A1]).generate_state(1)[0])

@@ -1,0 +1,1 @@
+"""Simulators wamkit records from and evaluates in."""

@@ -1,0 +1,161 @@
+"""Meta-World v3 in wamkit: one task's env, scripted expert and offscreen cameras, shared by the demo
+dataset builder (:mod:`wamkit.runtime.data.demo`) and closed-loop evaluation
+(:mod:`wamkit.runtime.eval.envs`), so that evaluation sees exactly what was recorded: the same
+cameras, resolution, renderer settings, orientation and instruction text.
+
+Corner cameras (``corner``, ``corner2``–``corner4``) have their up axis pointing down, so they
+render rotated by 180°: :func:`orient` rotates them back (rows *and* columns flipped; flipping
+only rows would mirror the scene), as LeRobot's Meta-World env does for ``corner2``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import warnings
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+# Offscreen rendering: MuJoCo picks its GL backend when it is first imported, so this must be
+# set before anything imports mujoco (set MUJOCO_GL yourself to use osmesa or glfw).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+DEPTH_MAX_M = 3.0
+DEFAULT_CAMERAS = ("corner", "gripperPOV")
+
+CAMERA_KEYS = {"gripperPOV": "gripper"}
+"""MuJoCo camera name → feature key suffix (``observation.images.<key>``)."""
+ROTATED_CAMERAS = frozenset({"corner", "corner2", "corner3", "corner4"})
+"""Cameras whose renders are rotated by 180° (up axis pointing down)."""
+
+TASK_TEXT = {
+    "reach-v3": "reach the goal position",
+    "push-v3": "push the puck to the goal",
+    "pick-place-v3": "pick up the puck and place it at the goal",
+    "button-press-topdown-v3": "press the button from the top",
+    "button-press-v3": "press the button",
+    "drawer-open-v3": "open the drawer",
+    "drawer-close-v3": "close the drawer",
+    "door-open-v3": "open the door",
+    "window-open-v3": "open the window",
+    "window-close-v3": "close the window",
+    "peg-insert-side-v3": "insert the peg into the hole from the side",
+}
+"""Natural-language instruction per task; other tasks get their name in words."""
+
+def task_text(task: str) -> str:
+    return TASK_TEXT.get(task) or task.removesuffix("-v3").replace("-", " ")
+
+
+def camera_key(camera: str) -> str:
+    return CAMERA_KEYS.get(camera, camera)
+
+
+def orient(camera: str, image: np.ndarray) -> np.ndarray:
+    """A render of ``camera`` the right way up (corner cameras are rotated by 180°)."""
+    return np.ascontiguousarray(image[::-1, ::-1]) if camera in ROTATED_CAMERAS else image
+
+
+class TaskSim:
+    """One Meta-World task: env, expert and offscreen renderers (closed by :meth:`close`)."""
+
+    def __init__(self, task: str, seed: int, image_size: Sequence[int], cameras: Sequence[str], depth: bool):
+        import gymnasium as gym
+        import metaworld  # noqa: F401  (registers the Meta-World/* envs)
+        import mujoco
+        from metaworld.policies import ENV_POLICY_MAP
+
+        if task not in ENV_POLICY_MAP:
+            raise ValueError(f"demo dataset: no scripted expert for task {task!r} "
+                             f"(allowed: {', '.join(sorted(ENV_POLICY_MAP))})")
+        self.task, self.cameras, self.depth = task, tuple(cameras), depth
+        self.env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
+        self.renderers: list[Any] = []
+        try:
+            self.env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)
+            self.variations = list(self.env.get_wrapper_attr("tasks"))
+            self.policy = ENV_POLICY_MAP[task]()
+            u = self.env.unwrapped
+            self.model, self.data = u.model, u.data
+            # Software GL: no multisampling, shadows or reflections (~10x faster, see environment.md).
+            self.model.vis.quality.offsamples = 0
+            self.model.light_castshadow[:] = 0
+            self.model.mat_reflectance[:] = 0
+            h, w = (int(x) for x in image_size)
+            self.rgb = mujoco.Renderer(self.model, h, w)
+            self.renderers.append(self.rgb)
+            self.dep = None
+            if depth:
+                self.dep = mujoco.Renderer(self.model, h, w)
+                self.renderers.append(self.dep)
+                self.dep.enable_depth_rendering()
+        except BaseException:
+            self.close()
+            raise
+
+    def render(self) -> dict[str, np.ndarray]:
+        out = {}
+        for cam in self.cameras:
+            key = camera_key(cam)
+            self.rgb.update_scene(self.data, camera=cam)
+            out[f"observation.images.{key}"] = orient(cam, self.rgb.render()).copy()
+            if self.dep is not None:
+                self.dep.update_scene(self.data, camera=cam)
+                d = orient(cam, self.dep.render()).astype(np.float32)
+                out[f"observation.depth.{key}"] = np.minimum(d, DEPTH_MAX_M)[..., None]
+        return out
+
+    def reset(self, ep_seed: int, before_reset: Callable[[], None] | None = None) -> np.ndarray:
+        """Pick the goal variation and reset, both from ``ep_seed``; returns the first observation.
+
+        ``before_reset`` runs between choosing the variation and the env's reset (evaluation
+        edits the scene there)."""
+        rng = np.random.default_rng(ep_seed)
+        self.env.unwrapped.set_task(self.variations[int(rng.integers(len(self.variations)))])
+        if before_reset is not None:
+            before_reset()
+        obs, _ = self.env.reset(seed=ep_seed)
+        return obs
+
+    def rollout(self, ep_seed: int, max_steps: int, post_success_steps: int) -> list[dict[str, Any]] | None:
+        """Frames of one expert episode, ending ``post_success_steps`` after the first success, or
+        ``None`` when it did not succeed within ``max_steps``."""
+        obs = self.reset(ep_seed)
+        frames: list[dict[str, Any]] = []
+        success_at = None
+        text = task_text(self.task)
+        for t in range(max_steps):
+            frame = self.render()
+            action = np.clip(np.asarray(self.policy.get_action(obs), dtype=np.float32), -1.0, 1.0)
+            frame["observation.state"] = np.asarray(obs[:4], dtype=np.float32)
+            frame["action"] = action
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            ok = bool(info.get("success", 0.0))
+            frame["next.reward"] = np.array([reward], dtype=np.float32)
+            frame["next.success"] = np.array([ok])
+            frame["task"] = text
+            frames.append(frame)
+            if ok and success_at is None:
+                success_at = t
+            if success_at is not None and t >= success_at + post_success_steps:
+                return frames
+            if truncated or terminated:
+                break
+        return None
+
+    def close(self) -> None:
+        for r in self.renderers:
+            with contextlib.suppress(Exception):
+                r.close()
+        self.renderers = []
+        with contextlib.suppress(Exception):
+            self.env.close()
+
+
+@contextlib.contextmanager
+def quiet() -> Iterator[None]:
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=UserWarning, module=r"(gymnasium|metaworld)\.")
+        warnings.filterwarnings("ignore", message=r".*Constant\(s\) may be too high.*")
+        yield

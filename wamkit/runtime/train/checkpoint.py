@@ -1,0 +1,155 @@
+"""Run directories and checkpoints, written atomically, safetensors only (no pickle); the folder
+layout is :mod:`wamkit.core.runs`.
+
+A checkpoint is written into ``checkpoints/.tmp-<step>`` and renamed into place, then
+``last`` is replaced: a process killed mid-save leaves the previous checkpoint intact and
+``last`` pointing at it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from safetensors.torch import load_file
+
+from wamkit.core.io import write_text_atomic
+from wamkit.core.runs import CODEC_FILE, latest, resolve  # noqa: F401  (resolve: re-exported)
+from wamkit.core.weights import CheckpointError, check_keys, load_strict, read_shapes, safetensors_files, save_atomic
+
+
+def versions() -> dict[str, Any]:
+    from wamkit.core import __version__
+    from wamkit.core.config.schema import SCHEMA_VERSION
+    from wamkit.core.registry import registry
+
+    return {"wamkit": __version__, "schema": SCHEMA_VERSION,
+            "plugins": {n: i.version for n, i in registry().plugins.items()}}
+
+
+def write_run_config(run: Path, config: Any) -> None:
+    cfg = config.model_dump(mode="json")
+    lc = cfg["model"].get("latent_codec") or {}
+    if lc.get("weights") and Path(lc["weights"]).resolve() == (Path(run) / CODEC_FILE).resolve():
+        lc["weights"] = CODEC_FILE  # relative: the run folder can move
+    data = {"versions": versions(), "config": cfg}
+    write_text_atomic(run / "config.yaml", yaml.safe_dump(data, sort_keys=False))
+
+
+def read_run_config(run: Path) -> Any:
+    """The validated config a run was started with."""
+    from wamkit.core.config.presets import ConfigError, validate
+
+    path = run / "config.yaml"
+    if not path.is_file():
+        raise ConfigError([f"{run}: not a run directory (config.yaml missing)"])
+    data = yaml.safe_load(path.read_text()) or {}
+    if "config" not in data:
+        raise ConfigError([f"{path}: no `config` section"])
+    cfg = data["config"]
+    lc = (cfg.get("model") or {}).get("latent_codec") if isinstance(cfg, dict) else None
+    if isinstance(lc, dict) and isinstance(lc.get("weights"), str) and not Path(lc["weights"]).is_absolute():
+        lc["weights"] = str(Path(run).resolve() / lc["weights"])  # relative to the run folder
+    return validate(cfg)
+
+
+def _rng_state() -> dict[str, Any]:
+    return {"python": repr(random.getstate()), "numpy": json.dumps(np.random.get_state()[1].tolist())}
+
+
+def optimizer_state_by_name(sd: dict[str, Any], names: list[str] | None) -> dict[str, Any]:
+    """An optimizer state dict keyed by parameter *name* (``names[i]`` for id ``i``;
+    ``names=None`` when it already is, as FSDP's full optimizer state dict)."""
+    if names is None:
+        return sd
+    return {"state": {names[i]: st for i, st in sd["state"].items()},
+            "param_groups": [{**g, "params": [names[i] for i in g["params"]]} for g in sd["param_groups"]]}
+
+
+def optimizer_state_by_id(sd: dict[str, Any], names: list[str]) -> dict[str, Any]:
+    index = {n: i for i, n in enumerate(names)}
+    unknown = [n for n in sd["state"] if n not in index]
+    if unknown:
+        raise CheckpointError(f"optimizer state for parameters the model does not have: {', '.join(unknown[:10])}")
+    return {"state": {index[n]: st for n, st in sd["state"].items()},
+            "param_groups": [{**g, "params": [index[n] for n in g["params"]]} for g in sd["param_groups"]]}
+
+
+def _split(sd: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    tensors, scalars = {}, {}
+    for name, st in sd["state"].items():
+        for key, val in st.items():
+            (tensors if isinstance(val, torch.Tensor) else scalars)[f"{name}|{key}"] = val
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _join(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> dict[str, Any]:
+    state: dict[str, dict[str, Any]] = {}
+    for flat, val in [*tensors.items(), *meta["scalars"].items()]:
+        name, key = flat.rsplit("|", 1)
+        state.setdefault(name, {})[key] = val
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], optimizer_state: dict[str, Any],
+                    scheduler: Any, trainer_state: dict[str, Any], normalization_json: str, keep: int = 3) -> Path:
+    """Write one checkpoint (``optimizer_state`` keyed by parameter name) and move ``last``."""
+    ckpts = run / "checkpoints"
+    final = ckpts / f"{step:07d}"
+    tmp = ckpts / f".tmp-{step:07d}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_atomic(model_state, tmp / "model.safetensors", {"step": str(step)})
+    tensors, meta = _split(optimizer_state)
+    save_atomic(tensors, tmp / "optimizer.safetensors")
+    state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
+             "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
+    write_text_atomic(tmp / "trainer.json", json.dumps(state))
+    write_text_atomic(tmp / "normalization.json", normalization_json)
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    write_text_atomic(run / "last", final.name)
+    for old in sorted(p for p in ckpts.iterdir() if p.is_dir() and not p.name.startswith("."))[:-keep]:
+        shutil.rmtree(old)
+    return final
+
+
+def read_trainer_state(ckpt: Path) -> dict[str, Any]:
+    try:
+        return json.loads((ckpt / "trainer.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{ckpt}: unreadable trainer state ({exc})") from None
+
+
+def load_model_weights(ckpt: Path, model: torch.nn.Module, param_names: list[str]) -> dict[str, Any]:
+    """Check model keys/shapes and the optimizer's parameter set, then load the weights.
+
+    Nothing is changed unless every check passes. Returns the trainer state."""
+    state = read_trainer_state(ckpt)
+    shapes = read_shapes(safetensors_files(ckpt / "model.safetensors"))
+    check_keys(model.state_dict(), {k: s for k, (s, _) in shapes.items()}, str(ckpt / "model.safetensors"))
+    saved = [n for g in state["optimizer"]["param_groups"] for n in g["params"]]
+    if sorted(saved) != sorted(param_names):
+        missing = sorted(set(param_names) - set(saved))
+        extra = sorted(set(saved) - set(param_names))
+        raise CheckpointError(f"{ckpt}: optimizer state does not match the model's parameters "
+                              f"(missing {missing[:5]}, unexpected {extra[:5]})")
+    load_strict(model, ckpt / "model.safetensors")
+    return state
+
+
+def optimizer_state(ckpt: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """The saved optimizer state, keyed by parameter name."""
+    return _join(load_file(str(ckpt / "optimizer.safetensors")), state["optimizer"])
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))

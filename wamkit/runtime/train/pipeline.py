@@ -1,0 +1,272 @@
+"""From a config to model-ready batches: sources, windows, a resumable data order,
+workers, and the frozen encoders (latent codec, text encoder) with their caches.
+
+Data order: epoch ``e`` is a permutation drawn from ``seed + e``; global micro-batch ``m``
+takes the next ``batch_size · world`` indices of it, and rank ``r`` its contiguous
+``batch_size`` slice — a pure function of (seed, m), so a resumed run continues exactly
+where it stopped and N processes see what one process with the same global batch sees.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+from wamkit.core.cache import TensorCache, fingerprint
+from wamkit.core.flow import SampleNoise
+from wamkit.core.registry import registry
+from wamkit.runtime.data.normalize import Normalizer
+from wamkit.runtime.data.windows import Source, WindowDataset
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("WAMKIT_CACHE", Path.home() / ".cache" / "wamkit"))
+
+
+def data_sources(config: Any, log=print) -> list[Source]:
+    """The configured datasets, or the embedded demo dataset (built once, then reused)."""
+    d = config.data
+    if d.datasets:
+        return [Source(Path(s.root).expanduser(), s.repo_id) for s in d.datasets]
+    from wamkit.runtime.data.demo import REPO_ID as DEMO_REPO_ID
+    from wamkit.runtime.data.demo import ensure_demo_dataset
+
+    root = ensure_demo_dataset(tasks=tuple(d.demo.tasks), episodes=d.demo.episodes, seed=d.demo.seed,
+                               image_size=tuple(d.demo.image_size), depth=d.demo.depth or d.depth)
+    return [Source(Path(root), DEMO_REPO_ID)]
+
+
+class MicroBatches(Sampler[list[int]]):
+    """Index lists of this rank's micro-batches ``start, start+1, ...`` (see module doc)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, start: int = 0, total: int | None = None,
+                 rank: int = 0, world: int = 1) -> None:
+        self.n, self.b, self.seed, self.start, self.total = n, batch_size, seed, start, total
+        self.rank, self.world = rank, world
+        self.per_epoch = n // (batch_size * world)
+        if self.per_epoch == 0:
+            raise ValueError(f"dataset of {n} windows is smaller than one global batch ({batch_size} x {world})")
+
+    def indices(self, m: int) -> list[int]:
+        epoch, pos = divmod(m, self.per_epoch)
+        perm = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed + epoch))
+        g = self.b * self.world
+        chunk = perm[pos * g:(pos + 1) * g]
+        return chunk[self.rank * self.b:(self.rank + 1) * self.b].tolist()
+
+    def __iter__(self) -> Iterator[list[int]]:
+        m = self.start
+        while self.total is None or m < self.total:
+            yield self.indices(m)
+            m += 1
+
+    def __len__(self) -> int:
+        if self.total is None:
+            raise TypeError("an endless sampler has no length")
+        return self.total - self.start
+
+
+def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size: int) -> SampleNoise:
+    """One noise stream per sample, keyed by its place in the global micro-batch."""
+    base = (seed * 1_000_003 + micro * global_batch) % (2**62)
+    return SampleNoise([base + rank * batch_size + i for i in range(batch_size)])
+
+
+def codec_producer(lc: Any) -> str:
+    """Cache identity of a latent codec: its config, with a named weights file by content (a refit
+    written to the same path must not serve stale latents)."""
+    weights = getattr(lc, "weights", None)
+    if not weights:
+        return fingerprint(lc.type, lc)
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(Path(weights).expanduser(), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return fingerprint(lc.type, {**lc.model_dump(mode="json", exclude={"weights"}), "weights_sha256": h.hexdigest()})
+
+
+def collate(items: list[dict]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k in items[0]:
+        vals = [it[k] for it in items]
+        out[k] = torch.stack(vals) if isinstance(vals[0], torch.Tensor) else vals
+    return out
+
+
+class FrozenEncoders:
+    """The config's frozen latent codec and text encoder, with the prompt cache.
+
+    Shared by training (:class:`BatchEncoder`) and evaluation (``wamkit.runtime.eval.policy``), so both
+    encode observations and prompts with the same components and cache entries."""
+
+    def __init__(self, config: Any, device: torch.device, geometry) -> None:
+        reg = registry()
+        m = config.model
+        from wamkit.core.interfaces import BuildContext
+        from wamkit.core.plan import check_encoders, codec_geometry
+
+        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        if m.latent_codec is None or m.text_encoder is None:
+            raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
+        check_encoders(config, reg)
+        self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
+        built = (self.codec.channels, self.codec.spatial_factor, self.codec.temporal_factor)
+        declared = codec_geometry(config, reg)
+        if built != (declared.channels, declared.spatial_factor, declared.temporal_factor):
+            raise ValueError(f"latent codec {m.latent_codec.type!r} declared {declared} for its config but built "
+                             f"channels/spatial/temporal {built} (a plugin bug: declared() must follow the config)")
+        self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(device)
+        if self.text.dim != m.dims.text_dim:
+            raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "
+                             f"gives {self.text.dim}-d states; set model.dims.text_dim={self.text.dim}")
+        self.device = device
+        self.text_cache = TensorCache(cache_root() / "text", fingerprint(m.text_encoder.type, m.text_encoder))
+        self._prompts: dict[str, torch.Tensor] = {}
+
+    def prompt(self, text: str) -> torch.Tensor:
+        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
+        if text not in self._prompts:
+            def compute():
+                ctx, mask = self.text.encode([text])
+                return {"context": ctx[0], "mask": mask[0]}
+
+            self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
+        return self._prompts[text]
+
+
+class BatchEncoder(FrozenEncoders):
+    """Raw windows → the model's training batch, with the frozen encoders.
+
+    ``latents`` from the codec (cached per window when ``cache_latents``), ``text`` from the
+    text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
+    """
+
+    def __init__(self, config: Any, device: torch.device, geometry) -> None:
+        super().__init__(config, device, geometry)
+        reg = registry()
+        m = config.model
+        from wamkit.core.interfaces import BuildContext
+
+        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        self.tf = self.codec.temporal_factor
+        self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec))
+                             if config.data.cache_latents else None)
+        self.data_cfg = config.data
+        self.cameras = len(config.data.cameras)
+        self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
+                         for n, t in m.teachers.items()}
+        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", fingerprint(t.type, t))
+                               for n, t in m.teachers.items()} if config.data.cache_teachers else {}
+        self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
+        from wamkit.core.plan import assemble
+
+        for name, target in assemble(config, reg, geometry).targets.items():
+            teacher = getattr(target.config, "teacher", None)
+            if teacher is not None:
+                target.check_teacher(name, self.teachers[teacher].outputs)
+                self.targets[name] = (target, teacher)
+
+    @torch.no_grad()
+    def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
+        video = batch["video"].to(self.device)
+        if self.latent_cache is None or sources is None:
+            return self.codec.encode(video)
+        out = []
+        for i in range(video.shape[0]):
+            src = sources[batch["dataset_index"][i]]
+            key = {"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+                   "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
+                   "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                   "stride": self.data_cfg.video_stride}
+            out.append(self.latent_cache.get_or_compute(
+                key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
+        return torch.stack(out).to(self.device)
+
+    def teacher_frames(self, batch: dict[str, Any], kind: str = "rgb") -> list[torch.Tensor]:
+        """Per camera ``[B, 1+P, ch, H, W]``: the current frame and the last frame of each
+        future latent frame (sampled indices tf, 2·tf, ...); RGB in [0, 1] or depth in metres."""
+        if kind == "depth":
+            if "depth" not in batch:
+                raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
+            frames = batch["depth"].to(self.device)
+        else:
+            frames = ((batch["video"].to(self.device) + 1) / 2).clamp(0, 1)
+        n = frames.shape[2]
+        idx = [0] + list(range(self.tf, n, self.tf))
+        frames = frames[:, :, idx].permute(0, 2, 1, 3, 4)  # [B, 1+P, ch, H, C*W]
+        w = frames.shape[-1] // self.cameras
+        return [frames[..., c * w:(c + 1) * w] for c in range(self.cameras)]
+
+    @torch.no_grad()
+    def teacher_targets(self, batch: dict[str, Any], sources: list[Source] | None) -> dict[str, torch.Tensor]:
+        """Batch entries of every teacher-fed target (teachers run per camera; cached per window)."""
+        if not self.targets:
+            return {}
+        outs: dict[str, dict[str, torch.Tensor]] = {}
+        for name, teacher in self.teachers.items():
+            cams = self.teacher_frames(batch, teacher.inputs)
+            per_cam = [self._teacher_run(name, teacher, frames, batch, c, sources) for c, frames in enumerate(cams)]
+            outs[name] = {k: torch.stack([o[k] for o in per_cam], dim=1) for k in per_cam[0]}  # [B, C, ...]
+        entries: dict[str, torch.Tensor] = {}
+        for target, teacher in self.targets.values():
+            entries.update(target.from_teacher(outs[teacher], self.codec.spatial_factor))
+        return {k: v.to(self.device) for k, v in entries.items()}
+
+    def _teacher_run(self, name, teacher, frames, batch, camera, sources) -> dict[str, torch.Tensor]:
+        cache = self.teacher_caches.get(name)
+        if cache is None or sources is None:
+            return teacher.extract(frames)
+        keys, rows = [], []
+        for i in range(frames.shape[0]):
+            src = sources[batch["dataset_index"][i]]
+            keys.append({"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+                         "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
+                         "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                         "stride": self.data_cfg.video_stride, "tf": self.tf})
+            rows.append(cache.read(keys[-1], teacher.outputs))
+        missing = [i for i, r in enumerate(rows) if r is None]
+        if missing:  # one teacher call for every miss of the batch
+            out = teacher.extract(frames[missing])
+            for j, i in enumerate(missing):
+                rows[i] = {k: v[j].detach().cpu() for k, v in out.items()}
+                cache.write(keys[i], rows[i])
+        cache.hits += len(rows) - len(missing)
+        cache.misses += len(missing)
+        return {k: torch.stack([r[k] for r in rows]).to(self.device) for k in rows[0]}
+
+    def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None) -> dict[str, torch.Tensor]:
+        b = batch["video"].shape[0]
+        pad = batch["video_is_pad"][:, 1:]
+        future_valid = ~pad.reshape(b, -1, self.tf).all(dim=2)  # a latent frame is padded if all its frames are
+        dev = self.device
+        return {
+            **self.teacher_targets(batch, sources),
+            "latents": self.latents(batch, sources),
+            "latents_valid": future_valid.to(dev),
+            "actions": batch["actions"].to(dev), "actions_valid": (~batch["actions_is_pad"]).to(dev),
+            "proprio": batch["proprio"].to(dev),
+            "text": torch.stack([self.prompt(p) for p in batch["prompt"]]).to(dev),
+        }
+
+
+def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, rank: int = 0,
+                world: int = 1) -> DataLoader:
+    sampler = MicroBatches(len(dataset), train_cfg.batch_size, train_cfg.seed, start, total, rank, world)
+    workers = train_cfg.num_workers
+    # Workers start from a fresh forkserver process: a plain fork would inherit open video
+    # decoders (FFmpeg state is not fork-safe) whenever the parent has read a sample first.
+    return DataLoader(dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate,
+                      pin_memory=torch.cuda.is_available(), persistent_workers=False,
+                      prefetch_factor=4 if workers else None,
+                      multiprocessing_context="forkserver" if workers else None)
+
+
+def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print) -> tuple[WindowDataset, list[Source]]:
+    sources = data_sources(config, log)
+    return WindowDataset(config.data, sources, normalizer), sources

@@ -1,0 +1,352 @@
+"""`wamkit train`: the training loop.
+
+Notable features:
+
+* AdamW (β 0.9/0.95, wd 0.01), linear warmup over 5 % of the steps then cosine to 1 % of
+  the peak, gradient clipping, gradient accumulation, bf16 autocast where supported;
+* the loss is Σ λ·L over every target; every parameter of the model is optimised (frozen
+  encoders live outside the model and outside checkpoints);
+* exact resume on CPU: data order and flow noise are pure functions of (seed, micro-batch),
+  and optimizer, scheduler and RNG state are restored from the checkpoint;
+* one log line per interval (total, one term per target, lr, steps/s, samples/s), a
+  progress bar with ETA, ``metrics.jsonl``, optional TensorBoard / W&B, a loss PNG;
+* a non-finite loss stops the run naming the step, the target and the last checkpoint;
+* data-parallel through torch.distributed (``torchrun --nproc-per-node N -m wamkit train``):
+  DDP, gloo on CPU / NCCL on GPU, rank-0-only logging and saving.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+
+from wamkit.core.weights import CheckpointError
+from wamkit.runtime.data.normalize import Normalizer
+from wamkit.runtime.train import checkpoint as ck
+from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
+from wamkit.runtime.wam import WorldActionModel
+
+
+class TrainingError(RuntimeError):
+    """Training stopped: a non-finite loss, a refused resume..."""
+
+
+def lr_lambda(total: int, warmup_frac: float, min_frac: float):
+    warmup = max(1, int(round(total * warmup_frac))) if warmup_frac > 0 else 0
+
+    def f(step: int) -> float:
+        if warmup and step < warmup:
+            return (step + 1) / warmup
+        progress = (step - warmup) / max(1, total - warmup)
+        return min_frac + (1 - min_frac) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+    return f
+
+
+def _device(cfg) -> torch.device:
+    if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()):
+        rank = int(os.environ.get("LOCAL_RANK", 0))
+        return torch.device("cuda", rank)
+    return torch.device("cpu")
+
+
+def _autocast(cfg, device: torch.device):
+    bf16 = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda"
+                                       and torch.cuda.is_bf16_supported())
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)
+
+
+class Trainer:
+    def __init__(self, config: Any, run: Path, resume: bool = False, log=None) -> None:
+        self.cfg, self.run = config, Path(run)
+        t = config.train
+        self.world = int(os.environ.get("WORLD_SIZE", 1))
+        self.rank = int(os.environ.get("RANK", 0))
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() and t.device != "cpu" else "gloo")
+        self.main = self.rank == 0
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.device = _device(t)
+        torch.manual_seed(t.seed)
+        ckpt = ck.latest(self.run) if resume else None
+        if resume and ckpt is None:
+            raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
+        normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
+        self.dataset, self.sources = open_dataset(config, normalizer, self._say)
+        self.normalizer = self.dataset.normalizer
+        init = self._init_run(config) if not resume else None
+        if not resume:
+            self.cfg = config = self._fitted_codec(config, init)
+        self.model = WorldActionModel(config)
+        if init is not None:
+            try:
+                self.model.init_from_run(init[1])
+            except CheckpointError as exc:  # names "model.init_from <file>" and every bad key
+                raise TrainingError(str(exc)) from None
+            self._say(f"model.init_from: video expert from {init[1]}")
+        self.model = self.model.to(self.device)
+        self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
+        frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
+        if frozen:
+            raise TrainingError(f"model parameters with requires_grad=False would be silently frozen: {frozen[:5]}")
+        self.names = [n for n, _ in self.model.named_parameters()]
+        state = ck.load_model_weights(ckpt, self.model, self.names) if ckpt is not None else None
+        self.fsdp = self.world > 1 and t.parallel == "fsdp"
+        self.ddp = self._wrap() if self.world > 1 else None
+        params = list((self.ddp or self.model).parameters())
+        self.opt = torch.optim.AdamW(params, lr=t.lr, betas=tuple(t.betas), weight_decay=t.weight_decay,
+                                     foreach=True)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(t.steps, t.warmup_frac, t.min_lr_frac))
+        self.step = 0
+        if state is not None:
+            self._load_optimizer(ck.optimizer_state(ckpt, state))
+            self.sched.load_state_dict(state["scheduler"])
+            ck.restore_rng(state)
+            self.step = state["step"]
+            self._say(f"resumed {self.run} at step {self.step} from {ckpt}")
+        if self.main and not resume:
+            self.run.mkdir(parents=True, exist_ok=True)
+            ck.write_run_config(self.run, config)
+            self.normalizer.save(self.run / "normalization.json")
+        self.last_ckpt = ckpt
+        self.sinks = self._sinks() if self.main else []
+
+    @staticmethod
+    def _init_run(config: Any) -> tuple[Path, Path] | None:
+        """``(run, checkpoint)`` that ``model.init_from`` names, or None."""
+        if not config.model.init_from:
+            return None
+        try:
+            return ck.resolve(config.model.init_from)
+        except CheckpointError as exc:
+            raise TrainingError(f"model.init_from: {exc}") from None
+
+    def _fitted_codec(self, config: Any, init: tuple[Path, Path] | None) -> Any:
+        """A codec fitted on the data (``conv-vae``): its weights (fitted now or taken from the
+        cache when ``weights: null``, or those of ``model.init_from``'s run, or the named file)
+        are copied into the run folder, which the run's config then names."""
+        from wamkit.runtime.codec_cache import ensure_codec
+
+        if init is not None:
+            config = self._codec_of_init_run(config, init[0])
+        if self.world > 1 and not self.main:
+            dist.barrier()  # rank 0 fits (or finds) the codec first
+        resolved = ensure_codec(config, self.dataset, self._say)
+        if self.world > 1 and self.main:
+            dist.barrier()
+        from wamkit.core.registry import registry
+
+        lc = resolved.model.latent_codec
+        if not getattr(registry().get("latent_codec", lc.type), "fits_on_data", False) or lc.weights is None:
+            return resolved
+        src = Path(lc.weights)
+        if not src.is_file():
+            raise TrainingError(f"model.latent_codec.weights: {str(src)!r} does not exist")
+        dst = self.run / ck.CODEC_FILE
+        if src.resolve() == dst.resolve():
+            return resolved
+        if self.main:
+            self.run.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, dst)
+        if self.world > 1:
+            dist.barrier()  # the copy is in place before any rank loads it
+        data = resolved.model_dump(mode="json")
+        data["model"]["latent_codec"]["weights"] = str(dst.resolve())
+        return type(config).model_validate(data)
+
+    def _codec_of_init_run(self, config: Any, run: Path) -> Any:
+        """A model started from another run (``model.init_from``) must see the latents that run
+        learnt: its data-fitted codec is reused when the codec configs agree, and a different
+        codec or video parameterisation is refused."""
+        lc = config.model.latent_codec
+        their_cfg = ck.read_run_config(run)
+        theirs = their_cfg.model.latent_codec
+        for name, t in config.model.targets.items():
+            if t.type != "video-flow":
+                continue
+            for other in their_cfg.model.targets.values():
+                if other.type == t.type and (other.predict, other.shift, other.sigma_min) != (t.predict, t.shift, t.sigma_min):
+                    raise TrainingError(
+                        f"model.targets.{name}: {run} trained its video head with predict={other.predict!r}, "
+                        f"shift={other.shift}, sigma_min={other.sigma_min}; this config has predict={t.predict!r}, "
+                        f"shift={t.shift}, sigma_min={t.sigma_min} (model.init_from)")
+        strip = lambda c: c.model_dump(mode="json", exclude={"weights"})  # noqa: E731
+        if theirs.type != lc.type or strip(theirs) != strip(lc):
+            raise TrainingError(f"model.init_from: {run} encodes video with latent codec {theirs.type!r} "
+                                f"{strip(theirs)}, this config with {lc.type!r} {strip(lc)}; use the same codec")
+        if getattr(lc, "weights", None) is not None or getattr(theirs, "weights", None) is None:
+            return config
+        self._say(f"latent codec {lc.type!r}: the weights of {run} (model.init_from)")
+        data = config.model_dump(mode="json")
+        data["model"]["latent_codec"]["weights"] = theirs.weights
+        return type(config).model_validate(data)
+
+    def _wrap(self) -> torch.nn.Module | None:
+        """DDP, or FSDP (``fully_shard``) with one shard unit per transformer block — both
+        halves of a block enter through its ``__call__``, where FSDP gathers it — plus the
+        root. Returns the module to call (DDP), or None when the model is sharded in place."""
+        dev = self.device if self.device.type == "cuda" else None
+        if not self.fsdp:
+            # an expert that no target reads (video-pretrain: no action loss) gets no gradient
+            unused = not any(t.carrier == "action" for t in self.model.targets.values())
+            return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None,
+                                                             find_unused_parameters=unused)
+        from torch.distributed.device_mesh import init_device_mesh
+        from torch.distributed.fsdp import fully_shard
+
+        from wamkit.components.models.layers import WanBlock
+
+        mesh = init_device_mesh(self.device.type, (self.world,))
+        for m in self.model.modules():
+            if isinstance(m, WanBlock):
+                fully_shard(m, mesh=mesh)
+        fully_shard(self.model, mesh=mesh)
+        return None
+
+    def _full_states(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """Model weights and optimizer state (by parameter name), gathered whole."""
+        if not self.fsdp:
+            return self.model.state_dict(), ck.optimizer_state_by_name(self.opt.state_dict(), self.names)
+        from torch.distributed.checkpoint.state_dict import (
+            StateDictOptions,
+            get_model_state_dict,
+            get_optimizer_state_dict,
+        )
+
+        opts = StateDictOptions(full_state_dict=True, cpu_offload=True)
+        return get_model_state_dict(self.model, options=opts), get_optimizer_state_dict(self.model, self.opt, options=opts)
+
+    def _load_optimizer(self, by_name: dict) -> None:
+        if not self.fsdp:
+            self.opt.load_state_dict(ck.optimizer_state_by_id(by_name, self.names))
+            return
+        from torch.distributed.checkpoint.state_dict import StateDictOptions, set_optimizer_state_dict
+
+        set_optimizer_state_dict(self.model, self.opt, by_name, options=StateDictOptions(full_state_dict=True))
+
+    def _sinks(self) -> list:
+        """Optional scalar sinks: TensorBoard and W&B (offline unless WANDB_MODE says otherwise)."""
+        t, sinks = self.cfg.train, []
+        if t.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                raise TrainingError("train.tensorboard needs the tensorboard package (pip install tensorboard)") from None
+            writer = SummaryWriter(str(self.run / "tensorboard"))
+            sinks.append(lambda row: [writer.add_scalar(k, v, row["step"]) for k, v in row.items() if k != "step"])
+        if t.wandb:
+            try:
+                import wandb
+            except ImportError:
+                raise TrainingError("train.wandb needs the wandb package (pip install wandb)") from None
+            wb = wandb.init(project="wamkit", name=self.run.name, dir=str(self.run),
+                            mode=os.environ.get("WANDB_MODE", "offline"), config=self.cfg.model_dump(mode="json"))
+            sinks.append(lambda row: wb.log(row, step=row["step"]))
+        return sinks
+
+    def _say(self, msg: str) -> None:
+        if self.main:
+            self.log(msg)
+
+    # ------------------------------------------------------------------ one step
+    def _micro(self, raw: dict, micro: int) -> tuple[torch.Tensor, dict]:
+        t = self.cfg.train
+        batch = self.encoder(raw, self.sources)
+        noise = sample_noise(t.seed, micro, t.batch_size * self.world, self.rank, len(raw["prompt"]))
+        with _autocast(t, self.device):  # forward() is losses(); DDP syncs gradients through it
+            return (self.ddp or self.model)(batch, noise)
+
+    def _mean(self, values: dict[str, float]) -> dict[str, float]:
+        """Average scalars over ranks (what one process with the global batch would log)."""
+        if self.world == 1:
+            return values
+        keys = sorted(values)
+        buf = torch.tensor([values[k] for k in keys], dtype=torch.float64)
+        dist.all_reduce(buf)
+        return {k: float(v) / self.world for k, v in zip(keys, buf)}
+
+    def train(self, stop_after: int | None = None) -> dict[str, float]:
+        """Train to ``train.steps`` (or stop, with a checkpoint, after ``stop_after``)."""
+        t = self.cfg.train
+        end = min(t.steps, stop_after) if stop_after else t.steps
+        accum = t.grad_accum
+        total_micro = t.steps * accum
+        loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world)
+        metrics_path = self.run / "metrics.jsonl"
+        it = iter(loader)
+        bar = None
+        if self.main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=t.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
+                       file=sys.stderr, mininterval=1.0)
+        self.model.train()
+        window_t0, window_steps, last = time.perf_counter(), 0, {}
+        while self.step < end:
+            self.opt.zero_grad(set_to_none=True)
+            terms: dict[str, float] = {}
+            loss_sum = 0.0
+            for a in range(accum):
+                micro = self.step * accum + a
+                raw = next(it)
+                total, outs = self._micro(raw, micro)
+                if not torch.isfinite(total):
+                    bad = [n for n, o in outs.items() if not torch.isfinite(o.loss)]
+                    raise TrainingError(f"non-finite loss at step {self.step + 1} (target(s): {', '.join(bad) or 'total'});"
+                                        f" last good checkpoint: {self.last_ckpt or 'none'}")
+                (total / accum).backward()
+                loss_sum += float(total.detach()) / accum
+                for n, o in outs.items():
+                    terms[f"loss/{n}"] = terms.get(f"loss/{n}", 0.0) + float(o.loss.detach()) / accum
+            norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
+            grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)
+            self.opt.step()
+            lr = self.sched.get_last_lr()[0]
+            self.sched.step()
+            self.step += 1
+            window_steps += 1
+            avg = self._mean({"loss": loss_sum, **terms})
+            loss_sum, terms = avg.pop("loss"), avg
+            row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm}
+            last = row
+            if self.main:
+                with open(metrics_path, "a") as f:
+                    f.write(json.dumps(row) + "\n")
+                for sink in self.sinks:
+                    sink(row)
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss_sum:.4f}")
+                if self.step % t.log_every == 0 or self.step == t.steps:
+                    dt = time.perf_counter() - window_t0
+                    sps = window_steps / dt
+                    line = (f"step {self.step}/{t.steps} | loss {loss_sum:.4f} | "
+                            + " | ".join(f"{k} {v:.4f}" for k, v in terms.items())
+                            + f" | lr {lr:.2e} | {sps:.2f} steps/s | "
+                            f"{sps * t.batch_size * accum * self.world:.1f} samples/s")
+                    bar.write(line, file=sys.stderr)
+                    window_t0, window_steps = time.perf_counter(), 0
+            if self.step % t.save_every == 0 or self.step == end:
+                self.save()
+        if bar is not None:
+            bar.close()
+        return last
+
+    def save(self) -> None:
+        model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
+        if self.main:
+            self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
+                                                {"world": self.world, "parallel": self.cfg.train.parallel},
+                                                self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints)
+        if self.world > 1:
+            dist.barrier()

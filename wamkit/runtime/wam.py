@@ -1,0 +1,365 @@
+"""The World Action Model, assembled from a validated config.
+
+Notable features:
+
+* built from declarations only: the mask policy lays out the trunk groups, targets add
+  their groups, heads and rules; experts are looked up by the ``expert`` of each group;
+* training: independent flow times for video and actions, per-group inputs by
+  ``source`` (clean reference copies at t = 0, noisy futures, IDM conditioning copies),
+  one joint pass, then every target's loss on its carrier group; total = Σ λ·L;
+* inference by the policy's mode — ``cached``: the video (and any branch stream) runs
+  once and fills a per-layer KV cache, then only the action expert runs per Euler step;
+  ``joint``: video and actions denoised together; ``two_stage``: video first, then
+  actions from the cache of the denoised video.
+
+Batch (training), shapes per sample:
+    ``latents`` ``[B, C, Tr+Tf, h, w]`` reference then future latent frames;
+    ``latents_valid`` ``[B, Tf]``; ``actions`` ``[B, Ha, A]``; ``actions_valid`` ``[B, Ha]``;
+    ``text`` ``[B, Lt, text_dim]``; ``proprio`` ``[B, P]``; plus what targets require.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+
+from wamkit.core.flow import FlowMatching, SampleNoise
+from wamkit.core.interfaces import BuildContext, ExpertState, TargetOutput
+from wamkit.core.masks import groups_seen_by, restrict
+from wamkit.core.mot import KVCache, MixtureOfTransformers
+from wamkit.core.plan import assemble
+from wamkit.core.registry import Registry
+from wamkit.core.registry import registry as live_registry
+from wamkit.core.tokens import TokenLayout
+
+
+def _randn(like: torch.Tensor, generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+    if isinstance(generator, SampleNoise):
+        return generator.randn(tuple(like.shape[1:])).to(like.device, like.dtype)
+    return torch.randn(like.shape, generator=generator, dtype=torch.float32).to(like.device, like.dtype)
+
+
+def _rand(b: int, generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+    return generator.rand() if isinstance(generator, SampleNoise) else torch.rand(b, generator=generator)
+
+
+class WorldActionModel(nn.Module):
+    """Video expert + action expert (+ branch, target heads) under one mask policy."""
+
+    def __init__(self, config: Any, reg: Registry | None = None) -> None:
+        super().__init__()
+        reg = reg or live_registry()
+        m = config.model
+        for slot in ("backbone", "action_expert"):
+            if getattr(m, slot) is None:
+                raise ValueError(f"model.{slot}: required to build a model (registered: "
+                                 f"{', '.join(reg.names(slot)) or 'none'})")
+        self.config = config
+        self.asm = asm = assemble(config, reg)
+        ctx = BuildContext(dims=m.dims, geometry=asm.geometry)
+        self.backbone = reg.get("backbone", m.backbone.type).build(m.backbone, ctx)
+        self.action_expert = reg.get("action_expert", m.action_expert.type).build(m.action_expert, ctx)
+        self.proprio_encoder = nn.Linear(asm.geometry.proprio_dim, m.dims.text_dim)
+        self._init_from_declarations()
+        self.targets = asm.targets
+        self.target_heads = nn.ModuleDict({n: t.head() for n, t in asm.targets.items() if t.head() is not None})
+        self.experts = {"video": self.backbone, "action": self.action_expert}
+        self.branch = None
+        if m.branch is not None:
+            streams = tuple(g.name for g in asm.layout if g.expert == "branch")
+            self.branch = reg.get("branch", m.branch.type).build(m.branch, ctx)
+            self.branch.init_from(self.backbone, streams)
+            self.experts["branch"] = self.branch
+        missing = {g.expert for g in asm.layout} - set(self.experts)
+        if missing:
+            raise ValueError(f"token groups need experts {sorted(missing)}, which this model does not build")
+        self.mot = MixtureOfTransformers(self.experts, m.dims.num_layers)
+        self.layout: TokenLayout = asm.layout
+        self.register_buffer("mask", asm.mask(), persistent=False)
+        self.video_flow = self._flow("video")
+        self.action_flow = self._flow("action")
+
+    def _init_from_declarations(self) -> None:
+        """Pretrained video expert (strict), then the action expert from it (method-notes C.4)."""
+        from wamkit.core.weights import load_wan22_dit
+
+        ckpt = getattr(self.backbone.config, "checkpoint", None)
+        if ckpt:
+            load_wan22_dit(self.backbone, ckpt)
+        self._action_from_backbone()
+
+    def _action_from_backbone(self) -> None:
+        """An action expert with ``init: from-backbone`` interpolated from the current backbone."""
+        if getattr(self.action_expert.config, "init", None) == "from-backbone":
+            from wamkit.core.weights import init_action_expert_from_backbone
+
+            init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
+
+    INIT_PREFIXES = ("backbone.", "proprio_encoder.")
+    """What ``model.init_from`` carries over: the video expert and the proprio token encoder."""
+
+    def init_from_run(self, ckpt: Path) -> None:
+        """Start from another run's world model (e.g. a ``video-pretrain`` run), given its
+        checkpoint folder: load its video expert and proprio encoder strictly — every key
+        present, every shape equal, all named otherwise, nothing loaded — then re-derive what is
+        initialised from the backbone (the branch's hot-start copy, an action expert with
+        ``init: from-backbone``)."""
+        from safetensors.torch import load_file
+
+        from wamkit.core.weights import check_keys, read_shapes
+
+        file = Path(ckpt) / "model.safetensors"
+        found = {k: s for k, (s, _) in read_shapes([file]).items() if k.startswith(self.INIT_PREFIXES)}
+        expected = {k: v for k, v in self.state_dict().items() if k.startswith(self.INIT_PREFIXES)}
+        check_keys(expected, found, where=f"model.init_from {file}")
+        tensors = {k: v for k, v in load_file(str(file)).items() if k.startswith(self.INIT_PREFIXES)}
+        missing, _ = self.load_state_dict(tensors, strict=False)
+        assert not set(expected) & set(missing)
+        if self.branch is not None:
+            self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
+        self._action_from_backbone()
+
+    def _enter(self, layout: TokenLayout):
+        """Hook that forks the branch's streams (those in ``layout``) off the video state."""
+        if self.branch is None:
+            return None
+        streams = tuple(g.name for g in layout if g.expert == "branch")
+        fork = self.branch.fork_layer
+
+        def enter(layer: int, states: dict) -> None:
+            if layer == fork and streams and "video" in states:
+                states["branch"] = self.branch.enter(states["video"], streams)
+
+        return enter
+
+    def _flow_target(self, carrier: str):
+        for t in self.targets.values():
+            if t.carrier == carrier and hasattr(t, "flow"):
+                return t
+        return None
+
+    def _flow(self, carrier: str) -> FlowMatching:
+        t = self._flow_target(carrier)
+        return t.flow if t is not None else FlowMatching()
+
+    def _target(self, carrier: str, x0: torch.Tensor, noise: torch.Tensor, x_sigma: torch.Tensor,
+                sigma: torch.Tensor) -> torch.Tensor:
+        """Velocity target of ``carrier`` (clamped like its prediction for x0 parameterisations)."""
+        target = self._flow_target(carrier)
+        if target is None or not hasattr(target, "velocity_target"):
+            return FlowMatching.velocity(x0, noise)
+        return target.velocity_target(x0, noise, x_sigma, sigma)
+
+    def as_velocity(self, carrier: str, raw: torch.Tensor, x: torch.Tensor, t: torch.Tensor,
+                    ref: torch.Tensor | None = None) -> torch.Tensor:
+        """Velocity from the head output ``raw`` of ``carrier`` ("video" or "action") under its
+        flow target's ``predict`` parameterisation; ``x`` the noisy input at network time ``t``
+        ``[B]``, ``ref`` the reference latents ``[B, C, Tr, h, w]`` (video)."""
+        target = self._flow_target(carrier)
+        if target is None or not hasattr(target, "to_velocity"):
+            return raw
+        flow = target.flow
+        return target.to_velocity(raw, x, t / flow.T, None if ref is None else ref[:, :, -1:])
+
+    # ------------------------------------------------------------------ inputs
+    def context(self, text: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """Text tokens ``[B, Lt, text_dim]`` + one proprio token → ``[B, Lt+1, text_dim]``."""
+        return torch.cat([text, self.proprio_encoder(proprio.to(text.dtype))[:, None]], dim=1)
+
+    def _video_inputs(self, layout: TokenLayout, ref: torch.Tensor, future: torch.Tensor | None,
+                      t_future: torch.Tensor | None, cond: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """``(group, latents, t)`` for every video group of ``layout``, chosen by ``source``."""
+        b = ref.shape[0]
+        zero = torch.zeros(b, device=ref.device)
+        out = []
+        for g in layout:
+            if g.expert != "video":
+                continue
+            if g.source == "ref":
+                out.append((g, ref, zero))
+            elif g.source == "future" and g.noisy:
+                out.append((g, future, t_future))
+            elif g.source == "future":
+                latents, t = cond if cond is not None else (future, zero)
+                out.append((g, latents, t))
+            else:
+                raise ValueError(f"video group {g.name!r} has unknown source {g.source!r}")
+        return out
+
+    def _predict(self, states: Mapping[str, ExpertState], name: str, target) -> torch.Tensor:
+        group = self.layout[target.carrier]
+        state = states[group.expert]
+        if target.head() is None:
+            return self.experts[group.expert].predict(state, group.name)
+        return target.predict(state.x[:, state.span(group.name)])
+
+    # ------------------------------------------------------------------ training
+    def losses(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | SampleNoise | None = None
+               ) -> tuple[torch.Tensor, dict[str, TargetOutput]]:
+        """Total weighted loss and each target's output for one training batch.
+
+        ``generator``: a ``torch.Generator`` for the whole batch, or a
+        :class:`~wamkit.core.flow.SampleNoise` with one stream per sample (training uses the
+        latter so the noise of a sample is independent of batch splitting)."""
+        geom = self.asm.geometry
+        lat = batch["latents"]
+        ref, fut = lat[:, :, :geom.ref_frames], lat[:, :, geom.ref_frames:]
+        actions = batch["actions"]
+        b, dev = lat.shape[0], lat.device
+        sig_v = self.video_flow.sample_sigma(b, generator, dev)
+        sig_a = self.action_flow.sample_sigma(b, generator, dev)
+        eps_v, eps_a = _randn(fut, generator), _randn(actions, generator)
+        noisy_fut = self.video_flow.add_noise(fut, eps_v, sig_v)
+        noisy_act = self.action_flow.add_noise(actions, eps_a, sig_a)
+        cond = None
+        p = self.asm.policy.cond_noise_prob()
+        if p > 0:  # IDM: the conditioning copy is noised at its own time for some samples
+            sig_c = self.video_flow.sample_sigma(b, generator, dev)
+            use = (_rand(b, generator) < p).to(dev)
+            sig_c = torch.where(use, sig_c, torch.zeros_like(sig_c))
+            cond = (self.video_flow.add_noise(fut, _randn(fut, generator), sig_c), self.video_flow.timestep(sig_c))
+        ctx = self.context(batch["text"], batch["proprio"])
+        states = {
+            "video": self.backbone.embed(
+                self._video_inputs(self.layout, ref, noisy_fut, self.video_flow.timestep(sig_v), cond), ctx),
+            "action": self.action_expert.embed(noisy_act, self.action_flow.timestep(sig_a), ctx),
+        }
+        states, _ = self.mot.forward(states, self.layout, self.mask, enter=self._enter(self.layout))
+        tbatch = {**batch, "future.valid": batch["latents_valid"],
+                  "video.target": self._target("video", fut, eps_v, noisy_fut, sig_v),
+                  "video.valid": batch["latents_valid"], "video.sigma": sig_v,
+                  "action.target": self._target("action", actions, eps_a, noisy_act, sig_a),
+                  "action.valid": batch["actions_valid"], "action.sigma": sig_a}
+        noisy_in = {"video": (noisy_fut, self.video_flow.timestep(sig_v)),
+                    "action": (noisy_act, self.action_flow.timestep(sig_a))}
+        outputs = {}
+        for name, t in self.targets.items():
+            pred = self._predict(states, name, t)
+            if t.carrier in noisy_in and t is self._flow_target(t.carrier):
+                pred = self.as_velocity(t.carrier, pred, *noisy_in[t.carrier], ref=ref)
+            outputs[name] = t.loss(pred, tbatch)
+        total = sum((t.weight * outputs[n].loss for n, t in self.targets.items()), torch.zeros((), device=dev))
+        return total, outputs
+
+    def forward(self, batch: Mapping[str, torch.Tensor], generator=None):
+        """Same as :meth:`losses` (so DDP and hooks see the training pass)."""
+        return self.losses(batch, generator)
+
+    # ------------------------------------------------------------------ inference
+    def inference_layout(self) -> TokenLayout:
+        return self.layout.for_inference()
+
+    def prefill(self, ref: torch.Tensor, ctx: torch.Tensor, future: torch.Tensor | None = None) -> KVCache:
+        """Run every non-action expert once over the inference groups; per-layer K/V."""
+        inf = self.inference_layout()
+        cached = inf.select(lambda g: g.expert != "action")
+        states = {"video": self.backbone.embed(self._video_inputs(cached, ref, future, None), ctx)}
+        _, cache = self.mot.forward(states, cached, restrict(self.mask, self.layout, cached), record=True,
+                                    enter=self._enter(cached))
+        return cache
+
+    def action_velocity_cached(self, actions: torch.Tensor, t: torch.Tensor, ctx: torch.Tensor,
+                               cache: KVCache, context_cache: dict | None = None) -> torch.Tensor:
+        """One denoising step of the action expert against ``cache``: velocity ``[B, Ha, A]``.
+
+        ``context_cache`` (a dict shared by the steps of one replan) keeps the action
+        expert's embedded context and text K/V, which do not change between steps."""
+        inf = self.inference_layout()
+        states = {"action": self.action_expert.embed(actions, t, ctx, context_cache)}
+        states = self.mot.forward_cached(states, cache, inf, restrict(self.mask, self.layout, inf))
+        return self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t)
+
+    def velocities_full(self, ref: torch.Tensor, future: torch.Tensor, t_video: torch.Tensor,
+                        actions: torch.Tensor, t_action: torch.Tensor, ctx: torch.Tensor,
+                        layout: TokenLayout | None = None) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """The full masked joint pass: (future-video velocity or None, action velocity)."""
+        layout = layout or self.layout
+        states = {"video": self.backbone.embed(self._video_inputs(layout, ref, future, t_video), ctx),
+                  "action": self.action_expert.embed(actions, t_action, ctx)}
+        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout),
+                                     enter=self._enter(layout))
+        noisy = [g.name for g in layout if g.expert == "video" and g.noisy]
+        video = None
+        if noisy:
+            video = self.as_velocity("video", self.backbone.predict(states["video"], noisy[0]), future, t_video, ref)
+        return video, self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t_action)
+
+    @torch.no_grad()
+    def sample_actions(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
+                       generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]``."""
+        geom = self.asm.geometry
+        b = ref.shape[0]
+        ctx = self.context(text, proprio)
+        shape = (b, geom.action_horizon, geom.action_dim)
+        x = noise if noise is not None else torch.randn(shape, generator=generator).to(ref.device, ref.dtype)
+        mode = self.asm.policy.inference()
+        if mode == "cached":
+            cache, text_cache = self.prefill(ref, ctx), {}
+            return self.action_flow.sample(
+                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
+        fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
+        video = torch.randn(fshape, generator=generator).to(ref.device, ref.dtype)
+        if mode == "joint":
+            return self._sample_joint(ref, video, x, ctx, steps)[1]
+        if mode == "two_stage":
+            stage1 = self.world_layout()
+            video = self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, stage1), video, steps)
+            cache, text_cache = self.prefill(ref, ctx, future=video), {}
+            return self.action_flow.sample(
+                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
+        raise ValueError(f"unknown inference mode {mode!r} of mask policy {self.asm.policy.name!r}")
+
+    def world_layout(self) -> TokenLayout:
+        """The noisy future-video group and the groups it reads under the mask: what imagines
+        the future without actions (every policy; IDM's first stage)."""
+        noisy = [g.name for g in self.layout if g.expert == "video" and g.noisy]
+        if not noisy:
+            raise ValueError(f"mask policy {self.asm.policy.name!r} has no noisy future-video group")
+        seen = set(groups_seen_by(self.mask, self.layout, noisy[0])) | {noisy[0]}
+        layout = self.layout.select(lambda g: g.name in seen)
+        other = [g.name for g in layout if g.expert != "video"]
+        if other:
+            raise ValueError(f"the future video reads {other} under mask policy {self.asm.policy.name!r}; "
+                             f"imagine it jointly (mode 'joint')")
+        return layout
+
+    @torch.no_grad()
+    def sample_video(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
+                     generator: torch.Generator | None = None, mode: str = "world"
+                     ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Imagine the future: latents ``[B, C, Tf, h, w]`` denoised from the reference latents
+        ``[B, C, Tr, h, w]`` (and the actions ``[B, Ha, A]`` when ``mode`` is ``joint``).
+
+        ``world``: the future-video group with what it reads (:meth:`world_layout`), no actions;
+        ``joint``: the whole training layout, video and actions denoised together on one grid."""
+        geom = self.asm.geometry
+        b = ref.shape[0]
+        ctx = self.context(text, proprio)
+        video = torch.randn((b, ref.shape[1], geom.future_frames, *ref.shape[3:]), generator=generator)
+        video = video.to(ref.device, ref.dtype)
+        if mode == "world":
+            layout = self.world_layout()
+            return self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, layout), video, steps), None
+        if mode == "joint":
+            x = torch.randn((b, geom.action_horizon, geom.action_dim), generator=generator).to(ref.device, ref.dtype)
+            return self._sample_joint(ref, video, x, ctx, steps)
+        raise ValueError(f"unknown imagination mode {mode!r} (allowed: world, joint)")
+
+    def _video_only(self, ref, video, t, ctx, layout):
+        states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
+        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
+        raw = self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
+        return self.as_velocity("video", raw, video, t, ref)
+
+    def _sample_joint(self, ref, video, actions, ctx, steps):
+        grid = self.action_flow.sigmas(steps).tolist()
+        for i in range(steps):
+            t = torch.full((ref.shape[0],), grid[i] * self.action_flow.T, device=ref.device)
+            v_vid, v_act = self.velocities_full(ref, video, t, actions, t, ctx)
+            dt = grid[i + 1] - grid[i]
+            video, actions = video + v_vid * dt, actions + v_act * dt
+        return video, actions
