@@ -1,34 +1,35 @@
 #!/usr/bin/env python
-"""Every run behind docs/results.md, at one wall-clock training budget, resumable.
+"""Every run behind docs/results.md at one training budget, one policy at a time, resumable across
+sessions and machines.
 
-    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--out runs/results] [--stage all]
+    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--only NAME ...] [--runs runs/results]
 
-Stages (each skips what already exists, so rerun after an interruption):
+The work comes in **units**, each one policy: train it, check it, evaluate it, and copy what the
+table needs (per-episode results, the training summary) into ``benchmarks/results/<name>/``, which
+is committed. A unit whose results are there is skipped, so a later session (a fresh machine, no
+checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
+exist. Order: ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy variants, then the other
+seeds of both presets.
 
-1. **data**: the demo dataset and its held-out build (rollout seed 1000, 3 episodes per task).
-2. **mt-wam**: the default preset at 800 steps × 16 (``make demo``'s budget), one run per seed.
-   Its mean training time per run (teacher cache warm: seeds after the first) is the budget *B*.
-3. **fast-wam**: a 60-step probe measures its steady steps/s; each seed then trains
-   ``round(B × steps/s)`` steps, so both presets get the same wall-clock time.
-4. **peers**: ACT and Diffusion Policy through lerobot's trainer (``scripts/train_peers.py``) with
-   both cores (the machine is theirs, as it is the WAMs'), their steps set from a probe to *B*.
-   Diffusion Policy is trained in the recipe variants of ``DIFFUSION_VARIANTS``; each is checked
-   open-loop on the held-out episodes against the mean-action predictor, and the best one that beats
-   it enters the table (none: the table says so).
-5. **eval**: ``wamkit eval`` clean (5 tasks × 10 episodes) and robustness (7 axes × levels 1, 3 ×
-   5 tasks × 3 episodes), 150 steps max, 2 workers × 1 thread, for every policy.
-6. **world**: ``benchmarks/world_model.py`` on the last checkpoint of every WAM run.
-7. **table**: ``benchmarks/results_table.py`` over the seeds (pooled per preset).
-
-Everything it measured goes to ``<out>/budget.json`` and the stage logs to ``<out>/logs/``.
+* **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). Every other policy gets the same
+  wall-clock time *on the same machine*: a short probe measures its steady seconds per step
+  against an ``mt-wam`` probe run in the same session, and its steps are 800 × (its steps/s ÷
+  mt-wam's). Step counts, not seconds, are what a unit records, so units trained on different
+  machines (this project's 2-core machines differ ~4× in speed) stay comparable.
+* **peers** through lerobot's trainer (``scripts/train_peers.py``) with both cores (the machine is
+  theirs, as it is the WAMs'). Diffusion Policy runs in the recipes of ``DIFFUSION_VARIANTS``; each is
+  checked open-loop on held-out episodes (rollout seed 1000) against the mean-action predictor, and
+  only a variant that beats it is evaluated.
+* **eval**: ``wamkit eval`` clean (5 tasks × 10 episodes) and robustness (7 axes × levels 1, 3 ×
+  5 tasks × 3 episodes), 150 steps max, 2 workers × 1 thread.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -37,12 +38,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 WAMKIT = str(BIN / "wamkit")
-STEPS_DEFAULT = 800
-PROBE_STEPS = 60
-EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "1"]
-# Diffusion Policy recipes for a minutes-long CPU budget (see the docstring of scripts/train_peers.py
-# for the base recipe): one observation frame halves the ResNet work, so twice the steps fit; a
-# higher lr for the short schedule; x0 ("sample") or ε prediction.
+RESULTS = ROOT / "benchmarks" / "results"  # --results
+MT_STEPS = 800
+EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
+# Diffusion Policy for a minutes-long CPU budget (the base recipe: scripts/train_peers.py): one
+# observation frame halves the ResNet work (twice the steps fit), a higher lr for the short schedule,
+# x0 ("sample") or ε prediction.
 DIFFUSION_VARIANTS: dict[str, list[str]] = {
     "diffusion-sample": ["--policy.n_obs_steps=1", "--policy.drop_n_last_frames=8", "--policy.prediction_type=sample",
                          "--policy.optimizer_lr=5e-4"],
@@ -64,130 +65,164 @@ def run(cmd: list[str], logfile: Path) -> float:
     return time.perf_counter() - t0
 
 
-def steps_per_s(logfile: Path, skip_first: bool = True) -> float:
-    """Mean of the trainer's logged 'N steps/s' windows (the first window, with start-up, left out)."""
-    rates = [float(x) for x in re.findall(r"([0-9.]+) steps/s", logfile.read_text())]
-    rates = rates[1:] if skip_first and len(rates) > 1 else rates
+def logged_steps_per_s(logfile: Path, after: int = 0) -> float:
+    """Mean of the trainer's logged ``steps/s`` windows that end after step ``after`` (the first
+    window, with start-up, is always left out)."""
+    found = re.findall(r"step (\d+)/\d+ \|.*?\| ([0-9.]+) steps/s \|", logfile.read_text())
+    rates = [float(r) for k, r in found[1:] if int(k) > after] or [float(r) for _, r in found[-1:]]
     return sum(rates) / len(rates)
 
 
-def train_wam(preset: str, name: str, out: Path, seed: int, steps: int, extra: list[str] = ()) -> float | None:
-    run_dir = out / name
-    if (run_dir / "checkpoints" / f"{steps:07d}").exists():
-        return None
-    cmd = [WAMKIT, "train", "--preset", preset, "--set", f"train.run_dir={out}", "--set", f"train.name={name}",
-           "--set", f"train.seed={seed}", "--set", f"train.steps={steps}", *extra]
-    return run(cmd, out / "logs" / f"{name}.log")
+def wait_for_training(name: str) -> None:
+    """Wait while a ``wamkit train`` of run ``name`` started by an earlier pipeline still runs."""
+    while subprocess.run(["pgrep", "-f", f"wamkit train .*train.name={name} "], capture_output=True).returncode == 0:
+        time.sleep(20)
+
+
+class Pipeline:
+    def __init__(self, runs: Path, seeds: list[int]):
+        self.runs, self.seeds = runs, seeds
+        self.logs = runs / "logs"
+        self.session = runs / "session.json"  # probes of this machine (not committed)
+        self.probes = json.loads(self.session.read_text()) if self.session.exists() else {}
+        sys.path.insert(0, str(ROOT))
+        from wamkit.runtime.data.demo import default_demo_root
+        from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
+
+        self.heldout = str(default_demo_root(seed=HELDOUT_SEED, episodes=HELDOUT_EPISODES))
+
+    def _save_probes(self) -> None:
+        self.session.write_text(json.dumps(self.probes, indent=2) + "\n")
+
+    # ------------------------------------------------------------------ probes (this machine)
+    def wam_rate(self, preset: str) -> float:
+        """Steady steps/s of ``preset`` on this machine (a 60-step run, teacher cache warm)."""
+        if preset == "mt-wam" and preset not in self.probes and (self.logs / "mt-wam-s0.log").is_file():
+            # the default run of this session, past its first epoch (the teachers fill their cache)
+            self.probes[preset] = logged_steps_per_s(self.logs / "mt-wam-s0.log", after=300)
+            self._save_probes()
+        if preset not in self.probes:
+            logf = self.logs / f"probe-{preset}.log"
+            shutil.rmtree(self.runs / "probe" / preset, ignore_errors=True)
+            run([WAMKIT, "train", "--preset", preset, "--set", f"train.run_dir={self.runs / 'probe'}", "--set",
+                 f"train.name={preset}", "--set", "train.log_every=20", "--set", "train.steps=80"], logf)
+            self.probes[preset] = logged_steps_per_s(logf)
+            self._save_probes()
+        return self.probes[preset]
+
+    def peer_seconds_per_step(self, name: str, policy: str, extra: list[str]) -> float:
+        key = f"peer:{name}"
+        if key not in self.probes:
+            pdir = self.runs / "probe" / name
+            shutil.rmtree(pdir, ignore_errors=True)
+            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", "50", "--save-freq", "0",
+                                    "--log-freq", "10", "--threads", "0", "--quiet", "--", *extra],
+                self.logs / f"probe-{name}.log")
+            curve = json.loads((pdir / "peer_summary.json").read_text())["loss_curve"][1:]
+            self.probes[key] = sum(e["updt_s"] + e.get("data_s", 0.0) for e in curve) / len(curve)
+            self._save_probes()
+        return self.probes[key]
+
+    def steps_for(self, seconds_per_step: float) -> int:
+        """Steps that take as long as mt-wam's 800 on this machine."""
+        return int(round(MT_STEPS / self.wam_rate("mt-wam") / seconds_per_step, -1))
+
+    @property
+    def train_peers(self) -> list[str]:
+        return [str(BIN / "python"), str(ROOT / "scripts" / "train_peers.py")]
+
+    # ------------------------------------------------------------------ units
+    def unit_done(self, name: str) -> bool:
+        return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
+
+    def wam(self, preset: str, seed: int) -> None:
+        name = f"{preset}-s{seed}"
+        if self.unit_done(name):
+            return
+        steps = MT_STEPS if preset == "mt-wam" else int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1))
+        run_dir = self.runs / name
+        logf = self.logs / f"{name}.log"
+        wall = None
+        wait_for_training(name)
+        if not (run_dir / "checkpoints" / f"{steps:07d}").exists():
+            shutil.rmtree(run_dir, ignore_errors=True)
+            wall = run([WAMKIT, "train", "--preset", preset, "--set", f"train.run_dir={self.runs}", "--set",
+                        f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
+        metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+        tail = metrics[-50:]
+        summary = {"preset": preset, "seed": seed, "steps": steps, "batch_size": 16, "wall_s": wall,
+                   "steps_per_s": round(logged_steps_per_s(logf), 3),
+                   "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
+                                                 for k in tail[-1] if k.startswith("loss")}}
+        self.evaluate(name, run_dir, summary)
+
+    def peer(self, name: str, policy: str, extra: list[str]) -> None:
+        if self.unit_done(name):
+            return
+        steps = self.steps_for(self.peer_seconds_per_step(name, policy, extra))
+        pdir = self.runs / "peers" / name
+        if not (pdir / "peer_summary.json").exists():
+            shutil.rmtree(pdir, ignore_errors=True)
+            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--threads",
+                                    "0", "--quiet", "--", *extra], self.logs / f"{name}.log")
+        ps = json.loads((pdir / "peer_summary.json").read_text())
+        out = subprocess.run(self.train_peers + ["check", str(pdir), "--dataset-root", self.heldout, "--threads", "2"],
+                             capture_output=True, text=True, check=True, cwd=ROOT).stdout
+        check = json.loads(out[out.index("{"):])
+        summary = {"policy": policy, "extra_flags": extra, "steps": steps, "batch_size": ps["batch_size"],
+                   "wall_s": ps["wall_s"], "learnable_params": ps["learnable_params"], "final_loss": ps["final_loss"],
+                   "heldout_open_loop": {k: check[k] for k in ("mae", "mae_mean_action", "mae_zero_action", "frames")}}
+        if check["mae"] >= check["mae_mean_action"]:
+            (RESULTS / name).mkdir(parents=True, exist_ok=True)
+            (RESULTS / name / "refused.json").write_text(json.dumps(
+                {**summary, "why": "held-out open-loop MAE not below the mean-action predictor's"}, indent=2) + "\n")
+            log(f"{name}: refused (MAE {check['mae']} >= mean action {check['mae_mean_action']})")
+            return
+        self.evaluate(name, pdir, summary)
+
+    def evaluate(self, name: str, ckpt: Path, summary: dict) -> None:
+        ev = self.runs / "eval" / name
+        logf = self.logs / f"eval-{name}.log"
+        t0 = time.perf_counter()
+        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *EVAL, "--out", str(ev)], logf)
+        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--suite", "robustness", "--levels", "1", "3", "--episodes",
+             "3", *EVAL, "--out", str(ev)], logf)
+        dst = RESULTS / name
+        dst.mkdir(parents=True, exist_ok=True)
+        rows = [json.loads(p.read_text()) for p in sorted((ev / "episodes").glob("*/*/*.json"))]
+        tmp = dst / "episodes.jsonl.tmp"
+        tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
+        (dst / "train.json").write_text(json.dumps({**summary, "eval_s": round(time.perf_counter() - t0, 1),
+                                                    "date": time.strftime("%Y-%m-%d")}, indent=2) + "\n")
+        tmp.replace(dst / "episodes.jsonl")  # last: its presence marks the unit done
+        log(f"{name}: {sum(r['success'] for r in rows)}/{len(rows)} episodes succeeded")
+
+    def all(self) -> None:
+        run([WAMKIT, "data", "demo"], self.logs / "data.log")
+        run([WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
+        first, rest = self.seeds[0], self.seeds[1:]
+        self.wam("mt-wam", first)
+        self.wam("fast-wam", first)
+        self.peer("act", "act", [])
+        for name, extra in DIFFUSION_VARIANTS.items():
+            self.peer(name, "diffusion", extra)
+            if (RESULTS / name / "episodes.jsonl").is_file():
+                break  # the first variant that beats the mean action stands for Diffusion Policy
+        for s in rest:
+            self.wam("mt-wam", s)
+            self.wam("fast-wam", s)
 
 
 def main(argv: list[str] | None = None) -> int:
+    global RESULTS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "results")
-    ap.add_argument("--stage", default="all", choices=["all", "data", "mt-wam", "fast-wam", "peers", "eval", "world",
-                                                        "table"])
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="checkpoints and logs (not committed)")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="per-unit results (committed)")
     a = ap.parse_args(argv)
-    out = a.out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    bfile = out / "budget.json"
-    budget = json.loads(bfile.read_text()) if bfile.exists() else {}
-
-    def save() -> None:
-        bfile.write_text(json.dumps(budget, indent=2) + "\n")
-
-    want = lambda s: a.stage in ("all", s)  # noqa: E731
-    if want("data"):
-        run([WAMKIT, "data", "demo"], out / "logs" / "data.log")
-        run([WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], out / "logs" / "data.log")  # held-out
-    if want("mt-wam"):
-        for s in a.seeds:
-            name = f"mt-wam-s{s}"
-            wall = train_wam("mt-wam", name, out, s, STEPS_DEFAULT)
-            if wall is not None:
-                budget.setdefault("mt-wam", {})[name] = {"steps": STEPS_DEFAULT, "wall_s": round(wall, 1),
-                                                         "steps_per_s": round(steps_per_s(out / "logs" / f"{name}.log"), 3)}
-                save()
-    warm = [v for k, v in budget["mt-wam"].items() if k != f"mt-wam-s{a.seeds[0]}"] or list(budget["mt-wam"].values())
-    budget["budget_s"] = round(sum(STEPS_DEFAULT / v["steps_per_s"] for v in warm) / len(warm), 1)
-    save()
-    B = budget["budget_s"]
-    if want("fast-wam"):
-        if "fast-wam-probe" not in budget:
-            probe = out / "logs" / "fast-wam-probe.log"
-            run([WAMKIT, "train", "--preset", "fast-wam", "--set", f"train.run_dir={out / 'probe'}", "--set",
-                 "train.name=fast-wam", "--set", "train.log_every=20", "--set", f"train.steps={PROBE_STEPS}"], probe)
-            budget["fast-wam-probe"] = {"steps_per_s": round(steps_per_s(probe), 3)}
-            save()
-        steps = int(round(B * budget["fast-wam-probe"]["steps_per_s"], -1))
-        for s in a.seeds:
-            name = f"fast-wam-s{s}"
-            wall = train_wam("fast-wam", name, out, s, steps)
-            if wall is not None:
-                budget.setdefault("fast-wam", {})[name] = {"steps": steps, "wall_s": round(wall, 1),
-                                                           "steps_per_s": round(steps_per_s(out / "logs" / f"{name}.log"), 3)}
-                save()
-    peers_dir = out / "peers"
-    tp = [str(BIN / "python"), str(ROOT / "scripts" / "train_peers.py")]
-    sys.path.insert(0, str(ROOT))
-    from wamkit.runtime.data.demo import default_demo_root
-    from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
-
-    heldout = str(default_demo_root(seed=HELDOUT_SEED, episodes=HELDOUT_EPISODES))
-    if want("peers"):
-        variants = {"act": ("act", [])} | {k: ("diffusion", v) for k, v in DIFFUSION_VARIANTS.items()}
-        for name, (policy, extra) in variants.items():
-            key = f"{name}-probe"
-            if key not in budget:
-                pdir = peers_dir / "probe" / name
-                subprocess.run(["rm", "-rf", str(pdir)], check=True)
-                run(tp + ["--policy", policy, "--output-dir", str(pdir), "--steps", "40", "--save-freq", "0", "--log-freq", "10",
-                          "--threads", "0", "--quiet", "--", *extra], out / "logs" / f"{key}.log")
-                summ = json.loads((pdir / "peer_summary.json").read_text())
-                upd = [e["updt_s"] + e.get("data_s", 0.0) for e in summ["loss_curve"][1:]]
-                budget[key] = {"s_per_step": round(sum(upd) / len(upd), 4)}
-                save()
-            steps = int(round(B / budget[key]["s_per_step"], -1))
-            pdir = peers_dir / name
-            if not (pdir / "peer_summary.json").exists():
-                subprocess.run(["rm", "-rf", str(pdir)], check=True)
-                wall = run(tp + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--threads", "0",
-                                 "--quiet", "--", *extra], out / "logs" / f"{name}.log")
-                budget.setdefault("peers", {})[name] = {"steps": steps, "wall_s": round(wall, 1), "extra": extra}
-                save()
-            if "check" not in budget["peers"].get(name, {}):
-                res = subprocess.run(tp + ["check", str(pdir), "--dataset-root", heldout, "--threads", "2"],
-                                     capture_output=True, text=True, check=True, cwd=ROOT).stdout
-                budget["peers"][name]["check"] = json.loads(res[res.index("{"):])
-                save()
-    policies: dict[str, list[str]] = {}
-    for k in ("mt-wam", "fast-wam"):
-        policies[k] = sorted(budget.get(k, {}))
-    for name, p in budget.get("peers", {}).items():
-        c = p.get("check", {})
-        if name == "act" or c.get("mae", 9) < c.get("mae_mean_action", 0):
-            policies.setdefault(name.split("-")[0], []).append(name)
-    # the best diffusion variant (lowest held-out MAE among those beating the mean) stands for the policy
-    if len(policies.get("diffusion", [])) > 1:
-        policies["diffusion"] = [min(policies["diffusion"], key=lambda n: budget["peers"][n]["check"]["mae"])]
-    budget["table_policies"] = policies
-    save()
-    if want("eval"):
-        for runs in policies.values():
-            for name in runs:
-                ckpt = out / name if (out / name).exists() else peers_dir / name
-                ev = out / "eval" / name
-                run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *EVAL, "--out", str(ev)],
-                    out / "logs" / f"eval-{name}.log")
-                run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--suite", "robustness", "--levels", "1", "3",
-                     "--episodes", "3", *EVAL, "--out", str(ev)], out / "logs" / f"eval-{name}.log")
-    if want("world"):
-        wams = [str(out / n) for k in ("mt-wam", "fast-wam") for n in policies[k]]
-        run([str(BIN / "python"), str(ROOT / "benchmarks" / "world_model.py"), *wams, "--last", "--json",
-             str(out / "world_model.json")], out / "logs" / "world.log")
-    if want("table"):
-        args = [f"{k}=" + ",".join(str(out / "eval" / n) for n in v) for k, v in policies.items() if v]
-        run([str(BIN / "python"), str(ROOT / "benchmarks" / "results_table.py"), *args, "--out",
-             str(out / "table.md")], out / "logs" / "table.log")
+    RESULTS = a.results.resolve()
+    a.runs.mkdir(parents=True, exist_ok=True)
+    Pipeline(a.runs.resolve(), a.seeds).all()
     return 0
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 import sys
 from pathlib import Path
@@ -61,9 +62,17 @@ def mcnemar_p(b: int, c: int) -> float:
     return min(1.0, 2 * tail)
 
 
+def episodes(d: Path) -> list[dict]:
+    """A ``wamkit eval`` results dir, or a committed unit of ``benchmarks/results/`` (``episodes.jsonl``)."""
+    f = Path(d) / "episodes.jsonl"
+    if f.is_file():
+        return [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+    return load_episodes(d)
+
+
 def load(dirs: list[Path]) -> list[dict]:
     """Episodes of one policy from one or more results dirs (e.g. training seeds); ``run`` = dir index."""
-    return [{**r, "run": i} for i, d in enumerate(dirs) for r in load_episodes(d)]
+    return [{**r, "run": i} for i, d in enumerate(dirs) for r in episodes(d)]
 
 
 def table(named: dict[str, list[Path]]) -> str:
