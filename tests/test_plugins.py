@@ -141,3 +141,52 @@ def test_temp_plugin_fixture_swaps_the_live_registry(temp_plugin):
 
     reg = temp_plugin(_plugin_with(Extra))
     assert registry() is reg and "uncond-copy" in registry().names("mask_policy")
+
+
+# --------------------------------------------------------------------------- failure isolation
+
+
+def test_isolated_loading_disables_only_the_broken_plugin():
+    reg = load_registry(extra=(RaisingPlugin, DupPlugin, _plugin_with(_NoDescription)), isolate=True)
+    broken = reg.broken()
+    assert set(broken) == {"RaisingPlugin", "DupPlugin", "P"}
+    assert "raised in register_targets: RuntimeError('boom')" in broken["RaisingPlugin"]
+    assert "duplicate mask_policy name 'uncond'" in broken["DupPlugin"]
+    assert "fields without a description" in broken["P"]
+    # the rest is intact, and the built-in keeps its name
+    assert reg.entry("mask_policy", "uncond").plugin == "wamkit.components.masks"
+    assert "nodesc" not in reg.names("mask_policy") and "future-proprio" in reg.names("target")
+    with pytest.raises(KeyError, match="disabled plugins: .*RaisingPlugin"):
+        reg.entry("target", "whatever")
+
+
+def _broken_dist(tmp_path):
+    """A real installed distribution (dist-info on the path) whose wamkit entry point fails to import."""
+    site = tmp_path / "site"
+    dist = site / "wamkit_brokenplug-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: wamkit-brokenplug\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[wamkit]\nbrokenplug = wamkit_brokenplug\n")
+    (site / "wamkit_brokenplug.py").write_text("raise ImportError('needs a library that is not installed')\n")
+    return site
+
+
+def test_a_plugin_that_fails_to_import_is_listed_and_the_rest_keeps_working(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(_broken_dist(tmp_path)), "HF_HUB_OFFLINE": "1"}
+
+    def wamkit_cli(*args):
+        return subprocess.run([sys.executable, "-m", "wamkit", *args], env=env, capture_output=True, text=True,
+                              timeout=300)
+
+    listed = wamkit_cli("plugins")
+    assert listed.returncode == 0, listed.stderr
+    assert "brokenplug 0.1  (wamkit_brokenplug, DISABLED)" in listed.stdout
+    assert "failed to import: ImportError('needs a library that is not installed')" in listed.stdout
+    assert "wamkit.components.masks" in listed.stdout and "testplugin" in listed.stdout
+    check = wamkit_cli("check", "--preset", "mt-wam")
+    assert check.returncode == 0 and check.stdout.startswith("ok: mt-wam")
+    assert "warning: disabled: plugin 'brokenplug'" in check.stderr

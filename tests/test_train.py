@@ -226,6 +226,7 @@ def test_mt_wam_ablation_presets_train(tmp_path, dataset, preset):
     want = {"video", "action", "motion"} | ({"features"} if preset != "mt-wam-no-features" else set())
     assert {k.split("/", 1)[1] for k in rows[-1] if k.startswith("loss/")} == want
     assert all(math.isfinite(r[k]) for r in rows for k in r if k.startswith("loss"))
+    assert all(0.0 <= r["motion/visible"] <= 1.0 for r in rows)  # a target's own metric reaches the log
     layers = cfg.model.dims.num_layers
     depth = cfg.model.branch.depth or max(1, round(cfg.model.branch.fraction * layers))
     assert trainer.model.branch.fork_layer == layers - depth

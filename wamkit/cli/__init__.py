@@ -72,6 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_PLUGIN
     parser = build_parser([e.obj for e in reg.entries("command")])
     args = parser.parse_args(argv)
+    if args.command != "plugins":
+        for msg in reg.broken().values():
+            print(f"wamkit: warning: disabled: {msg} (see `wamkit plugins`)", file=sys.stderr)
     if not getattr(args, "_run", None):
         parser.print_help()
         return EXIT_USAGE

@@ -58,14 +58,15 @@ def plugin_table(include_unloaded: bool = False) -> list[dict]:
     for name, info in reg.plugins.items():
         rows.append({
             "name": name, "version": info.version, "module": info.module, "builtin": info.builtin,
-            "loaded": True, "hooks": sorted(set(info.hooks)), "components": reg.contributed_by(name),
+            "loaded": info.error is None, "hooks": sorted(set(info.hooks)), "components": reg.contributed_by(name),
+            "error": info.error,
         })
     if include_unloaded:
         for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
             if ep.name not in reg.plugins:
                 rows.append({"name": ep.name, "version": ep.dist.version if ep.dist else "unknown",
                              "module": ep.value, "builtin": False, "loaded": False, "hooks": [],
-                             "components": {}})
+                             "components": {}, "error": None})
     return rows
 
 
@@ -76,7 +77,11 @@ def _plugins_run(args: argparse.Namespace) -> int:
         return EXIT_OK
     for r in rows:
         tag = "built-in" if r["builtin"] else ("not loaded" if not r["loaded"] else r["module"])
+        if r["error"]:
+            tag = f"{r['module']}, DISABLED"
         print(f"{r['name']} {r['version']}  ({tag})")
+        if r["error"]:
+            print(f"    error: {r['error']}")
         for kind, names in r["components"].items():
             print(f"    {kind}: {', '.join(names)}")
     return EXIT_OK

@@ -19,9 +19,14 @@ class PluginError(RuntimeError):
 
 
 class UnknownComponent(KeyError):
-    def __init__(self, kind: str, name: str, allowed: list[str]):
+    """A name no loaded plugin registered; names the allowed ones and any plugin that failed to load."""
+
+    def __init__(self, kind: str, name: str, allowed: list[str], broken: dict[str, str] | None = None):
         self.kind, self.name, self.allowed = kind, name, allowed
-        super().__init__(f"unknown {kind} {name!r} (allowed: {', '.join(allowed) or 'none registered'})")
+        msg = f"unknown {kind} {name!r} (allowed: {', '.join(allowed) or 'none registered'})"
+        if broken:
+            msg += "; disabled plugins: " + "; ".join(broken.values())
+        super().__init__(msg)
 
     def __str__(self) -> str:
         return self.args[0]

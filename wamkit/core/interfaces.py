@@ -300,7 +300,8 @@ class Branch(Expert, Component):
 
 @dataclass(frozen=True)
 class TargetOutput:
-    """A target's loss and the scalars it reports (``metrics`` keys become ``loss/<name>``...)."""
+    """A target's loss and the scalars it reports: each ``metrics`` key ``k`` of target ``t`` is logged
+    as ``t/k`` (averaged over micro-batches and ranks) in the step line, ``metrics.jsonl`` and the sinks."""
 
     loss: torch.Tensor
     metrics: Mapping[str, float] = field(default_factory=dict)

@@ -71,6 +71,8 @@ class PluginInfo:
     module: str
     builtin: bool
     hooks: list[str] = field(default_factory=list)
+    error: str | None = None
+    """Why the plugin is disabled (it failed to import or broke a registration contract)."""
 
 
 class Registry:
@@ -99,8 +101,12 @@ class Registry:
 
     def entry(self, kind: str, name: str) -> Registration:
         if name not in self._items[kind]:
-            raise UnknownComponent(kind, name, self.names(kind))
+            raise UnknownComponent(kind, name, self.names(kind), self.broken())
         return self._items[kind][name]
+
+    def broken(self) -> dict[str, str]:
+        """Disabled plugins and why (only when loaded with ``isolate=True``)."""
+        return {n: i.error for n, i in self.plugins.items() if i.error}
 
     def get(self, kind: str, name: str) -> Any:
         return self.entry(kind, name).obj
@@ -156,8 +162,11 @@ def _dist_version(dist: Any) -> str:
         return "unknown"
 
 
-def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True) -> tuple[pluggy.PluginManager, dict[str, PluginInfo]]:
-    """A plugin manager with built-ins, entry-point plugins and ``extra`` plugin objects."""
+def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True,
+                        isolate: bool = False) -> tuple[pluggy.PluginManager, dict[str, PluginInfo]]:
+    """A plugin manager with built-ins, entry-point plugins and ``extra`` plugin objects.
+    ``isolate``: a third-party plugin that fails to import or implements an unknown hook is
+    left out and recorded (``PluginInfo.error``) instead of failing the whole load."""
     from wamkit.core import __version__
 
     pm = pluggy.PluginManager("wamkit")
@@ -178,7 +187,11 @@ def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True) 
             try:
                 mod = ep.load()
             except Exception as exc:
-                raise PluginError(f"plugin {ep.name!r} ({ep.value}) failed to import: {exc!r}") from exc
+                msg = f"plugin {ep.name!r} ({ep.value}) failed to import: {exc!r}"
+                if not isolate:
+                    raise PluginError(msg) from exc
+                infos[ep.name] = PluginInfo(ep.name, _dist_version(ep.dist), ep.value, builtin=False, error=msg)
+                continue
             _trace(f"load entry point {ep.name!r} -> {ep.value}")
             pm.register(mod, name=ep.name)
             infos[ep.name] = PluginInfo(ep.name, _dist_version(ep.dist), ep.value, builtin=False)
@@ -186,18 +199,39 @@ def make_plugin_manager(extra: tuple[Any, ...] = (), entry_points: bool = True) 
         name = getattr(obj, "__name__", None) or type(obj).__name__
         pm.register(obj, name=name)
         infos[name] = PluginInfo(name, "local", getattr(obj, "__module__", name), builtin=False)
-    try:
-        pm.check_pending()
-    except pluggy.PluginValidationError as exc:
-        raise PluginError(f"plugin {pm.get_name(exc.plugin)!r}: {exc}") from exc
+    while True:
+        try:
+            pm.check_pending()
+            break
+        except pluggy.PluginValidationError as exc:
+            name = pm.get_name(exc.plugin)
+            msg = f"plugin {name!r}: {exc}"
+            if not isolate or infos.get(name, PluginInfo(name, "", "", True)).builtin:
+                raise PluginError(msg) from exc
+            pm.unregister(exc.plugin)
+            infos[name].error = msg
     return pm, infos
 
 
-def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True) -> Registry:
-    """Load all plugins and collect their registrations."""
-    pm, infos = make_plugin_manager(extra, entry_points)
+def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True, isolate: bool = False) -> Registry:
+    """Load all plugins and collect their registrations.
+
+    By default any plugin error raises :class:`PluginError` (what tests and contract checks
+    want). With ``isolate`` (the process-wide :func:`registry`, so every command) a broken
+    third-party plugin — one that fails to import, raises in a hook, breaks a registration
+    contract or reuses a taken name — is disabled as a whole: none of its registrations are
+    kept, and ``Registry.broken()`` / ``PluginInfo.error`` say why. Built-ins always raise."""
+    pm, infos = make_plugin_manager(extra, entry_points, isolate)
     reg = Registry()
     reg.plugins = infos
+    staged: list[tuple[str, str, str, Any]] = []  # (plugin, kind, name, obj) in call order
+
+    def fail(plugin: str, msg: str, exc: BaseException | None = None) -> None:
+        if not isolate or reg.plugins[plugin].builtin:
+            raise PluginError(msg) from exc
+        if not reg.plugins[plugin].error:
+            reg.plugins[plugin].error = msg
+
     for hook_name, kind in HOOK_KIND.items():
         caller = getattr(pm.hook, hook_name)
         for impl in caller.get_hookimpls():  # in registration order: built-ins first
@@ -208,15 +242,27 @@ def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True) -> Reg
             def register(obj: Any, *, name: str | None = None, _kind: str = kind, _plugin: str = plugin) -> Any:
                 key = _registered_name(_kind, obj, name, _plugin)
                 _trace(f"  {_plugin} registers {_kind} {key!r}")
-                reg.add(_kind, key, obj, _plugin)
+                staged.append((_plugin, _kind, key, obj))
                 return obj
 
             try:
                 impl.function(register=register)
-            except PluginError:
-                raise
+            except PluginError as exc:
+                fail(plugin, str(exc), exc)
             except Exception as exc:
-                raise PluginError(f"plugin {plugin!r} raised in {hook_name}: {exc!r}") from exc
+                fail(plugin, f"plugin {plugin!r} raised in {hook_name}: {exc!r}", exc)
+    owners: dict[tuple[str, str], str] = {}
+    for plugin, kind, key, obj in staged:  # a name taken by an earlier plugin disables the later one
+        if reg.plugins[plugin].error:
+            continue
+        if (kind, key) in owners:
+            fail(plugin, f"duplicate {kind} name {key!r}: registered by plugin {owners[kind, key]!r} "
+                         f"and again by plugin {plugin!r}")
+        else:
+            owners[kind, key] = plugin
+    for plugin, kind, key, obj in staged:
+        if not reg.plugins[plugin].error:
+            reg.add(kind, key, obj, plugin)
     return reg
 
 
@@ -241,10 +287,11 @@ _REGISTRY: Registry | None = None
 
 
 def registry() -> Registry:
-    """The process-wide registry, loaded on first use."""
+    """The process-wide registry, loaded on first use; a broken third-party plugin is disabled,
+    not fatal (see :func:`load_registry`)."""
     global _REGISTRY
     if _REGISTRY is None:
-        _REGISTRY = load_registry()
+        _REGISTRY = load_registry(isolate=True)
     return _REGISTRY
 
 

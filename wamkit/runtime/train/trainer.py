@@ -309,6 +309,8 @@ class Trainer:
                 loss_sum += float(total.detach()) / accum
                 for n, o in outs.items():
                     terms[f"loss/{n}"] = terms.get(f"loss/{n}", 0.0) + float(o.loss.detach()) / accum
+                    for k, v in (o.metrics or {}).items():  # a target's own metrics: "<target>/<name>"
+                        terms[f"{n}/{k}"] = terms.get(f"{n}/{k}", 0.0) + float(v) / accum
             norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
             grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)
             self.opt.step()
