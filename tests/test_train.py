@@ -58,8 +58,9 @@ def test_run_directory_layout(tmp_path, dataset):
     assert saved["versions"]["wamkit"] and saved["versions"]["schema"] == 1 and "testplugin" in saved["versions"]["plugins"]
     assert ck.read_run_config(run) == cfg
     last = ck.latest(run)
-    assert sorted(p.name for p in last.iterdir()) == ["model.safetensors", "normalization.json", "optimizer.safetensors",
-                                                       "trainer.json"]
+    assert sorted(p.name for p in last.iterdir()) == ["config.yaml", "model.safetensors", "normalization.json",
+                                                       "optimizer.safetensors", "trainer.json"]
+    assert ck.resolve(last) == (last, last) and ck.read_run_config(last) == cfg  # the folder loads on its own
     stats = json.loads((last / "normalization.json").read_text())
     assert stats["mode"] == "minmax" and len(stats["stats"]["action"]["min"]) == 4
     keys = load_file(str(last / "model.safetensors"))

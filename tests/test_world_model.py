@@ -3,6 +3,7 @@ component configs, the data-fitted conv VAE (fit, cache, strict load), complete 
 profiles, and `wamkit imagine` — through the paths training and inference really call."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -200,6 +201,12 @@ def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path
     from wamkit.runtime.eval.policy import WamPolicy
 
     assert WamPolicy(moved).codec.channels == 4
+    alone = tmp_path / "alone"  # one checkpoint folder, copied out on its own: config, weights, codec
+    shutil.copytree(moved / "checkpoints" / (moved / "last").read_text().strip(), alone)
+    shutil.rmtree(moved)
+    assert sorted(p.name for p in alone.iterdir()) == ["codec.safetensors", "config.yaml", "model.safetensors",
+                                                       "normalization.json", "optimizer.safetensors", "trainer.json"]
+    assert WamPolicy(alone).codec.channels == 4
     fp = dataset_fingerprint(dataset)
     info = dataset / "meta" / "info.json"
     info.write_text(info.read_text() + " ")

@@ -307,7 +307,8 @@ def _eval_run(args: argparse.Namespace) -> int:
                         videos=args.videos)
         if args.out:
             out = Path(args.out)
-        elif kind == "wamkit" and (Path(args.checkpoint) / "config.yaml").is_file():
+        elif kind == "wamkit" and (Path(args.checkpoint) / "config.yaml").is_file() \
+                and not (Path(args.checkpoint) / "model.safetensors").is_file():  # a run folder, not a checkpoint
             out = Path(args.checkpoint) / f"eval-{args.suite}"
         else:
             out = Path("runs") / "eval" / f"{Path(args.checkpoint).name or kind}-{args.suite}"

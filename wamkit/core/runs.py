@@ -11,7 +11,8 @@ evaluation and ``wamkit imagine`` alike. Writing is :mod:`wamkit.runtime.train.c
       loss.png               loss curves (end of run, or `wamkit plot`)
       last                   name of the newest complete checkpoint
       checkpoints/<step>/    model.safetensors, optimizer.safetensors, trainer.json,
-                             normalization.json
+                             normalization.json, and copies of config.yaml (+ codec.safetensors):
+                             a checkpoint folder loads on its own
 """
 
 from __future__ import annotations
@@ -35,15 +36,20 @@ def latest(run: Path) -> Path | None:
 
 
 def resolve(path: str | Path) -> tuple[Path, Path]:
-    """``(run dir, checkpoint dir)`` for a run directory (its last checkpoint) or one checkpoint
-    folder inside a run; ``CheckpointError`` naming the path otherwise."""
+    """``(config folder, checkpoint folder)`` for a run directory (its last checkpoint), a checkpoint
+    folder inside a run, or a checkpoint folder on its own (it carries ``config.yaml``, and the
+    codec weights a data-fitted codec needs); ``CheckpointError`` naming the path otherwise.
+    The config folder is where ``config.yaml`` is read from and relative paths in it resolve."""
     p = Path(path).expanduser().absolute()
-    if (p / CONFIG_FILE).is_file():
+    if (p / "model.safetensors").is_file():
+        if (p / CONFIG_FILE).is_file():
+            return p, p
+        if (p.parent.parent / CONFIG_FILE).is_file():
+            return p.parent.parent, p
+    elif (p / CONFIG_FILE).is_file():
         ckpt = latest(p)
         if ckpt is None:
             raise CheckpointError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
         return p, ckpt
-    if (p / "model.safetensors").is_file() and (p.parent.parent / CONFIG_FILE).is_file():
-        return p.parent.parent, p
     raise CheckpointError(f"{p}: not a wamkit run directory ({CONFIG_FILE}) or checkpoint folder "
-                          "(model.safetensors inside runs/<name>/checkpoints/<step>)")
+                          "(model.safetensors with a config.yaml beside it or in its run folder)")

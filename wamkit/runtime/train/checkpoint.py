@@ -21,7 +21,7 @@ import yaml
 from safetensors.torch import load_file
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import CODEC_FILE, latest, resolve  # noqa: F401  (resolve: re-exported)
+from wamkit.core.runs import CODEC_FILE, CONFIG_FILE, latest, resolve  # noqa: F401  (resolve: re-exported)
 from wamkit.core.weights import CheckpointError, check_keys, load_strict, read_shapes, safetensors_files, save_atomic
 
 
@@ -113,6 +113,7 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
              "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
     write_text_atomic(tmp / "trainer.json", json.dumps(state))
     write_text_atomic(tmp / "normalization.json", normalization_json)
+    _self_contained(run, tmp)
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -120,6 +121,19 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     for old in sorted(p for p in ckpts.iterdir() if p.is_dir() and not p.name.startswith("."))[:-keep]:
         shutil.rmtree(old)
     return final
+
+
+def _self_contained(run: Path, ckpt: Path) -> None:
+    """Put what loading the checkpoint needs beside its weights: the run's config and, for a
+    data-fitted codec, its weights (a hard link where the filesystem allows), so the folder alone
+    can be copied elsewhere and loaded (``wamkit.load_policy(folder)``, ``eval --checkpoint``)."""
+    if (run / CONFIG_FILE).is_file():
+        shutil.copyfile(run / CONFIG_FILE, ckpt / CONFIG_FILE)
+    if (run / CODEC_FILE).is_file():
+        try:
+            os.link(run / CODEC_FILE, ckpt / CODEC_FILE)
+        except OSError:
+            shutil.copyfile(run / CODEC_FILE, ckpt / CODEC_FILE)
 
 
 def read_trainer_state(ckpt: Path) -> dict[str, Any]:
