@@ -9,6 +9,8 @@ from pydantic import Field
 
 import wamkit
 from wamkit.components.codecs.fixed import SpaceToDepth
+from wamkit.components.fields import FutureState
+from wamkit.components.mtwam.streams import MotionTarget
 from wamkit.components.masks import UncondMask
 from wamkit.components.targets import ActionFlowTarget
 from wamkit.core.interfaces import ComponentConfig, LatentCodec
@@ -55,7 +57,34 @@ class UndeclaredCodec(SpaceToDepth):
         return LatentCodec.declared.__func__(cls, config)  # the class attributes: s = 8
 
 
+class ShortState(FutureState):
+    """Declares a [proprio_dim] field but produces the whole state window, and forgets the flag."""
+
+    name = "short-state"
+
+    class Config(FutureState.Config):
+        type: Literal["short-state"] = Field(default="short-state", description="broken on purpose")
+
+    def produce(self, window, normalize):
+        return {self.config.field: window[self.config.key].float()}
+
+
+class OverpromisingMotion(MotionTarget):
+    """Declares a batch field its from_teacher() never makes."""
+
+    name = "overpromising-motion"
+    produces = ("motion.tracks", "motion.visible", "motion.speed")
+
+    class Config(MotionTarget.Config):
+        type: Literal["overpromising-motion"] = Field(default="overpromising-motion", description="broken on purpose")
+
+
 class BrokenPlugin:
+    @staticmethod
+    @wamkit.hookimpl
+    def register_field_producers(register):
+        register(ShortState)
+
     @staticmethod
     @wamkit.hookimpl
     def register_latent_codecs(register):
@@ -70,6 +99,7 @@ class BrokenPlugin:
     @wamkit.hookimpl
     def register_targets(register):
         register(NoisyLoss)
+        register(OverpromisingMotion)
 
 
 @pytest.fixture(scope="module")
@@ -106,8 +136,16 @@ def test_codec_whose_declaration_lies_is_caught(broken_registry):
     assert set(failed) == {"check_codec_declares_its_geometry"}
 
 
+def test_field_producer_and_target_fields_that_lie_are_caught(broken_registry):
+    failed = _failures(broken_registry, ShortState)
+    assert "produce() keys ['proprio.future'] != declared fields ['proprio.future', 'proprio.future_valid']" in \
+        failed["check_field_producer_fields"]
+    failed = _failures(broken_registry, OverpromisingMotion)
+    assert set(failed) == {"check_target_produces"} and "motion.speed" in failed["check_target_produces"]
+
+
 def test_healthy_builtins_pass_every_check(broken_registry):
-    for cls in (UncondMask, ActionFlowTarget):
+    for cls in (UncondMask, ActionFlowTarget, FutureState, MotionTarget):
         assert _failures(broken_registry, cls) == {}
 
 
@@ -132,5 +170,5 @@ def test_expected_failed_checks_in_a_pytest_run(pytester):
     ''')
     pytester.syspathinsert(str(__import__("pathlib").Path(__file__).parent))
     result = pytester.runpytest("-q", "-p", "no:cacheprovider")
-    result.assert_outcomes(passed=4 + 6, failed=2, xfailed=2)
+    result.assert_outcomes(passed=4 + 7, failed=2, xfailed=2)
     result.stdout.fnmatch_lines(["*test_mask*mask_policy:leaky-check_mask_boolean_nonempty*"])

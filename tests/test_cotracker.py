@@ -14,18 +14,9 @@ from safetensors.torch import save_file
 
 from wamkit.components.teachers.classic import LKTracker, grid_points
 from wamkit.components.teachers.cotracker import CoTracker3Teacher
-from wamkit.components.teachers.cotracker_net import (
-    CoTracker3Dims,
-    CoTracker3Offline,
-    correlation,
-    neighbourhood,
-    patch_offsets,
-    points_on_grid,
-    posenc,
-    read_state_dict,
-    sample_points,
-    sincos_embedding,
-)
+from wamkit.components.teachers.cotracker_net import (CoTracker3Dims, CoTracker3Offline, correlation, neighbourhood,
+                                                      patch_offsets, points_on_grid, posenc, read_state_dict,
+                                                      sample_points, sincos_embedding)
 from wamkit.components.tiny_checkpoints import TINY_COTRACKER3, write_tiny_cotracker3
 from wamkit.core.registry import registry
 from wamkit.core.weights import CheckpointError

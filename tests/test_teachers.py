@@ -8,14 +8,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from wamkit.components.teachers.classic import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    DINOv2Teacher,
-    EfficientNetLite0Teacher,
-    LKTracker,
-    grid_points,
-)
+from wamkit.components.teachers.classic import (IMAGENET_MEAN, IMAGENET_STD, DINOv2Teacher, EfficientNetLite0Teacher,
+                                                LKTracker, grid_points)
 from wamkit.components.tiny_checkpoints import write_tiny_dinov2
 from wamkit.core.registry import registry
 

@@ -11,15 +11,8 @@ import torch
 from model_helpers import tiny_model
 from safetensors.torch import load_file, save_file
 
-from wamkit.core.weights import (
-    CheckpointError,
-    import_fastwam,
-    init_action_expert_from_backbone,
-    load_strict,
-    load_wan22_dit,
-    resize_linear,
-    save_atomic,
-)
+from wamkit.core.weights import (CheckpointError, import_fastwam, init_action_expert_from_backbone, load_strict,
+                                 load_wan22_dit, resize_linear, save_atomic)
 from wamkit.testing.reference import lerobot_fastwam
 
 wan = pytest.importorskip("lerobot.policies.fastwam.wan")

@@ -8,7 +8,7 @@ What is here keeps its name and meaning across releases; everything else in the 
 * **hooks**: :data:`hookimpl` (mark a hook implementation), :data:`hookspec`;
 * **interfaces** (subclass one, set ``name`` and a pydantic ``Config``): :class:`Backbone`,
   :class:`ActionExpert`, :class:`Branch`, :class:`PredictionTarget`, :class:`MaskPolicy`,
-  :class:`LatentCodec`, :class:`TextEncoder`, :class:`Teacher`, with :class:`ComponentConfig`,
+  :class:`LatentCodec`, :class:`TextEncoder`, :class:`Teacher`, :class:`FieldProducer`, with :class:`ComponentConfig`,
   :class:`BuildContext`, :class:`Geometry`, :class:`CodecGeometry`, :class:`TargetOutput`,
   :class:`ModelDims`;
 * **building blocks**: :class:`StreamTarget` / :class:`StreamConfig` (a target decoded from a
@@ -35,22 +35,9 @@ from wamkit.components.mtwam.streams import StreamConfig, StreamTarget
 from wamkit.core.config.dims import ModelDims
 from wamkit.core.errors import CheckpointError, ConfigError, PluginError
 from wamkit.core.hookspecs import hookimpl, hookspec
-from wamkit.core.interfaces import (
-                                     ActionExpert,
-                                     Backbone,
-                                     Branch,
-                                     BuildContext,
-                                     CodecGeometry,
-                                     Component,
-                                     ComponentConfig,
-                                     Geometry,
-                                     LatentCodec,
-                                     MaskPolicy,
-                                     PredictionTarget,
-                                     TargetOutput,
-                                     Teacher,
-                                     TextEncoder,
-)
+from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, Component,
+                                    ComponentConfig, FieldProducer, Geometry, LatentCodec, MaskPolicy, PredictionTarget,
+                                    TargetOutput, Teacher, TextEncoder)
 from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
 from wamkit.core.plan import assemble
 from wamkit.core.registry import load_registry, registry
@@ -58,7 +45,7 @@ from wamkit.core.tokens import TokenGroup, TokenLayout
 
 __all__ = [
     "EXIT_FAIL", "EXIT_OK", "EXIT_USAGE", "ActionExpert", "Backbone", "Branch", "BuildContext", "CheckpointError",
-    "CodecGeometry", "Command", "Component", "ComponentConfig", "ConfigError", "Geometry", "IdmMask", "JointMask",
+    "CodecGeometry", "Command", "Component", "ComponentConfig", "ConfigError", "FieldProducer", "Geometry", "IdmMask", "JointMask",
     "LatentCodec", "MaskPolicy", "MaskRule", "MaskRuleError", "MaskTokenHead", "ModelDims", "MtWamMask",
     "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "assemble",

@@ -99,6 +99,16 @@ def register_teachers(register: Register) -> None:
 
 
 @hookspec
+def register_field_producers(register: Register) -> None:
+    """Register field producers: components that add per-window batch fields read from the
+    dataset (``data.fields`` in a config), for targets whose ``requires`` nothing else produces.
+
+    :param register: call ``register(cls)`` with a subclass of
+        :class:`wamkit.core.interfaces.FieldProducer`.
+    """
+
+
+@hookspec
 def register_presets(register: Register) -> None:
     """Register presets: named, validated configurations.
 

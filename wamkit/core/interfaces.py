@@ -317,7 +317,10 @@ class PredictionTarget(Component):
       :meth:`head` the prediction is that group's expert output (``Expert.predict``);
       with one, :meth:`predict` gets the group's final hidden states ``[B, L, D]``.
     * :meth:`groups` / :meth:`rules`: token groups it adds and their mask rules.
-    * ``requires``: batch keys it needs (e.g. ``"teacher.motion.tracks"``).
+    * ``requires``: batch keys it needs (e.g. ``"motion.tracks"``); ``wamkit check`` refuses a
+      config where nothing produces one of them (the model, the data pipeline, a target's
+      ``produces``, or a field producer under ``data.fields``).
+    * ``produces``: batch keys it makes itself from its teacher's outputs (:meth:`from_teacher`).
     * ``config.weight``: λ in the total loss.
     * ``config.teacher`` (optional): a teacher config that produces its targets.
 
@@ -328,6 +331,7 @@ class PredictionTarget(Component):
     kind = "target"
     carrier: ClassVar[str] = "video"
     requires: ClassVar[tuple[str, ...]] = ()
+    produces: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
         self.config = config
@@ -472,6 +476,49 @@ class Teacher(Frozen, Component):
     def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...
 
 
+class FieldProducer(Component):
+    """Adds per-window batch fields read from the dataset, e.g. the state at the end of the action
+    chunk: what a target's ``requires`` names and nothing else produces.
+
+    Declared before any data is read, from the config alone:
+
+    * ``columns()``: dataset keys and the frame offsets it reads, relative to the window's
+      current frame (``{"observation.state": [16]}``); video and action columns are the
+      window's own and cannot be requested;
+    * ``fields()``: the batch keys it produces and their per-sample shapes (without B).
+
+    ``produce(window, normalize)`` runs in the data loader on one window: ``window[key]`` is
+    ``[len(offsets), ...]`` in the order of ``columns()[key]``, ``window[key + "_is_pad"]``
+    ``[len(offsets)]`` marks offsets past the episode end; ``normalize(key, x)`` applies the
+    dataset's normalisation of ``key`` (e.g. the state's, as ``proprio`` has). It returns exactly
+    ``fields()``. ``example_window(generator)`` is a random window for the contract checks.
+    """
+
+    kind = "field_producer"
+
+    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
+        self.config = config
+        self.ctx = ctx
+
+    @abstractmethod
+    def columns(self) -> dict[str, list[int]]: ...
+
+    @abstractmethod
+    def fields(self) -> dict[str, tuple[int, ...]]: ...
+
+    @abstractmethod
+    def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]: ...
+
+    def example_window(self, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """Random columns: ``[len(offsets), proprio_dim]`` per key (override for other widths)."""
+        g = self.ctx.geometry
+        out: dict[str, torch.Tensor] = {}
+        for key, offsets in self.columns().items():
+            out[key] = torch.randn(len(offsets), g.proprio_dim, generator=generator)
+            out[f"{key}_is_pad"] = torch.zeros(len(offsets), dtype=torch.bool)
+        return out
+
+
 KINDS: dict[str, type[Component]] = {
     "backbone": Backbone,
     "action_expert": ActionExpert,
@@ -481,5 +528,6 @@ KINDS: dict[str, type[Component]] = {
     "latent_codec": LatentCodec,
     "text_encoder": TextEncoder,
     "teacher": Teacher,
+    "field_producer": FieldProducer,
 }
 """Component kind → interface class. Hook ``register_<kind>s`` registers each kind."""

@@ -12,7 +12,7 @@ import torch
 
 from wamkit.core.config.dims import ModelDims
 from wamkit.core.config.presets import ConfigError
-from wamkit.core.interfaces import BuildContext, CodecGeometry, Geometry, MaskPolicy, PredictionTarget
+from wamkit.core.interfaces import BuildContext, CodecGeometry, FieldProducer, Geometry, MaskPolicy, PredictionTarget
 from wamkit.core.masks import MaskRuleError, check_inference_closed, check_mask
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
@@ -112,6 +112,51 @@ class Assembly:
         return self.policy.mask(layout or self.layout, self.target_rules)
 
 
+DATA_FIELDS = ("latents", "latents_valid", "actions", "actions_valid", "proprio", "text")
+"""Batch fields the data pipeline gives every batch (``runtime.train.pipeline.BatchEncoder``)."""
+MODEL_FIELDS = ("future.valid", "video.target", "video.valid", "video.sigma", "action.target", "action.valid",
+                "action.sigma")
+"""Batch fields the model adds before the targets' losses (``runtime.wam.WorldActionModel.losses``)."""
+
+
+def field_producers(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> dict[str, FieldProducer]:
+    """The field producers of ``data.fields``, built (cheap: no weights)."""
+    reg = reg or live_registry()
+    geom = geom or geometry(config, reg)
+    ctx = BuildContext(dims=config.model.dims, geometry=geom)
+    return {name: reg.get("field_producer", f.type).build(f, ctx) for name, f in config.data.fields.items()}
+
+
+def check_fields(config: Any, targets: dict[str, PredictionTarget], producers: dict[str, FieldProducer],
+                 reg: Registry | None = None) -> None:
+    """Every field a target requires has a producer; producers read only their own columns and
+    produce no field twice. One :class:`ConfigError` lists every problem with its config path."""
+    d = config.data
+    reserved = {d.action_key} | {f"observation.{k}.{c}" for k in ("images", "depth") for c in d.cameras}
+    made: dict[str, str] = {f: "the data pipeline" for f in DATA_FIELDS} | {f: "the model" for f in MODEL_FIELDS}
+    problems: list[str] = []
+    for name, p in producers.items():
+        for key in p.columns():
+            if key in reserved:
+                problems.append(f"data.fields.{name}: reads {key!r}, a column the windows themselves read "
+                                f"(video and actions); request other columns")
+        for f in p.fields():
+            if f in made:
+                problems.append(f"data.fields.{name}: produces {f!r}, which {made[f]} already produces")
+            made.setdefault(f, f"data.fields.{name}")
+    for name, t in targets.items():
+        if getattr(t.config, "teacher", None):
+            for f in t.produces:
+                made.setdefault(f, f"model.targets.{name}")
+    for name, t in targets.items():
+        for f in t.requires:
+            if f not in made:
+                problems.append(f"model.targets.{name}: needs batch field {f!r}, which nothing produces (add a field "
+                                f"producer under data.fields; registered: {', '.join((reg or live_registry()).names('field_producer'))})")
+    if problems:
+        raise ConfigError(problems)
+
+
 def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> Assembly:
     """Build layout and mask from ``config``; checks every mask rule against the layout."""
     reg = reg or live_registry()
@@ -141,6 +186,7 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
             raise ConfigError([f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
                                f"(have: {', '.join(config.model.teachers) or 'none'})"])
     _check_prediction(config, targets, reg)
+    check_fields(config, targets, field_producers(config, reg, geom), reg)
     layout = TokenLayout.of(groups)
     asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
     try:

@@ -35,6 +35,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.components.masks",
     "wamkit.components.targets",
     "wamkit.components.mtwam.streams",
+    "wamkit.components.fields",
     "wamkit.components.presets",
     "wamkit.cli.commands",
     "wamkit.cli.data",
@@ -50,6 +51,7 @@ HOOK_KIND: dict[str, str] = {
     "register_latent_codecs": "latent_codec",
     "register_text_encoders": "text_encoder",
     "register_teachers": "teacher",
+    "register_field_producers": "field_producer",
     "register_presets": "preset",
     "register_commands": "command",
 }

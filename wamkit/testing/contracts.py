@@ -380,18 +380,49 @@ def check_teacher_outputs(cls, env):
             _fail(cls, f"output {k!r} shape {tuple(out[k].shape)} != {(env.batch_size, *shape)}")
 
 
+def check_target_produces(cls, env):
+    """A target that makes batch fields from its teacher's outputs (``produces``) makes exactly
+    those, from outputs of the shapes it declares in ``expected()`` (stacked per camera)."""
+    if not cls.produces:
+        return
+    t = cls.build(env.config(cls), env.ctx)
+    g = torch.Generator().manual_seed(env.seed)
+    cams = env.ctx.geometry.cameras
+    out = {k: torch.rand(env.batch_size, cams, *shape, generator=g) for k, shape in t.expected().items()}
+    got = t.from_teacher(out, 1)
+    if set(got) != set(cls.produces):
+        _fail(cls, f"from_teacher() gives {sorted(got)} but the target declares produces={cls.produces}")
+
+
+def check_field_producer_fields(cls, env):
+    """produce(example_window) returns exactly the declared ``fields()`` with their shapes, and
+    reads only declared ``columns()``."""
+    p = cls.build(env.config(cls), env.ctx)
+    window = p.example_window(torch.Generator().manual_seed(env.seed))
+    if set(k for k in window if not k.endswith("_is_pad")) != set(p.columns()):
+        _fail(cls, f"example_window() keys {sorted(window)} do not match columns() {sorted(p.columns())}")
+    out = p.produce(window, lambda key, x: x)
+    want = p.fields()
+    if set(out) != set(want):
+        _fail(cls, f"produce() keys {sorted(out)} != declared fields {sorted(want)}")
+    for k, shape in want.items():
+        if tuple(out[k].shape) != tuple(shape):
+            _fail(cls, f"field {k!r} shape {tuple(out[k].shape)} != declared {tuple(shape)}")
+
+
 _COMMON: list[Check] = [check_unique_name, check_config_roundtrip, check_builds_tiny]
 _MODULE: list[Check] = [check_save_load]
 
 CHECKS: dict[str, list[Check]] = {
     "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed],
     "target": _COMMON + [check_target_requires, check_target_groups, check_target_loss_scalar,
-                         check_target_loss_deterministic, check_target_gradients],
+                         check_target_loss_deterministic, check_target_gradients, check_target_produces],
     "backbone": _COMMON + _MODULE + [check_backbone_shapes],
     "action_expert": _COMMON + _MODULE + [check_action_expert_shapes],
     "branch": _COMMON + _MODULE,
     "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry],
     "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width],
     "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs],
+    "field_producer": _COMMON + [check_field_producer_fields],
 }
 """Checks per component kind."""

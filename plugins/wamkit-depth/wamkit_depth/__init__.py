@@ -161,6 +161,7 @@ class FutureDepth(StreamTarget):
     carrier = "depth"
     stream = "depth"
     requires = ("depth.targets", "future.valid")
+    produces = ("depth.targets",)
     out_dim_default = 1
 
     class Config(StreamConfig):

@@ -98,6 +98,7 @@ class MotionTarget(StreamTarget):
     carrier = "motion"
     stream = "motion"
     requires = ("motion.tracks", "motion.visible", "future.valid")
+    produces = ("motion.tracks", "motion.visible")
 
     class Config(StreamConfig):
         type: Literal["motion"] = Field(default="motion", description="Future point-trajectory target.")
@@ -141,6 +142,7 @@ class VisualFeatureTarget(StreamTarget):
     carrier = "feature"
     stream = "feature"
     requires = ("feature.targets", "future.valid")
+    produces = ("feature.targets",)
 
     class Config(StreamConfig):
         type: Literal["visual-features"] = Field(default="visual-features", description="Future visual-feature target.")

@@ -18,13 +18,8 @@ import torch.nn.functional as F
 from pydantic import Field, field_validator, model_validator
 
 from wamkit.components.teachers.classic import _HORIZON, check_frames, grid_points
-from wamkit.components.teachers.cotracker_net import (
-    CoTracker3Dims,
-    CoTracker3Offline,
-    checkpoint_problem,
-    load_cotracker3,
-    points_on_grid,
-)
+from wamkit.components.teachers.cotracker_net import (CoTracker3Dims, CoTracker3Offline, checkpoint_problem,
+                                                      load_cotracker3, points_on_grid)
 from wamkit.core.interfaces import BuildContext, ComponentConfig, Teacher
 from wamkit.core.weights import CheckpointError
 

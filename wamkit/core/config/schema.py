@@ -122,6 +122,17 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
     )
     ModelConfig.registered_components = {kind: reg.names(kind) for kind in SLOTS}
 
+    field_union = component_union(reg, "field_producer")
+    field_type = dict[str, Optional[field_union]] if field_union is not None else dict[str, None]
+    DataCfg = create_model(
+        "DataConfig",
+        __base__=DataConfig,
+        __validators__={"_fields": field_validator("fields")(_drop_nulls)},
+        fields=(field_type, Field(default_factory=dict, description=(
+            "Extra batch fields read from the dataset, by name; each picks its field producer with `type` "
+            "(e.g. `future-state` for a target that needs `proprio.future`). Set an entry to null to drop it."))),
+    )
+
     WamConfig = create_model(
         "WamConfig",
         __base__=_Base,
@@ -130,7 +141,7 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
         description=(str, Field(default="", description="One-line description shown by `wamkit presets list`.")),
         schema_version=(int, Field(default=SCHEMA_VERSION, description="Config schema version this file was written for.")),
         model=(ModelConfig, Field(default_factory=ModelConfig, description="Model geometry, components and targets.")),
-        data=(DataConfig, Field(default_factory=DataConfig, description="Training data.")),
+        data=(DataCfg, Field(default_factory=DataCfg, description="Training data.")),
         train=(TrainConfig, Field(default_factory=TrainConfig, description="Optimisation and run settings.")),
     )
     reg._schema = WamConfig  # type: ignore[attr-defined]

@@ -76,7 +76,8 @@ def to_model_range(video: torch.Tensor) -> torch.Tensor:
 class WindowDataset(Dataset):
     """Fixed-shape training windows over one or more LeRobot datasets."""
 
-    def __init__(self, data_cfg: Any, sources: list[Source], normalizer: Normalizer | None = None) -> None:
+    def __init__(self, data_cfg: Any, sources: list[Source], normalizer: Normalizer | None = None,
+                 producers: Any = ()) -> None:
         if not sources:
             raise DatasetError("no datasets given")
         self.cfg = data_cfg
@@ -95,6 +96,19 @@ class WindowDataset(Dataset):
         delta = {k: [i * data_cfg.video_stride / self.fps for i in range(self.n_video)]
                  for k in self.image_keys + self.depth_keys}
         delta[data_cfg.action_key] = [i / self.fps for i in range(self.horizon)]
+        # field producers (data.fields) read more columns at their own frame offsets
+        self.producers = dict(producers)
+        self.columns: dict[str, list[int]] = {}
+        for p in self.producers.values():
+            for key, offsets in p.columns().items():
+                self.columns[key] = sorted(set(self.columns.get(key, [])) | set(offsets) | (
+                    {0} if key == data_cfg.state_key else set()))
+        for key, offsets in self.columns.items():
+            for src, ds in zip(sources, plain):
+                if key not in ds.meta.features:
+                    raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: no column {key!r} "
+                                       f"(read by data.fields)")
+            delta[key] = [o / self.fps for o in offsets]
         self.sources = sources
         self.datasets = [_open(s, delta) for s in sources]
         self.offsets = np.cumsum([0] + [len(d) for d in self.datasets])
@@ -159,11 +173,15 @@ class WindowDataset(Dataset):
         item = self.datasets[d][local]
         video, video_pad = self._frames(item)
         state = item[self.cfg.state_key]
+        if self.cfg.state_key in self.columns:  # read at several offsets: the current frame's
+            state = state[self.columns[self.cfg.state_key].index(0)]
         state = state[0] if state.ndim == 2 else state
         task = item.get("task", "")
         extra = {}
         if self.depth_keys:  # LeRobot decodes depth video to millimetres
             extra["depth"] = self._side_by_side(item, self.depth_keys, "depth")[0] / 1000.0
+        for name, p in self.producers.items():
+            extra.update(self._produce(name, p, item))
         return {
             **extra,
             "video": video, "video_is_pad": video_pad,
@@ -173,6 +191,20 @@ class WindowDataset(Dataset):
             "task": task, "prompt": self.cfg.prompt_template.format(task=task),
             "dataset_index": d, "episode_index": int(item["episode_index"]), "frame_index": int(item["frame_index"]),
         }
+
+    def _produce(self, name: str, p: Any, item: dict) -> dict[str, torch.Tensor]:
+        window = {}
+        for key, offsets in p.columns().items():
+            idx = [self.columns[key].index(o) for o in offsets]
+            window[key] = item[key][idx] if len(self.columns[key]) > 1 else item[key][None]
+            window[f"{key}_is_pad"] = (item[f"{key}_is_pad"][idx] if f"{key}_is_pad" in item
+                                       else torch.zeros(len(idx), dtype=torch.bool))
+        out = p.produce(window, self.normalizer.normalize)
+        want = p.fields()
+        if set(out) != set(want) or any(tuple(out[k].shape) != tuple(want[k]) for k in want):
+            got = {k: tuple(v.shape) for k, v in out.items()}
+            raise DatasetError(f"data.fields.{name} ({p.name}): produced {got}, declared {dict(want)}")
+        return out
 
     def tasks(self) -> list[str]:
         """Every task string of every dataset."""

@@ -164,7 +164,9 @@ class BatchEncoder(FrozenEncoders):
         self.teacher_caches = {n: TensorCache(cache_root() / "teachers", fingerprint(t.type, t))
                                for n, t in m.teachers.items()} if config.data.cache_teachers else {}
         self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
-        from wamkit.core.plan import assemble
+        from wamkit.core.plan import assemble, field_producers
+
+        self.field_keys = sorted(k for p in field_producers(config, reg, geometry).values() for k in p.fields())
 
         for name, target in assemble(config, reg, geometry).targets.items():
             teacher = getattr(target.config, "teacher", None)
@@ -247,6 +249,7 @@ class BatchEncoder(FrozenEncoders):
         dev = self.device
         return {
             **self.teacher_targets(batch, sources),
+            **{k: batch[k].to(dev) for k in self.field_keys},
             "latents": self.latents(batch, sources),
             "latents_valid": future_valid.to(dev),
             "actions": batch["actions"].to(dev), "actions_valid": (~batch["actions_is_pad"]).to(dev),
@@ -268,5 +271,7 @@ def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, 
 
 
 def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print) -> tuple[WindowDataset, list[Source]]:
+    from wamkit.core.plan import field_producers
+
     sources = data_sources(config, log)
-    return WindowDataset(config.data, sources, normalizer), sources
+    return WindowDataset(config.data, sources, normalizer, field_producers(config)), sources

@@ -6,3 +6,7 @@ model:
     proprio:
       type: future-proprio
       weight: 0.1
+data:
+  fields:
+    proprio:
+      type: future-state   # proprio.future + proprio.future_valid: the state after the action chunk

@@ -1,0 +1,107 @@
+"""Batch fields that plugins add (``data.fields``): the future-proprio target of the plugin guide
+trains end to end on a real dataset, a target whose fields nothing produces fails at ``check``,
+and the declared core fields are exactly what the pipeline and the model put in a batch."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import pytest
+import torch
+from model_helpers import run_overlay
+from pydantic import Field
+
+from wamkit.api import ComponentConfig, ConfigError, PredictionTarget, TargetOutput, hookimpl
+from wamkit.core.config.presets import resolve
+from wamkit.core.plan import DATA_FIELDS, MODEL_FIELDS, assemble, geometry
+from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
+from wamkit.testing.datasets import write_tiny_dataset
+
+PROPRIO = {"targets": {"proprio": {"type": "future-proprio", "weight": 0.1}}}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("fields") / "tiny", episodes=2, frames=14)
+
+
+def _cfg(tmp_path, dataset, fields=True, **train):
+    overlay = run_overlay(tmp_path, dataset, PROPRIO, steps=2, batch_size=2, save_every=2, log_every=1, **train)
+    sets = ["data.fields.proprio.type=future-state"] if fields else []
+    return resolve("fast-wam", [overlay], sets)
+
+
+def test_a_target_whose_fields_nothing_produces_fails_at_check(tmp_path, dataset):
+    cfg = _cfg(tmp_path, dataset, fields=False)
+    with pytest.raises(ConfigError) as err:
+        assemble(cfg)
+    assert err.value.lines == [
+        "model.targets.proprio: needs batch field 'proprio.future', which nothing produces (add a field producer "
+        "under data.fields; registered: future-state)",
+        "model.targets.proprio: needs batch field 'proprio.future_valid', which nothing produces (add a field "
+        "producer under data.fields; registered: future-state)"]
+
+
+def test_future_state_reads_the_state_after_the_chunk(tmp_path, dataset):
+    cfg = _cfg(tmp_path, dataset)
+    ds, _ = open_dataset(cfg, log=lambda m: None)
+    ha = geometry(cfg).action_horizon
+    for i in (0, 3, 6, 13):  # the tiny dataset's state is the frame index; episodes of 14 frames
+        item = ds[i]
+        t = item["frame_index"]
+        want = ds.normalizer.normalize("observation.state", torch.full((4,), float(min(t + ha, 13))))
+        assert torch.allclose(item["proprio.future"], want)
+        assert bool(item["proprio.future_valid"]) == (t + ha <= 13)
+        assert torch.allclose(item["proprio"], ds.normalizer.normalize("observation.state", torch.full((4,), float(t))))
+
+
+def test_the_proprio_target_trains_end_to_end(tmp_path, dataset):
+    from wamkit.runtime.train.plot import read_metrics
+    from wamkit.runtime.train.trainer import Trainer
+
+    cfg = _cfg(tmp_path, dataset)
+    Trainer(cfg, tmp_path / "runs" / "proprio", log=lambda m: None).train()
+    rows = read_metrics(tmp_path / "runs" / "proprio")
+    assert len(rows) == 2 and all(r["loss/proprio"] > 0 for r in rows)
+
+
+def test_declared_core_fields_are_what_a_batch_holds(tmp_path, dataset, temp_plugin):
+    seen: list[set[str]] = []
+
+    class Spy(PredictionTarget):
+        """Records the batch keys the model hands to the targets."""
+
+        name = "spy"
+        carrier = "action"
+
+        class Config(ComponentConfig):
+            type: Literal["spy"] = Field(default="spy", description="spy")
+
+        def head(self):
+            return None
+
+        def loss(self, prediction, batch):
+            seen.append(set(batch))
+            return TargetOutput(prediction.float().mean() * 0)
+
+        def example(self, batch_size, generator):
+            return torch.randn(batch_size, 1, requires_grad=True), {}
+
+    class Plugin:
+        @staticmethod
+        @hookimpl
+        def register_targets(register):
+            register(Spy)
+
+    temp_plugin(Plugin)
+    cfg = resolve("fast-wam", [run_overlay(tmp_path, dataset, {"targets": {**PROPRIO["targets"], "spy": {"type": "spy"}}})],
+                  ["data.fields.proprio.type=future-state"])
+    ds, sources = open_dataset(cfg, log=lambda m: None)
+    geom = geometry(cfg)
+    enc = BatchEncoder(cfg, torch.device("cpu"), geom)
+    batch = enc(collate([ds[0], ds[1]]), sources)
+    assert set(batch) == set(DATA_FIELDS) | {"proprio.future", "proprio.future_valid"}
+    from wamkit.runtime.wam import WorldActionModel
+
+    WorldActionModel(cfg).losses(batch)
+    assert set(MODEL_FIELDS) <= seen[-1] and set(batch) <= seen[-1]
