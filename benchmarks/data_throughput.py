@@ -36,7 +36,7 @@ def main() -> None:
         dt = time.perf_counter() - t0
         print(f"workers={workers}: {n / dt:7.1f} samples/s ({1000 * dt / args.batches:.1f} ms/batch)")
     model = WorldActionModel(cfg)
-    enc = BatchEncoder(cfg, torch.device("cpu"), model.asm.geometry)
+    enc = BatchEncoder(cfg, torch.device("cpu"), model.asm)
     raw = next(iter(make_loader(ds, cfg.train.model_copy(update={"num_workers": 0}), 0, 1)))
     enc(raw)
     t0 = time.perf_counter()

@@ -55,7 +55,7 @@ def evaluate(run: Path, args) -> dict:
     raw = collate([ds[i] for i in idx])
     torch.manual_seed(cfg.train.seed)
     model = WorldActionModel(cfg).eval()
-    enc = BatchEncoder(cfg, torch.device("cpu"), model.asm.geometry)
+    enc = BatchEncoder(cfg, torch.device("cpu"), model.asm)
     batch = enc(raw)
     g = model.asm.geometry
     lat = batch["latents"]

@@ -90,10 +90,10 @@ def test_unregistered_slot_and_yaml_spacing():
 
 
 def test_geometry_errors_name_the_field():
-    from wamkit.core.plan import assemble
+    from wamkit.core.plan import plan
 
     with pytest.raises(ConfigError, match=r"data.image_size: 40x40 per camera .*spatial factor 8"):
-        assemble(resolve("fast-wam", sets=["data.image_size=[40, 40]"]))
+        plan(resolve("fast-wam", sets=["data.image_size=[40, 40]"]), encoders=False)
 
 
 def test_geometry_follows_the_component_configs():
@@ -121,12 +121,12 @@ def test_text_width_is_checked_against_the_encoder():
 
 
 def test_pretrained_backbone_keeps_velocity(tmp_path):
-    from wamkit.core.plan import assemble
+    from wamkit.core.plan import plan
 
     cfg = ["model.backbone.checkpoint=/nowhere/wan.safetensors"]
     with pytest.raises(ConfigError, match=r"model.targets.video.predict: 'residual', .*predict=velocity"):
-        assemble(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=residual"]))
-    assemble(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=velocity"]))
+        plan(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=residual"]), encoders=False)
+    plan(resolve("fast-wam", sets=cfg + ["model.targets.video.predict=velocity"]), encoders=False)
 
 
 def test_bad_mask_rule_is_a_config_error():

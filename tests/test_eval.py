@@ -101,7 +101,7 @@ def test_policy_inputs_equal_training_inputs(data, run):
         want = policy.codec.encode(item["video"][None, :, :1])
         assert torch.equal(ref, want)
         assert torch.equal(proprio[0], item["proprio"])
-        enc = BatchEncoder(cfg, torch.device("cpu"), policy.model.asm.geometry)
+        enc = BatchEncoder(cfg, torch.device("cpu"), policy.model.asm)
         assert torch.equal(text[0], enc.prompt(item["prompt"]))
 
 

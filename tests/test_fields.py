@@ -13,7 +13,7 @@ from pydantic import Field
 
 from wamkit.api import ComponentConfig, ConfigError, PredictionTarget, TargetOutput, hookimpl
 from wamkit.core.config.presets import resolve
-from wamkit.core.plan import DATA_FIELDS, MODEL_FIELDS, assemble, geometry
+from wamkit.core.plan import DATA_FIELDS, MODEL_FIELDS, geometry, plan
 from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
 from wamkit.testing.datasets import write_tiny_dataset
 
@@ -34,7 +34,7 @@ def _cfg(tmp_path, dataset, fields=True, **train):
 def test_a_target_whose_fields_nothing_produces_fails_at_check(tmp_path, dataset):
     cfg = _cfg(tmp_path, dataset, fields=False)
     with pytest.raises(ConfigError) as err:
-        assemble(cfg)
+        plan(cfg, encoders=False)
     assert err.value.lines == [
         "model.targets.proprio: needs batch field 'proprio.future', which nothing produces (add a field producer "
         "under data.fields; registered: future-state)",
@@ -44,7 +44,7 @@ def test_a_target_whose_fields_nothing_produces_fails_at_check(tmp_path, dataset
 
 def test_future_state_reads_the_state_after_the_chunk(tmp_path, dataset):
     cfg = _cfg(tmp_path, dataset)
-    ds, _ = open_dataset(cfg, log=lambda m: None)
+    ds, _ = open_dataset(cfg, log=lambda m: None, producers=plan(cfg).producers)
     ha = geometry(cfg).action_horizon
     for i in (0, 3, 6, 13):  # the tiny dataset's state is the frame index; episodes of 14 frames
         item = ds[i]
@@ -96,12 +96,13 @@ def test_declared_core_fields_are_what_a_batch_holds(tmp_path, dataset, temp_plu
     temp_plugin(Plugin)
     cfg = resolve("fast-wam", [run_overlay(tmp_path, dataset, {"targets": {**PROPRIO["targets"], "spy": {"type": "spy"}}})],
                   ["data.fields.proprio.type=future-state"])
-    ds, sources = open_dataset(cfg, log=lambda m: None)
-    geom = geometry(cfg)
-    enc = BatchEncoder(cfg, torch.device("cpu"), geom)
+    p = plan(cfg)
+    ds, sources = open_dataset(cfg, log=lambda m: None, producers=p.producers)
+    enc = BatchEncoder(cfg, torch.device("cpu"), p)
     batch = enc(collate([ds[0], ds[1]]), sources)
     assert set(batch) == set(DATA_FIELDS) | {"proprio.future", "proprio.future_valid"}
     from wamkit.runtime.wam import WorldActionModel
 
-    WorldActionModel(cfg).losses(batch)
+    WorldActionModel(cfg, plan=p).losses(batch)
     assert set(MODEL_FIELDS) <= seen[-1] and set(batch) <= seen[-1]
+    assert set(p.fields) == set(DATA_FIELDS) | set(MODEL_FIELDS) | {"proprio.future", "proprio.future_valid"}

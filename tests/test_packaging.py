@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -24,8 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 def wheel_install(tmp_path_factory):
     """The wheel of this checkout installed (without dependencies) into a folder of its own."""
     tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"  # a copy of what the build reads, so no build/ folder lands in the checkout
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(ROOT / "wamkit", src / "wamkit", symlinks=True, ignore=ignore)
+    shutil.copytree(ROOT / "presets", src / "presets", ignore=ignore)
+    for f in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / f, src / f)
     subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(tmp),
-                    str(ROOT)], check=True, capture_output=True)
+                    str(src)], check=True, capture_output=True)
     (whl,) = tmp.glob("wamkit-*.whl")
     target = tmp / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(whl)],
@@ -75,7 +82,7 @@ def test_a_tiny_train_runs_from_the_wheel(wheel_install, tmp_path):
 def test_a_mask_policy_extending_a_builtin_trains(tmp_path, temp_plugin):
     """A third-party policy that subclasses the built-in Fast-WAM mask and adds a rule, written
     against wamkit.api only: registered, checked, its rule in the mask, two training steps."""
-    from wamkit.api import RulesConfig, UncondMask, assemble, hookimpl
+    from wamkit.api import RulesConfig, UncondMask, hookimpl, plan
     from wamkit.core.config.presets import resolve
     from wamkit.runtime.train.trainer import Trainer
 
@@ -102,10 +109,10 @@ def test_a_mask_policy_extending_a_builtin_trains(tmp_path, temp_plugin):
     overlay = run_overlay(tmp_path, data, {"mask_policy": {"type": "uncond-sees-future"}}, steps=2, batch_size=2,
                           save_every=2, log_every=1)
     cfg = resolve("fast-wam", [overlay])
-    asm = assemble(cfg)
+    asm = plan(cfg, encoders=False)
     mask, lay = asm.mask(), asm.layout
     assert mask[lay.span("action"), lay.span("video")].all()      # the added rule
-    base = assemble(resolve("fast-wam", [run_overlay(tmp_path, data)]))
+    base = plan(resolve("fast-wam", [run_overlay(tmp_path, data)]), encoders=False)
     assert not base.mask()[base.layout.span("action"), base.layout.span("video")].any()
     Trainer(cfg, tmp_path / "runs" / "mask", log=lambda m: None).train()
     assert (tmp_path / "runs" / "mask" / "last").is_file()

@@ -21,7 +21,7 @@ What is here keeps its name and meaning across releases; everything else in the 
   :class:`PluginError`, :class:`CheckpointError`, :class:`MaskRuleError`;
 * **commands** (``register_commands``): :class:`Command`, :func:`add_config_args`,
   :func:`config_from_args`, :data:`EXIT_OK`, :data:`EXIT_FAIL`, :data:`EXIT_USAGE`;
-* **the registry and the plan**: :func:`registry`, :func:`load_registry`, :func:`assemble`.
+* **the registry and the plan**: :func:`registry`, :func:`load_registry`, :func:`plan` (:class:`Plan`).
 
 Contract tests for a plugin's components: :mod:`wamkit.testing` (``parametrize_with_contracts``).
 """
@@ -39,7 +39,7 @@ from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext
                                     ComponentConfig, FieldProducer, Geometry, LatentCodec, MaskPolicy, PredictionTarget,
                                     TargetOutput, Teacher, TextEncoder)
 from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
-from wamkit.core.plan import assemble
+from wamkit.core.plan import Plan, plan
 from wamkit.core.registry import load_registry, registry
 from wamkit.core.tokens import TokenGroup, TokenLayout
 
@@ -48,7 +48,7 @@ __all__ = [
     "CodecGeometry", "Command", "Component", "ComponentConfig", "ConfigError", "FieldProducer", "Geometry", "IdmMask", "JointMask",
     "LatentCodec", "MaskPolicy", "MaskRule", "MaskRuleError", "MaskTokenHead", "ModelDims", "MtWamMask",
     "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
-    "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "assemble",
+    "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
     "registry", "video_group",
 ]

@@ -91,11 +91,10 @@ def _plugins_run(args: argparse.Namespace) -> int:
 
 
 def _check_run(args: argparse.Namespace) -> int:
-    from wamkit.core.plan import assemble, check_encoders
+    from wamkit.core.plan import plan
 
     cfg = config_from_args(args)
-    asm = assemble(cfg)
-    check_encoders(cfg)
+    asm = plan(cfg)  # every check, all problems at once
     m = cfg.model
     targets = ", ".join(f"{n} ({t.type}, λ={t.weight:g})" for n, t in m.targets.items()) or "none"
     print(f"ok: {cfg.name} — size {m.size} (hidden {m.dims.hidden_dim}, {m.dims.num_layers} layers), "
@@ -118,10 +117,10 @@ def _masks_args(p: argparse.ArgumentParser) -> None:
 
 def _masks_run(args: argparse.Namespace) -> int:
     from wamkit.core.masks import render_png, render_text, restrict
-    from wamkit.core.plan import assemble
+    from wamkit.core.plan import plan
 
     cfg = config_from_args(args)
-    asm = assemble(cfg)
+    asm = plan(cfg, encoders=False)
     layout = asm.layout
     if args.layer is not None:
         layout = layout.at_layer(args.layer)

@@ -13,106 +13,17 @@ A action dim, P future frames of a target, G target grid points.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
 import torch
-from pydantic import BaseModel, ConfigDict
 from torch import nn
 
+from wamkit.core.component import BuildContext, CodecGeometry, Component, ComponentConfig, Geometry  # noqa: F401
 from wamkit.core.config.dims import ModelDims
+from wamkit.core.inputs import FieldProducer, Frozen, LatentCodec, Teacher, TextEncoder  # noqa: F401
 from wamkit.core.tokens import TokenGroup, TokenLayout
-
-
-class ComponentConfig(BaseModel):
-    """Base of every component config. Subclasses add ``type: Literal["<name>"]``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Token geometry of one training window, derived from data + codec config.
-
-    Attributes:
-        frame_tokens: tokens per latent frame after patchify (all cameras together).
-        grid: ``(h, w)`` token grid of one latent frame.
-        ref_frames: clean reference latent frames (the current observation).
-        future_frames: noisy future latent frames (training only).
-        action_horizon: actions per chunk Ha.
-        action_dim: A.
-        proprio_dim: proprio state width.
-        cameras: camera views laid side by side in the frame.
-        text_len: text context tokens.
-        latent_channels: channels C of the latent codec.
-    """
-
-    frame_tokens: int
-    grid: tuple[int, int]
-    ref_frames: int = 1
-    future_frames: int = 2
-    action_horizon: int = 8
-    action_dim: int = 4
-    proprio_dim: int = 4
-    cameras: int = 1
-    text_len: int = 8
-    latent_channels: int = 4
-
-
-@dataclass(frozen=True)
-class CodecGeometry:
-    """What a latent codec config declares: latent ``channels`` C and its ``spatial_factor``
-    s and ``temporal_factor`` tf (latents ``[B, C, 1 + (T-1)/tf, H/s, W/s]``)."""
-
-    channels: int
-    spatial_factor: int
-    temporal_factor: int
-
-
-@dataclass
-class BuildContext:
-    """What a component may read while it is built."""
-
-    dims: ModelDims
-    geometry: Geometry
-    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
-    dtype: torch.dtype = torch.float32
-
-
-class Component(ABC):
-    """Common surface of every registered component."""
-
-    kind: ClassVar[str] = ""
-    name: ClassVar[str] = ""
-    Config: ClassVar[type[ComponentConfig]]
-
-    @classmethod
-    def build(cls, config: ComponentConfig, ctx: BuildContext) -> "Component":
-        """Instantiate from a validated config. Override when construction needs more."""
-        return cls(config, ctx)  # type: ignore[call-arg]
-
-    @classmethod
-    def contract_config(cls, workdir: Path) -> ComponentConfig:
-        """A config the contract suite can build (default: ``cls.Config()``).
-
-        Override when the default config cannot build, e.g. because it needs a local
-        checkpoint path: write a tiny checkpoint under ``workdir`` (an empty folder owned
-        by the suite, one per component) and return a config pointing at it.
-        """
-        return cls.Config()
-
-    @classmethod
-    def preflight(cls, config: ComponentConfig) -> list[str]:
-        """Problems ``wamkit check`` can see without building: ``"field: what is wrong"`` per
-        problem (e.g. a local weights path that does not exist). Default: none."""
-        return []
-
-    @classmethod
-    def summary(cls) -> str:
-        """First line of the class docstring."""
-        return (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
 
 
 # --------------------------------------------------------------------------- masks
@@ -392,131 +303,6 @@ class PredictionTarget(Component):
         """Batch entries from the teacher's outputs stacked per camera (``[B, cameras, ...]``);
         ``spatial_factor`` is the latent codec's γ (for pixel quantities)."""
         raise NotImplementedError(f"target {self.name!r} names a teacher but does not implement from_teacher()")
-
-
-# --------------------------------------------------------------------------- frozen encoders
-
-
-class Frozen(nn.Module):
-    """A module that is never trained: ``train()`` is a no-op, gradients are off."""
-
-    def freeze(self) -> "Frozen":
-        for p in self.parameters():
-            p.requires_grad_(False)
-        return self.eval()
-
-    def train(self, mode: bool = True) -> "Frozen":  # noqa: D401
-        return super().train(False)
-
-
-class LatentCodec(Frozen, Component):
-    """Frozen video encoder/decoder between pixels and latents.
-
-    ``encode``: video ``[B, 3, T, H, W]`` in [-1, 1] → latents ``[B, C, T', H/s, W/s]``
-    with ``T' = 1 + (T - 1) // temporal_factor`` (causal: the first frame alone).
-    """
-
-    kind = "latent_codec"
-    channels: int
-    spatial_factor: int
-    temporal_factor: int
-
-    @classmethod
-    def declared(cls, config: ComponentConfig) -> "CodecGeometry":
-        """Channels and compression factors under ``config``, without building the codec
-        (geometry and ``wamkit check`` use this). The default reads the class attributes,
-        so a codec whose factors are configurable must override it; a built instance must
-        report the same values (a contract check)."""
-        return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
-
-    def latent_frames(self, frames: int) -> int:
-        return 1 + (frames - 1) // self.temporal_factor
-
-    @abstractmethod
-    def encode(self, video: torch.Tensor) -> torch.Tensor: ...
-
-    @abstractmethod
-    def decode(self, latents: torch.Tensor) -> torch.Tensor: ...
-
-
-class TextEncoder(Frozen, Component):
-    """Frozen text encoder: prompts → context ``[B, max_len, dim]`` and mask ``[B, max_len]``."""
-
-    kind = "text_encoder"
-    dim: int
-    max_len: int
-
-    @classmethod
-    def width_of(cls, config: ComponentConfig) -> int:
-        """Width of the token states under ``config``, without loading the encoder (``model.dims.text_dim``
-        must equal it); the default reads the class attribute ``dim``."""
-        return int(cls.dim)
-
-    @abstractmethod
-    def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]: ...
-
-
-class Teacher(Frozen, Component):
-    """Frozen target extractor: frames ``[B, 1+P, 3, H, W]`` in [0, 1] → named targets.
-
-    ``outputs`` maps each produced key to its per-sample shape (without B), e.g.
-    ``{"tracks": (P, G, 2), "visible": (P, G)}``.
-    """
-
-    kind = "teacher"
-    inputs: ClassVar[str] = "rgb"
-    """What ``extract`` reads: ``"rgb"`` frames ``[B, 1+P, 3, H, W]`` in [0, 1], or ``"depth"``
-    frames ``[B, 1+P, 1, H, W]`` in metres (needs ``data.depth``)."""
-
-    @property
-    @abstractmethod
-    def outputs(self) -> dict[str, tuple[int, ...]]: ...
-
-    @abstractmethod
-    def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...
-
-
-class FieldProducer(Component):
-    """Adds per-window batch fields read from the dataset, e.g. the state at the end of the action
-    chunk: what a target's ``requires`` names and nothing else produces.
-
-    Declared before any data is read, from the config alone:
-
-    * ``columns()``: dataset keys and the frame offsets it reads, relative to the window's
-      current frame (``{"observation.state": [16]}``); video and action columns are the
-      window's own and cannot be requested;
-    * ``fields()``: the batch keys it produces and their per-sample shapes (without B).
-
-    ``produce(window, normalize)`` runs in the data loader on one window: ``window[key]`` is
-    ``[len(offsets), ...]`` in the order of ``columns()[key]``, ``window[key + "_is_pad"]``
-    ``[len(offsets)]`` marks offsets past the episode end; ``normalize(key, x)`` applies the
-    dataset's normalisation of ``key`` (e.g. the state's, as ``proprio`` has). It returns exactly
-    ``fields()``. ``example_window(generator)`` is a random window for the contract checks.
-    """
-
-    kind = "field_producer"
-
-    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
-        self.config = config
-        self.ctx = ctx
-
-    @abstractmethod
-    def columns(self) -> dict[str, list[int]]: ...
-
-    @abstractmethod
-    def fields(self) -> dict[str, tuple[int, ...]]: ...
-
-    @abstractmethod
-    def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]: ...
-
-    def example_window(self, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """Random columns: ``[len(offsets), proprio_dim]`` per key (override for other widths)."""
-        g = self.ctx.geometry
-        out: dict[str, torch.Tensor] = {}
-        for key, offsets in self.columns().items():
-            out[key] = torch.randn(len(offsets), g.proprio_dim, generator=generator)
-            out[f"{key}_is_pad"] = torch.zeros(len(offsets), dtype=torch.bool)
-        return out
 
 
 KINDS: dict[str, type[Component]] = {

@@ -1,6 +1,13 @@
-"""Assemble the declarative parts of a model from a validated config: geometry, token
-layout and attention mask. Nothing here names a concrete component; everything comes
-from the registry and the components' declarations. No weights are built.
+"""The plan: everything a validated config declares, computed once, before any weights exist.
+
+:func:`plan` gives the geometry (from the codec's and backbone's declarations), the built mask
+policy, targets and field producers, the token layout and attention mask, and which component
+produces every batch field; it checks the whole composition — geometry, local weight paths,
+encoder widths, teachers, batch fields, the parameterisation, the mask — and raises one
+:class:`ConfigError` listing every problem with its config path. ``wamkit check`` is
+``plan()``; training builds the model and the data pipeline from the same plan. Nothing here
+names a concrete component: everything comes from the registry and the components'
+declarations.
 """
 
 from __future__ import annotations
@@ -86,30 +93,15 @@ def check_encoders(config: Any, reg: Registry | None = None) -> None:
             resolve(m.init_from)
         except CheckpointError as exc:
             problems.append(f"model.init_from: {exc}")
-    if problems:
-        raise ConfigError(problems)
     te = m.text_encoder
-    if te is not None:
+    if te is not None and not any(p.startswith("model.text_encoder.") for p in problems):
         width = reg.get("text_encoder", te.type).width_of(te)
         if width != m.dims.text_dim:
-            raise ConfigError([f"model.dims.text_dim: {m.dims.text_dim}, but model.text_encoder ({te.type!r}) gives "
-                               f"{width}-d token states; set model.dims.text_dim={width} or choose a text encoder "
-                               f"of width {m.dims.text_dim}"])
-
-
-@dataclass
-class Assembly:
-    """The declarative model: geometry, components' declarations, layout and mask."""
-
-    geometry: Geometry
-    dims: ModelDims
-    policy: MaskPolicy
-    targets: dict[str, PredictionTarget]
-    layout: TokenLayout
-    target_rules: tuple[str, ...]
-
-    def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
-        return self.policy.mask(layout or self.layout, self.target_rules)
+            problems.append(f"model.dims.text_dim: {m.dims.text_dim}, but model.text_encoder ({te.type!r}) gives "
+                            f"{width}-d token states; set model.dims.text_dim={width} or choose a text encoder "
+                            f"of width {m.dims.text_dim}")
+    if problems:
+        raise ConfigError(problems)
 
 
 DATA_FIELDS = ("latents", "latents_valid", "actions", "actions_valid", "proprio", "text")
@@ -119,18 +111,11 @@ MODEL_FIELDS = ("future.valid", "video.target", "video.valid", "video.sigma", "a
 """Batch fields the model adds before the targets' losses (``runtime.wam.WorldActionModel.losses``)."""
 
 
-def field_producers(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> dict[str, FieldProducer]:
-    """The field producers of ``data.fields``, built (cheap: no weights)."""
-    reg = reg or live_registry()
-    geom = geom or geometry(config, reg)
-    ctx = BuildContext(dims=config.model.dims, geometry=geom)
-    return {name: reg.get("field_producer", f.type).build(f, ctx) for name, f in config.data.fields.items()}
-
-
 def check_fields(config: Any, targets: dict[str, PredictionTarget], producers: dict[str, FieldProducer],
-                 reg: Registry | None = None) -> None:
+                 reg: Registry | None = None) -> dict[str, str]:
     """Every field a target requires has a producer; producers read only their own columns and
-    produce no field twice. One :class:`ConfigError` lists every problem with its config path."""
+    produce no field twice. One :class:`ConfigError` lists every problem with its config path;
+    otherwise the map batch field → producer."""
     d = config.data
     reserved = {d.action_key} | {f"observation.{k}.{c}" for k in ("images", "depth") for c in d.cameras}
     made: dict[str, str] = {f: "the data pipeline" for f in DATA_FIELDS} | {f: "the model" for f in MODEL_FIELDS}
@@ -151,21 +136,65 @@ def check_fields(config: Any, targets: dict[str, PredictionTarget], producers: d
     for name, t in targets.items():
         for f in t.requires:
             if f not in made:
+                names = ", ".join((reg or live_registry()).names("field_producer"))
                 problems.append(f"model.targets.{name}: needs batch field {f!r}, which nothing produces (add a field "
-                                f"producer under data.fields; registered: {', '.join((reg or live_registry()).names('field_producer'))})")
+                                f"producer under data.fields; registered: {names})")
     if problems:
         raise ConfigError(problems)
+    return made
 
 
-def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = None) -> Assembly:
-    """Build layout and mask from ``config``; checks every mask rule against the layout."""
+@dataclass
+class Plan:
+    """The declarative model and its data: see the module docstring. No weights."""
+
+    geometry: Geometry
+    dims: ModelDims
+    codec: CodecGeometry
+    policy: MaskPolicy
+    targets: dict[str, PredictionTarget]
+    producers: dict[str, FieldProducer]
+    layout: TokenLayout
+    target_rules: tuple[str, ...]
+    fields: dict[str, str]
+    """Batch field → who produces it (``the data pipeline``, ``the model``, a config path)."""
+
+    def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
+        return self.policy.mask(layout or self.layout, self.target_rules)
+
+
+def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> Plan:
+    """The plan of ``config`` (see the module docstring); one :class:`ConfigError` with every
+    problem. ``encoders=False`` skips :func:`check_encoders` (local weight paths, text width) for
+    callers that build no frozen encoder."""
     reg = reg or live_registry()
-    geom = geom or geometry(config, reg)
+    problems: list[str] = []
+
+    def stage(fn, *args):
+        try:
+            return fn(*args)
+        except ConfigError as exc:
+            problems.extend(exc.lines)
+            return None
+
+    geom = stage(geometry, config, reg)
+    if encoders:
+        stage(check_encoders, config, reg)
+    out = stage(_compose, config, reg, geom) if geom is not None else None
+    if problems:
+        raise ConfigError(problems)
+    return out
+
+
+def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
+    """Components, layout, mask and batch fields for ``geom``; collects every problem."""
     dims = config.model.dims
     ctx = BuildContext(dims=dims, geometry=geom)
+    problems: list[str] = []
     policy_cfg = config.model.mask_policy
     policy: MaskPolicy = reg.get("mask_policy", policy_cfg.type).build(policy_cfg, ctx)
     targets = {name: reg.get("target", t.type).build(t, ctx) for name, t in config.model.targets.items()}
+    producers = {name: reg.get("field_producer", f.type).build(f, ctx) for name, f in config.data.fields.items()}
     groups = list(policy.trunk_groups(geom))
     rules: list[str] = []
     for name, t in targets.items():
@@ -173,8 +202,9 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
             if g.expert == "branch":  # stream groups live where the branch does
                 b = config.model.branch
                 if b is None:
-                    raise ConfigError([f"model.targets.{name}: adds the branch stream {g.name!r}, which needs "
-                                       f"model.branch (registered: {', '.join(reg.names('branch'))})"])
+                    problems.append(f"model.targets.{name}: adds the branch stream {g.name!r}, which needs "
+                                    f"model.branch (registered: {', '.join(reg.names('branch'))})")
+                    continue
                 span = reg.get("branch", b.type).layer_span(b, dims.num_layers)
                 g = TokenGroup(g.name, g.expert, g.length, g.frame_size, g.first_frame, g.source, g.noisy,
                                g.inference, span)
@@ -183,20 +213,28 @@ def assemble(config: Any, reg: Registry | None = None, geom: Geometry | None = N
     for name, tcfg in config.model.targets.items():
         teacher = getattr(tcfg, "teacher", None)
         if isinstance(teacher, str) and teacher not in config.model.teachers:
-            raise ConfigError([f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
-                               f"(have: {', '.join(config.model.teachers) or 'none'})"])
-    _check_prediction(config, targets, reg)
-    check_fields(config, targets, field_producers(config, reg, geom), reg)
+            problems.append(f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
+                            f"(have: {', '.join(config.model.teachers) or 'none'})")
+    fields: dict[str, str] = {}
+    for check in (lambda: _check_prediction(config, targets, reg),
+                  lambda: fields.update(check_fields(config, targets, producers, reg))):
+        try:
+            check()
+        except ConfigError as exc:
+            problems.extend(exc.lines)
     layout = TokenLayout.of(groups)
-    asm = Assembly(geom, dims, policy, targets, layout, tuple(rules))
-    try:
-        mask = asm.mask()
-        check_mask(mask, layout, where=f"mask policy {policy.name!r}")
-        if policy.inference() != "joint":
-            check_inference_closed(mask, layout)
-    except MaskRuleError as exc:
-        raise ConfigError([f"model.mask_policy: {exc}"]) from None
-    return asm
+    out = Plan(geom, dims, codec_geometry(config, reg), policy, targets, producers, layout, tuple(rules), fields)
+    if not problems:  # the mask needs every group in place
+        try:
+            mask = out.mask()
+            check_mask(mask, layout, where=f"mask policy {policy.name!r}")
+            if policy.inference() != "joint":
+                check_inference_closed(mask, layout)
+        except MaskRuleError as exc:
+            problems.append(f"model.mask_policy: {exc}")
+    if problems:
+        raise ConfigError(problems)
+    return out
 
 
 def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:

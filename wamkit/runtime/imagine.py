@@ -97,7 +97,7 @@ def imagine(run: Path, out: Path, clips: int = 8, split: str = "heldout", mode: 
     ds, _ = open_dataset(dcfg, Normalizer.load(ckpt / "normalization.json"), log)
     model = WorldActionModel(cfg).eval()
     load_strict(model, ckpt / "model.safetensors")
-    enc = FrozenEncoders(cfg, torch.device("cpu"), model.asm.geometry)
+    enc = FrozenEncoders(cfg, torch.device("cpu"), model.asm)
     idx = full_windows(ds, clips)
     raw = collate([ds[i] for i in idx])
     video = raw["video"]                                                       # [B, 3, n, H, W]

@@ -1,4 +1,4 @@
-"""The World Action Model, assembled from a validated config.
+"""The World Action Model, built from the plan of a validated config (:func:`wamkit.core.plan.plan`).
 
 Notable features:
 
@@ -30,7 +30,8 @@ from wamkit.core.flow import FlowMatching, SampleNoise
 from wamkit.core.interfaces import BuildContext, ExpertState, TargetOutput
 from wamkit.core.masks import groups_seen_by, restrict
 from wamkit.core.mot import KVCache, MixtureOfTransformers
-from wamkit.core.plan import assemble
+from wamkit.core.plan import Plan
+from wamkit.core.plan import plan as make_plan
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
 from wamkit.core.tokens import TokenLayout
@@ -49,7 +50,7 @@ def _rand(b: int, generator: torch.Generator | SampleNoise | None) -> torch.Tens
 class WorldActionModel(nn.Module):
     """Video expert + action expert (+ branch, target heads) under one mask policy."""
 
-    def __init__(self, config: Any, reg: Registry | None = None) -> None:
+    def __init__(self, config: Any, reg: Registry | None = None, plan: Plan | None = None) -> None:
         super().__init__()
         reg = reg or live_registry()
         m = config.model
@@ -58,7 +59,7 @@ class WorldActionModel(nn.Module):
                 raise ValueError(f"model.{slot}: required to build a model (registered: "
                                  f"{', '.join(reg.names(slot)) or 'none'})")
         self.config = config
-        self.asm = asm = assemble(config, reg)
+        self.asm = asm = plan if plan is not None else make_plan(config, reg, encoders=False)
         ctx = BuildContext(dims=m.dims, geometry=asm.geometry)
         self.backbone = reg.get("backbone", m.backbone.type).build(m.backbone, ctx)
         self.action_expert = reg.get("action_expert", m.action_expert.type).build(m.action_expert, ctx)

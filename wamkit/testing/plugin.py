@@ -68,10 +68,10 @@ def tiny_config():
 @pytest.fixture
 def tiny_batch():
     """``tiny_batch(config) -> {target name: (prediction, batch)}`` at the config's geometry."""
-    from wamkit.core.plan import assemble
+    from wamkit.core.plan import plan
 
     def make(config, batch_size: int = 2, seed: int = 0):
         g = torch.Generator().manual_seed(seed)
-        return {name: t.example(batch_size, g) for name, t in assemble(config).targets.items()}
+        return {name: t.example(batch_size, g) for name, t in plan(config, encoders=False).targets.items()}
 
     return make

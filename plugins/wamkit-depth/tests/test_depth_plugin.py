@@ -14,7 +14,7 @@ from wamkit_depth import FutureDepth, RenderedDepth, cell_depth
 
 from wamkit.core.config.presets import preset_data, resolve
 from wamkit.core.masks import groups_seen_by
-from wamkit.core.plan import assemble
+from wamkit.core.plan import plan
 from wamkit.testing import parametrize_with_contracts
 
 WAMKIT = str(Path(sys.executable).with_name("wamkit"))
@@ -87,7 +87,7 @@ def test_preset_resolves():
 
 
 def test_depth_stream_sees_only_ref_branch_and_itself():
-    asm = assemble(resolve("mt-wam-depth", sets=TINY))
+    asm = plan(resolve("mt-wam-depth", sets=TINY), encoders=False)
     mask, lay = asm.mask(), asm.layout
     assert lay.names[-3:] == ["motion", "feature", "depth"]
     assert groups_seen_by(mask, lay, "depth") == ["ref_branch", "depth"]
@@ -96,7 +96,7 @@ def test_depth_stream_sees_only_ref_branch_and_itself():
     assert all("depth" not in groups_seen_by(mask, lay, g.name) for g in lay if g.name != "depth")
     assert "depth" not in lay.for_inference()  # training only: the actions do not read it
 
-    asm = assemble(resolve("mt-wam-depth", sets=[*TINY, "model.targets.depth.action_reads=true"]))
+    asm = plan(resolve("mt-wam-depth", sets=[*TINY, "model.targets.depth.action_reads=true"]), encoders=False)
     assert "depth" in groups_seen_by(asm.mask(), asm.layout, "action") and "depth" in asm.layout.for_inference()
 
 

@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Dataset
 
+from wamkit.core.config.sections import DataConfig
 from wamkit.runtime.data.normalize import Normalizer, compute_stats
 
 
@@ -80,7 +81,9 @@ class WindowDataset(Dataset):
                  producers: Any = ()) -> None:
         if not sources:
             raise DatasetError("no datasets given")
-        self.cfg = data_cfg
+        # the static section (the schema's subclass adds `data.fields`, which the producers carry; it is
+        # built at run time, so it cannot be pickled into loader workers)
+        self.cfg = data_cfg = DataConfig.model_validate(data_cfg.model_dump(exclude={"fields"}))
         self.cameras = list(data_cfg.cameras)
         self.image_keys = [f"observation.images.{c}" for c in self.cameras]
         self.n_video = 1 + (data_cfg.num_frames - 1) // data_cfg.video_stride

@@ -65,12 +65,11 @@ class WamPolicy:
             self.normalizer = Normalizer.load(self.checkpoint / "normalization.json")
         except (CheckpointError, StatsError) as exc:
             raise PolicyError(str(exc)) from None
-        geom = self.model.asm.geometry
-        self.encoders = FrozenEncoders(cfg, self.device, geom)
+        self.encoders = FrozenEncoders(cfg, self.device, self.model.asm)
         self.codec = self.encoders.codec
         self.cameras = list(cfg.data.cameras)
         self.image_size = tuple(int(x) for x in cfg.data.image_size)
-        self.horizon = geom.action_horizon
+        self.horizon = self.model.asm.geometry.action_horizon
         self.replan = int(replan or max(1, self.horizon // 2))
         if not 1 <= self.replan <= self.horizon:
             raise PolicyError(f"replan={self.replan}: must be between 1 and the action horizon {self.horizon}")

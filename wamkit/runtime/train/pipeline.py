@@ -105,13 +105,13 @@ class FrozenEncoders:
     Shared by training (:class:`BatchEncoder`) and evaluation (``wamkit.runtime.eval.policy``), so both
     encode observations and prompts with the same components and cache entries."""
 
-    def __init__(self, config: Any, device: torch.device, geometry) -> None:
+    def __init__(self, config: Any, device: torch.device, plan: Any) -> None:
         reg = registry()
         m = config.model
         from wamkit.core.interfaces import BuildContext
         from wamkit.core.plan import check_encoders, codec_geometry
 
-        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         if m.latent_codec is None or m.text_encoder is None:
             raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
         check_encoders(config, reg)
@@ -147,13 +147,13 @@ class BatchEncoder(FrozenEncoders):
     text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
     """
 
-    def __init__(self, config: Any, device: torch.device, geometry) -> None:
-        super().__init__(config, device, geometry)
+    def __init__(self, config: Any, device: torch.device, plan: Any) -> None:
+        super().__init__(config, device, plan)
         reg = registry()
         m = config.model
         from wamkit.core.interfaces import BuildContext
 
-        ctx = BuildContext(dims=m.dims, geometry=geometry)
+        ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         self.tf = self.codec.temporal_factor
         self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec))
                              if config.data.cache_latents else None)
@@ -164,11 +164,9 @@ class BatchEncoder(FrozenEncoders):
         self.teacher_caches = {n: TensorCache(cache_root() / "teachers", fingerprint(t.type, t))
                                for n, t in m.teachers.items()} if config.data.cache_teachers else {}
         self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
-        from wamkit.core.plan import assemble, field_producers
+        self.field_keys = sorted(k for p in plan.producers.values() for k in p.fields())
 
-        self.field_keys = sorted(k for p in field_producers(config, reg, geometry).values() for k in p.fields())
-
-        for name, target in assemble(config, reg, geometry).targets.items():
+        for name, target in plan.targets.items():
             teacher = getattr(target.config, "teacher", None)
             if teacher is not None:
                 target.check_teacher(name, self.teachers[teacher].outputs)
@@ -270,8 +268,8 @@ def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, 
                       multiprocessing_context="forkserver" if workers else None)
 
 
-def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print) -> tuple[WindowDataset, list[Source]]:
-    from wamkit.core.plan import field_producers
-
+def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print,
+                 producers: dict | None = None) -> tuple[WindowDataset, list[Source]]:
+    """The windows of the configured data; ``producers`` (the plan's) add ``data.fields``."""
     sources = data_sources(config, log)
-    return WindowDataset(config.data, sources, normalizer, field_producers(config)), sources
+    return WindowDataset(config.data, sources, normalizer, producers or {}), sources

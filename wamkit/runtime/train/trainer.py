@@ -32,6 +32,7 @@ import torch.distributed as dist
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.train import checkpoint as ck
+from wamkit.core.plan import plan as make_plan
 from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
 from wamkit.runtime.wam import WorldActionModel
 
@@ -81,12 +82,14 @@ class Trainer:
         if resume and ckpt is None:
             raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
-        self.dataset, self.sources = open_dataset(config, normalizer, self._say)
+        # the one plan (every check, before anything is read or fitted): model and data are built from it
+        self.plan = make_plan(config)
+        self.dataset, self.sources = open_dataset(config, normalizer, self._say, self.plan.producers)
         self.normalizer = self.dataset.normalizer
         init = self._init_run(config) if not resume else None
         if not resume:
             self.cfg = config = self._fitted_codec(config, init)
-        self.model = WorldActionModel(config)
+        self.model = WorldActionModel(config, plan=self.plan)
         if init is not None:
             try:
                 self.model.init_from_run(init[1])
@@ -94,7 +97,7 @@ class Trainer:
                 raise TrainingError(str(exc)) from None
             self._say(f"model.init_from: video expert from {init[1]}")
         self.model = self.model.to(self.device)
-        self.encoder = BatchEncoder(config, self.device, self.model.asm.geometry)
+        self.encoder = BatchEncoder(config, self.device, self.plan)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
         if frozen:
             raise TrainingError(f"model parameters with requires_grad=False would be silently frozen: {frozen[:5]}")

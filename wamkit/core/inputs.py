@@ -1,0 +1,135 @@
+"""Interfaces of the components that turn data into model inputs and targets: the frozen
+latent codec and text encoder, teachers, and field producers. Re-exported by
+:mod:`wamkit.core.interfaces`."""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from typing import ClassVar, Mapping
+
+import torch
+from torch import nn
+
+from wamkit.core.component import BuildContext, CodecGeometry, Component, ComponentConfig
+
+
+class Frozen(nn.Module):
+    """A module that is never trained: ``train()`` is a no-op, gradients are off."""
+
+    def freeze(self) -> "Frozen":
+        for p in self.parameters():
+            p.requires_grad_(False)
+        return self.eval()
+
+    def train(self, mode: bool = True) -> "Frozen":  # noqa: D401
+        return super().train(False)
+
+
+class LatentCodec(Frozen, Component):
+    """Frozen video encoder/decoder between pixels and latents.
+
+    ``encode``: video ``[B, 3, T, H, W]`` in [-1, 1] → latents ``[B, C, T', H/s, W/s]``
+    with ``T' = 1 + (T - 1) // temporal_factor`` (causal: the first frame alone).
+    """
+
+    kind = "latent_codec"
+    channels: int
+    spatial_factor: int
+    temporal_factor: int
+
+    @classmethod
+    def declared(cls, config: ComponentConfig) -> "CodecGeometry":
+        """Channels and compression factors under ``config``, without building the codec
+        (geometry and ``wamkit check`` use this). The default reads the class attributes,
+        so a codec whose factors are configurable must override it; a built instance must
+        report the same values (a contract check)."""
+        return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
+
+    def latent_frames(self, frames: int) -> int:
+        return 1 + (frames - 1) // self.temporal_factor
+
+    @abstractmethod
+    def encode(self, video: torch.Tensor) -> torch.Tensor: ...
+
+    @abstractmethod
+    def decode(self, latents: torch.Tensor) -> torch.Tensor: ...
+
+
+class TextEncoder(Frozen, Component):
+    """Frozen text encoder: prompts → context ``[B, max_len, dim]`` and mask ``[B, max_len]``."""
+
+    kind = "text_encoder"
+    dim: int
+    max_len: int
+
+    @classmethod
+    def width_of(cls, config: ComponentConfig) -> int:
+        """Width of the token states under ``config``, without loading the encoder (``model.dims.text_dim``
+        must equal it); the default reads the class attribute ``dim``."""
+        return int(cls.dim)
+
+    @abstractmethod
+    def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+class Teacher(Frozen, Component):
+    """Frozen target extractor: frames ``[B, 1+P, 3, H, W]`` in [0, 1] → named targets.
+
+    ``outputs`` maps each produced key to its per-sample shape (without B), e.g.
+    ``{"tracks": (P, G, 2), "visible": (P, G)}``.
+    """
+
+    kind = "teacher"
+    inputs: ClassVar[str] = "rgb"
+    """What ``extract`` reads: ``"rgb"`` frames ``[B, 1+P, 3, H, W]`` in [0, 1], or ``"depth"``
+    frames ``[B, 1+P, 1, H, W]`` in metres (needs ``data.depth``)."""
+
+    @property
+    @abstractmethod
+    def outputs(self) -> dict[str, tuple[int, ...]]: ...
+
+    @abstractmethod
+    def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...
+
+
+class FieldProducer(Component):
+    """Adds per-window batch fields read from the dataset, e.g. the state at the end of the action
+    chunk: what a target's ``requires`` names and nothing else produces.
+
+    Declared before any data is read, from the config alone:
+
+    * ``columns()``: dataset keys and the frame offsets it reads, relative to the window's
+      current frame (``{"observation.state": [16]}``); video and action columns are the
+      window's own and cannot be requested;
+    * ``fields()``: the batch keys it produces and their per-sample shapes (without B).
+
+    ``produce(window, normalize)`` runs in the data loader on one window: ``window[key]`` is
+    ``[len(offsets), ...]`` in the order of ``columns()[key]``, ``window[key + "_is_pad"]``
+    ``[len(offsets)]`` marks offsets past the episode end; ``normalize(key, x)`` applies the
+    dataset's normalisation of ``key`` (e.g. the state's, as ``proprio`` has). It returns exactly
+    ``fields()``. ``example_window(generator)`` is a random window for the contract checks.
+    """
+
+    kind = "field_producer"
+
+    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
+        self.config = config
+        self.ctx = ctx
+
+    @abstractmethod
+    def columns(self) -> dict[str, list[int]]: ...
+
+    @abstractmethod
+    def fields(self) -> dict[str, tuple[int, ...]]: ...
+
+    @abstractmethod
+    def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]: ...
+
+    def example_window(self, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """Random columns: ``[len(offsets), proprio_dim]`` per key (override for other widths)."""
+        g = self.ctx.geometry
+        out: dict[str, torch.Tensor] = {}
+        for key, offsets in self.columns().items():
+            out[key] = torch.randn(len(offsets), g.proprio_dim, generator=generator)
+            out[f"{key}_is_pad"] = torch.zeros(len(offsets), dtype=torch.bool)
+        return out
