@@ -190,3 +190,64 @@ def test_a_plugin_that_fails_to_import_is_listed_and_the_rest_keeps_working(tmp_
     check = wamkit_cli("check", "--preset", "mt-wam")
     assert check.returncode == 0 and check.stdout.startswith("ok: mt-wam")
     assert "warning: disabled: plugin 'brokenplug'" in check.stderr
+
+
+BOOM = '''
+from typing import Literal
+
+from pydantic import Field
+
+from wamkit.api import ComponentConfig, PredictionTarget, TargetOutput, hookimpl
+
+
+class Boom(PredictionTarget):
+    """Fails inside its loss, as plugin code can at run time."""
+
+    name = "boom"
+    carrier = "action"
+
+    class Config(ComponentConfig):
+        type: Literal["boom"] = Field(default="boom", description="fails")
+
+    def head(self):
+        return None
+
+    def loss(self, prediction, batch):
+        raise RuntimeError("kaboom")
+
+    def example(self, batch_size, generator):
+        raise RuntimeError("kaboom")
+
+
+@hookimpl
+def register_targets(register):
+    register(Boom)
+'''
+
+
+def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_path(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from model_helpers import run_overlay
+    from wamkit.testing.datasets import write_tiny_dataset
+
+    site = tmp_path / "site"
+    dist = site / "wamkit_boomplug-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: wamkit-boomplug\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[wamkit]\nboomplug = wamkit_boomplug\n")
+    (site / "wamkit_boomplug.py").write_text(BOOM)
+    data = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
+    overlay = run_overlay(tmp_path, data, {"targets": {"boom": {"type": "boom"}}}, steps=2, batch_size=2)
+    env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}
+    args = ["train", "--preset", "fast-wam", "--config", str(overlay)]
+    r = subprocess.run([sys.executable, "-m", "wamkit", *args], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert ("wamkit train: plugin 'boomplug' failed in target 'boom' (Boom.loss) at model.targets.boom: "
+            "RuntimeError: kaboom") in r.stderr
+    assert "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "wamkit", "--debug", *args], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr

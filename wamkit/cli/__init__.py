@@ -52,6 +52,7 @@ def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
 
     parser = _Parser(prog="wamkit", description="World Action Models: train, evaluate, inspect.")
     parser.add_argument("--version", action="version", version=f"wamkit {__version__}")
+    parser.add_argument("--debug", action="store_true", help="full tracebacks for errors inside plugins")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for cmd in sorted(commands, key=lambda c: c.name):
         p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
@@ -61,9 +62,7 @@ def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from wamkit.core.config.presets import ConfigError
-    from wamkit.core.masks import MaskRuleError
-    from wamkit.core.registry import PluginError, UnknownComponent, registry
+    from wamkit.core.registry import PluginError, registry
 
     try:
         reg = registry()
@@ -80,6 +79,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args._run(args) or 0)
+    except Exception as exc:
+        from wamkit.cli.faults import plugin_fault
+
+        if args.debug:
+            raise
+        fault = plugin_fault(exc, reg, args)
+        if fault is None:
+            return _known_error(args, exc)
+        print(fault, file=sys.stderr)
+        return EXIT_PLUGIN
+
+
+def _known_error(args: argparse.Namespace, exc: Exception) -> int:
+    """One line and an exit status for the errors wamkit raises on bad input; others propagate."""
+    from wamkit.core.config.presets import ConfigError
+    from wamkit.core.masks import MaskRuleError
+    from wamkit.core.registry import PluginError, UnknownComponent
+
+    try:
+        raise exc
     except ConfigError as exc:
         for line in exc.lines:
             print(line, file=sys.stderr)
