@@ -8,8 +8,8 @@ The work comes in **units**, each one policy: train it, check it, evaluate it, a
 table needs (per-episode results, the training summary) into ``benchmarks/results/<name>/``, which
 is committed. A unit whose results are there is skipped, so a later session (a fresh machine, no
 checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
-exist. Order: ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy variants, then the other
-seeds of both presets.
+exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
+variants, then the other seeds of both presets.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). Every other policy gets the same
   wall-clock time *on the same machine*: a short probe measures its steady seconds per step
@@ -197,9 +197,15 @@ class Pipeline:
         tmp.replace(dst / "episodes.jsonl")  # last: its presence marks the unit done
         log(f"{name}: {sum(r['success'] for r in rows)}/{len(rows)} episodes succeeded")
 
+    def expert(self) -> None:
+        """The scripted expert (the simulator's state, no learning): shows what the perturbations leave solvable."""
+        if not self.unit_done("expert"):
+            self.evaluate("expert", Path("expert"), {"policy": "Meta-World scripted expert (oracle)"})
+
     def all(self) -> None:
         run([WAMKIT, "data", "demo"], self.logs / "data.log")
         run([WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
+        self.expert()
         first, rest = self.seeds[0], self.seeds[1:]
         self.wam("mt-wam", first)
         self.wam("fast-wam", first)
