@@ -106,3 +106,42 @@ def test_declared_core_fields_are_what_a_batch_holds(tmp_path, dataset, temp_plu
     WorldActionModel(cfg, plan=p).losses(batch)
     assert set(MODEL_FIELDS) <= seen[-1] and set(batch) <= seen[-1]
     assert set(p.fields) == set(DATA_FIELDS) | set(MODEL_FIELDS) | {"proprio.future", "proprio.future_valid"}
+
+
+def test_a_producer_reads_another_column_at_one_offset(tmp_path, temp_plugin):
+    """The mechanism, not only future-state: a third-party producer reading a column the windows
+    do not read, at a single offset, gets ``[1, D]`` and its pad flag."""
+    from wamkit.api import FieldProducer
+
+    class EnvAhead(FieldProducer):
+        """The environment state 3 frames ahead, raw."""
+
+        name = "env-ahead"
+
+        class Config(ComponentConfig):
+            type: Literal["env-ahead"] = Field(default="env-ahead", description="test producer")
+
+        def columns(self):
+            return {"observation.environment_state": [3]}
+
+        def fields(self):
+            return {"env.ahead": (2,), "env.ahead_valid": ()}
+
+        def produce(self, window, normalize):
+            return {"env.ahead": window["observation.environment_state"][0],
+                    "env.ahead_valid": ~window["observation.environment_state_is_pad"][0]}
+
+    class Plugin:
+        @staticmethod
+        @hookimpl
+        def register_field_producers(register):
+            register(EnvAhead)
+
+    temp_plugin(Plugin)
+    data = write_tiny_dataset(tmp_path / "env", episodes=1, frames=8, extra={"observation.environment_state": 2})
+    cfg = resolve("fast-wam", [run_overlay(tmp_path, data)], ["data.fields.env.type=env-ahead"])
+    ds, _ = open_dataset(cfg, log=lambda m: None, producers=plan(cfg, encoders=False).producers)
+    for i in (0, 4, 7):
+        item = ds[i]
+        assert torch.equal(item["env.ahead"], torch.full((2,), 10.0 * min(i + 3, 7)))
+        assert bool(item["env.ahead_valid"]) == (i + 3 <= 7)

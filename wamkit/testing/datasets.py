@@ -11,7 +11,8 @@ import numpy as np
 
 def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int = 12, cameras=("corner", "gripper"),
                        size=(32, 32), fps: int = 20, action_dim: int = 4, state_dim: int = 4,
-                       repo_id: str = "test/tiny", tasks=None) -> Path:
+                       repo_id: str = "test/tiny", tasks=None, extra: dict[str, int] | None = None) -> Path:
+    """``extra``: more float32 columns by name and width, each ``= 10 · frame`` in every dimension."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -20,6 +21,8 @@ def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int =
              for c in cameras}
     feats["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
     feats["action"] = {"dtype": "float32", "shape": (action_dim,), "names": None}
+    for key, dim in (extra or {}).items():
+        feats[key] = {"dtype": "float32", "shape": (dim,), "names": None}
     ds = LeRobotDataset.create(repo_id, fps=fps, features=feats, root=Path(root), use_videos=True)
     for ep in range(episodes):
         for t in range(frames):
@@ -31,6 +34,8 @@ def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int =
                 frame[f"observation.images.{c}"] = img
             frame["observation.state"] = np.full(state_dim, t, np.float32)
             frame["action"] = np.full(action_dim, ep * 100 + t, np.float32)
+            for key, dim in (extra or {}).items():
+                frame[key] = np.full(dim, 10 * t, np.float32)
             frame["task"] = (tasks or [f"task {k}" for k in range(episodes)])[ep]
             ds.add_frame(frame)
         ds.save_episode()

@@ -198,10 +198,9 @@ class WindowDataset(Dataset):
     def _produce(self, name: str, p: Any, item: dict) -> dict[str, torch.Tensor]:
         window = {}
         for key, offsets in p.columns().items():
-            idx = [self.columns[key].index(o) for o in offsets]
-            window[key] = item[key][idx] if len(self.columns[key]) > 1 else item[key][None]
-            window[f"{key}_is_pad"] = (item[f"{key}_is_pad"][idx] if f"{key}_is_pad" in item
-                                       else torch.zeros(len(idx), dtype=torch.bool))
+            idx = [self.columns[key].index(o) for o in offsets]  # LeRobot stacks every delta column: [n, ...]
+            window[key] = item[key][idx]
+            window[f"{key}_is_pad"] = item[f"{key}_is_pad"][idx]
         out = p.produce(window, self.normalizer.normalize)
         want = p.fields()
         if set(out) != set(want) or any(tuple(out[k].shape) != tuple(want[k]) for k in want):
