@@ -80,7 +80,7 @@ def evaluate(run: Path, args) -> dict:
 
     copy_pix = float(((video[:, :, :1] - real_future) ** 2 * frame_valid).sum()
                      / (frame_valid.sum() * 3 * video.shape[3] * video.shape[4]))
-    from wamkit.runtime.codec_cache import psnr
+    from wamkit.components.codecs.conv_vae import psnr
 
     recon = psnr(enc.codec.decode(lat), video)
     out = {"run": str(run), "preset": cfg.name, "codec": cfg.model.latent_codec.type, "codec_psnr": recon,

@@ -160,14 +160,15 @@ def test_isolated_loading_disables_only_the_broken_plugin():
         reg.entry("target", "whatever")
 
 
-def _broken_dist(tmp_path):
-    """A real installed distribution (dist-info on the path) whose wamkit entry point fails to import."""
+def _dist(tmp_path, name: str, source: str):
+    """A real installed distribution (dist-info on a path entry) whose wamkit entry point is the
+    module ``wamkit_<name>`` with ``source``; returns the path entry."""
     site = tmp_path / "site"
-    dist = site / "wamkit_brokenplug-0.1.dist-info"
+    dist = site / f"wamkit_{name}-0.1.dist-info"
     dist.mkdir(parents=True)
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: wamkit-brokenplug\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[wamkit]\nbrokenplug = wamkit_brokenplug\n")
-    (site / "wamkit_brokenplug.py").write_text("raise ImportError('needs a library that is not installed')\n")
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: wamkit-{name}\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(f"[wamkit]\n{name} = wamkit_{name}\n")
+    (site / f"wamkit_{name}.py").write_text(source)
     return site
 
 
@@ -176,7 +177,8 @@ def test_a_plugin_that_fails_to_import_is_listed_and_the_rest_keeps_working(tmp_
     import subprocess
     import sys
 
-    env = {**os.environ, "PYTHONPATH": str(_broken_dist(tmp_path)), "HF_HUB_OFFLINE": "1"}
+    site = _dist(tmp_path, "brokenplug", "raise ImportError('needs a library that is not installed')\n")
+    env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}
 
     def wamkit_cli(*args):
         return subprocess.run([sys.executable, "-m", "wamkit", *args], env=env, capture_output=True, text=True,
@@ -233,12 +235,7 @@ def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_pat
     from model_helpers import run_overlay
     from wamkit.testing.datasets import write_tiny_dataset
 
-    site = tmp_path / "site"
-    dist = site / "wamkit_boomplug-0.1.dist-info"
-    dist.mkdir(parents=True)
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: wamkit-boomplug\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[wamkit]\nboomplug = wamkit_boomplug\n")
-    (site / "wamkit_boomplug.py").write_text(BOOM)
+    site = _dist(tmp_path, "boomplug", BOOM)
     data = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
     overlay = run_overlay(tmp_path, data, {"targets": {"boom": {"type": "boom"}}}, steps=2, batch_size=2)
     env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}

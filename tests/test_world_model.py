@@ -134,7 +134,7 @@ def test_conv_vae_geometry_is_declared_by_its_config():
 
 def _fitted(tmp_path, **fit):
     from wamkit.components.codecs.conv_vae import ConvVAE, FitConfig
-    from wamkit.runtime.codec_cache import fit_conv_vae, save_codec
+    from wamkit.components.codecs.conv_vae import fit_conv_vae, save_codec
 
     cfg = ConvVAE.Config(channels=4, width=8, fit=FitConfig(**{"steps": 150, "batch_size": 8, "crop": 16, "lr": 5e-3, **fit}))
     g = torch.Generator().manual_seed(0)
@@ -147,7 +147,7 @@ def _fitted(tmp_path, **fit):
 
 def test_conv_vae_fit_learns_and_round_trips_through_a_strict_load(tmp_path):
     from wamkit.components.codecs.conv_vae import ConvVAE
-    from wamkit.runtime.codec_cache import psnr
+    from wamkit.components.codecs.conv_vae import psnr
 
     cfg, codec, report, video, path = _fitted(tmp_path)
     untrained = ConvVAE(cfg, untrained=True)

@@ -97,21 +97,17 @@ def _known_error(args: argparse.Namespace, exc: Exception) -> int:
     from wamkit.core.masks import MaskRuleError
     from wamkit.core.registry import PluginError, UnknownComponent
 
-    try:
-        raise exc
-    except ConfigError as exc:
+    if isinstance(exc, ConfigError):
         for line in exc.lines:
             print(line, file=sys.stderr)
         return EXIT_USAGE
-    except (MaskRuleError, ValueError) as exc:
+    if isinstance(exc, (MaskRuleError, ValueError, UnknownComponent)):
         print(f"wamkit {args.command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except PluginError as exc:
+    if isinstance(exc, PluginError):
         print(f"wamkit: plugin error: {exc}", file=sys.stderr)
         return EXIT_PLUGIN
-    except UnknownComponent as exc:
-        print(f"wamkit {args.command}: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    raise exc
 
 
 def entry() -> None:  # pragma: no cover

@@ -19,16 +19,28 @@ def _roots(reg: Any) -> dict[str, str]:
 
 def _config_paths(config: Any, kind: str, name: str) -> list[str]:
     """Config paths whose component is ``kind`` ``name`` (``model.targets.depth``...)."""
+    from wamkit.core.config.schema import SLOTS
+
     m, paths = config.model, []
-    slot = {"backbone", "action_expert", "branch", "mask_policy", "latent_codec", "text_encoder"}
-    if kind in slot and getattr(getattr(m, kind, None), "type", None) == name:
-        paths.append(f"model.{kind}")
+    if kind in SLOTS and getattr(getattr(m, kind, None), "type", None) == name:
+        paths.append(SLOTS[kind][0])
     groups = {"target": ("model.targets", m.targets), "teacher": ("model.teachers", m.teachers),
               "field_producer": ("data.fields", config.data.fields)}
     if kind in groups:
         prefix, items = groups[kind]
         paths += [f"{prefix}.{k}" for k, v in items.items() if getattr(v, "type", None) == name]
     return paths
+
+
+def _registered(reg: Any, cls: type | None) -> tuple[str, str] | None:
+    """``(kind, name)`` under which ``cls`` is registered, if it is a component."""
+    from wamkit.core.interfaces import KINDS
+
+    for kind in KINDS:
+        for entry in reg.entries(kind):
+            if cls is not None and entry.obj is cls:
+                return kind, entry.name
+    return None
 
 
 def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str | None:
@@ -51,18 +63,16 @@ def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str 
     cls = type(owner) if owner is not None else None
     where = f"{cls.__name__}.{hit.f_code.co_name}" if cls is not None else hit.f_code.co_name
     path = ""
-    from wamkit.core.interfaces import KINDS
+    found = _registered(reg, cls)
+    if found is not None:
+        kind, name = found
+        where = f"{kind} {name!r} ({where})"
+        try:
+            from wamkit.cli import config_from_args
 
-    for kind in KINDS:
-        for entry in reg.entries(kind):
-            if cls is not None and entry.obj is cls:
-                where = f"{kind} {entry.name!r} ({where})"
-                try:
-                    from wamkit.cli import config_from_args
-
-                    paths = _config_paths(config_from_args(args), kind, entry.name) if hasattr(args, "sets") else []
-                except Exception:  # the config itself is not what failed: report without a path
-                    paths = []
-                path = f" at {', '.join(paths)}" if paths else ""
+            paths = _config_paths(config_from_args(args), kind, name) if hasattr(args, "sets") else []
+        except Exception:  # the config itself is not what failed: report without a path
+            paths = []
+        path = f" at {', '.join(paths)}" if paths else ""
     return (f"wamkit {args.command}: plugin {plugin!r} failed in {where}{path}: {type(exc).__name__}: {exc} "
             f"(wamkit --debug {args.command} ... shows the traceback)")

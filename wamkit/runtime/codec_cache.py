@@ -20,7 +20,6 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from wamkit.components.codecs.conv_vae import fit_conv_vae, psnr, save_codec, throughput  # noqa: F401
 from wamkit.core.cache import TensorCache, fingerprint
 from wamkit.core.io import write_text_atomic
 from wamkit.core.registry import registry
