@@ -10,9 +10,12 @@ from pydantic import Field
 import wamkit
 from wamkit.components.codecs.fixed import SpaceToDepth
 from wamkit.components.fields import FutureState
-from wamkit.components.mtwam.streams import MotionTarget
 from wamkit.components.masks import UncondMask
+from wamkit.components.models.action_dit import ActionDiT
+from wamkit.components.mtwam.branch import DualStreamBranch
+from wamkit.components.mtwam.streams import MotionTarget
 from wamkit.components.targets import ActionFlowTarget
+from wamkit.components.teachers.classic import LKTracker
 from wamkit.core.interfaces import ComponentConfig, LatentCodec
 from wamkit.core.registry import load_registry
 from wamkit.testing import ContractEnv, ContractError, contract_cases
@@ -79,6 +82,51 @@ class OverpromisingMotion(MotionTarget):
         type: Literal["overpromising-motion"] = Field(default="overpromising-motion", description="broken on purpose")
 
 
+class ThreeArgumentExpert(ActionDiT):
+    """Written to the interface's old ``embed`` signature: no ``context_cache``, which the core
+    passes when it samples actions."""
+
+    name = "three-argument"
+
+    class Config(ActionDiT.Config):
+        type: Literal["three-argument"] = Field(default="three-argument", description="broken on purpose")
+
+    def embed(self, actions, timesteps, context):
+        return super().embed(actions, timesteps, context)
+
+
+class RaisingBranch(DualStreamBranch):
+    """Builds, saves and loads like the dual-stream branch; every method the core calls raises."""
+
+    name = "raising"
+
+    class Config(DualStreamBranch.Config):
+        type: Literal["raising"] = Field(default="raising", description="broken on purpose")
+
+    def _raise(self, *args, **kwargs):
+        raise RuntimeError("raising branch")
+
+    init_from = enter = attn_qkv = attn_post = predict = _raise
+
+
+class OverdeclaringTracker(LKTracker):
+    """Declares one more query point than it tracks."""
+
+    name = "overdeclaring-tracker"
+
+    class Config(LKTracker.Config):
+        type: Literal["overdeclaring-tracker"] = Field(default="overdeclaring-tracker", description="broken on purpose")
+
+    @classmethod
+    def declared_outputs(cls, config):
+        p, g = config.horizon, config.grid[0] * config.grid[1] + 1
+        return {"tracks": (p, g, 2), "visible": (p, g)}
+
+    @property
+    def outputs(self):
+        return LKTracker.declared_outputs(self.config)
+
+
 class BrokenPlugin:
     @staticmethod
     @wamkit.hookimpl
@@ -94,6 +142,21 @@ class BrokenPlugin:
     @wamkit.hookimpl
     def register_mask_policies(register):
         register(LeakyMask)
+
+    @staticmethod
+    @wamkit.hookimpl
+    def register_action_experts(register):
+        register(ThreeArgumentExpert)
+
+    @staticmethod
+    @wamkit.hookimpl
+    def register_branches(register):
+        register(RaisingBranch)
+
+    @staticmethod
+    @wamkit.hookimpl
+    def register_teachers(register):
+        register(OverdeclaringTracker)
 
     @staticmethod
     @wamkit.hookimpl
@@ -133,19 +196,47 @@ def test_broken_target_is_caught(broken_registry):
 def test_codec_whose_declaration_lies_is_caught(broken_registry):
     failed = _failures(broken_registry, UndeclaredCodec)
     assert "declared(config) gives channels/spatial/temporal (768, 8, 4)" in failed["check_codec_declares_its_geometry"]
-    assert set(failed) == {"check_codec_declares_its_geometry"}
+    assert "declared CodecGeometry(channels=768, spatial_factor=8" in failed["check_in_model"]  # the encoder refuses it
+    assert set(failed) == {"check_codec_declares_its_geometry", "check_in_model"}
+
+
+def test_expert_written_to_an_old_signature_is_caught(broken_registry):
+    failed = _failures(broken_registry, ThreeArgumentExpert)
+    assert "embed(self, actions, timesteps, context) cannot take the core's call ActionExpert.embed(" in \
+        failed["check_signatures"]
+    # and running it where the core runs it fails where training would not: in sampling
+    assert "takes 4 positional arguments but 5 were given" in failed["check_in_model"]
+    assert set(failed) == {"check_signatures", "check_in_model"}
+
+
+def test_branch_whose_methods_raise_is_caught(broken_registry):
+    failed = _failures(broken_registry, RaisingBranch)
+    assert set(failed) == {"check_in_model"}
+    assert "in mt-wam with it in place at the tiny size: RuntimeError: raising branch" in failed["check_in_model"]
+
+
+def test_teacher_whose_declaration_lies_is_caught(broken_registry):
+    failed = _failures(broken_registry, OverdeclaringTracker)
+    assert set(failed) == {"check_teacher_declares_outputs"}
+    assert "gives {'tracks': (2, 65, 2), 'visible': (2, 65)} but the built teacher's outputs are" in \
+        failed["check_teacher_declares_outputs"]
 
 
 def test_field_producer_and_target_fields_that_lie_are_caught(broken_registry):
     failed = _failures(broken_registry, ShortState)
     assert "produce() keys ['proprio.future'] != declared fields ['proprio.future', 'proprio.future_valid']" in \
         failed["check_field_producer_fields"]
+    assert "DatasetError: data.fields.contract-short-state (short-state): produced {'proprio.future': (1, 4)}" in \
+        failed["check_in_model"]
     failed = _failures(broken_registry, OverpromisingMotion)
-    assert set(failed) == {"check_target_produces"} and "motion.speed" in failed["check_target_produces"]
+    assert "motion.speed" in failed["check_target_produces"]
+    # beside the built-in motion target its stream name clashes, and alone it has no teacher: it plans nowhere
+    assert "plans in none of its compositions" in failed["check_in_model"]
+    assert "adds the token group 'motion', which model.targets.motion adds already" in failed["check_in_model"]
 
 
 def test_healthy_builtins_pass_every_check(broken_registry):
-    for cls in (UncondMask, ActionFlowTarget, FutureState, MotionTarget):
+    for cls in (UncondMask, ActionFlowTarget, FutureState, MotionTarget, ActionDiT, DualStreamBranch, LKTracker):
         assert _failures(broken_registry, cls) == {}
 
 
@@ -170,5 +261,5 @@ def test_expected_failed_checks_in_a_pytest_run(pytester):
     ''')
     pytester.syspathinsert(str(__import__("pathlib").Path(__file__).parent))
     result = pytester.runpytest("-q", "-p", "no:cacheprovider")
-    result.assert_outcomes(passed=4 + 7, failed=2, xfailed=2)
+    result.assert_outcomes(passed=5 + 9, failed=3, xfailed=2)
     result.stdout.fnmatch_lines(["*test_mask*mask_policy:leaky-check_mask_boolean_nonempty*"])

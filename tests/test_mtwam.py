@@ -97,3 +97,25 @@ def test_branch_depth_and_missing_branch(reg):
         tiny_model("mt-wam", *MTWAM, "model.branch=null")
     with pytest.raises(ConfigError, match="model.targets.motion.teacher: 'nope' is not a key of model.teachers"):
         tiny_model("mt-wam", *MTWAM, "model.targets.motion.teacher=nope")
+
+
+def test_check_refuses_teachers_that_do_not_fit_their_targets():
+    """The teacher's declared outputs meet the target's needs at plan time (``wamkit check``),
+    not when training builds the teachers; two streams of one name are refused by path."""
+    from wamkit.core.config.presets import ConfigError, resolve
+    from wamkit.core.plan import plan
+
+    def problems(*sets):
+        with pytest.raises(ConfigError) as exc:
+            plan(resolve("mt-wam", sets=list(sets)))
+        return exc.value.lines
+
+    assert problems("model.targets.features.grid=[8, 8]") == [
+        "model.teachers.features: gives features (1, 16, 112), target model.targets.features needs (1, 64, 112) "
+        "(horizon = 1 future latent frame(s), grid (8, 8))"]
+    assert problems("model.teachers.features.image_size=[60, 60]") == [
+        "model.teachers.features: `image_size` (60, 60) must be multiples of stage 5's stride 16"]
+    assert problems("model.teachers.tracker.grid=[4, 4]")[0].startswith("model.teachers.tracker: gives tracks (1, 16, 2)")
+    assert problems("model.targets.again={type: motion, teacher: tracker}") == [
+        "model.targets.again: adds the token group 'motion', which model.targets.motion adds already (give one of "
+        "them another stream name)"]

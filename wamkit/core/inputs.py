@@ -84,9 +84,21 @@ class Teacher(Frozen, Component):
     """What ``extract`` reads: ``"rgb"`` frames ``[B, 1+P, 3, H, W]`` in [0, 1], or ``"depth"``
     frames ``[B, 1+P, 1, H, W]`` in metres (needs ``data.depth``)."""
 
+    @classmethod
+    def declared_outputs(cls, config: ComponentConfig) -> dict[str, tuple[int, ...]] | None:
+        """Per-sample shapes of what ``extract`` gives under ``config``, computed before any
+        weights are read (a metadata file beside local weights may be): ``wamkit check``
+        compares them with what the targets need. Raise ``ValueError`` for a config that cannot
+        give outputs; ``None`` only while a local file it needs is missing (preflight names it)."""
+        return None
+
     @property
-    @abstractmethod
-    def outputs(self) -> dict[str, tuple[int, ...]]: ...
+    def outputs(self) -> dict[str, tuple[int, ...]]:
+        """What this built teacher gives (by default its :meth:`declared_outputs`)."""
+        out = type(self).declared_outputs(self.config)
+        if out is None:
+            raise NotImplementedError(f"teacher {self.name!r}: declare its outputs in declared_outputs(config)")
+        return out
 
     @abstractmethod
     def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...

@@ -172,8 +172,13 @@ class ActionExpert(Expert, Component):
     kind = "action_expert"
 
     @abstractmethod
-    def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor) -> ExpertState:
-        """Tokens ``[B, Ha, D_a]`` of noisy ``actions`` at flow time ``timesteps`` ``[B]``."""
+    def embed(self, actions: torch.Tensor, timesteps: torch.Tensor, context: torch.Tensor,
+              context_cache: dict | None = None) -> ExpertState:
+        """Tokens ``[B, Ha, D_a]`` of noisy ``actions`` at flow time ``timesteps`` ``[B]``.
+
+        ``context_cache``: a dict shared by the denoising steps of one replan (``None`` in
+        training), where the expert may keep what depends only on ``context`` (its embedded
+        context, cross-attention K/V) so the steps after the first skip that work."""
 
     @abstractmethod
     def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:

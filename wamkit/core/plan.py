@@ -196,9 +196,15 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
     targets = {name: reg.get("target", t.type).build(t, ctx) for name, t in config.model.targets.items()}
     producers = {name: reg.get("field_producer", f.type).build(f, ctx) for name, f in config.data.fields.items()}
     groups = list(policy.trunk_groups(geom))
+    origin = {g.name: "model.mask_policy" for g in groups}
     rules: list[str] = []
     for name, t in targets.items():
         for g in t.groups(geom, dims):
+            if g.name in origin:
+                problems.append(f"model.targets.{name}: adds the token group {g.name!r}, which {origin[g.name]} "
+                                f"adds already (give one of them another stream name)")
+                continue
+            origin[g.name] = f"model.targets.{name}"
             if g.expert == "branch":  # stream groups live where the branch does
                 b = config.model.branch
                 if b is None:
@@ -215,6 +221,8 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
         if isinstance(teacher, str) and teacher not in config.model.teachers:
             problems.append(f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
                             f"(have: {', '.join(config.model.teachers) or 'none'})")
+        elif isinstance(teacher, str):
+            problems += _teacher_fit(name, targets[name], teacher, config.model.teachers[teacher], reg)
     fields: dict[str, str] = {}
     for check in (lambda: _check_prediction(config, targets, reg),
                   lambda: fields.update(check_fields(config, targets, producers, reg))):
@@ -222,6 +230,8 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
             check()
         except ConfigError as exc:
             problems.extend(exc.lines)
+    if problems:
+        raise ConfigError(problems)
     layout = TokenLayout.of(groups)
     out = Plan(geom, dims, codec_geometry(config, reg), policy, targets, producers, layout, tuple(rules), fields)
     if not problems:  # the mask needs every group in place
@@ -235,6 +245,21 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
     if problems:
         raise ConfigError(problems)
     return out
+
+
+def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: Registry) -> list[str]:
+    """The teacher's declared outputs against what the target needs (shapes from the configs)."""
+    try:
+        outputs = reg.get("teacher", tcfg.type).declared_outputs(tcfg)
+    except ValueError as exc:
+        return [f"model.teachers.{key}: {exc}"]
+    if outputs is None:  # a local file it reads is missing: preflight names it
+        return []
+    try:
+        target.check_teacher(name, outputs)
+    except ConfigError as exc:
+        return list(exc.lines)
+    return []
 
 
 def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:

@@ -26,10 +26,8 @@ from wamkit.core.interfaces import BuildContext, Component, Geometry
 from wamkit.core.masks import check_inference_closed, check_mask
 from wamkit.core.registry import Registry
 from wamkit.core.tokens import TokenLayout
-
-
-class ContractError(AssertionError):
-    """A component broke its kind's contract."""
+from wamkit.testing.failures import ContractError, fail as _fail
+from wamkit.testing.in_model import check_in_model, check_signatures
 
 
 @dataclass
@@ -46,16 +44,23 @@ class ContractEnv:
     ctx: BuildContext = field(default_factory=lambda: tiny_context())
     batch_size: int = 2
     seed: int = 0
+    results: dict = field(default_factory=dict, init=False, repr=False)
+    """In-model runs by composition (``wamkit.testing.in_model``), shared by the components in them."""
     _configs: dict = field(default_factory=dict, init=False, repr=False)
     _workdir: Path | None = field(default=None, init=False, repr=False)
+
+    @property
+    def workdir(self) -> Path:
+        """A temporary folder removed with the env."""
+        if self._workdir is None:
+            self._workdir = Path(tempfile.mkdtemp(prefix="wamkit-contracts-"))
+            weakref.finalize(self, shutil.rmtree, str(self._workdir), True)
+        return self._workdir
 
     def config(self, cls: type[Component]):
         """The buildable config of ``cls`` for the checks (cached per class)."""
         if cls not in self._configs:
-            if self._workdir is None:
-                self._workdir = Path(tempfile.mkdtemp(prefix="wamkit-contracts-"))
-                weakref.finalize(self, shutil.rmtree, str(self._workdir), True)
-            workdir = self._workdir / f"{cls.kind}-{cls.name}"
+            workdir = self.workdir / f"{cls.kind}-{cls.name}"
             workdir.mkdir(parents=True, exist_ok=True)
             self._configs[cls] = cls.contract_config(workdir)
         return self._configs[cls]
@@ -72,10 +77,6 @@ def tiny_context() -> BuildContext:
 
 
 Check = Callable[[type[Component], ContractEnv], None]
-
-
-def _fail(cls: type[Component], msg: str) -> None:
-    raise ContractError(f"{cls.kind} {cls.name!r} ({cls.__module__}.{cls.__qualname__}): {msg}")
 
 
 # --------------------------------------------------------------------------- every kind
@@ -380,6 +381,19 @@ def check_teacher_outputs(cls, env):
             _fail(cls, f"output {k!r} shape {tuple(out[k].shape)} != {(env.batch_size, *shape)}")
 
 
+def check_teacher_declares_outputs(cls, env):
+    """``declared_outputs(config)`` (what ``check`` compares with the targets' needs) equals the
+    built teacher's ``outputs``."""
+    cfg = env.config(cls)
+    declared = cls.declared_outputs(cfg)
+    if declared is None:
+        _fail(cls, "declared_outputs(config) gives None for its contract config: declare the output shapes "
+                   "from the config so `wamkit check` can compare them with the targets'")
+    built = cls.build(cfg, env.ctx).outputs
+    if {k: tuple(v) for k, v in declared.items()} != {k: tuple(v) for k, v in built.items()}:
+        _fail(cls, f"declared_outputs(config) gives {declared} but the built teacher's outputs are {built}")
+
+
 def check_target_produces(cls, env):
     """A target that makes batch fields from its teacher's outputs (``produces``) makes exactly
     those, from outputs of the shapes it declares in ``expected()`` (stacked per camera)."""
@@ -410,19 +424,21 @@ def check_field_producer_fields(cls, env):
             _fail(cls, f"field {k!r} shape {tuple(out[k].shape)} != declared {tuple(shape)}")
 
 
-_COMMON: list[Check] = [check_unique_name, check_config_roundtrip, check_builds_tiny]
+_COMMON: list[Check] = [check_unique_name, check_config_roundtrip, check_builds_tiny, check_signatures]
 _MODULE: list[Check] = [check_save_load]
+_RUN: list[Check] = [check_in_model]
 
 CHECKS: dict[str, list[Check]] = {
-    "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed],
+    "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed]
+    + _RUN,
     "target": _COMMON + [check_target_requires, check_target_groups, check_target_loss_scalar,
-                         check_target_loss_deterministic, check_target_gradients, check_target_produces],
-    "backbone": _COMMON + _MODULE + [check_backbone_shapes],
-    "action_expert": _COMMON + _MODULE + [check_action_expert_shapes],
-    "branch": _COMMON + _MODULE,
-    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry],
-    "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width],
-    "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs],
-    "field_producer": _COMMON + [check_field_producer_fields],
+                         check_target_loss_deterministic, check_target_gradients, check_target_produces] + _RUN,
+    "backbone": _COMMON + _MODULE + [check_backbone_shapes] + _RUN,
+    "action_expert": _COMMON + _MODULE + [check_action_expert_shapes] + _RUN,
+    "branch": _COMMON + _MODULE + _RUN,
+    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry] + _RUN,
+    "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width] + _RUN,
+    "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs, check_teacher_declares_outputs] + _RUN,
+    "field_producer": _COMMON + [check_field_producer_fields] + _RUN,
 }
 """Checks per component kind."""

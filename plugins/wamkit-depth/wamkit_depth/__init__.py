@@ -122,10 +122,9 @@ class RenderedDepth(Teacher):
         self.config = config
         self.freeze()
 
-    @property
-    def outputs(self) -> dict[str, tuple[int, ...]]:
-        c = self.config
-        return {"depth": (c.horizon, c.grid[0] * c.grid[1], 1)}
+    @classmethod
+    def declared_outputs(cls, config: "RenderedDepth.Config") -> dict[str, tuple[int, ...]]:
+        return {"depth": (config.horizon, config.grid[0] * config.grid[1], 1)}
 
     @torch.no_grad()
     def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:

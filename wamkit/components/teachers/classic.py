@@ -189,16 +189,19 @@ class LKTracker(Teacher):
         import cv2  # noqa: F401  (fail at build time, not at the first extract)
 
         self.config = config
-        gh, gw = config.grid
-        h, w = config.image_size
-        if gh > h or gw > w:
-            raise ValueError(f"teacher 'lk-tracker': `grid` {config.grid} is finer than `image_size` {config.image_size}")
+        try:
+            self.declared_outputs(config)
+        except ValueError as exc:
+            raise ValueError(f"teacher 'lk-tracker': {exc}") from None
         self.points = grid_points(config.grid, config.image_size)
         self.freeze()
 
-    @property
-    def outputs(self) -> dict[str, tuple[int, ...]]:
-        p, g = self.config.horizon, len(self.points)
+    @classmethod
+    def declared_outputs(cls, config: "LKTracker.Config") -> dict[str, tuple[int, ...]]:
+        (gh, gw), (h, w) = config.grid, config.image_size
+        if gh > h or gw > w:
+            raise ValueError(f"`grid` {config.grid} is finer than `image_size` {config.image_size}")
+        p, g = config.horizon, gh * gw
         return {"tracks": (p, g, 2), "visible": (p, g)}
 
     def _lk(self, a: np.ndarray, b: np.ndarray, pts: np.ndarray, init: np.ndarray | None = None):
@@ -324,6 +327,21 @@ class DINOv2Teacher(Teacher):
             self.to(ctx.device)
         self.freeze()
 
+    @classmethod
+    def declared_outputs(cls, config: "DINOv2Teacher.Config") -> dict[str, tuple[int, ...]] | None:
+        """From the checkpoint's ``config.json`` (patch size, hidden size); None while it is missing."""
+        import json
+
+        try:
+            mc = json.loads((Path(config.path).expanduser() / "config.json").read_text())
+        except (OSError, ValueError):
+            return None
+        patch, hidden = int(mc.get("patch_size", cls.patch_size)), int(mc.get("hidden_size", cls.hidden_size))
+        h, w = config.image_size
+        if h % patch or w % patch or min(h, w) < patch:
+            raise ValueError(f"`image_size` {config.image_size} must be multiples of the checkpoint's patch size {patch}")
+        return {"features": (config.horizon, (h // patch) * (w // patch), hidden)}
+
     @property
     def outputs(self) -> dict[str, tuple[int, ...]]:
         return {"features": (self.config.horizon, self.grid[0] * self.grid[1], self.hidden_size)}
@@ -425,10 +443,11 @@ class EfficientNetLite0Teacher(Teacher):
             raise FileNotFoundError(f"teacher 'efficientnet-lite0': `weights` {str(path)!r} is not a file; set it to "
                                     f"a local efficientnet-lite0 .pth state dict (or null for the bundled one)")
         self.stride, self.channels, n_blocks = _LITE0_STAGES[config.stage]
+        try:
+            self.declared_outputs(config)
+        except ValueError as exc:
+            raise ValueError(f"teacher 'efficientnet-lite0': {exc}") from None
         h, w = config.image_size
-        if h % self.stride or w % self.stride or min(h, w) < self.stride:
-            raise ValueError(f"teacher 'efficientnet-lite0': `image_size` {config.image_size} must be multiples of "
-                             f"stage {config.stage}'s stride {self.stride}")
         self.grid = (h // self.stride, w // self.stride)
         net = EfficientNet.from_name("efficientnet-lite0", image_size=(h, w))
         net._blocks = net._blocks[:n_blocks]
@@ -446,9 +465,14 @@ class EfficientNetLite0Teacher(Teacher):
             self.to(ctx.device)
         self.freeze()
 
-    @property
-    def outputs(self) -> dict[str, tuple[int, ...]]:
-        return {"features": (self.config.horizon, self.grid[0] * self.grid[1], self.channels)}
+    @classmethod
+    def declared_outputs(cls, config: "EfficientNetLite0Teacher.Config") -> dict[str, tuple[int, ...]]:
+        stride, channels, _ = _LITE0_STAGES[config.stage]
+        h, w = config.image_size
+        if h % stride or w % stride or min(h, w) < stride:
+            raise ValueError(f"`image_size` {config.image_size} must be multiples of stage {config.stage}'s "
+                             f"stride {stride}")
+        return {"features": (config.horizon, (h // stride) * (w // stride), channels)}
 
     def feature_map(self, images: torch.Tensor) -> torch.Tensor:
         """``[N, 3, H, W]`` in [0, 1] → the stage's map ``[N, C, H/s, W/s]`` at ``image_size``."""

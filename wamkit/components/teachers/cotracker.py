@@ -126,9 +126,9 @@ class CoTracker3Teacher(Teacher):
             self.to(ctx.device)
         self.freeze()
 
-    @property
-    def outputs(self) -> dict[str, tuple[int, ...]]:
-        p, g = self.config.horizon, self.config.grid[0] * self.config.grid[1]
+    @classmethod
+    def declared_outputs(cls, config: "CoTracker3Teacher.Config") -> dict[str, tuple[int, ...]]:
+        p, g = config.horizon, config.grid[0] * config.grid[1]
         return {"tracks": (p, g, 2), "visible": (p, g)}
 
     @torch.no_grad()

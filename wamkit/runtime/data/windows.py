@@ -201,12 +201,7 @@ class WindowDataset(Dataset):
             idx = [self.columns[key].index(o) for o in offsets]  # LeRobot stacks every delta column: [n, ...]
             window[key] = item[key][idx]
             window[f"{key}_is_pad"] = item[f"{key}_is_pad"][idx]
-        out = p.produce(window, self.normalizer.normalize)
-        want = p.fields()
-        if set(out) != set(want) or any(tuple(out[k].shape) != tuple(want[k]) for k in want):
-            got = {k: tuple(v.shape) for k, v in out.items()}
-            raise DatasetError(f"data.fields.{name} ({p.name}): produced {got}, declared {dict(want)}")
-        return out
+        return check_produced(name, p, p.produce(window, self.normalizer.normalize))
 
     def tasks(self) -> list[str]:
         """Every task string of every dataset."""
@@ -214,3 +209,12 @@ class WindowDataset(Dataset):
         for ds in self.datasets:
             out += [t for t in ds.meta.tasks.index if t not in out]
         return out
+
+
+def check_produced(name: str, producer: Any, out: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``out`` of field producer ``data.fields.<name>`` when it is exactly its declared fields."""
+    want = producer.fields()
+    if set(out) != set(want) or any(tuple(out[k].shape) != tuple(want[k]) for k in want):
+        got = {k: tuple(v.shape) for k, v in out.items()}
+        raise DatasetError(f"data.fields.{name} ({producer.name}): produced {got}, declared {dict(want)}")
+    return out

@@ -105,8 +105,8 @@ class FrozenEncoders:
     Shared by training (:class:`BatchEncoder`) and evaluation (``wamkit.runtime.eval.policy``), so both
     encode observations and prompts with the same components and cache entries."""
 
-    def __init__(self, config: Any, device: torch.device, plan: Any) -> None:
-        reg = registry()
+    def __init__(self, config: Any, device: torch.device, plan: Any, reg: Any = None) -> None:
+        reg = reg or registry()
         m = config.model
         from wamkit.core.interfaces import BuildContext
         from wamkit.core.plan import check_encoders, codec_geometry
@@ -147,9 +147,9 @@ class BatchEncoder(FrozenEncoders):
     text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
     """
 
-    def __init__(self, config: Any, device: torch.device, plan: Any) -> None:
-        super().__init__(config, device, plan)
-        reg = registry()
+    def __init__(self, config: Any, device: torch.device, plan: Any, reg: Any = None) -> None:
+        super().__init__(config, device, plan, reg)
+        reg = reg or registry()
         m = config.model
         from wamkit.core.interfaces import BuildContext
 

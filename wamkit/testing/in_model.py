@@ -1,0 +1,278 @@
+"""Contract checks that run a component where the core runs it: inside a tiny
+:class:`~wamkit.runtime.wam.WorldActionModel`, fed by the real batch encoder.
+
+A *composition* is a built-in base preset (:data:`BASES`) with the component put in its slot
+(for a target, added beside the others; for a teacher or a field producer, added under its
+own key) unless the base uses it already, plus every preset of the component's own plugin that
+uses it. Each composition is
+run once per :class:`~wamkit.testing.contracts.ContractEnv` (components that share one share
+the result):
+
+1. ``plan()`` at the tiny size (a substitution that does not plan is skipped, as long as the
+   component plans somewhere);
+2. a raw window batch (video, pads, actions, proprio, prompts, depth and producer fields as the
+   data loader gives them) through :class:`~wamkit.runtime.train.pipeline.BatchEncoder`: the
+   codec, the text encoder, the teachers and ``from_teacher`` as training calls them;
+3. ``losses()`` → ``backward()``: finite, every trainable parameter gets a non-zero gradient;
+4. ``sample_actions()`` in the policy's inference mode: right shape, finite, the same under
+   one seed; ``sample_video()`` (``world``, or ``joint`` for joint policies);
+5. for cached and two-stage policies, the cached action velocity equals the full masked pass.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from contextlib import contextmanager
+from typing import Any
+
+import torch
+
+from wamkit.core.component import Component
+from wamkit.core.config.presets import compose, validate
+from wamkit.core.errors import ConfigError
+from wamkit.testing.failures import fail as _fail
+
+TINY_SETS = ("model.size=tiny", "model.backbone.init=random", "model.action_expert.init=random",
+             "data.image_size=[64, 64]", "data.num_frames=17", "data.cache_latents=false",
+             "data.cache_teachers=false")
+"""What makes a base preset tiny: the contract size profile, random weights, 64 px, 17 frames."""
+
+BASES: dict[str, tuple[str, ...]] = {
+    "backbone": ("fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"),
+    "action_expert": ("fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"),
+    "target": ("fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"),
+    "branch": ("mt-wam",),
+    "mask_policy": ("fast-wam", "mt-wam"),
+    "latent_codec": ("fast-wam", "mt-wam"),
+    "text_encoder": ("fast-wam",),
+    "teacher": ("mt-wam",),
+    "field_producer": ("fast-wam",),
+}
+"""Built-in presets each kind is substituted into (one of every inference mode for the model kinds)."""
+
+SLOTS = {"backbone": "backbone", "action_expert": "action_expert", "branch": "branch",
+         "mask_policy": "mask_policy", "latent_codec": "latent_codec", "text_encoder": "text_encoder"}
+
+
+# --------------------------------------------------------------------------- signatures
+
+
+def interface_of(cls: type[Component]) -> list[type]:
+    """The core's interface classes ``cls`` implements (the bases that define its kind)."""
+    from wamkit.core import inputs, interfaces
+
+    mods = {interfaces.__name__, inputs.__name__}
+    return [b for b in cls.__mro__[1:] if b.__module__ in mods and b is not Component]
+
+
+def check_signatures(cls, env):
+    """Every interface method ``cls`` overrides takes the arguments the interface declares, in
+    its order (the core calls them positionally, optional ones included)."""
+    problems = []
+    for base in interface_of(cls):
+        for name, want in vars(base).items():
+            if name.startswith("_") or not callable(want) or isinstance(want, (classmethod, staticmethod, property)):
+                continue
+            got = getattr(cls, name, None)
+            if got is None or got is want or getattr(got, "__isabstractmethod__", False):
+                continue
+            w = inspect.signature(want)
+            params = [p for p in w.parameters.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+            kw = {p.name: None for p in w.parameters.values() if p.kind == p.KEYWORD_ONLY}
+            try:
+                inspect.signature(got).bind(*[None] * len(params), **kw)
+            except TypeError as exc:
+                problems.append(f"{name}{inspect.signature(got)} cannot take the core's call "
+                                f"{base.__name__}.{name}{w} ({exc})")
+    if problems:
+        _fail(cls, "; ".join(problems))
+
+
+# --------------------------------------------------------------------------- compositions
+
+
+def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
+    """``(label, raw config mapping)`` of every composition ``cls`` is run in."""
+    reg = env.registry
+    comp = env.config(cls).model_dump(mode="json")
+    out = []
+    for base in BASES.get(cls.kind, ()):
+        data = compose(base, sets=TINY_SETS, reg=reg)
+        m = data["model"]
+        if _uses(data, cls):  # the base wires it already (e.g. a target with its teacher)
+            out.append((base, data))
+            continue
+        if cls.kind in SLOTS:
+            m[SLOTS[cls.kind]] = comp
+            if cls.kind == "text_encoder":  # the model's text width follows the encoder's
+                m.setdefault("dims", {})["text_dim"] = cls.width_of(env.config(cls))
+        elif cls.kind == "target":
+            m["targets"][cls.name] = comp
+        elif cls.kind == "teacher":
+            m.setdefault("teachers", {})[f"contract-{cls.name}"] = comp
+            if getattr(cls, "inputs", "rgb") == "depth":
+                data["data"]["depth"] = True
+        elif cls.kind == "field_producer":
+            data["data"].setdefault("fields", {})[f"contract-{cls.name}"] = comp
+        out.append((f"{base} with it in place", data))
+    plugin = reg.entry(cls.kind, cls.name).plugin
+    for entry in reg.entries("preset"):
+        if entry.plugin != plugin or entry.name in {b for bases in BASES.values() for b in bases}:
+            continue
+        data = compose(entry.name, sets=TINY_SETS, reg=reg)
+        if _uses(data, cls):
+            out.append((f"preset {entry.name}", data))
+    return out
+
+
+def _uses(data: dict, cls) -> bool:
+    m, d = data.get("model", {}), data.get("data", {})
+    pools = {"target": m.get("targets", {}), "teacher": m.get("teachers", {}), "field_producer": d.get("fields", {})}
+    if cls.kind in SLOTS:
+        return (m.get(SLOTS[cls.kind]) or {}).get("type") == cls.name
+    return any((v or {}).get("type") == cls.name for v in pools.get(cls.kind, {}).values())
+
+
+def check_in_model(cls, env):
+    """Runs in a tiny WorldActionModel beside the built-ins (see the module docstring)."""
+    runs = compositions(cls, env)
+    if not runs:
+        return
+    planned, unplanned = 0, []
+    for label, data in runs:
+        try:
+            config = validate(data, env.registry)
+        except ConfigError as exc:
+            unplanned.append(f"{label}: {'; '.join(exc.lines)}")
+            continue
+        key = config.model_dump_json()  # compositions that validate alike run once
+        if key not in env.results:
+            env.results[key] = run_composition(config, env)
+        status, msg = env.results[key]
+        if status == "unplanned":
+            unplanned.append(f"{label}: {msg}")
+        elif status == "failed":
+            _fail(cls, f"in {label} at the tiny size: {msg}")
+        else:
+            planned += 1
+    if planned == 0:
+        _fail(cls, "plans in none of its compositions: " + " | ".join(unplanned))
+
+
+@contextmanager
+def _cache_in(path):
+    old = os.environ.get("WAMKIT_CACHE")
+    os.environ["WAMKIT_CACHE"] = str(path)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("WAMKIT_CACHE", None)
+        else:
+            os.environ["WAMKIT_CACHE"] = old
+
+
+def run_composition(config: Any, env) -> tuple[str, str]:
+    """``("ok" | "unplanned" | "failed", message)`` of one validated composition (see the
+    module docstring)."""
+    from wamkit.core.plan import plan
+
+    try:
+        p = plan(config, env.registry)
+    except ConfigError as exc:
+        return "unplanned", "; ".join(exc.lines)
+    try:
+        with _cache_in(env.workdir / "cache"):
+            return "ok", _exercise(config, p, env)
+    except Exception as exc:  # the contract's finding: report it, do not crash the suite
+        return "failed", f"{type(exc).__name__}: {exc}"
+
+
+def raw_windows(config: Any, p: Any, batch_size: int, generator: torch.Generator) -> dict[str, Any]:
+    """A batch as the data loader gives it (``WindowDataset`` items, collated)."""
+    d, g = config.data, p.geometry
+    (h, w), cams = d.image_size, len(d.cameras)
+    n = 1 + (d.num_frames - 1) // d.video_stride  # the frames a window samples
+    b = batch_size
+    raw: dict[str, Any] = {
+        "video": torch.rand(b, 3, n, h, w * cams, generator=generator) * 2 - 1,
+        "video_is_pad": torch.zeros(b, n, dtype=torch.bool),
+        "actions": torch.randn(b, g.action_horizon, g.action_dim, generator=generator),
+        "actions_is_pad": torch.zeros(b, g.action_horizon, dtype=torch.bool),
+        "proprio": torch.randn(b, g.proprio_dim, generator=generator),
+        "prompt": [f"task {i}" for i in range(b)],
+    }
+    if d.depth:
+        raw["depth"] = 0.3 + 2 * torch.rand(b, 1, n, h, w * cams, generator=generator)
+    from wamkit.runtime.data.windows import check_produced
+
+    for name, producer in p.producers.items():
+        items = [check_produced(name, producer, producer.produce(producer.example_window(generator), lambda key, x: x))
+                 for _ in range(b)]
+        raw.update({k: torch.stack([it[k] for it in items]) for k in items[0]})
+    return raw
+
+
+def _exercise(config: Any, p: Any, env) -> str:
+    from wamkit.runtime.train.pipeline import BatchEncoder
+    from wamkit.runtime.wam import WorldActionModel
+
+    torch.manual_seed(env.seed)
+    model = WorldActionModel(config, env.registry, plan=p)
+    with torch.no_grad():  # zero-initialised heads would hide every gradient behind them
+        for prm in model.parameters():
+            prm.add_(torch.randn_like(prm) * 0.02)
+    gen = torch.Generator().manual_seed(env.seed)
+    batch = BatchEncoder(config, torch.device("cpu"), p, env.registry)(raw_windows(config, p, env.batch_size, gen))
+    model.train()
+    total, outputs = model.losses(batch, torch.Generator().manual_seed(env.seed))
+    bad = [n for n, o in outputs.items() if not torch.isfinite(o.loss)]
+    if bad or not torch.isfinite(total):
+        raise AssertionError(f"losses(): non-finite loss of {bad or 'the total'}")
+    total.backward()
+    dead = [n for n, prm in model.named_parameters() if prm.requires_grad and (prm.grad is None or not prm.grad.any())]
+    if dead:
+        raise AssertionError(f"backward(): {len(dead)} trainable parameters get no gradient, e.g. {dead[:4]}")
+    model.eval()
+    g = p.geometry
+    ref = batch["latents"][:, :, :g.ref_frames]
+    fut = batch["latents"][:, :, g.ref_frames:]
+
+    def sample():
+        return model.sample_actions(ref, batch["text"], batch["proprio"], steps=2,
+                                    generator=torch.Generator().manual_seed(7))
+
+    a1, a2 = sample(), sample()
+    mode = p.policy.inference()
+    if a1.shape != (env.batch_size, g.action_horizon, g.action_dim) or not torch.isfinite(a1).all():
+        raise AssertionError(f"sample_actions() ({mode}): shape {tuple(a1.shape)} or non-finite")
+    if not torch.equal(a1, a2):
+        raise AssertionError(f"sample_actions() ({mode}): differs under one seed")
+    video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=2,
+                                  generator=torch.Generator().manual_seed(7),
+                                  mode="joint" if mode == "joint" else "world")
+    if video.shape != fut.shape or not torch.isfinite(video).all():
+        raise AssertionError(f"sample_video(): shape {tuple(video.shape)} != future latents {tuple(fut.shape)}")
+    if mode in ("cached", "two_stage"):
+        gap = _cached_gap(model, ref, fut, batch)
+        if gap > 1e-5:
+            raise AssertionError(f"the cached action velocity differs from the full masked pass by {gap:.2e} ({mode})")
+    return mode
+
+
+@torch.no_grad()
+def _cached_gap(model, ref, fut, batch) -> float:
+    """max |cached − full| of one action velocity: over the training layout for ``cached``, over
+    the inference layout with a clean conditioning copy for ``two_stage``."""
+    ctx = model.context(batch["text"], batch["proprio"])
+    acts = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(3))
+    b = ref.shape[0]
+    t_a = torch.linspace(100.0, 900.0, b)
+    if model.asm.policy.inference() == "two_stage":
+        cached = model.action_velocity_cached(acts, t_a, ctx, model.prefill(ref, ctx, future=fut))
+        full = model.velocities_full(ref, fut, torch.zeros(b), acts, t_a, ctx, layout=model.inference_layout())[1]
+    else:
+        cached = model.action_velocity_cached(acts, t_a, ctx, model.prefill(ref, ctx))
+        full = model.velocities_full(ref, fut, torch.linspace(800.0, 200.0, b), acts, t_a, ctx)[1]
+    return (cached - full).abs().max().item()
