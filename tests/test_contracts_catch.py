@@ -4,7 +4,6 @@ import time
 from typing import Literal
 
 import pytest
-import torch
 from pydantic import Field
 
 import wamkit
@@ -18,7 +17,7 @@ from wamkit.components.targets import ActionFlowTarget
 from wamkit.components.teachers.classic import LKTracker
 from wamkit.core.interfaces import ComponentConfig, LatentCodec
 from wamkit.core.registry import load_registry
-from wamkit.testing import ContractEnv, ContractError, contract_cases
+from wamkit.testing import ContractError, contract_cases
 
 
 class LeakyMask(UncondMask):
