@@ -25,7 +25,8 @@ def test_entry_point_plugin_is_discovered():
     info = reg.plugins["testplugin"]
     assert not info.builtin and info.version == "0.0.1"
     assert reg.entry("target", "future-proprio").plugin == "testplugin"
-    assert reg.contributed_by("testplugin") == {"target": ["future-proprio"], "preset": ["mt-wam-proprio"]}
+    assert reg.contributed_by("testplugin") == {"target": ["future-proprio"], "preset": ["mt-wam-proprio"],
+                                                "command": ["tokens"]}
 
 
 class _DuplicateUncond(UncondMask):

@@ -26,7 +26,7 @@ from wamkit.core.interfaces import BuildContext, Component, Geometry
 from wamkit.core.masks import check_inference_closed, check_mask
 from wamkit.core.registry import Registry
 from wamkit.core.tokens import TokenLayout
-from wamkit.testing.failures import fail as _fail
+from wamkit.testing.failures import ContractError, fail as _fail  # noqa: F401  (ContractError: re-exported)
 from wamkit.testing.in_model import check_in_model, check_signatures
 
 

@@ -13,7 +13,8 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from wamkit.api import BuildContext, ComponentConfig, PredictionTarget, TargetOutput, hookimpl
+from wamkit.api import (EXIT_OK, BuildContext, Command, ComponentConfig, PredictionTarget, TargetOutput, add_config_args,
+                        config_from_args, hookimpl)
 
 
 class FutureProprio(PredictionTarget):
@@ -62,3 +63,23 @@ def register_targets(register):
 @hookimpl
 def register_presets(register):
     register(Path(__file__).with_name("mt-wam-proprio.yaml"))
+
+
+# the CLI verb of the plugin guide's section 4, as the guide shows it (its transcript runs in tests)
+def _tokens_args(parser):
+    add_config_args(parser, preset_required=True)   # --preset, --config, --set
+
+
+def _tokens_run(args):
+    from wamkit.api import plan
+
+    asm = plan(config_from_args(args), encoders=False)
+    for g in asm.layout:
+        span = asm.layout.span(g.name)
+        print(f"{g.name:12} [{span.start}, {span.stop})  expert={g.expert}  layers={g.layers or 'all'}")
+    return EXIT_OK
+
+
+@hookimpl
+def register_commands(register):
+    register(Command("tokens", "print the token layout of a preset", _tokens_args, _tokens_run))
