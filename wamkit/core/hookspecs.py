@@ -23,7 +23,12 @@ Register = Callable[..., Any]
 
 @hookspec
 def register_backbones(register: Register) -> None:
-    """Register video backbones (the video DiT expert).
+    """Register video backbones: the video DiT expert (Wan2.2 style).
+
+    ``wamkit.core.plan.geometry()`` reads the patch from ``Backbone.patch_of(config)`` (the
+    config's ``patch``, e.g. ``(1, 2, 2)``), never from a built instance, and
+    ``pretrained_prediction(config)`` says what loaded weights predict (``wamkit check`` refuses a
+    video target whose ``predict`` disagrees).
 
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.Backbone` that has a unique ``name`` and a ``Config``.
@@ -32,7 +37,11 @@ def register_backbones(register: Register) -> None:
 
 @hookspec
 def register_action_experts(register: Register) -> None:
-    """Register action experts (the action DiT that denoises action chunks).
+    """Register action experts: the action DiT that denoises action chunks ``[B, Ha, A]``.
+
+    Joint attention concatenates every expert's q/k/v, so an action expert has the backbone's
+    ``num_layers``, ``num_heads`` and ``head_dim`` (they come from ``model.dims``); only its
+    hidden and FFN widths differ.
 
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.ActionExpert`.
@@ -44,6 +53,9 @@ def register_branches(register: Register) -> None:
     """Register branches: extra experts that run in a span of layers (e.g. MT-WAM's
     dual-stream dynamic branch copied from the backbone's last blocks).
 
+    A branch's streams are token groups that targets add (subclass ``wamkit.api.StreamTarget``);
+    the plan gives them the branch's ``layer_span``.
+
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.Branch`.
     """
@@ -53,8 +65,12 @@ def register_branches(register: Register) -> None:
 def register_targets(register: Register) -> None:
     """Register prediction targets (video and action flow matching, motion, features...).
 
-    A target declares the token groups it adds, which expert or branch stream carries
-    them, its teacher, head, loss, weight and the batch keys it needs.
+    A target declares the token groups it adds and their mask rules, which expert or branch
+    stream carries it, its teacher, head, loss and weight, and the batch keys it needs. Several
+    instances of one target type may sit side by side under ``model.targets`` (each with its own
+    stream name). ``wamkit check`` refuses a required batch key that nothing produces, a teacher
+    key that is not under ``model.teachers``, a teacher whose declared outputs do not fit, and a
+    stream name used twice, each with its config path.
 
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.PredictionTarget`.
@@ -65,6 +81,11 @@ def register_targets(register: Register) -> None:
 def register_mask_policies(register: Register) -> None:
     """Register attention-mask policies: declarative block rules over named token groups.
 
+    A policy gives the trunk groups and ``query -> keys[: pattern]`` rules; the core builds the
+    boolean mask from them (a policy computes no indices), adds the targets' rules and the
+    config's ``extra_rules``, and refuses rows that see nothing or an inference group that reads a
+    training-only group. To change a built-in's attention, subclass it and extend its ``rules``.
+
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.MaskPolicy`.
     """
@@ -74,6 +95,10 @@ def register_mask_policies(register: Register) -> None:
 def register_latent_codecs(register: Register) -> None:
     """Register latent codecs (frozen video encoders/decoders, e.g. the Wan2.2 VAE).
 
+    A codec declares its geometry from its config alone (``declared(config)``: channels, spatial
+    and temporal factors); the plan reads only that, and the training pipeline refuses a built
+    codec that reports other values.
+
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.LatentCodec`.
     """
@@ -82,6 +107,9 @@ def register_latent_codecs(register: Register) -> None:
 @hookspec
 def register_text_encoders(register: Register) -> None:
     """Register frozen text encoders (umT5, MiniLM...).
+
+    ``width_of(config)`` gives the width before the encoder is loaded; ``wamkit check`` compares
+    it with ``model.dims.text_dim``.
 
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.TextEncoder`.
@@ -93,6 +121,10 @@ def register_teachers(register: Register) -> None:
     """Register teachers: frozen extractors that turn raw frames into target tensors
     (point trackers, visual-feature encoders, depth...).
 
+    A config lists teachers by name under ``model.teachers``; a target names its teacher in its
+    ``teacher`` field and turns the outputs into the batch fields of its ``produces``
+    (``from_teacher``). Training runs each teacher per camera and caches its outputs per window.
+
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.Teacher`.
     """
@@ -103,6 +135,10 @@ def register_field_producers(register: Register) -> None:
     """Register field producers: components that add per-window batch fields read from the
     dataset (``data.fields`` in a config), for targets whose ``requires`` nothing else produces.
 
+    A producer declares from its config alone the columns it reads and the fields it gives; the
+    data loader runs ``produce`` on every window (a produced field that differs from the
+    declaration is a data error naming ``data.fields.<name>``).
+
     :param register: call ``register(cls)`` with a subclass of
         :class:`wamkit.core.interfaces.FieldProducer`.
     """
@@ -110,7 +146,12 @@ def register_field_producers(register: Register) -> None:
 
 @hookspec
 def register_presets(register: Register) -> None:
-    """Register presets: named, validated configurations.
+    """Register presets: named configurations, validated when they are used.
+
+    Registering a path reads the YAML once, for the name; later uses read the file. A preset may
+    ``extends:`` one or more presets, other plugins' included: parents merge in order, then the
+    preset itself. Mappings merge deeply, ``null`` removes an inherited key, a list replaces the
+    inherited list, and a mapping whose ``type`` changes is replaced whole.
 
     :param register: call ``register(path)`` with the path of a YAML preset file, or
         ``register(mapping, name=...)`` with an already parsed preset. The preset's
@@ -122,6 +163,14 @@ def register_presets(register: Register) -> None:
 def register_commands(register: Register) -> None:
     """Register CLI verbs: ``wamkit <verb> ...``.
 
+    Verbs share one namespace with the built-ins (a taken name is refused like a component's).
+    A verb that raises ``ConfigError`` exits 2 with one ``path: message`` line per problem; a
+    ``ValueError`` or mask-rule error exits 2 and a ``PluginError`` 3, each as one line. An
+    exception raised inside a plugin's component while a verb runs is reported as one line naming
+    the plugin, the component and its config path (exit 3; ``wamkit --debug`` shows the
+    traceback).
+
     :param register: call ``register(command)`` with a :class:`wamkit.cli.Command`
-        (a name, a help line, an ``add_arguments(parser)`` and a ``run(args) -> int``).
+        (a name, a help line, an ``add_arguments(parser)`` and a ``run(args) -> int``), or any
+        object with those four attributes (the registry refuses one without them).
     """

@@ -17,11 +17,13 @@ class Frozen(nn.Module):
     """A module that is never trained: ``train()`` is a no-op, gradients are off."""
 
     def freeze(self) -> "Frozen":
+        """Turn gradients off and switch to eval mode; returns ``self`` (the core calls it after ``build``)."""
         for p in self.parameters():
             p.requires_grad_(False)
         return self.eval()
 
     def train(self, mode: bool = True) -> "Frozen":  # noqa: D401
+        """A no-op: a frozen component stays in eval mode whatever ``mode`` says."""
         return super().train(False)
 
 
@@ -46,13 +48,16 @@ class LatentCodec(Frozen, Component):
         return CodecGeometry(cls.channels, cls.spatial_factor, cls.temporal_factor)
 
     def latent_frames(self, frames: int) -> int:
+        """Latent frames of a video of ``frames`` frames: ``1 + (frames - 1) // temporal_factor``."""
         return 1 + (frames - 1) // self.temporal_factor
 
     @abstractmethod
-    def encode(self, video: torch.Tensor) -> torch.Tensor: ...
+    def encode(self, video: torch.Tensor) -> torch.Tensor:
+        """Video ``[B, 3, T, H, W]`` in [-1, 1] → latents ``[B, C, T', H/s, W/s]`` (normalised as the model sees them)."""
 
     @abstractmethod
-    def decode(self, latents: torch.Tensor) -> torch.Tensor: ...
+    def decode(self, latents: torch.Tensor) -> torch.Tensor:
+        """Latents ``[B, C, T', h, w]`` → video ``[B, 3, T, h·s, w·s]`` in [-1, 1] (``wamkit imagine``, ``codec train``)."""
 
 
 class TextEncoder(Frozen, Component):
@@ -69,7 +74,8 @@ class TextEncoder(Frozen, Component):
         return int(cls.dim)
 
     @abstractmethod
-    def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]: ...
+    def encode(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Prompts → (context ``[B, max_len, dim]``, boolean mask ``[B, max_len]``; True: a real token)."""
 
 
 class Teacher(Frozen, Component):
@@ -101,7 +107,9 @@ class Teacher(Frozen, Component):
         return out
 
     @abstractmethod
-    def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]: ...
+    def extract(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Frames ``[B, 1+P, ch, H, W]`` (the current frame, then one per future latent frame) →
+        exactly the ``outputs`` keys, each ``[B, *shape]``."""
 
 
 class FieldProducer(Component):
@@ -129,13 +137,16 @@ class FieldProducer(Component):
         self.ctx = ctx
 
     @abstractmethod
-    def columns(self) -> dict[str, list[int]]: ...
+    def columns(self) -> dict[str, list[int]]:
+        """Dataset keys it reads and their frame offsets from the window's current frame."""
 
     @abstractmethod
-    def fields(self) -> dict[str, tuple[int, ...]]: ...
+    def fields(self) -> dict[str, tuple[int, ...]]:
+        """Batch keys it produces and their per-sample shapes (without B)."""
 
     @abstractmethod
-    def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]: ...
+    def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]:
+        """The fields of one window (see the class docstring); exactly ``fields()``."""
 
     def example_window(self, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """Random columns: ``[len(offsets), proprio_dim]`` per key (override for other widths)."""

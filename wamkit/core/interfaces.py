@@ -255,6 +255,7 @@ class PredictionTarget(Component):
 
     @property
     def weight(self) -> float:
+        """λ of this target's loss in the total loss (``config.weight``, 1 without one)."""
         return float(getattr(self.config, "weight", 1.0))
 
     def groups(self, geom: Geometry, dims: ModelDims) -> list[TokenGroup]:

@@ -279,8 +279,10 @@ def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:
         return preset_name(obj, name, plugin)
     if kind == "command":
         cname = name or getattr(obj, "name", None)
-        if not cname or not callable(getattr(obj, "run", None)):
-            raise PluginError(f"plugin {plugin!r}: a command needs a `name` and a `run(args)` method")
+        if not cname or not callable(getattr(obj, "run", None)) or not callable(getattr(obj, "add_arguments", None)) \
+                or not isinstance(getattr(obj, "help", None), str):
+            raise PluginError(f"plugin {plugin!r}: a command needs a `name`, a `help` line, an "
+                              f"`add_arguments(parser)` and a `run(args)` (see wamkit.api.Command)")
         return cname
     raise PluginError(f"unknown registration kind {kind!r}")  # pragma: no cover
 
