@@ -249,3 +249,59 @@ def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_pat
     r = subprocess.run([sys.executable, "-m", "wamkit", "--debug", *args], env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr
+
+
+BOOM_FIELD = '''
+from typing import Literal
+
+from pydantic import Field
+
+from wamkit.api import ComponentConfig, FieldProducer, hookimpl
+
+
+class BoomField(FieldProducer):
+    """Fails inside produce(), which runs in the data-loader workers."""
+
+    name = "boom-field"
+
+    class Config(ComponentConfig):
+        type: Literal["boom-field"] = Field(default="boom-field", description="fails")
+
+    def columns(self):
+        return {"observation.state": [2]}
+
+    def fields(self):
+        return {"boom.value": (4,)}
+
+    def produce(self, window, normalize):
+        raise RuntimeError("kaboom in a worker")
+
+
+@hookimpl
+def register_field_producers(register):
+    register(BoomField)
+'''
+
+
+def test_an_error_in_plugin_code_inside_a_loader_worker_names_the_plugin_too(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+    from model_helpers import run_overlay
+    from wamkit.testing.datasets import write_tiny_dataset
+
+    site = _dist(tmp_path, "boomfieldplug", BOOM_FIELD)
+    data = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
+    overlay = run_overlay(tmp_path, data, steps=2, batch_size=2, num_workers=1)
+    cfg = yaml.safe_load(overlay.read_text())
+    cfg["data"]["fields"] = {"bad": {"type": "boom-field"}}
+    overlay.write_text(yaml.safe_dump(cfg))
+    env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}
+    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(overlay)],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert ("wamkit train: plugin 'boomfieldplug' failed in field_producer 'boom-field' (BoomField.produce) at "
+            "data.fields.bad: RuntimeError: kaboom in a worker (in a data-loader worker)") in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr

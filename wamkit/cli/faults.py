@@ -5,7 +5,13 @@ behind ``wamkit --debug``)."""
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import inspect
+import re
+from pathlib import Path
 from typing import Any
+
+from wamkit.core.interfaces import KINDS
 
 
 def _roots(reg: Any) -> dict[str, str]:
@@ -34,8 +40,6 @@ def _config_paths(config: Any, kind: str, name: str) -> list[str]:
 
 def _registered(reg: Any, cls: type | None) -> tuple[str, str] | None:
     """``(kind, name)`` under which ``cls`` is registered, if it is a component."""
-    from wamkit.core.interfaces import KINDS
-
     for kind in KINDS:
         for entry in reg.entries(kind):
             if cls is not None and entry.obj is cls:
@@ -43,12 +47,8 @@ def _registered(reg: Any, cls: type | None) -> tuple[str, str] | None:
     return None
 
 
-def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str | None:
-    """The one-line report of ``exc`` when its innermost frames are a third-party plugin's code
-    (None otherwise: a wamkit error keeps its own handling)."""
-    roots = _roots(reg)
-    if not roots:
-        return None
+def _in_process(exc: BaseException, roots: dict[str, str]) -> tuple[str, type | None, str] | None:
+    """``(plugin, component class or None, function)`` of the innermost plugin frame of ``exc``."""
     hit = None
     tb = exc.__traceback__
     while tb is not None:
@@ -58,10 +58,57 @@ def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str 
         tb = tb.tb_next
     if hit is None:
         return None
-    plugin = roots[str(hit.f_globals["__name__"]).split(".")[0]]
     owner = hit.f_locals.get("self")
-    cls = type(owner) if owner is not None else None
-    where = f"{cls.__name__}.{hit.f_code.co_name}" if cls is not None else hit.f_code.co_name
+    return roots[str(hit.f_globals["__name__"]).split(".")[0]], type(owner) if owner is not None else None, \
+        hit.f_code.co_name
+
+
+_FRAME = re.compile(r'^\s*File "([^"]+)", line \d+, in (\S+)', re.M)
+
+
+def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any) -> tuple[str, type | None, str, str] | None:
+    """The same for an exception a DataLoader worker re-raised in this process: its frames exist
+    only as text ("Original Traceback" in the message). Also returns the original error line."""
+    text = str(exc)
+    if "Original Traceback" not in text:
+        return None
+    dirs = {}
+    for root, plugin in roots.items():
+        spec = importlib.util.find_spec(root)
+        if spec is not None and spec.origin:
+            dirs[str(Path(spec.origin).parent)] = (root, plugin)
+    hit = None
+    for file, func in _FRAME.findall(text):
+        for folder, (root, plugin) in dirs.items():
+            if file.startswith(folder):
+                hit = (file, func, plugin)
+    if hit is None:
+        return None
+    file, func, plugin = hit
+    cls = next((e.obj for kind in KINDS for e in reg.entries(kind) if func in vars(e.obj)
+                and Path(inspect.getsourcefile(e.obj) or "") == Path(file)), None)
+    last = [line for line in text.splitlines() if line.strip()][-1].strip()
+    return plugin, cls, func, last
+
+
+def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str | None:
+    """The one-line report of ``exc`` when its innermost frames are a third-party plugin's code,
+    in this process or in a data-loader worker (None otherwise: a wamkit error keeps its own
+    handling)."""
+    roots = _roots(reg)
+    if not roots:
+        return None
+    message = f"{type(exc).__name__}: {exc}"
+    found_here = _in_process(exc, roots)
+    if found_here is not None:
+        plugin, cls, func = found_here
+    else:
+        found_there = _in_worker(exc, roots, reg)
+        if found_there is None:
+            return None
+        plugin, cls, func, message = found_there
+        message += " (in a data-loader worker)"
+    where = f"{cls.__name__}.{func}" if cls is not None else func
     path = ""
     found = _registered(reg, cls)
     if found is not None:
@@ -74,5 +121,5 @@ def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str 
         except Exception:  # the config itself is not what failed: report without a path
             paths = []
         path = f" at {', '.join(paths)}" if paths else ""
-    return (f"wamkit {args.command}: plugin {plugin!r} failed in {where}{path}: {type(exc).__name__}: {exc} "
+    return (f"wamkit {args.command}: plugin {plugin!r} failed in {where}{path}: {message} "
             f"(wamkit --debug {args.command} ... shows the traceback)")
