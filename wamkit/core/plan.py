@@ -158,6 +158,8 @@ class Plan:
     target_rules: tuple[str, ...]
     fields: dict[str, str]
     """Batch field → who produces it (``the data pipeline``, ``the model``, a config path)."""
+    encoders_checked: bool = False
+    """Whether :func:`check_encoders` passed for this plan (``plan(..., encoders=True)``)."""
 
     def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
         return self.policy.mask(layout or self.layout, self.target_rules)
@@ -183,6 +185,7 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
     out = stage(_compose, config, reg, geom) if geom is not None else None
     if problems:
         raise ConfigError(problems)
+    out.encoders_checked = encoders
     return out
 
 

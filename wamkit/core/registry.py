@@ -88,10 +88,7 @@ class Registry:
     def add(self, kind: str, name: str, obj: Any, plugin: str) -> None:
         owner = self._items[kind].get(name)
         if owner is not None:
-            raise PluginError(
-                f"duplicate {kind} name {name!r}: registered by plugin {owner.plugin!r} "
-                f"and again by plugin {plugin!r}"
-            )
+            raise PluginError(duplicate(kind, name, owner.plugin, plugin))
         self._items[kind][name] = Registration(kind, name, obj, plugin)
 
     # -- reading
@@ -253,19 +250,25 @@ def load_registry(extra: tuple[Any, ...] = (), entry_points: bool = True, isolat
                 fail(plugin, str(exc), exc)
             except Exception as exc:
                 fail(plugin, f"plugin {plugin!r} raised in {hook_name}: {exc!r}", exc)
+    # before anything is added, a name taken by an earlier plugin disables the later plugin whole
+    # (its other registrations included); Registry.add keeps the same rule for direct callers
     owners: dict[tuple[str, str], str] = {}
-    for plugin, kind, key, obj in staged:  # a name taken by an earlier plugin disables the later one
+    for plugin, kind, key, obj in staged:
         if reg.plugins[plugin].error:
             continue
         if (kind, key) in owners:
-            fail(plugin, f"duplicate {kind} name {key!r}: registered by plugin {owners[kind, key]!r} "
-                         f"and again by plugin {plugin!r}")
+            fail(plugin, duplicate(kind, key, owners[kind, key], plugin))
         else:
             owners[kind, key] = plugin
     for plugin, kind, key, obj in staged:
         if not reg.plugins[plugin].error:
             reg.add(kind, key, obj, plugin)
     return reg
+
+
+def duplicate(kind: str, name: str, first: str, second: str) -> str:
+    """The error for a name that two plugins register."""
+    return f"duplicate {kind} name {name!r}: registered by plugin {first!r} and again by plugin {second!r}"
 
 
 def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:

@@ -114,7 +114,8 @@ class FrozenEncoders:
         ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         if m.latent_codec is None or m.text_encoder is None:
             raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
-        check_encoders(config, reg)
+        if not getattr(plan, "encoders_checked", False):
+            check_encoders(config, reg)
         self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
         built = (self.codec.channels, self.codec.spatial_factor, self.codec.temporal_factor)
         declared = codec_geometry(config, reg)
