@@ -1,8 +1,9 @@
 #!/usr/bin/env python
-"""Generate docs/hooks.md from the hook specifications and the interfaces.
+"""Generate docs/hooks.md from the hook specifications and the interfaces, and the contract
+checks table of docs/plugin-guide.md from ``wamkit.testing.contracts.CHECKS``.
 
-    .venv/bin/python scripts/gen_hook_docs.py            # write docs/hooks.md
-    .venv/bin/python scripts/gen_hook_docs.py --check    # exit 1 if the file is stale
+    .venv/bin/python scripts/gen_hook_docs.py            # write both
+    .venv/bin/python scripts/gen_hook_docs.py --check    # exit 1 if either is stale
 
 Every section comes from the code, so the page follows it: the hook's docstring
 (``wamkit/core/hookspecs.py``), the kind's config path, the interface's methods with the
@@ -170,19 +171,48 @@ def render() -> str:
     return "\n\n".join(parts).rstrip() + "\n"
 
 
+GUIDE = ROOT / "docs" / "plugin-guide.md"
+TABLE = re.compile(r"(<!-- contract-table:[^\n]*-->\n).*?(<!-- end contract-table -->)", re.S)
+
+
+def contract_table() -> str:
+    """``| check | what it asserts | kinds |`` from the checks' docstrings and ``CHECKS``."""
+    from wamkit.testing.contracts import CHECKS
+
+    kinds: dict[str, list[str]] = {}
+    checks = {}
+    for kind, fns in CHECKS.items():
+        for fn in fns:
+            kinds.setdefault(fn.__name__, []).append(kind)
+            checks[fn.__name__] = fn
+    rows = ["| check | what it asserts | kinds |", "|---|---|---|"]
+    for name, fn in checks.items():
+        where = "all" if len(kinds[name]) == len(CHECKS) else ", ".join(kinds[name])
+        rows.append(f"| `{name}` | {_first_paragraph(fn)} | {where} |")
+    return "\n".join(rows) + "\n"
+
+
+def render_guide() -> str:
+    text = GUIDE.read_text()
+    if not TABLE.search(text):
+        raise SystemExit(f"{GUIDE.relative_to(ROOT)}: the contract-table markers are missing")
+    return TABLE.sub(lambda m: m.group(1) + contract_table() + m.group(2), text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if docs/hooks.md differs from the generated page")
     args = ap.parse_args(argv)
-    text = render()
+    pages = {OUTPUT: render(), GUIDE: render_guide()}
     if args.check:
-        if OUTPUT.read_text() != text:
-            print(f"{OUTPUT.relative_to(ROOT)} is stale; run `.venv/bin/python scripts/gen_hook_docs.py`",
-                  file=sys.stderr)
+        stale = [str(p.relative_to(ROOT)) for p, text in pages.items() if p.read_text() != text]
+        if stale:
+            print(f"{', '.join(stale)} stale; run `.venv/bin/python scripts/gen_hook_docs.py`", file=sys.stderr)
             return 1
         return 0
-    OUTPUT.write_text(text)
-    print(f"wrote {OUTPUT.relative_to(ROOT)}")
+    for path, text in pages.items():
+        path.write_text(text)
+        print(f"wrote {path.relative_to(ROOT)}")
     return 0
 
 

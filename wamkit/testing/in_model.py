@@ -135,7 +135,9 @@ def _uses(data: dict, cls) -> bool:
 
 
 def check_in_model(cls, env):
-    """Runs in a tiny WorldActionModel beside the built-ins (see the module docstring)."""
+    """Plugged into a tiny WorldActionModel beside the built-ins (base presets, its plugin's presets) and fed by the real batch encoder: losses + backward reach every parameter, sampling works in the policy's mode, cached equals full.
+
+    See the module docstring for the compositions and each step."""
     runs = compositions(cls, env)
     if not runs:
         return
