@@ -12,7 +12,9 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_PLUGIN = 0, 1, 2, 3
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_PLUGIN, EXIT_STOPPED = 0, 1, 2, 3, 4
+"""Exit statuses: success; a run that failed; bad input (config, arguments, a folder in use);
+a plugin's fault; stopped by SIGTERM/SIGINT after writing a checkpoint (``--resume`` continues)."""
 
 
 @dataclass

@@ -9,7 +9,7 @@ import platform
 import sys
 from importlib import metadata
 
-from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_USAGE, Command, add_config_args, config_from_args
+from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_STOPPED, EXIT_USAGE, Command, add_config_args, config_from_args
 from wamkit.core.hookspecs import hookimpl
 
 # --------------------------------------------------------------------------- presets
@@ -178,7 +178,7 @@ def _train_run(args: argparse.Namespace) -> int:
 
     from wamkit.runtime.train import checkpoint as ck
     from wamkit.runtime.train.plot import plot_run
-    from wamkit.runtime.train.trainer import Trainer, TrainingError
+    from wamkit.runtime.train.trainer import RunRefused, Trainer, TrainingError
 
     if args.resume:
         if args.preset or args.config or args.sets:
@@ -193,10 +193,6 @@ def _train_run(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         cfg = config_from_args(args)
         run = Path(cfg.train.run_dir) / (cfg.train.name or cfg.name)
-        if ck.latest(run) is not None:
-            print(f"wamkit train: {run} already has checkpoints; continue it with `wamkit train --resume {run}` "
-                  f"or start another with --set train.name=NEW", file=sys.stderr)
-            return EXIT_USAGE
     try:
         trainer = Trainer(cfg, run, resume=bool(args.resume))
         n = sum(p.numel() for p in trainer.model.parameters())
@@ -206,9 +202,16 @@ def _train_run(args: argparse.Namespace) -> int:
         t0 = __import__("time").perf_counter()
         last = trainer.train(stop_after=args.stop_after)
         wall = __import__("time").perf_counter() - t0
+    except RunRefused as exc:
+        print(f"wamkit train: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except TrainingError as exc:
         print(f"wamkit train: {exc}", file=sys.stderr)
         return EXIT_FAIL
+    if trainer.stopped_by:
+        print(f"wamkit train: stopped by {trainer.stopped_by} after step {trainer.step}; checkpoint "
+              f"{trainer.last_ckpt}; continue with `wamkit train --resume {run}`", file=sys.stderr)
+        return EXIT_STOPPED
     if trainer.main:
         png = plot_run(run)
         print(f"done: {run} step {trainer.step}, loss {last.get('loss', float('nan')):.4f}, {wall:.0f} s; "

@@ -40,6 +40,8 @@ from wamkit.runtime.eval.perturb import Perturbation
 from wamkit.runtime.eval.protocol import PolicyError
 from wamkit.runtime.eval.spec import DEFAULT_TASKS, EvalError, EvalSpec, PolicySpec, episode_seed, suite_cells  # noqa: F401
 from wamkit.runtime.eval.summary import plot_robustness, summarize, summary_markdown  # noqa: F401
+from wamkit.runtime.locks import FolderInUse, FolderLock
+from wamkit.runtime.procs import alive
 
 # --------------------------------------------------------------------------- policies
 
@@ -186,16 +188,6 @@ class _Runner:
             env.close()
 
 
-def _parent_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-        return True
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-
-
 def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int) -> None:
     import torch
 
@@ -209,7 +201,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
                 job = jobs.get(timeout=2)
             except queue_mod.Empty:
                 job = ...
-            if not _parent_alive(parent):  # the evaluation was killed: do not linger, and do not
+            if not alive(parent):  # the evaluation was killed: do not linger, and do not
                 results.cancel_join_thread()  # wait at exit to flush results nobody will read
                 break
             if job is None:
@@ -290,6 +282,19 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
         raise EvalError(f"--env {spec.env}: {exc}") from None
     if spec.env != "metaworld" and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
+    lock = FolderLock(out, "wamkit eval", log)
+    try:
+        lock.acquire()  # one writer per results folder, for its whole life
+    except FolderInUse as exc:
+        raise EvalError(str(exc)) from None
+    try:
+        return _evaluate(policy, spec, out, workers, threads, log)
+    finally:
+        lock.release()
+
+
+def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
+              log: Callable[[str], None]) -> dict[str, Any]:
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}
     check_results_dir(out, manifest)
     jobs = []

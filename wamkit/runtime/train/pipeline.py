@@ -9,6 +9,7 @@ where it stopped and N processes see what one process with the same global batch
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 from typing import Any, Iterator
@@ -21,6 +22,7 @@ from wamkit.core.flow import SampleNoise
 from wamkit.core.registry import registry
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.data.windows import Source, WindowDataset
+from wamkit.runtime.procs import loader_worker_init
 
 
 def cache_root() -> Path:
@@ -263,10 +265,13 @@ def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, 
     workers = train_cfg.num_workers
     # Workers start from a fresh forkserver process: a plain fork would inherit open video
     # decoders (FFmpeg state is not fork-safe) whenever the parent has read a sample first.
+    # Workers ignore SIGINT (the trainer stops them after its checkpoint) and exit as soon as the
+    # trainer is gone, however it died (wamkit.runtime.procs).
     return DataLoader(dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate,
                       pin_memory=torch.cuda.is_available(), persistent_workers=False,
                       prefetch_factor=4 if workers else None,
-                      multiprocessing_context="forkserver" if workers else None)
+                      multiprocessing_context="forkserver" if workers else None,
+                      worker_init_fn=functools.partial(loader_worker_init, os.getpid()) if workers else None)
 
 
 def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print,

@@ -31,6 +31,8 @@ import torch.distributed as dist
 
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
+from wamkit.runtime.locks import FolderInUse, FolderLock
+from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import plan as make_plan
 from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
@@ -39,6 +41,10 @@ from wamkit.runtime.wam import WorldActionModel
 
 class TrainingError(RuntimeError):
     """Training stopped: a non-finite loss, a refused resume..."""
+
+
+class RunRefused(TrainingError):
+    """The run folder is not this run's to write: another live writer, or an earlier run's files."""
 
 
 def lr_lambda(total: int, warmup_frac: float, min_frac: float):
@@ -76,6 +82,9 @@ class Trainer:
             dist.init_process_group("nccl" if torch.cuda.is_available() and t.device != "cpu" else "gloo")
         self.main = self.rank == 0
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.stopped_by = ""  # the signal that stopped train() early, after a checkpoint
+        self.last_step_saved = -1
+        self._lock = self._claim(resume) if self.main else None
         self.device = _device(t)
         torch.manual_seed(t.seed)
         ckpt = ck.latest(self.run) if resume else None
@@ -115,6 +124,7 @@ class Trainer:
             self.sched.load_state_dict(state["scheduler"])
             ck.restore_rng(state)
             self.step = state["step"]
+            self.last_step_saved = self.step
             self._say(f"resumed {self.run} at step {self.step} from {ckpt}")
         if self.main and not resume:
             self.run.mkdir(parents=True, exist_ok=True)
@@ -122,6 +132,22 @@ class Trainer:
             self.normalizer.save(self.run / "normalization.json")
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
+
+    def _claim(self, resume: bool) -> FolderLock:
+        """Hold the run folder's lock for the run's life; a fresh run also needs a folder that no
+        earlier run has written to (one killed before its first checkpoint leaves files)."""
+        try:
+            lock = FolderLock(self.run, "wamkit train", self._say).acquire()
+        except FolderInUse as exc:
+            raise RunRefused(str(exc)) from None
+        if not resume:
+            left = [n for n in ("config.yaml", "metrics.jsonl", "checkpoints") if (self.run / n).exists()]
+            if left:
+                lock.release()
+                what = "checkpoints" if ck.latest(self.run) else "files of an earlier run with no checkpoint"
+                raise RunRefused(f"{self.run} holds {what} ({', '.join(left)}); continue it with `wamkit train "
+                                 f"--resume {self.run}`, remove the folder, or choose another train.name")
+        return lock
 
     @staticmethod
     def _init_run(config: Any) -> tuple[Path, Path] | None:
@@ -295,6 +321,39 @@ class Trainer:
             bar = tqdm(total=t.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
                        file=sys.stderr, mininterval=1.0)
         self.model.train()
+        try:
+            with StopSignals(self._say) as stop:
+                last = self._loop(it, end, bar, metrics_path, stop)
+        finally:
+            del it  # shuts the loader's workers down now
+            if bar is not None:
+                bar.close()
+            self.close()
+        return last
+
+    def close(self) -> None:
+        """Release the run folder (train() does when it returns or fails)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __del__(self) -> None:
+        lock = getattr(self, "_lock", None)
+        if lock is not None:
+            lock.release()
+
+    def _stop_requested(self, stop: StopSignals) -> bool:
+        """Whether a stop signal arrived (on any rank: every rank stops after the same step)."""
+        flag = stop.signum is not None
+        if self.world > 1:
+            t = torch.tensor([int(flag)], device=self.device if dist.get_backend() == "nccl" else "cpu")
+            dist.all_reduce(t, op=dist.ReduceOp.MAX)
+            flag = bool(t.item())
+        return flag
+
+    def _loop(self, it, end: int, bar, metrics_path: Path, stop: StopSignals) -> dict[str, float]:
+        t = self.cfg.train
+        accum = t.grad_accum
         window_t0, window_steps, last = time.perf_counter(), 0, {}
         while self.step < end:
             self.opt.zero_grad(set_to_none=True)
@@ -302,7 +361,16 @@ class Trainer:
             loss_sum = 0.0
             for a in range(accum):
                 micro = self.step * accum + a
-                raw = next(it)
+                try:
+                    raw = next(it)
+                except RuntimeError:
+                    if stop.signum is None:
+                        raise
+                    # the stop signal reached the loader's workers too (a SIGTERM to the whole
+                    # group): drop this partial step, keep the last completed one
+                    self.opt.zero_grad(set_to_none=True)
+                    self._stop_now(stop)
+                    return last
                 total, outs = self._micro(raw, micro)
                 if not torch.isfinite(total):
                     bad = [n for n, o in outs.items() if not torch.isfinite(o.loss)]
@@ -341,13 +409,22 @@ class Trainer:
                             f"{sps * t.batch_size * accum * self.world:.1f} samples/s")
                     bar.write(line, file=sys.stderr)
                     window_t0, window_steps = time.perf_counter(), 0
-            if self.step % t.save_every == 0 or self.step == end:
+            saved = self.step % t.save_every == 0 or self.step == end
+            if saved:
                 self.save()
-        if bar is not None:
-            bar.close()
+            if self._stop_requested(stop):
+                self._stop_now(stop, saved)
+                break
         return last
 
+    def _stop_now(self, stop: StopSignals, saved: bool = False) -> None:
+        """Checkpoint the last completed step (unless just saved) and record why training stopped."""
+        if not saved and self.last_step_saved != self.step:
+            self.save()
+        self.stopped_by = stop.name or "a stop signal on another rank"
+
     def save(self) -> None:
+        self.last_step_saved = self.step
         model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
         if self.main:
             self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,

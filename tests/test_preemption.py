@@ -1,0 +1,159 @@
+"""Preemption and process hygiene: SIGTERM saves and exits 4, SIGKILL leaves no worker behind,
+the resumed run equals the uninterrupted one bit for bit; one writer per run or results folder."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from model_helpers import run_overlay
+
+from wamkit.runtime.locks import FolderLock
+from wamkit.testing.datasets import write_tiny_dataset
+
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1"}
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.add(c)
+            todo.append(c)
+    return out
+
+
+def gone_within(pids: set[int], seconds: float) -> set[int]:
+    """The pids still alive (not zombies) after waiting up to ``seconds``."""
+    from wamkit.runtime.procs import alive
+
+    deadline = time.monotonic() + seconds
+    left = set(pids)
+    while left and time.monotonic() < deadline:
+        left = {p for p in left if alive(p)}
+        time.sleep(0.2)
+    return left
+
+
+def start(args, log):
+    return subprocess.Popen([sys.executable, "-m", "wamkit", "train", *args], env=ENV, stdout=log,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def wait_for_steps(proc, metrics: Path, n: int, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if metrics.is_file() and len(metrics.read_text().splitlines()) >= n:
+            return
+        assert proc.poll() is None, f"training exited early ({proc.returncode})"
+        time.sleep(0.1)
+    raise AssertionError(f"no step {n} within {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("data") / "tiny", episodes=2, frames=12)
+
+
+def test_sigterm_saves_and_resume_is_exact_and_no_process_is_left(tmp_path, tiny_data):
+    from safetensors.torch import load_file
+
+    overlay = run_overlay(tmp_path, tiny_data, steps=12, batch_size=2, save_every=5, log_every=4, num_workers=1)
+    runs = tmp_path / "runs"
+    log = open(tmp_path / "log.txt", "ab")
+    from wamkit.cli import main
+
+    # the uninterrupted reference, in this process and without workers (the data order does not
+    # depend on them)
+    assert main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=full",
+                 "--set", "train.num_workers=0"]) == 0
+
+    cut = runs / "cut"
+    p = start(["--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=cut"], log)
+    wait_for_steps(p, cut / "metrics.jsonl", 3)
+    helpers = descendants(p.pid)
+    assert helpers, "a loader worker should be running"
+    os.killpg(p.pid, signal.SIGTERM)  # as a scheduler does: the whole group, workers included
+    assert p.wait(timeout=300) == 4
+    text = (tmp_path / "log.txt").read_text()
+    assert "wamkit train: stopped by SIGTERM after step" in text and "--resume" in text
+    assert gone_within(helpers, 10) == set(), "workers outlived a SIGTERM'd trainer"
+    stopped = int(text.split("stopped by SIGTERM after step ")[1].split(";")[0])
+    assert stopped < 12 and (cut / "checkpoints" / f"{stopped:07d}").is_dir()
+
+    # a resumed run killed outright (no chance to clean up) leaves no worker behind either
+    p = start(["--resume", str(cut)], log)
+    wait_for_steps(p, cut / "metrics.jsonl", stopped + 2)
+    helpers = descendants(p.pid)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(timeout=60)
+    assert helpers and gone_within(helpers, 10) == set(), "workers outlived a SIGKILLed trainer"
+
+    done = subprocess.run([sys.executable, "-m", "wamkit", "train", "--resume", str(cut)], env=ENV,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    a = load_file(str(runs / "full" / "checkpoints" / "0000012" / "model.safetensors"))
+    b = load_file(str(cut / "checkpoints" / "0000012" / "model.safetensors"))
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a), "resume after preemption is not exact"
+
+
+def test_a_second_writer_is_refused_with_one_line(tmp_path, tiny_data, capsys):
+    from wamkit.cli import main
+
+    overlay = run_overlay(tmp_path, tiny_data, steps=2, batch_size=2)
+    run = tmp_path / "runs" / "busy"
+    with FolderLock(run, "another wamkit train"):
+        code = main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=busy"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"wamkit train: {run} is in use by process {os.getpid()} (another wamkit train, since " in err
+    assert "Traceback" not in err
+
+
+def test_a_fresh_run_never_appends_to_a_dead_runs_files(tmp_path, tiny_data, capsys):
+    from wamkit.cli import main
+
+    overlay = run_overlay(tmp_path, tiny_data, steps=2, batch_size=2)
+    run = tmp_path / "runs" / "dead"
+    run.mkdir(parents=True)
+    (run / "metrics.jsonl").write_text('{"step": 1, "loss": 3.0}\n')  # killed before its first checkpoint
+    code = main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=dead"])
+    assert code == 2
+    assert "holds files of an earlier run with no checkpoint (metrics.jsonl)" in capsys.readouterr().err
+    assert (run / "metrics.jsonl").read_text() == '{"step": 1, "loss": 3.0}\n'
+
+
+def test_a_lock_left_by_a_dead_process_is_taken_over_with_a_note(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / ".lock").write_text(f'{{"pid": {dead.stdout.strip()}, "what": "wamkit train", "since": "then"}}\n')
+    said = []
+    with FolderLock(tmp_path, "wamkit eval", said.append):
+        pass
+    assert said == [f"{tmp_path}: taking over from wamkit train (process {dead.stdout.strip()}, no longer running)"]
+    said.clear()
+    with FolderLock(tmp_path, "wamkit eval", said.append):  # a clean release leaves nothing to take over
+        pass
+    assert said == []
+
+
+def test_two_evaluations_into_one_folder_are_refused(tmp_path, capsys):
+    from wamkit.cli import main
+
+    out = tmp_path / "eval"
+    with FolderLock(out, "wamkit eval"):
+        code = main(["eval", "--checkpoint", "expert", "--episodes", "1", "--tasks", "reach-v3", "--out", str(out)])
+    assert code == 2
+    assert f"{out} is in use by process {os.getpid()} (wamkit eval" in capsys.readouterr().err
