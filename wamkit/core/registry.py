@@ -25,6 +25,7 @@ from wamkit.core import hookspecs
 from wamkit.core.errors import PluginError, UnknownComponent
 from wamkit.core.interfaces import KINDS, Component, ComponentConfig
 from wamkit.core.io import load_yaml
+from wamkit.core.runs import RUN_NAME
 
 ENTRY_POINT_GROUP = "wamkit"
 
@@ -318,12 +319,18 @@ def component(kind: str, name: str) -> type[Component]:
 
 
 def preset_name(obj: Any, name: str | None, plugin: str) -> str:
-    """Registered name of a preset given as a path or a mapping."""
+    """Registered name of a preset given as a path or a mapping (it names the default run folder,
+    so it must be one path component)."""
     if isinstance(obj, (str, Path)):
         data = load_yaml(Path(obj))
-        return name or data.get("name") or Path(obj).stem
-    if isinstance(obj, Mapping):
+        got = name or data.get("name") or Path(obj).stem
+    elif isinstance(obj, Mapping):
         if not (name or obj.get("name")):
             raise PluginError(f"plugin {plugin!r}: a preset mapping needs a `name`")
-        return name or obj["name"]
-    raise PluginError(f"plugin {plugin!r}: a preset must be a YAML path or a mapping, got {type(obj).__name__}")
+        got = name or obj["name"]
+    else:
+        raise PluginError(f"plugin {plugin!r}: a preset must be a YAML path or a mapping, got {type(obj).__name__}")
+    if not isinstance(got, str) or not RUN_NAME.fullmatch(got):
+        raise PluginError(f"plugin {plugin!r}: preset name {got!r} must be letters, digits, '.', '_', '-' "
+                          f"(it names the run folder)")
+    return got

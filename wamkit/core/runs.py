@@ -17,9 +17,13 @@ evaluation and ``wamkit imagine`` alike. Writing is :mod:`wamkit.runtime.train.c
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from wamkit.core.errors import CheckpointError
+
+RUN_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
+"""A run (or preset) name: one path component, so ``run_dir / name`` stays inside ``run_dir``."""
 
 CONFIG_FILE = "config.yaml"
 CODEC_FILE = "codec.safetensors"
@@ -31,7 +35,10 @@ def latest(run: Path) -> Path | None:
     pointer = Path(run) / "last"
     if not pointer.is_file():
         return None
-    ckpt = Path(run) / "checkpoints" / pointer.read_text().strip()
+    name = pointer.read_text().strip()
+    if not name or name in (".", "..") or "/" in name or "\\" in name:
+        raise CheckpointError(f"{pointer}: names {name!r}, not a checkpoint folder inside {Path(run) / 'checkpoints'}")
+    ckpt = Path(run) / "checkpoints" / name
     return ckpt if (ckpt / "trainer.json").is_file() else None
 
 

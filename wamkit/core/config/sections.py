@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from wamkit.core.runs import RUN_NAME
 
 
 class _Section(BaseModel):
@@ -90,6 +92,16 @@ class TrainConfig(_Section):
     keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
     num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
     run_dir: str = Field(default="runs", description="Parent folder of run directories.")
-    name: Optional[str] = Field(default=None, description="Run name (folder under run_dir); default: the preset name.")
+    name: Optional[str] = Field(default=None, description=(
+        "Run name (one folder under run_dir: letters, digits, '.', '_', '-'); default: the preset name."))
     tensorboard: bool = Field(default=False, description="Also log scalars to TensorBoard (needs the tensorboard package).")
     wandb: bool = Field(default=False, description="Also log scalars to Weights & Biases (needs wandb; offline here).")
+
+    @field_validator("name")
+    @classmethod
+    def _one_folder(cls, v: Optional[str]) -> Optional[str]:
+        if v is not None and not RUN_NAME.fullmatch(v):
+            raise ValueError(f"{v!r} is not one folder name (letters, digits, '.', '_', '-', not starting with '.'; "
+                             f"no '/' or '..')")
+        return v
+

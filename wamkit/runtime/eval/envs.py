@@ -124,5 +124,18 @@ def check_env(name: str) -> None:
         raise ValueError(f"unknown env {name!r} (allowed: {', '.join(ENVS)})")
 
 
+def check_tasks(env: str, tasks) -> None:
+    """Raise a clear error, before any worker starts, for a Meta-World task that does not exist."""
+    if env != "metaworld":
+        return
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    bad = [t for t in tasks if t not in ALL_V3_ENVIRONMENTS]
+    if bad:
+        raise ValueError(f"unknown Meta-World task(s) {', '.join(map(repr, bad))} (allowed: the 50 v3 tasks, e.g. "
+                         f"{', '.join(list(ALL_V3_ENVIRONMENTS)[:4])}, ...; `python -c \"import metaworld.env_dict as d; "
+                         f"print(*d.ALL_V3_ENVIRONMENTS)\"` lists them)")
+
+
 ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero}
 """Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""

@@ -273,29 +273,37 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     out = Path(out)
     for c in spec.cells:
         Perturbation.parse(c)
-    from wamkit.runtime.eval.envs import check_env
+    from wamkit.runtime.eval.envs import check_env, check_tasks
     from wamkit.runtime.eval.libero import LiberoError
 
     try:
         check_env(spec.env)
     except (LiberoError, ValueError) as exc:
         raise EvalError(f"--env {spec.env}: {exc}") from None
+    try:
+        check_tasks(spec.env, spec.tasks)
+    except ValueError as exc:
+        raise EvalError(f"--tasks: {exc}") from None
     if spec.env != "metaworld" and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
+    manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
+    root = out.resolve()
+    for task in spec.tasks:  # task names become folder and file names under --out
+        if not episode_path(out, spec.cells[0], task, 0).resolve().is_relative_to(root) or "__" in task:
+            raise EvalError(f"--tasks: {task!r} would name files outside {out} (or clash with the video names)")
     lock = FolderLock(out, "wamkit eval", log)
     try:
         lock.acquire()  # one writer per results folder, for its whole life
     except FolderInUse as exc:
         raise EvalError(str(exc)) from None
     try:
-        return _evaluate(policy, spec, out, workers, threads, log)
+        return _evaluate(policy, spec, out, workers, threads, log, manifest)
     finally:
         lock.release()
 
 
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
-              log: Callable[[str], None]) -> dict[str, Any]:
-    manifest = {"policy": policy_identity(policy), "spec": spec.key()}
+              log: Callable[[str], None], manifest: dict[str, Any]) -> dict[str, Any]:
     check_results_dir(out, manifest)
     jobs = []
     for cell in spec.cells:
