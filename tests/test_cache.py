@@ -51,3 +51,51 @@ def test_writes_are_atomic(tmp_path):
     cache.get_or_compute({"i": 1}, lambda: {"z": torch.ones(2)})
     files = [p.name for p in tmp_path.rglob("*") if p.is_file()]
     assert len(files) == 1 and files[0].endswith(".safetensors") and not files[0].startswith(".")
+
+
+def test_flipped_tensor_bytes_are_caught_reported_once_and_recomputed(tmp_path):
+    said = []
+    cache = TensorCache(tmp_path, fingerprint("teacher", {"g": 8}), say=said.append)
+    for i in range(2):
+        cache.get_or_compute({"i": i}, lambda: {"z": torch.arange(64.0)})
+    for i in range(2):  # flip bytes inside the tensor data (the file's tail), keep the header valid
+        path = cache.path({"i": i})
+        data = bytearray(path.read_bytes())
+        data[-8:] = b"\xff" * 8  # a NaN where 62-63 were
+        path.write_bytes(bytes(data))
+    calls = []
+    for i in range(2):
+        out = cache.get_or_compute({"i": i}, lambda: calls.append(1) or {"z": torch.arange(64.0)})
+        assert torch.equal(out["z"], torch.arange(64.0))
+    assert len(calls) == 2 and cache.rejected == 2
+    assert said == [f"cache {tmp_path}: entry {cache.path({'i': 0}).name} is damaged or stale (its content does not "
+                    f"match its digest); recomputing it (later bad entries of this cache are recomputed silently)"]
+    assert cache.read({"i": 1}) is not None  # rewritten
+
+
+def test_a_dataset_regenerated_at_the_same_path_gets_new_cache_keys(tmp_path):
+    """Cache keys name a dataset by content, so regenerated frames never hit the old entries."""
+    from wamkit.runtime.data.fingerprint import dataset_fingerprint
+    from wamkit.testing.datasets import write_tiny_dataset
+
+    root = tmp_path / "ds"
+    write_tiny_dataset(root, episodes=1, frames=6, cameras=("c",))
+    first = dataset_fingerprint(root)
+    assert dataset_fingerprint(root) == first  # memoised, and stable
+    import shutil
+
+    shutil.rmtree(root)
+    write_tiny_dataset(root, episodes=1, frames=7, cameras=("c",))  # other content, same path
+    assert dataset_fingerprint(root) != first
+
+
+def test_new_weights_at_the_same_path_change_a_frozen_components_cache_identity(tmp_path):
+    from wamkit.components.teachers.classic import EfficientNetLite0Teacher
+    from wamkit.runtime.train.pipeline import producer_identity
+
+    weights = tmp_path / "w.pth"
+    weights.write_bytes(b"a" * 10)
+    cfg = EfficientNetLite0Teacher.Config(weights=str(weights))
+    before = producer_identity(cfg)
+    weights.write_bytes(b"b" * 11)
+    assert producer_identity(cfg) != before

@@ -4,9 +4,10 @@ An entry's key is a sha256 over the *inputs* (a caller-given fingerprint: prompt
 dataset path + episode + frame indices...) and over the *producer* (component name,
 its config as canonical JSON, and a format version), so a changed input or a changed
 component never reads a stale entry. Entries are safetensors files written atomically
-(temp file + ``os.replace``); the metadata records the key, the producer and every
-tensor's shape and dtype, and is checked on read. A missing, corrupt or mismatching
-entry is recomputed and rewritten — never trusted.
+(temp file + ``os.replace``); the metadata records the key, the producer, every tensor's
+shape and a sha256 of the tensor bytes, all checked on read. A missing, corrupt or
+mismatching entry is recomputed and rewritten — never trusted; the first damaged entry of a
+cache is reported (which cache, which entry, what was wrong), the rest are counted.
 
     cache = TensorCache(root, producer=fingerprint("minilm", cfg, version=1))
     tensors = cache.get_or_compute({"prompt": text}, lambda: {"context": ..., "mask": ...})
@@ -17,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -25,7 +27,7 @@ from safetensors import safe_open
 
 from wamkit.core.weights import save_atomic
 
-FORMAT = "wamkit-cache-1"
+FORMAT = "wamkit-cache-2"  # 2: a content digest per entry
 
 
 def canonical(obj: Any) -> str:
@@ -48,13 +50,24 @@ def digest(*parts: Any) -> str:
     return h.hexdigest()
 
 
+def content_digest(tensors: Mapping[str, torch.Tensor]) -> str:
+    """sha256 over the tensors' names, dtypes, shapes and bytes (in name order)."""
+    h = hashlib.sha256()
+    for k in sorted(tensors):
+        t = tensors[k].detach().cpu().contiguous()
+        h.update(f"{k}|{t.dtype}|{list(t.shape)}".encode() + b"\0")
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 class TensorCache:
     """A folder of content-addressed safetensors entries for one producer."""
 
-    def __init__(self, root: str | os.PathLike, producer: str) -> None:
+    def __init__(self, root: str | os.PathLike, producer: str, say: Callable[[str], None] | None = None) -> None:
         self.root = Path(root)
         self.producer = producer
         self.hits = self.misses = self.rejected = 0
+        self._say = say or (lambda msg: print(msg, file=sys.stderr, flush=True))
 
     def key(self, inputs: Any) -> str:
         return digest(FORMAT, self.producer, inputs)
@@ -68,18 +81,28 @@ class TensorCache:
         path = self.path(inputs)
         if not path.exists():
             return None
+        why = ""
         try:
             with safe_open(str(path), framework="pt") as f:
                 meta = f.metadata() or {}
                 tensors = {k: f.get_tensor(k) for k in f.keys()}
-            ok = (meta.get("format") == FORMAT and meta.get("key") == self.key(inputs)
-                  and meta.get("producer") == self.producer
-                  and json.loads(meta.get("shapes", "{}")) == {k: list(v.shape) for k, v in tensors.items()})
-            if ok and expect is not None:
-                ok = set(expect) == set(tensors) and all(tuple(tensors[k].shape) == tuple(s) for k, s in expect.items())
-        except Exception:
-            ok, tensors = False, {}
-        if not ok:
+            if meta.get("format") != FORMAT:
+                why = f"format {meta.get('format')!r}, not {FORMAT!r}"
+            elif meta.get("key") != self.key(inputs) or meta.get("producer") != self.producer:
+                why = "written for other inputs"
+            elif json.loads(meta.get("shapes", "{}")) != {k: list(v.shape) for k, v in tensors.items()}:
+                why = "shapes differ from its record"
+            elif meta.get("sha256") != content_digest(tensors):
+                why = "its content does not match its digest"
+            elif expect is not None and (set(expect) != set(tensors)
+                                         or any(tuple(tensors[k].shape) != tuple(s) for k, s in expect.items())):
+                why = f"holds {({k: tuple(v.shape) for k, v in tensors.items()})}, expected {dict(expect)}"
+        except Exception as exc:  # unreadable: truncated, not safetensors...
+            why = f"unreadable ({type(exc).__name__}: {exc})"
+        if why:
+            if self.rejected == 0:
+                self._say(f"cache {self.root}: entry {path.name} is damaged or stale ({why}); recomputing it "
+                          f"(later bad entries of this cache are recomputed silently)")
             self.rejected += 1
             return None
         return tensors
@@ -87,7 +110,8 @@ class TensorCache:
     def write(self, inputs: Any, tensors: Mapping[str, torch.Tensor]) -> Path:
         path = self.path(inputs)
         meta = {"format": FORMAT, "key": self.key(inputs), "producer": self.producer,
-                "shapes": json.dumps({k: list(v.shape) for k, v in tensors.items()})}
+                "shapes": json.dumps({k: list(v.shape) for k, v in tensors.items()}),
+                "sha256": content_digest(tensors)}
         save_atomic(tensors, path, meta)
         return path
 

@@ -23,31 +23,9 @@ import torch
 from wamkit.core.cache import TensorCache, fingerprint
 from wamkit.core.io import write_text_atomic
 from wamkit.core.registry import registry
+from wamkit.runtime.data.fingerprint import dataset_fingerprint
 
 FIT_VERSION = 1
-
-
-def dataset_fingerprint(root: Path, chunk: int = 1 << 20) -> str:
-    """sha256 over a LeRobot dataset's content: every file under ``meta/`` and ``data/`` in
-    full, and each video file's size with its first and last ``chunk`` bytes (the videos
-    are large; their metadata and table rows change whenever they do)."""
-    root = Path(root)
-    h = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file()):
-        rel = path.relative_to(root).as_posix()
-        if rel.startswith((".", "wamkit")) or "/." in rel:
-            continue
-        h.update(rel.encode() + b"\0")
-        size = path.stat().st_size
-        h.update(str(size).encode() + b"\0")
-        with open(path, "rb") as f:
-            if rel.startswith(("meta/", "data/")) or size <= 2 * chunk:
-                h.update(f.read())
-            else:
-                h.update(f.read(chunk))
-                f.seek(size - chunk)
-                h.update(f.read(chunk))
-    return h.hexdigest()
 
 
 def collect_windows(dataset: Any, fit: Any) -> tuple[torch.Tensor, torch.Tensor]:

@@ -20,6 +20,7 @@ from torch.utils.data import DataLoader, Sampler
 from wamkit.core.cache import TensorCache, fingerprint
 from wamkit.core.flow import SampleNoise
 from wamkit.core.registry import registry
+from wamkit.runtime.data.fingerprint import dataset_fingerprint, file_stamps
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.data.windows import Source, WindowDataset
 from wamkit.runtime.procs import loader_worker_init
@@ -78,6 +79,12 @@ def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size
     return SampleNoise([base + rank * batch_size + i for i in range(batch_size)])
 
 
+def producer_identity(cfg: Any) -> str:
+    """Cache identity of a frozen component: its config, and the size and mtime of every local
+    file it names (new weights at the same path must not serve old entries)."""
+    return fingerprint(cfg.type, {**cfg.model_dump(mode="json"), "files": file_stamps(cfg)})
+
+
 def codec_producer(lc: Any) -> str:
     """Cache identity of a latent codec: its config, with a named weights file by content (a refit
     written to the same path must not serve stale latents)."""
@@ -129,7 +136,7 @@ class FrozenEncoders:
             raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "
                              f"gives {self.text.dim}-d states; set model.dims.text_dim={self.text.dim}")
         self.device = device
-        self.text_cache = TensorCache(cache_root() / "text", fingerprint(m.text_encoder.type, m.text_encoder))
+        self.text_cache = TensorCache(cache_root() / "text", producer_identity(m.text_encoder))
         self._prompts: dict[str, torch.Tensor] = {}
 
     def prompt(self, text: str) -> torch.Tensor:
@@ -164,16 +171,24 @@ class BatchEncoder(FrozenEncoders):
         self.cameras = len(config.data.cameras)
         self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
                          for n, t in m.teachers.items()}
-        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", fingerprint(t.type, t))
+        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", producer_identity(t))
                                for n, t in m.teachers.items()} if config.data.cache_teachers else {}
         self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
         self.field_keys = sorted(k for p in plan.producers.values() for k in p.fields())
+        self._dataset_ids: dict[Any, str] = {}
 
         for name, target in plan.targets.items():
             teacher = getattr(target.config, "teacher", None)
             if teacher is not None:
                 target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)
+
+    def dataset_id(self, src: Source) -> str:
+        """The dataset's content fingerprint (once per encoder): what cache keys name it by, so a
+        dataset regenerated at the same path never hits the old entries."""
+        if src.root not in self._dataset_ids:
+            self._dataset_ids[src.root] = dataset_fingerprint(src.root)
+        return self._dataset_ids[src.root]
 
     @torch.no_grad()
     def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
@@ -183,7 +198,7 @@ class BatchEncoder(FrozenEncoders):
         out = []
         for i in range(video.shape[0]):
             src = sources[batch["dataset_index"][i]]
-            key = {"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+            key = {"dataset": self.dataset_id(src), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
                    "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
                    "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
                    "stride": self.data_cfg.video_stride}
@@ -228,7 +243,8 @@ class BatchEncoder(FrozenEncoders):
         keys, rows = [], []
         for i in range(frames.shape[0]):
             src = sources[batch["dataset_index"][i]]
-            keys.append({"root": str(src.root), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
+            keys.append({"dataset": self.dataset_id(src), "repo_id": src.repo_id,
+                         "episode": batch["episode_index"][i],
                          "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
                          "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
                          "stride": self.data_cfg.video_stride, "tf": self.tf})

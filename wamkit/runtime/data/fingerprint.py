@@ -1,0 +1,76 @@
+"""Cheap content identities of what a cache entry was computed from: a LeRobot dataset (so a
+dataset regenerated at the same path never hits the old entries) and the local weight files a
+component config names (so new weights at the same path never serve old outputs)."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
+
+
+@functools.lru_cache(maxsize=64)
+def _fingerprint(root: Path, chunk: int, stamp: tuple) -> str:
+    return _compute(root, chunk)
+
+
+def dataset_fingerprint(root: Path, chunk: int = 1 << 20) -> str:
+    """Memoised per process while the dataset's files keep their sizes and mtimes (see :func:`_compute`)."""
+    root = Path(root).expanduser().absolute()
+    return _fingerprint(root, chunk, _stamps(root))
+
+
+def _compute(root: Path, chunk: int = 1 << 20) -> str:
+    """sha256 over a LeRobot dataset's content: every file under ``meta/`` and ``data/`` in
+    full, and each video file's size with its first and last ``chunk`` bytes (the videos
+    are large; their metadata and table rows change whenever they do)."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = path.relative_to(root).as_posix()
+        if rel.startswith((".", "wamkit")) or "/." in rel:
+            continue
+        h.update(rel.encode() + b"\0")
+        size = path.stat().st_size
+        h.update(str(size).encode() + b"\0")
+        with open(path, "rb") as f:
+            if rel.startswith(("meta/", "data/")) or size <= 2 * chunk:
+                h.update(f.read())
+            else:
+                h.update(f.read(chunk))
+                f.seek(size - chunk)
+                h.update(f.read(chunk))
+    return h.hexdigest()
+
+
+def _stamps(root: Path) -> tuple:
+    """(relative path, size, mtime) of every file under ``root``: what invalidates the memo."""
+    out = []
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            st = os.stat(os.path.join(dirpath, name))
+            out.append((os.path.relpath(os.path.join(dirpath, name), root), st.st_size, st.st_mtime_ns))
+    return tuple(sorted(out))
+
+
+def file_stamps(config: Any) -> dict[str, list]:
+    """For each string field of a component config that names an existing local file or folder:
+    ``[(relative path, size, mtime_ns), ...]`` of its files (a folder's, up to 10 000)."""
+    fields = config.model_dump(mode="json") if hasattr(config, "model_dump") else dict(config)
+    out: dict[str, list] = {}
+    for key, value in sorted(fields.items()):
+        if not isinstance(value, str) or not value or key == "type":
+            continue
+        path = Path(value).expanduser()
+        try:
+            if path.is_file():
+                st = path.stat()
+                out[key] = [(path.name, st.st_size, st.st_mtime_ns)]
+            elif path.is_dir():
+                out[key] = [(p.relative_to(path).as_posix(), p.stat().st_size, p.stat().st_mtime_ns)
+                            for p in sorted(path.rglob("*"))[:10_000] if p.is_file()]
+        except OSError:
+            continue
+    return out
