@@ -157,3 +157,33 @@ def test_two_evaluations_into_one_folder_are_refused(tmp_path, capsys):
         code = main(["eval", "--checkpoint", "expert", "--episodes", "1", "--tasks", "reach-v3", "--out", str(out)])
     assert code == 2
     assert f"{out} is in use by process {os.getpid()} (wamkit eval" in capsys.readouterr().err
+
+
+def test_resume_refuses_an_edited_config_and_trains_longer_only_on_request(tmp_path, tiny_data, capsys):
+    import yaml
+
+    from wamkit.cli import main
+    from wamkit.core.runs import resolve
+
+    overlay = run_overlay(tmp_path, tiny_data, steps=2, batch_size=2, save_every=2)
+    assert main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=r"]) == 0
+    run = tmp_path / "runs" / "r"
+    path = run / "config.yaml"
+    original = path.read_text()
+    data = yaml.safe_load(original)
+    data["config"]["train"]["lr"] = 1e-2
+    data["config"]["train"]["steps"] = 4
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path} differs from the config checkpoint 0000002 was trained with (train.lr: 0.0003 -> 0.01; " \
+           f"train.steps: 2 -> 4)" in err and "--steps N" in err
+    # eval and load_policy read the config that travels with the weights, not the edited file
+    assert resolve(run)[0] == run / "checkpoints" / "0000002"
+    path.write_text(original)
+    assert main(["train", "--resume", str(run), "--steps", "4"]) == 0
+    assert yaml.safe_load(path.read_text())["config"]["train"]["steps"] == 4
+    assert '"key": "train.steps", "from": 2, "to": 4' in (run / "changes.jsonl").read_text()
+    assert (run / "checkpoints" / "0000004").is_dir()
+    assert main(["train", "--resume", str(run), "--steps", "3"]) == 2  # fewer steps than done

@@ -171,6 +171,8 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its saved config and last checkpoint")
     p.add_argument("--stop-after", type=int, metavar="STEP",
                    help="stop with a checkpoint after this step (continue later with --resume)")
+    p.add_argument("--steps", type=int, metavar="N",
+                   help="with --resume: train to N steps in all (recorded in the run's changes.jsonl)")
 
 
 def _train_run(args: argparse.Namespace) -> int:
@@ -194,7 +196,7 @@ def _train_run(args: argparse.Namespace) -> int:
         cfg = config_from_args(args)
         run = Path(cfg.train.run_dir) / (cfg.train.name or cfg.name)
     try:
-        trainer = Trainer(cfg, run, resume=bool(args.resume))
+        trainer = Trainer(cfg, run, resume=bool(args.resume), steps=args.steps)
         n = sum(p.numel() for p in trainer.model.parameters())
         trainer._say(f"run {run}: {cfg.name}, {n / 1e6:.2f} M parameters, {len(trainer.dataset)} windows, "
                      f"{cfg.train.steps} steps x {cfg.train.batch_size * cfg.train.grad_accum * trainer.world} samples, "

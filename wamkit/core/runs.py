@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 from wamkit.core.errors import CheckpointError
 
@@ -49,7 +50,7 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
     The config folder is where ``config.yaml`` is read from and relative paths in it resolve."""
     p = Path(path).expanduser().absolute()
     if (p / "model.safetensors").is_file():
-        if (p / CONFIG_FILE).is_file():
+        if (p / CONFIG_FILE).is_file() and _verified(p):
             return p, p
         if (p.parent.parent / CONFIG_FILE).is_file():
             return p.parent.parent, p
@@ -57,6 +58,47 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
         ckpt = latest(p)
         if ckpt is None:
             raise CheckpointError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
-        return p, ckpt
+        # the config the weights were trained with travels with them; the run's own config.yaml may
+        # have been edited since
+        return (ckpt, ckpt) if _verified(ckpt) else (p, ckpt)
     raise CheckpointError(f"{p}: not a wamkit run directory ({CONFIG_FILE}) or checkpoint folder "
                           "(model.safetensors with a config.yaml beside it or in its run folder)")
+
+
+def config_identity(section: Any) -> str:
+    """sha256 of a run config's ``config`` section (canonical JSON): what a checkpoint records
+    of the config its weights were trained with."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(section, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+
+
+def config_section(path: Path) -> dict:
+    """The ``config`` section of a run's or checkpoint's ``config.yaml``."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise CheckpointError(f"{path}: unreadable ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise CheckpointError(f"{path}: no `config` section")
+    return data["config"]
+
+
+def _verified(ckpt: Path) -> bool:
+    """Whether ``ckpt`` carries its own config.yaml; raises when trainer.json records another
+    config than that file holds (a config.yaml copied or edited beside the weights)."""
+    import json
+
+    if not (ckpt / CONFIG_FILE).is_file():
+        return False
+    try:
+        recorded = json.loads((ckpt / "trainer.json").read_text()).get("config_identity")
+    except (OSError, ValueError):
+        recorded = None
+    if recorded is not None and recorded != config_identity(config_section(ckpt / CONFIG_FILE)):
+        raise CheckpointError(f"{ckpt / CONFIG_FILE}: not the config these weights were trained with (its identity "
+                              f"differs from the one trainer.json records)")
+    return True

@@ -21,7 +21,7 @@ import yaml
 from safetensors.torch import load_file
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import CODEC_FILE, CONFIG_FILE, latest, resolve  # noqa: F401  (resolve: re-exported)
+from wamkit.core.runs import CODEC_FILE, CONFIG_FILE, config_identity, config_section, latest, resolve  # noqa: F401
 from wamkit.core.weights import CheckpointError, check_keys, load_strict, read_shapes, safetensors_files, save_atomic
 
 
@@ -99,8 +99,13 @@ def _join(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> dict[str, A
 
 
 def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], optimizer_state: dict[str, Any],
-                    scheduler: Any, trainer_state: dict[str, Any], normalization_json: str, keep: int = 3) -> Path:
-    """Write one checkpoint (``optimizer_state`` keyed by parameter name) and move ``last``."""
+                    scheduler: Any, trainer_state: dict[str, Any], normalization_json: str, keep: int = 3,
+                    config_text: str | None = None) -> Path:
+    """Write one checkpoint (``optimizer_state`` keyed by parameter name) and move ``last``.
+
+    ``config_text``: the run's ``config.yaml`` as training uses it (the trainer's copy, so an
+    edit of the run's file mid-run does not travel with these weights); its identity is recorded
+    in ``trainer.json``."""
     ckpts = run / "checkpoints"
     final = ckpts / f"{step:07d}"
     tmp = ckpts / f".tmp-{step:07d}"
@@ -111,9 +116,11 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     save_atomic(tensors, tmp / "optimizer.safetensors")
     state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
              "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
+    if config_text is not None:
+        state["config_identity"] = config_identity(yaml.safe_load(config_text)["config"])
     write_text_atomic(tmp / "trainer.json", json.dumps(state))
     write_text_atomic(tmp / "normalization.json", normalization_json)
-    _self_contained(run, tmp)
+    _self_contained(run, tmp, config_text)
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -123,11 +130,13 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     return final
 
 
-def _self_contained(run: Path, ckpt: Path) -> None:
+def _self_contained(run: Path, ckpt: Path, config_text: str | None = None) -> None:
     """Put what loading the checkpoint needs beside its weights: the run's config and, for a
     data-fitted codec, its weights (a hard link where the filesystem allows), so the folder alone
     can be copied elsewhere and loaded (``wamkit.load_policy(folder)``, ``eval --checkpoint``)."""
-    if (run / CONFIG_FILE).is_file():
+    if config_text is not None:
+        write_text_atomic(ckpt / CONFIG_FILE, config_text)
+    elif (run / CONFIG_FILE).is_file():
         shutil.copyfile(run / CONFIG_FILE, ckpt / CONFIG_FILE)
     if (run / CODEC_FILE).is_file():
         try:
@@ -167,3 +176,31 @@ def optimizer_state(ckpt: Path, state: dict[str, Any]) -> dict[str, Any]:
 
 def restore_rng(state: dict[str, Any]) -> None:
     torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
+
+
+def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """``(dotted key, old value, new value)`` of every leaf that differs between two config sections."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new), key=str):
+            out += config_changes(old.get(k, "<absent>"), new.get(k, "<absent>"), f"{prefix}{k}.")
+        return out
+    return [] if old == new else [(prefix.rstrip("."), old, new)]
+
+
+def check_resume(run: Path, ckpt: Path, allowed: tuple[str, ...] = ()) -> None:
+    """Refuse to resume when the run's config.yaml is not what ``ckpt`` was trained with
+    (``allowed`` keys may differ: changes the caller makes on purpose)."""
+    state = read_trainer_state(ckpt)
+    if "config_identity" not in state or not (ckpt / CONFIG_FILE).is_file():
+        return  # written before checkpoints recorded their config
+    now = config_section(run / CONFIG_FILE)
+    if config_identity(now) == state["config_identity"]:
+        return
+    changes = [c for c in config_changes(config_section(ckpt / CONFIG_FILE), now) if c[0] not in allowed]
+    if changes:
+        shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in changes[:8]) + (" ..." if len(changes) > 8 else "")
+        hint = " (to train longer, pass --steps N with --resume)" if any(k == "train.steps" for k, _, _ in changes) else ""
+        raise CheckpointError(f"{run / CONFIG_FILE} differs from the config checkpoint {ckpt.name} was trained with "
+                              f"({shown}); a resumed run continues as it was trained: restore the file, or start a "
+                              f"new run{hint}")

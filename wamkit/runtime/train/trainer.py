@@ -29,6 +29,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from wamkit.core.io import write_text_atomic
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
@@ -73,7 +74,7 @@ def _autocast(cfg, device: torch.device):
 
 
 class Trainer:
-    def __init__(self, config: Any, run: Path, resume: bool = False, log=None) -> None:
+    def __init__(self, config: Any, run: Path, resume: bool = False, log=None, steps: int | None = None) -> None:
         self.cfg, self.run = config, Path(run)
         t = config.train
         self.world = int(os.environ.get("WORLD_SIZE", 1))
@@ -85,11 +86,29 @@ class Trainer:
         self.stopped_by = ""  # the signal that stopped train() early, after a checkpoint
         self.last_step_saved = -1
         self._lock = self._claim(resume) if self.main else None
+        try:
+            self._build(config, resume, steps)
+        except BaseException:
+            self.close()  # a run that never starts does not keep its folder
+            raise
+
+    def _build(self, config: Any, resume: bool, steps: int | None) -> None:
+        t = config.train
         self.device = _device(t)
         torch.manual_seed(t.seed)
         ckpt = ck.latest(self.run) if resume else None
         if resume and ckpt is None:
             raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
+        if resume:
+            try:  # the run's config.yaml must be what the checkpoint was trained with
+                ck.check_resume(self.run, ckpt, ("train.steps",) if steps is not None else ())
+            except CheckpointError as exc:
+                raise RunRefused(str(exc)) from None
+            if steps is not None:
+                config = self._train_longer(config, steps, ckpt)
+        elif steps is not None:
+            raise RunRefused("--steps changes the length of a run being resumed; for a new run set train.steps")
+        self.cfg, t = config, config.train
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
         # the one plan (every check, before anything is read or fitted): model and data are built from it
         self.plan = make_plan(config)
@@ -130,8 +149,29 @@ class Trainer:
             self.run.mkdir(parents=True, exist_ok=True)
             ck.write_run_config(self.run, config)
             self.normalizer.save(self.run / "normalization.json")
+        # what every checkpoint carries as its config (an edit of the run's file mid-run does not)
+        self.config_text = (self.run / ck.CONFIG_FILE).read_text() if self.main else None
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
+
+    def _train_longer(self, config: Any, steps: int, ckpt: Path) -> Any:
+        """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N`` and the change is
+        recorded in ``changes.jsonl`` (the learning-rate schedule follows the new length)."""
+        import yaml
+
+        done = ck.read_trainer_state(ckpt)["step"]
+        if steps <= done:
+            raise RunRefused(f"--steps {steps}: the run is at step {done} already; give more steps")
+        old = config.train.steps
+        path = self.run / ck.CONFIG_FILE
+        data = yaml.safe_load(path.read_text())
+        data["config"]["train"]["steps"] = steps
+        write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
+        with open(self.run / "changes.jsonl", "a") as f:
+            f.write(json.dumps({"at_step": done, "key": "train.steps", "from": old, "to": steps,
+                                "time": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+        self._say(f"train.steps: {old} -> {steps} from step {done} (recorded in {self.run / 'changes.jsonl'})")
+        return config.model_copy(update={"train": config.train.model_copy(update={"steps": steps})})
 
     def _claim(self, resume: bool) -> FolderLock:
         """Hold the run folder's lock for the run's life; a fresh run also needs a folder that no
@@ -429,6 +469,7 @@ class Trainer:
         if self.main:
             self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
                                                 {"world": self.world, "parallel": self.cfg.train.parallel},
-                                                self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints)
+                                                self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints,
+                                                config_text=self.config_text)
         if self.world > 1:
             dist.barrier()
