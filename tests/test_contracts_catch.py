@@ -17,7 +17,7 @@ from wamkit.components.targets import ActionFlowTarget
 from wamkit.components.teachers.classic import LKTracker
 from wamkit.core.interfaces import ComponentConfig, LatentCodec
 from wamkit.core.registry import load_registry
-from wamkit.testing import ContractError, contract_cases
+from wamkit.testing import ContractEnv, ContractError, contract_cases
 
 
 class LeakyMask(UncondMask):
@@ -169,9 +169,13 @@ def broken_registry():
     return load_registry(extra=(BrokenPlugin,))
 
 
+_ENVS: dict[int, ContractEnv] = {}
+
+
 def _failures(reg, cls):
+    env = _ENVS.setdefault(id(reg), ContractEnv(registry=reg))  # one env: shared in-model runs
     failed = {}
-    for _, name, check in contract_cases(components=[cls], registry=reg):
+    for _, name, check in contract_cases(components=[cls], registry=reg, env=env):
         try:
             check(cls)
         except ContractError as exc:

@@ -246,8 +246,8 @@ def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_pat
     assert ("wamkit train: plugin 'boomplug' failed in target 'boom' (Boom.loss) at model.targets.boom: "
             "RuntimeError: kaboom") in r.stderr
     assert "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "wamkit", "--debug", *args], env=env, capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run([sys.executable, "-m", "wamkit", "--debug", *args, "--set", "train.name=again"], env=env,
+                       capture_output=True, text=True, timeout=600)  # (the failed run's folder is not reused)
     assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr
 
 

@@ -1,5 +1,6 @@
-"""Preemption and process hygiene: SIGTERM saves and exits 4, SIGKILL leaves no worker behind,
-the resumed run equals the uninterrupted one bit for bit; one writer per run or results folder."""
+"""Preemption and process hygiene: a group SIGTERM saves and exits 4 and the resumed run equals
+the uninterrupted one bit for bit, a SIGKILLed trainer leaves no worker behind; one writer per run
+or results folder; resume refuses an edited config."""
 
 from __future__ import annotations
 
@@ -94,20 +95,47 @@ def test_sigterm_saves_and_resume_is_exact_and_no_process_is_left(tmp_path, tiny
     stopped = int(text.split("stopped by SIGTERM after step ")[1].split(";")[0])
     assert stopped < 12 and (cut / "checkpoints" / f"{stopped:07d}").is_dir()
 
-    # a resumed run killed outright (no chance to clean up) leaves no worker behind either
-    p = start(["--resume", str(cut)], log)
-    wait_for_steps(p, cut / "metrics.jsonl", stopped + 2)
-    helpers = descendants(p.pid)
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait(timeout=60)
-    assert helpers and gone_within(helpers, 10) == set(), "workers outlived a SIGKILLed trainer"
-
-    done = subprocess.run([sys.executable, "-m", "wamkit", "train", "--resume", str(cut)], env=ENV,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
+    assert main(["train", "--resume", str(cut)]) == 0
     a = load_file(str(runs / "full" / "checkpoints" / "0000012" / "model.safetensors"))
     b = load_file(str(cut / "checkpoints" / "0000012" / "model.safetensors"))
     assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a), "resume after preemption is not exact"
+
+
+LOADER = """
+import sys, time
+import torch
+from types import SimpleNamespace
+from wamkit.runtime.train.pipeline import make_loader
+
+class Slow(torch.utils.data.Dataset):
+    def __len__(self):
+        return 64
+    def __getitem__(self, i):
+        time.sleep(0.5)
+        return {"x": torch.zeros(1)}
+
+if __name__ == "__main__":
+    t = SimpleNamespace(batch_size=1, seed=0, num_workers=2)
+    it = iter(make_loader(Slow(), t, 0, 64))
+    next(it)
+    print("ready", flush=True)
+    time.sleep(600)
+"""
+
+
+def test_loader_workers_die_with_a_sigkilled_trainer(tmp_path):
+    """The training loader's workers (children of a forkserver, not of the trainer) watch the
+    trainer's pid: a trainer killed outright leaves none behind."""
+    script = tmp_path / "loader.py"
+    script.write_text(LOADER)
+    p = subprocess.Popen([sys.executable, str(script)], env=ENV, stdout=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    assert p.stdout.readline().strip() == "ready"
+    helpers = descendants(p.pid)
+    assert len(helpers) >= 3  # forkserver (+ its resource tracker) and two workers
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(timeout=60)
+    assert gone_within(helpers, 10) == set(), "loader workers outlived a SIGKILLed trainer"
 
 
 def test_a_second_writer_is_refused_with_one_line(tmp_path, tiny_data, capsys):

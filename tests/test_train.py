@@ -99,6 +99,16 @@ def test_resume_with_a_mismatching_checkpoint_is_refused(tmp_path, dataset):
     data["config"]["model"]["dims"]["num_layers"] = 2
     (run / "config.yaml").write_text(yaml.safe_dump(data))
     before = (run / "metrics.jsonl").read_text()
+    # the edited run config is refused first, naming the change
+    with pytest.raises(TrainingError, match=r"differs from the config checkpoint 0000003 was trained with "
+                                            r"\(model.dims.num_layers: 4 -> 2\)"):
+        Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)
+    # a checkpoint whose weights do not fit the model (its own config edited too) is refused by shape
+    ckpt_cfg = run / "checkpoints" / "0000003" / "config.yaml"
+    ckpt_cfg.write_text((run / "config.yaml").read_text())
+    state = ck.read_trainer_state(run / "checkpoints" / "0000003")
+    state["config_identity"] = ck.config_identity(data["config"])
+    (run / "checkpoints" / "0000003" / "trainer.json").write_text(__import__("json").dumps(state))
     with pytest.raises(CheckpointError, match="does not match the model"):
         Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)
     assert (run / "metrics.jsonl").read_text() == before

@@ -28,15 +28,17 @@ __all__ = ["CHECKS", "ContractEnv", "ContractError", "contract_cases", "parametr
            "tiny_context", "tiny_geometry"]
 
 
-def contract_cases(kind: str | None = None, components: Iterable[type] | None = None, registry=None):
-    """``(component class, check name, bound check)`` for every applicable pair."""
+def contract_cases(kind: str | None = None, components: Iterable[type] | None = None, registry=None,
+                   env: ContractEnv | None = None):
+    """``(component class, check name, bound check)`` for every applicable pair (``env``: share
+    one environment, and so its in-model runs, across calls)."""
     from wamkit.core.registry import registry as live
 
     reg = registry or live()
     if components is None:
         kinds = [kind] if kind else list(CHECKS)
         components = [e.obj for k in kinds for e in reg.entries(k)]
-    env = ContractEnv(registry=reg)
+    env = env or ContractEnv(registry=reg)
     for cls in components:
         for check in CHECKS[cls.kind]:
             yield cls, check.__name__, partial(_run, check, env)
