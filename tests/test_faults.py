@@ -49,3 +49,76 @@ def test_a_preset_whose_name_is_not_a_folder_name_is_refused(tmp_path):
     (tmp_path / "p.yaml").write_text("name: ../up\n")
     with pytest.raises(PluginError, match=r"preset name '../up' must be letters, digits"):
         preset_name(tmp_path / "p.yaml", None, "someplugin")
+
+
+def test_values_the_run_cannot_honour_are_refused_in_one_line(capsys):
+    code, lines = _run(capsys, "check", "--preset", "fast-wam", "--set", "data.prompt_template=Do {what} now")
+    assert code == 2 and lines == ["data.prompt_template: unknown placeholder {what} in 'Do {what} now' (allowed: "
+                                   "{task}; write {{ or }} for a literal brace) (got 'Do {what} now')"]
+    for argv in (["train", "--preset", "fast-wam", "--stop-after", "-1"],
+                 ["eval", "--checkpoint", "expert", "--threads", "0"], ["eval", "--checkpoint", "expert", "--episodes", "x"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "error: argument" in err and "Traceback" not in err
+
+
+def test_cuda_without_a_gpu_is_refused_naming_the_field(tmp_path):
+    import torch
+
+    from wamkit.runtime.train.trainer import RunRefused, _device
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    with pytest.raises(RunRefused, match=r"train.device: 'cuda', but torch .* sees no CUDA device here"):
+        _device(type("T", (), {"device": "cuda"})())
+
+
+def test_a_torn_metrics_line_and_replayed_rows_are_dropped_on_resume(tmp_path):
+    from wamkit.runtime.train.checkpoint import trim_metrics
+
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"step": 1, "loss": 2}\n{"step": 2, "loss": 1}\n{"step": 3, "loss": 0.5}\n{"step": 4, "lo')
+    assert trim_metrics(path, 2) == 2
+    assert path.read_text() == '{"step": 1, "loss": 2}\n{"step": 2, "loss": 1}\n'
+
+
+def test_a_damaged_episode_result_is_named_and_run_again(tmp_path):
+    from wamkit.runtime.eval.harness import _episode_done
+
+    said = []
+    good, torn = tmp_path / "good.json", tmp_path / "torn.json"
+    good.write_text('{"success": true, "steps": 12}')
+    torn.write_text('{"success": tr')
+    assert _episode_done(good, said.append) and said == []
+    assert not _episode_done(torn, said.append) and not torn.exists()
+    assert said[0].startswith(f"eval: {torn} is damaged (JSONDecodeError") and said[0].endswith("running that episode again")
+
+
+def test_a_policy_that_emits_non_finite_actions_is_an_error_not_a_failure(tmp_path):
+    import numpy as np
+
+    from wamkit.runtime.eval.harness import run_episode
+    from wamkit.runtime.eval.protocol import PolicyError
+
+    class NaNPolicy:
+        name = "nan"
+
+        def reset(self):
+            pass
+
+        def act(self, observation):
+            return np.full(4, np.nan)
+
+    class OneStepEnv:
+        instruction = "x"
+
+        def reset(self, seed):
+            return {}
+
+        def step(self, action):
+            raise AssertionError("a non-finite action must never reach the simulator")
+
+    with pytest.raises(PolicyError, match=r"policy 'nan' returned a non-finite action at step 1 of reach-v3 episode 0"):
+        run_episode(NaNPolicy(), OneStepEnv(), "reach-v3", "clean", 0, 0, 5, False)

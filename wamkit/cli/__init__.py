@@ -36,6 +36,21 @@ def add_config_args(p: argparse.ArgumentParser, preset_required: bool = False) -
                    help="override one value, e.g. --set train.lr=3e-4 (repeatable, applied last)")
 
 
+def count(minimum: int = 1):
+    """An argparse ``type`` for a whole number ≥ ``minimum`` (a clear usage error otherwise)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below {minimum}")
+        return value
+
+    return parse
+
+
 def config_from_args(args: argparse.Namespace) -> Any:
     from wamkit.core.config.presets import resolve
 

@@ -9,7 +9,7 @@ import platform
 import sys
 from importlib import metadata
 
-from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_STOPPED, EXIT_USAGE, Command, add_config_args, config_from_args
+from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_STOPPED, EXIT_USAGE, Command, add_config_args, config_from_args, count
 from wamkit.core.hookspecs import hookimpl
 
 # --------------------------------------------------------------------------- presets
@@ -169,9 +169,9 @@ def _info_run(args: argparse.Namespace) -> int:
 def _train_args(p: argparse.ArgumentParser) -> None:
     add_config_args(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its saved config and last checkpoint")
-    p.add_argument("--stop-after", type=int, metavar="STEP",
+    p.add_argument("--stop-after", type=count(1), metavar="STEP",
                    help="stop with a checkpoint after this step (continue later with --resume)")
-    p.add_argument("--steps", type=int, metavar="N",
+    p.add_argument("--steps", type=count(1), metavar="N",
                    help="with --resume: train to N steps in all (recorded in the run's changes.jsonl)")
 
 
@@ -264,7 +264,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="simulator (default: metaworld; libero needs the `libero` extra and its assets, "
                         "tasks as <suite>/<task id>)")
     p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), metavar="TASK", help="tasks to run")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per task and cell (default: 10)")
+    p.add_argument("--episodes", type=count(1), default=10, help="episodes per task and cell (default: 10)")
     p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
                    help="standard: the clean scene; robustness: clean + every perturbation axis and level")
     p.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES), metavar="AXIS",
@@ -272,13 +272,13 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--levels", nargs="+", type=int, default=list(LEVELS), choices=list(LEVELS),
                    help="perturbation levels (default: 1 2 3)")
     p.add_argument("--out", metavar="DIR", help="results dir (default: <run>/eval-<suite>, or runs/eval/<name>-<suite>)")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+    p.add_argument("--workers", type=count(0), default=min(2, os.cpu_count() or 1),
                    help="parallel worker processes, each with the policy loaded once (0: in this process)")
-    p.add_argument("--threads", type=int, help="torch threads per worker (default: CPU cores / workers); "
+    p.add_argument("--threads", type=count(1), help="torch threads per worker (default: CPU cores / workers); "
                                                  "keep workers x threads <= cores, oversubscribed CPUs thrash")
-    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (default: 200)")
+    p.add_argument("--max-steps", type=count(1), default=200, help="step limit per episode (default: 200)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
-    p.add_argument("--videos", type=int, default=1, help="episodes per task and cell saved as MP4 (default: 1)")
+    p.add_argument("--videos", type=count(0), default=1, help="episodes per task and cell saved as MP4 (default: 1)")
     p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
                                                 "(default: half the action horizon)")
     p.add_argument("--ensemble", type=float, metavar="M",

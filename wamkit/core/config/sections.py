@@ -55,6 +55,18 @@ class DataConfig(_Section):
         default="A video recorded from a robot's point of view executing the following instruction: {task}",
         description="Template that turns the task string into the text prompt.")
 
+    @field_validator("prompt_template")
+    @classmethod
+    def _template(cls, v: str) -> str:
+        try:
+            v.format(task="a task")
+        except (KeyError, IndexError) as exc:
+            raise ValueError(f"unknown placeholder {{{exc.args[0]}}} in {v!r} (allowed: {{task}}; write {{{{ or }}}} "
+                             f"for a literal brace)") from None
+        except ValueError as exc:
+            raise ValueError(f"{v!r} is not a format string ({exc}; allowed placeholder: {{task}})") from None
+        return v
+
     @model_validator(mode="after")
     def _window(self) -> "DataConfig":
         if (self.num_frames - 1) % self.video_stride:

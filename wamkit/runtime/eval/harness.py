@@ -128,6 +128,9 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
         t0 = time.perf_counter()
         action = policy.act(obs)
         act_ms.append((time.perf_counter() - t0) * 1000)
+        if not np.isfinite(np.asarray(action, dtype=np.float64)).all():
+            raise PolicyError(f"policy {getattr(policy, 'name', '?')!r} returned a non-finite action at step {steps} "
+                              f"of {task} episode {episode} ({cell}): {np.asarray(action).tolist()}")
         digest.update(np.asarray(action, dtype=np.float32).tobytes())
         obs, success, done = env.step(action)
         snap(obs)
@@ -211,6 +214,8 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
             try:
                 rec, frames = runner(job)
                 results.put(("ok", job, rec, frames))
+            except PolicyError as exc:  # a known fault: its message says what and where
+                results.put(("error", job, str(exc), None))
             except Exception:
                 results.put(("error", job, traceback.format_exc(), None))
     except Exception:
@@ -225,6 +230,23 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
 
 def episode_path(out: Path, cell: str, task: str, episode: int) -> Path:
     return out / "episodes" / cell / task / f"{episode:03d}.json"
+
+
+def _episode_done(path: Path, log: Callable[[str], None]) -> bool:
+    """Whether ``path`` holds a complete episode result; a damaged one (a torn write from before
+    results were atomic, a truncated copy) is named, removed and run again."""
+    if not path.is_file():
+        return False
+    try:
+        rec = json.loads(path.read_text())
+        if isinstance(rec, dict) and isinstance(rec.get("success"), bool) and "steps" in rec:
+            return True
+        why = "not an episode record"
+    except (OSError, ValueError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+    log(f"eval: {path} is damaged ({why}); running that episode again")
+    path.unlink()
+    return False
 
 
 def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
@@ -309,7 +331,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     for cell in spec.cells:
         for task in spec.tasks:
             for k in range(spec.episodes):
-                if not episode_path(out, cell, task, k).is_file():
+                if not _episode_done(episode_path(out, cell, task, k), log):
                     jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
                                  "record": k < spec.videos})
     total = len(spec.cells) * len(spec.tasks) * spec.episodes
@@ -377,7 +399,8 @@ def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
                 continue
             if status == "error":
                 where = f"episode {job['cell']}/{job['task']}/{job['episode']}" if job else "worker start-up"
-                raise EvalError(f"eval: {where} failed:\n{rec}")
+                raise EvalError(f"eval: {where} failed: {rec}" if "Traceback" not in rec
+                                else f"eval: {where} failed:\n{rec}")
             save(job, rec, frames)
             pending -= 1
     finally:

@@ -204,3 +204,24 @@ def check_resume(run: Path, ckpt: Path, allowed: tuple[str, ...] = ()) -> None:
         raise CheckpointError(f"{run / CONFIG_FILE} differs from the config checkpoint {ckpt.name} was trained with "
                               f"({shown}); a resumed run continues as it was trained: restore the file, or start a "
                               f"new run{hint}")
+
+
+def trim_metrics(path: Path, step: int) -> int:
+    """Keep the rows of ``metrics.jsonl`` up to ``step`` (a resumed run writes the later ones again)
+    and drop a torn last line (a process killed mid-write); returns how many lines were dropped."""
+    if not path.is_file():
+        return 0
+    keep, dropped = [], 0
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+            ok = isinstance(row, dict) and int(row.get("step", -1)) <= step
+        except (ValueError, TypeError):
+            ok = False
+        if ok:
+            keep.append(line)
+        else:
+            dropped += 1
+    if dropped:
+        write_text_atomic(path, "".join(f"{line}\n" for line in keep))
+    return dropped

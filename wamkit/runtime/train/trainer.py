@@ -61,6 +61,9 @@ def lr_lambda(total: int, warmup_frac: float, min_frac: float):
 
 
 def _device(cfg) -> torch.device:
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise RunRefused(f"train.device: 'cuda', but torch {torch.__version__} sees no CUDA device here; "
+                         f"set train.device=auto (CUDA when there is one) or cpu")
     if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()):
         rank = int(os.environ.get("LOCAL_RANK", 0))
         return torch.device("cuda", rank)
@@ -144,6 +147,11 @@ class Trainer:
             ck.restore_rng(state)
             self.step = state["step"]
             self.last_step_saved = self.step
+            if self.main:
+                dropped = ck.trim_metrics(self.run / "metrics.jsonl", self.step)
+                if dropped:
+                    self._say(f"metrics.jsonl: {dropped} line(s) after step {self.step} or torn dropped "
+                              f"(the resumed run writes them again)")
             self._say(f"resumed {self.run} at step {self.step} from {ckpt}")
         if self.main and not resume:
             self.run.mkdir(parents=True, exist_ok=True)
@@ -465,7 +473,12 @@ class Trainer:
 
     def save(self) -> None:
         self.last_step_saved = self.step
-        model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
+        model_state, optim_state = self._full_states()
+        bad = [k for k, v in model_state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if bad:  # never a normal checkpoint of broken weights
+            raise TrainingError(f"non-finite weights after step {self.step} ({', '.join(bad[:4])}"
+                                f"{', ...' if len(bad) > 4 else ''}); not saved; last good checkpoint: "
+                                f"{self.last_ckpt or 'none'}")  # collective under FSDP: every rank calls it
         if self.main:
             self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
                                                 {"world": self.world, "parallel": self.cfg.train.parallel},
