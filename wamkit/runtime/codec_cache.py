@@ -12,7 +12,6 @@ recipe never reuses stale weights, and every later run with the same inputs load
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any, Callable
