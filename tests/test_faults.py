@@ -122,3 +122,16 @@ def test_a_policy_that_emits_non_finite_actions_is_an_error_not_a_failure(tmp_pa
 
     with pytest.raises(PolicyError, match=r"policy 'nan' returned a non-finite action at step 1 of reach-v3 episode 0"):
         run_episode(NaNPolicy(), OneStepEnv(), "reach-v3", "clean", 0, 0, 5, False)
+
+
+def test_a_malformed_run_config_or_an_incomplete_checkpoint_is_one_line(tmp_path, capsys):
+    run = tmp_path / "r"
+    (run / "checkpoints" / "0000001").mkdir(parents=True)
+    (run / "config.yaml").write_text("config:\n  train: [1, 2\n")
+    code, lines = _run(capsys, "train", "--resume", str(run))
+    assert code == 2 and lines == [f"{run}/config.yaml: unreadable at line 3 (ParserError: while parsing a flow sequence)"]
+    (run / "checkpoints" / "0000001" / "trainer.json").write_text("{}")  # no weights beside it
+    (run / "last").write_text("0000001\n")
+    code, lines = _run(capsys, "eval", "--checkpoint", str(run), "--out", str(tmp_path / "e"))
+    assert code == 2 and lines == [f"wamkit eval: {run}: run has no complete checkpoint yet (`last` names no "
+                                   f"checkpoint folder with model.safetensors and trainer.json)"]

@@ -40,7 +40,7 @@ def latest(run: Path) -> Path | None:
     if not name or name in (".", "..") or "/" in name or "\\" in name:
         raise CheckpointError(f"{pointer}: names {name!r}, not a checkpoint folder inside {Path(run) / 'checkpoints'}")
     ckpt = Path(run) / "checkpoints" / name
-    return ckpt if (ckpt / "trainer.json").is_file() else None
+    return ckpt if (ckpt / "trainer.json").is_file() and (ckpt / "model.safetensors").is_file() else None
 
 
 def resolve(path: str | Path) -> tuple[Path, Path]:
@@ -57,7 +57,8 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
     elif (p / CONFIG_FILE).is_file():
         ckpt = latest(p)
         if ckpt is None:
-            raise CheckpointError(f"{p}: run has no complete checkpoint yet (no `last` pointer to a checkpoint)")
+            raise CheckpointError(f"{p}: run has no complete checkpoint yet (`last` names no checkpoint folder with "
+                                  f"model.safetensors and trainer.json)")
         # the config the weights were trained with travels with them; the run's own config.yaml may
         # have been edited since
         return (ckpt, ckpt) if _verified(ckpt) else (p, ckpt)

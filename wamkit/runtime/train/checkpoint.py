@@ -50,8 +50,13 @@ def read_run_config(run: Path) -> Any:
     path = run / "config.yaml"
     if not path.is_file():
         raise ConfigError([f"{run}: not a run directory (config.yaml missing)"])
-    data = yaml.safe_load(path.read_text()) or {}
-    if "config" not in data:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise ConfigError([f"{path}: unreadable{at} ({type(exc).__name__}: {str(exc).splitlines()[0]})"]) from None
+    if not isinstance(data, dict) or "config" not in data:
         raise ConfigError([f"{path}: no `config` section"])
     cfg = data["config"]
     lc = (cfg.get("model") or {}).get("latent_codec") if isinstance(cfg, dict) else None
