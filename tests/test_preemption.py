@@ -95,6 +95,12 @@ def test_sigterm_saves_and_resume_is_exact_and_no_process_is_left(tmp_path, tiny
     stopped = int(text.split("stopped by SIGTERM after step ")[1].split(";")[0])
     assert stopped < 12 and (cut / "checkpoints" / f"{stopped:07d}").is_dir()
 
+    # how a run executes may change on resume (here: no loader workers), what it computes may not
+    import yaml
+
+    data = yaml.safe_load((cut / "config.yaml").read_text())
+    data["config"]["train"]["num_workers"] = 0
+    (cut / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
     assert main(["train", "--resume", str(cut)]) == 0
     a = load_file(str(runs / "full" / "checkpoints" / "0000012" / "model.safetensors"))
     b = load_file(str(cut / "checkpoints" / "0000012" / "model.safetensors"))

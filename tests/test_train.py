@@ -154,9 +154,7 @@ def test_two_processes_match_one_with_the_same_global_batch(tmp_path, dataset):
     one = _overlay(tmp_path, dataset, steps=3, batch_size=4, save_every=3, name="one")
     two = _overlay(tmp_path, dataset, steps=3, batch_size=2, save_every=3, name="two")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(one)],
-                       capture_output=True, text=True, env=env, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
+    Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
                         "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(two)],
                        capture_output=True, text=True, env=env, timeout=600)
@@ -204,9 +202,7 @@ def test_fsdp_two_processes_match_one_and_resume(tmp_path, dataset):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29518",
                 "-m", "wamkit", "train"]
-    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(one)],
-                       capture_output=True, text=True, env=env, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
+    Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
     r = subprocess.run([*torchrun, "--preset", "fast-wam", "--config", str(fsdp), "--stop-after", "2"],
                        capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]

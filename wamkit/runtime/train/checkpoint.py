@@ -193,16 +193,22 @@ def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any,
     return [] if old == new else [(prefix.rstrip("."), old, new)]
 
 
+RUNTIME_KEYS = ("train.num_workers", "train.log_every", "train.tensorboard", "train.wandb")
+"""Run-config keys that change how a run is executed or logged, never what it computes (the data
+order and the noise do not depend on them): a resume may change them."""
+
+
 def check_resume(run: Path, ckpt: Path, allowed: tuple[str, ...] = ()) -> None:
     """Refuse to resume when the run's config.yaml is not what ``ckpt`` was trained with
-    (``allowed`` keys may differ: changes the caller makes on purpose)."""
+    (``allowed`` keys may differ: changes the caller makes on purpose; so may ``RUNTIME_KEYS``)."""
     state = read_trainer_state(ckpt)
     if "config_identity" not in state or not (ckpt / CONFIG_FILE).is_file():
         return  # written before checkpoints recorded their config
     now = config_section(run / CONFIG_FILE)
     if config_identity(now) == state["config_identity"]:
         return
-    changes = [c for c in config_changes(config_section(ckpt / CONFIG_FILE), now) if c[0] not in allowed]
+    changes = [c for c in config_changes(config_section(ckpt / CONFIG_FILE), now)
+               if c[0] not in allowed and c[0] not in RUNTIME_KEYS]
     if changes:
         shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in changes[:8]) + (" ..." if len(changes) > 8 else "")
         hint = " (to train longer, pass --steps N with --resume)" if any(k == "train.steps" for k, _, _ in changes) else ""
