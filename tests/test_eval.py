@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from proc_helpers import descendants
 
 from wamkit.runtime.data import demo
 from wamkit.runtime.eval.envs import MetaWorldEnv
@@ -287,22 +288,6 @@ def test_load_policy_and_cli(run, tmp_path):
     assert rec["instruction"] != demo.task_text("reach-v3")
 
 
-def _descendants(pid: int) -> set[int]:
-    kids: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        kids.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = set(), [pid]
-    while todo:
-        for k in kids.get(todo.pop(), []):
-            out.add(k)
-            todo.append(k)
-    return out
-
-
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
@@ -322,7 +307,7 @@ def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and not list((out / "episodes").glob("*/*/*.json")):
         time.sleep(0.5)
-    kids = _descendants(proc.pid)
+    kids = descendants(proc.pid)
     assert kids, "no worker processes found"
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -228,26 +228,42 @@ def register_targets(register):
 '''
 
 
-def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_path(tmp_path):
+def _train_with_plugin(tmp_path, name: str, source: str, model=None, data=None, **train):
+    """``run(*extra_args)`` of `wamkit train` (a subprocess) with plugin ``name`` installed from
+    ``source`` and a tiny run on a tiny dataset (``model``/``data`` merged into the overlay)."""
     import os
     import subprocess
     import sys
 
+    import yaml
     from model_helpers import run_overlay
     from wamkit.testing.datasets import write_tiny_dataset
 
-    site = _dist(tmp_path, "boomplug", BOOM)
-    data = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
-    overlay = run_overlay(tmp_path, data, {"targets": {"boom": {"type": "boom"}}}, steps=2, batch_size=2)
+    site = _dist(tmp_path, name, source)
+    overlay = run_overlay(tmp_path, write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12), model,
+                          steps=2, batch_size=2, **train)
+    if data:
+        cfg = yaml.safe_load(overlay.read_text())
+        cfg["data"].update(data)
+        overlay.write_text(yaml.safe_dump(cfg))
     env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}
-    args = ["train", "--preset", "fast-wam", "--config", str(overlay)]
-    r = subprocess.run([sys.executable, "-m", "wamkit", *args], env=env, capture_output=True, text=True, timeout=600)
+
+    def run(*extra, debug=False):
+        argv = [sys.executable, "-m", "wamkit", *(["--debug"] if debug else []), "train", "--preset", "fast-wam",
+                "--config", str(overlay), *extra]
+        return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+
+    return run
+
+
+def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_path(tmp_path):
+    run = _train_with_plugin(tmp_path, "boomplug", BOOM, {"targets": {"boom": {"type": "boom"}}})
+    r = run()
     assert r.returncode == 3, r.stderr[-2000:]
     assert ("wamkit train: plugin 'boomplug' failed in target 'boom' (Boom.loss) at model.targets.boom: "
             "RuntimeError: kaboom") in r.stderr
     assert "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "wamkit", "--debug", *args, "--set", "train.name=again"], env=env,
-                       capture_output=True, text=True, timeout=600)  # (the failed run's folder is not reused)
+    r = run("--set", "train.name=again", debug=True)  # (the failed run's folder is not reused)
     assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr
 
 
@@ -284,23 +300,9 @@ def register_field_producers(register):
 
 
 def test_an_error_in_plugin_code_inside_a_loader_worker_names_the_plugin_too(tmp_path):
-    import os
-    import subprocess
-    import sys
-
-    import yaml
-    from model_helpers import run_overlay
-    from wamkit.testing.datasets import write_tiny_dataset
-
-    site = _dist(tmp_path, "boomfieldplug", BOOM_FIELD)
-    data = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
-    overlay = run_overlay(tmp_path, data, steps=2, batch_size=2, num_workers=1)
-    cfg = yaml.safe_load(overlay.read_text())
-    cfg["data"]["fields"] = {"bad": {"type": "boom-field"}}
-    overlay.write_text(yaml.safe_dump(cfg))
-    env = {**os.environ, "PYTHONPATH": str(site), "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run([sys.executable, "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(overlay)],
-                       env=env, capture_output=True, text=True, timeout=600)
+    run = _train_with_plugin(tmp_path, "boomfieldplug", BOOM_FIELD, data={"fields": {"bad": {"type": "boom-field"}}},
+                             num_workers=1)
+    r = run()
     assert r.returncode == 3, r.stderr[-2000:]
     assert ("wamkit train: plugin 'boomfieldplug' failed in field_producer 'boom-field' (BoomField.produce) at "
             "data.fields.bad: RuntimeError: kaboom in a worker (in a data-loader worker)") in r.stderr, r.stderr[-2000:]
