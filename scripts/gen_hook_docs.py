@@ -26,9 +26,6 @@ OUTPUT = ROOT / "docs" / "hooks.md"
 if str(ROOT) not in sys.path:  # run from a checkout without an installed wamkit
     sys.path.insert(0, str(ROOT))
 
-POOLS = {"target": "model.targets.<name>", "teacher": "model.teachers.<name>", "field_producer": "data.fields.<name>"}
-"""Kinds configured as named instances (several per config) and where."""
-
 INTRO = """\
 # Hooks
 
@@ -132,7 +129,7 @@ def _preset_description(name: str, reg) -> str:
 def render() -> str:
     from wamkit.core import hookspecs
     from wamkit.core.component import Component
-    from wamkit.core.config.schema import SLOTS
+    from wamkit.core.config.schema import POOLS, SLOTS
     from wamkit.core.interfaces import KINDS
     from wamkit.core.registry import DEFAULT_PLUGINS, HOOK_KIND, load_registry
     from wamkit.testing.contracts import CHECKS
@@ -148,7 +145,7 @@ def render() -> str:
         lines = [f"## {spec.__name__}", "", body, "", f"* **register**: {param}"]
         if kind in KINDS:
             iface = KINDS[kind]
-            where = SLOTS[kind][0] if kind in SLOTS else POOLS[kind]
+            where = SLOTS[kind][0] if kind in SLOTS else f"{POOLS[kind]}.<name>"
             lines.append(f"* **Kind** `{kind}`; configured at `{where}`; interface `wamkit.api.{iface.__name__}` "
                          f"(`{iface.__module__}`).")
             lines += ["", f"`{iface.__name__}`: {_rst(inspect.getdoc(iface) or '')}", "",

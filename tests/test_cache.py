@@ -81,7 +81,7 @@ def test_a_dataset_regenerated_at_the_same_path_gets_new_cache_keys(tmp_path):
     root = tmp_path / "ds"
     write_tiny_dataset(root, episodes=1, frames=6, cameras=("c",))
     first = dataset_fingerprint(root)
-    assert dataset_fingerprint(root) == first  # memoised, and stable
+    assert dataset_fingerprint(root) == first  # stable
     import shutil
 
     shutil.rmtree(root)

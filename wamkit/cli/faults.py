@@ -25,16 +25,15 @@ def _roots(reg: Any) -> dict[str, str]:
 
 def _config_paths(config: Any, kind: str, name: str) -> list[str]:
     """Config paths whose component is ``kind`` ``name`` (``model.targets.depth``...)."""
-    from wamkit.core.config.schema import SLOTS
+    from wamkit.core.config.schema import POOLS, SLOTS
 
-    m, paths = config.model, []
-    if kind in SLOTS and getattr(getattr(m, kind, None), "type", None) == name:
+    paths = []
+    if kind in SLOTS and getattr(getattr(config.model, kind, None), "type", None) == name:
         paths.append(SLOTS[kind][0])
-    groups = {"target": ("model.targets", m.targets), "teacher": ("model.teachers", m.teachers),
-              "field_producer": ("data.fields", config.data.fields)}
-    if kind in groups:
-        prefix, items = groups[kind]
-        paths += [f"{prefix}.{k}" for k, v in items.items() if getattr(v, "type", None) == name]
+    if kind in POOLS:
+        section, field = POOLS[kind].split(".")
+        items = getattr(getattr(config, section), field)
+        paths += [f"{POOLS[kind]}.{k}" for k, v in items.items() if getattr(v, "type", None) == name]
     return paths
 
 

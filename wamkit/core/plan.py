@@ -237,16 +237,13 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
         raise ConfigError(problems)
     layout = TokenLayout.of(groups)
     out = Plan(geom, dims, codec_geometry(config, reg), policy, targets, producers, layout, tuple(rules), fields)
-    if not problems:  # the mask needs every group in place
-        try:
-            mask = out.mask()
-            check_mask(mask, layout, where=f"mask policy {policy.name!r}")
-            if policy.inference() != "joint":
-                check_inference_closed(mask, layout)
-        except MaskRuleError as exc:
-            problems.append(f"model.mask_policy: {exc}")
-    if problems:
-        raise ConfigError(problems)
+    try:  # the mask needs every group in place: the problems above were raised first
+        mask = out.mask()
+        check_mask(mask, layout, where=f"mask policy {policy.name!r}")
+        if policy.inference() != "joint":
+            check_inference_closed(mask, layout)
+    except MaskRuleError as exc:
+        raise ConfigError([f"model.mask_policy: {exc}"]) from None
     return out
 
 

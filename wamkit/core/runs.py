@@ -70,9 +70,10 @@ def config_identity(section: Any) -> str:
     """sha256 of a run config's ``config`` section (canonical JSON): what a checkpoint records
     of the config its weights were trained with."""
     import hashlib
-    import json
 
-    return hashlib.sha256(json.dumps(section, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+    from wamkit.core.cache import canonical
+
+    return hashlib.sha256(canonical(section).encode()).hexdigest()
 
 
 def config_section(path: Path) -> dict:

@@ -30,6 +30,7 @@ import torch
 
 from wamkit.core.component import Component
 from wamkit.core.config.presets import compose, validate
+from wamkit.core.config.schema import POOLS, SLOTS
 from wamkit.core.errors import ConfigError
 from wamkit.testing.failures import fail as _fail
 
@@ -50,9 +51,6 @@ BASES: dict[str, tuple[str, ...]] = {
     "field_producer": ("fast-wam",),
 }
 """Built-in presets each kind is substituted into (one of every inference mode for the model kinds)."""
-
-SLOTS = {"backbone": "backbone", "action_expert": "action_expert", "branch": "branch",
-         "mask_policy": "mask_policy", "latent_codec": "latent_codec", "text_encoder": "text_encoder"}
 
 
 # --------------------------------------------------------------------------- signatures
@@ -104,17 +102,14 @@ def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
             out.append((base, data))
             continue
         if cls.kind in SLOTS:
-            m[SLOTS[cls.kind]] = comp
+            m[_slot(cls.kind)] = comp
             if cls.kind == "text_encoder":  # the model's text width follows the encoder's
                 m.setdefault("dims", {})["text_dim"] = cls.width_of(env.config(cls))
-        elif cls.kind == "target":
-            m["targets"][cls.name] = comp
-        elif cls.kind == "teacher":
-            m.setdefault("teachers", {})[f"contract-{cls.name}"] = comp
-            if getattr(cls, "inputs", "rgb") == "depth":
+        else:  # a named instance beside the base's own (a target under its own name)
+            key = cls.name if cls.kind == "target" else f"contract-{cls.name}"
+            _pool(data, cls.kind, create=True)[key] = comp
+            if getattr(cls, "inputs", "rgb") == "depth":  # a depth teacher needs depth frames
                 data["data"]["depth"] = True
-        elif cls.kind == "field_producer":
-            data["data"].setdefault("fields", {})[f"contract-{cls.name}"] = comp
         out.append((f"{base} with it in place", data))
     plugin = reg.entry(cls.kind, cls.name).plugin
     for entry in reg.entries("preset"):
@@ -126,12 +121,27 @@ def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
+def _slot(kind: str) -> str:
+    """The key under ``model`` of a one-per-config kind (``model.backbone`` -> ``backbone``)."""
+    return SLOTS[kind][0].split(".", 1)[1]
+
+
+def _pool(data: dict, kind: str, create: bool = False) -> dict:
+    """The mapping of a raw config holding the named instances of ``kind`` (``create``: made
+    part of ``data`` when absent, so entries added to it stay)."""
+    section, field = POOLS[kind].split(".")
+    if not create:
+        return (data.get(section) or {}).get(field) or {}
+    sec = data.setdefault(section, {})
+    if sec.get(field) is None:
+        sec[field] = {}
+    return sec[field]
+
+
 def _uses(data: dict, cls) -> bool:
-    m, d = data.get("model", {}), data.get("data", {})
-    pools = {"target": m.get("targets", {}), "teacher": m.get("teachers", {}), "field_producer": d.get("fields", {})}
     if cls.kind in SLOTS:
-        return (m.get(SLOTS[cls.kind]) or {}).get("type") == cls.name
-    return any((v or {}).get("type") == cls.name for v in pools.get(cls.kind, {}).values())
+        return (data.get("model", {}).get(_slot(cls.kind)) or {}).get("type") == cls.name
+    return any((v or {}).get("type") == cls.name for v in _pool(data, cls.kind).values())
 
 
 def check_in_model(cls, env):

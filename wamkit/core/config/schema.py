@@ -30,6 +30,9 @@ SLOTS: dict[str, tuple[str, str | None]] = {
     "text_encoder": ("model.text_encoder", "minilm"),
 }
 
+# kind -> config path of the named instances of kinds a config holds several of
+POOLS: dict[str, str] = {"target": "model.targets", "teacher": "model.teachers", "field_producer": "data.fields"}
+
 
 def _check_tag(kind: str, names: list[str]):
     def check(value: Any) -> Any:

@@ -4,29 +4,16 @@ component config names (so new weights at the same path never serve old outputs)
 
 from __future__ import annotations
 
-import functools
 import hashlib
-import os
 from pathlib import Path
 from typing import Any
 
 
-@functools.lru_cache(maxsize=64)
-def _fingerprint(root: Path, chunk: int, stamp: tuple) -> str:
-    return _compute(root, chunk)
-
-
 def dataset_fingerprint(root: Path, chunk: int = 1 << 20) -> str:
-    """Memoised per process while the dataset's files keep their sizes and mtimes (see :func:`_compute`)."""
-    root = Path(root).expanduser().absolute()
-    return _fingerprint(root, chunk, _stamps(root))
-
-
-def _compute(root: Path, chunk: int = 1 << 20) -> str:
     """sha256 over a LeRobot dataset's content: every file under ``meta/`` and ``data/`` in
     full, and each video file's size with its first and last ``chunk`` bytes (the videos
     are large; their metadata and table rows change whenever they do)."""
-    root = Path(root)
+    root = Path(root).expanduser()
     h = hashlib.sha256()
     for path in sorted(p for p in root.rglob("*") if p.is_file()):
         rel = path.relative_to(root).as_posix()
@@ -43,16 +30,6 @@ def _compute(root: Path, chunk: int = 1 << 20) -> str:
                 f.seek(size - chunk)
                 h.update(f.read(chunk))
     return h.hexdigest()
-
-
-def _stamps(root: Path) -> tuple:
-    """(relative path, size, mtime) of every file under ``root``: what invalidates the memo."""
-    out = []
-    for dirpath, _, files in os.walk(root):
-        for name in files:
-            st = os.stat(os.path.join(dirpath, name))
-            out.append((os.path.relpath(os.path.join(dirpath, name), root), st.st_size, st.st_mtime_ns))
-    return tuple(sorted(out))
 
 
 def file_stamps(config: Any) -> dict[str, list]:

@@ -215,7 +215,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
                 rec, frames = runner(job)
                 results.put(("ok", job, rec, frames))
             except PolicyError as exc:  # a known fault: its message says what and where
-                results.put(("error", job, str(exc), None))
+                results.put(("fault", job, str(exc), None))
             except Exception:
                 results.put(("error", job, traceback.format_exc(), None))
     except Exception:
@@ -397,10 +397,9 @@ def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
                 if not any(p.is_alive() for p in procs):
                     raise EvalError(f"eval workers exited with {pending} episodes unfinished") from None
                 continue
-            if status == "error":
+            if status in ("error", "fault"):
                 where = f"episode {job['cell']}/{job['task']}/{job['episode']}" if job else "worker start-up"
-                raise EvalError(f"eval: {where} failed: {rec}" if "Traceback" not in rec
-                                else f"eval: {where} failed:\n{rec}")
+                raise EvalError(f"eval: {where} failed: {rec}" if status == "fault" else f"eval: {where} failed:\n{rec}")
             save(job, rec, frames)
             pending -= 1
     finally:

@@ -386,13 +386,11 @@ class Trainer:
             self._lock = None
 
     def __del__(self) -> None:
-        lock = getattr(self, "_lock", None)
-        if lock is not None:
-            lock.release()
+        if hasattr(self, "_lock"):
+            self.close()
 
-    def _stop_requested(self, stop: StopSignals) -> bool:
-        """Whether a stop signal arrived (on any rank: every rank stops after the same step)."""
-        flag = stop.signum is not None
+    def _any_rank(self, flag: bool) -> bool:
+        """``flag`` of any rank (every rank gets the same answer, so all take the same branch)."""
         if self.world > 1:
             t = torch.tensor([int(flag)], device=self.device if dist.get_backend() == "nccl" else "cpu")
             dist.all_reduce(t, op=dist.ReduceOp.MAX)
@@ -457,28 +455,30 @@ class Trainer:
                             f"{sps * t.batch_size * accum * self.world:.1f} samples/s")
                     bar.write(line, file=sys.stderr)
                     window_t0, window_steps = time.perf_counter(), 0
-            saved = self.step % t.save_every == 0 or self.step == end
-            if saved:
+            if self.step % t.save_every == 0 or self.step == end:
                 self.save()
-            if self._stop_requested(stop):
-                self._stop_now(stop, saved)
+            if self._any_rank(stop.signum is not None):  # every rank stops after the same step
+                self._stop_now(stop)
                 break
         return last
 
-    def _stop_now(self, stop: StopSignals, saved: bool = False) -> None:
-        """Checkpoint the last completed step (unless just saved) and record why training stopped."""
-        if not saved and self.last_step_saved != self.step:
+    def _stop_now(self, stop: StopSignals) -> None:
+        """Checkpoint the last completed step (unless it is saved) and record why training stopped."""
+        if self.last_step_saved != self.step:
             self.save()
         self.stopped_by = stop.name or "a stop signal on another rank"
 
     def save(self) -> None:
         self.last_step_saved = self.step
-        model_state, optim_state = self._full_states()
-        bad = [k for k, v in model_state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
-        if bad:  # never a normal checkpoint of broken weights
-            raise TrainingError(f"non-finite weights after step {self.step} ({', '.join(bad[:4])}"
+        # never a normal checkpoint of broken weights; each rank checks what it holds (a shard
+        # under FSDP) and all ranks agree before the collective below
+        bad = [n for n, p in self.model.named_parameters()
+               if not torch.isfinite(p.to_local() if hasattr(p, "to_local") else p).all()]
+        if self._any_rank(bool(bad)):
+            raise TrainingError(f"non-finite weights after step {self.step} ({', '.join(bad[:4]) or 'on another rank'}"
                                 f"{', ...' if len(bad) > 4 else ''}); not saved; last good checkpoint: "
-                                f"{self.last_ckpt or 'none'}")  # collective under FSDP: every rank calls it
+                                f"{self.last_ckpt or 'none'}")
+        model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
         if self.main:
             self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
                                                 {"world": self.world, "parallel": self.cfg.train.parallel},
