@@ -97,7 +97,7 @@ def test_tiny_checkpoint_loads_in_every_format(tmp_path, ckpt, name, nested):
 def test_torch_load_is_weights_only(tmp_path):
     path = tmp_path / "evil.pth"
     torch.save({"model": {"x": torch.zeros(1)}, "extra": object()}, str(path))
-    with pytest.raises(CheckpointError, match="weights_only=True"):
+    with pytest.raises(CheckpointError, match="holds objects other than tensors, which wamkit does not unpickle"):
         read_state_dict(path)
 
 

@@ -150,21 +150,43 @@ def test_cli_refuses_to_overwrite_a_run_and_plots(tmp_path, dataset):
 
 
 @pytest.mark.slow
-def test_two_processes_match_one_with_the_same_global_batch(tmp_path, dataset):
-    one = _overlay(tmp_path, dataset, steps=3, batch_size=4, save_every=3, name="one")
-    two = _overlay(tmp_path, dataset, steps=3, batch_size=2, save_every=3, name="two")
+def test_two_processes_match_one_and_a_signal_to_one_rank_stops_both(tmp_path, dataset):
+    """DDP at half the per-rank batch equals one process; SIGTERM to rank 1 alone stops both
+    ranks after the same step with one checkpoint, and the resumed run still equals the reference."""
+    import signal
+    import time
+
+    from proc_helpers import descendants
+
+    one = _overlay(tmp_path, dataset, steps=10, batch_size=4, save_every=10, log_every=1, name="one")
+    two = _overlay(tmp_path, dataset, steps=10, batch_size=2, save_every=10, log_every=1, name="two")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+                "-m", "wamkit", "train"]
     Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
-                        "-m", "wamkit", "train", "--preset", "fast-wam", "--config", str(two)],
-                       capture_output=True, text=True, env=env, timeout=600)
+    run = tmp_path / "runs" / "two"
+    proc = subprocess.Popen([*torchrun, "--preset", "fast-wam", "--config", str(two)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
+    deadline = time.monotonic() + 300
+    while not ((run / "metrics.jsonl").is_file() and len((run / "metrics.jsonl").read_text().splitlines()) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, "DDP training ended before step 2"
+        time.sleep(0.05)
+    rank1 = [p for p in descendants(proc.pid) if b"RANK=1\x00" in Path(f"/proc/{p}/environ").read_bytes()
+             and b"LOCAL_RANK=1" in Path(f"/proc/{p}/environ").read_bytes()]
+    os.kill(min(rank1), signal.SIGTERM)  # the rank itself (its loader workers, if any, are its children)
+    out, _ = proc.communicate(timeout=300)
+    assert "exitcode  : 4" in out or "exitcode: 4" in out, out[-3000:]  # torchrun reports the ranks' exit status
+    assert "stopped by SIGTERM" in out and "stopped by a stop signal on another rank" in out  # rank 1, rank 0
+    stopped = _losses(run)[-1][0]
+    assert 2 <= stopped < 10 and ck.latest(run).name == f"{stopped:07d}"
+    r = subprocess.run([*torchrun, "--resume", str(run)], capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    la, lb = _losses(tmp_path / "runs" / "one"), _losses(tmp_path / "runs" / "two")
-    assert [s for s, *_ in la] == [s for s, *_ in lb] == [1, 2, 3]
+    la, lb = _losses(tmp_path / "runs" / "one"), _losses(run)
+    assert [s for s, *_ in la] == [s for s, *_ in lb] == list(range(1, 11))
     for a, b in zip(la, lb):
         assert a[1:] == pytest.approx(b[1:], rel=1e-5, abs=1e-6)
     wa = load_file(str(ck.latest(tmp_path / "runs" / "one") / "model.safetensors"))
-    wb = load_file(str(ck.latest(tmp_path / "runs" / "two") / "model.safetensors"))
+    wb = load_file(str(ck.latest(run) / "model.safetensors"))
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 

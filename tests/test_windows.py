@@ -114,5 +114,5 @@ def test_missing_and_corrupt_datasets(tmp_path, tiny):
     broken = tmp_path / "broken"
     shutil.copytree(tiny, broken)
     (broken / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v3.0"}))
-    with pytest.raises(DatasetError, match=r"dataset 'test/tiny' at .*broken: cannot be opened"):
+    with pytest.raises(DatasetError, match=r"dataset 'test/tiny' at .*broken: .*meta/info.json has no 'features' table"):
         WindowDataset(_cfg(), [Source(broken, "test/tiny")])

@@ -306,7 +306,7 @@ def test_imagine_writes_the_models_sample_not_the_data(tiny_run, tmp_path):
     b = imagine(tiny_run, tmp_path / "b", clips=2, split="train", seed=0, steps=3, log=lambda m: None)
     c = imagine(tiny_run, tmp_path / "c", clips=2, split="train", seed=1, steps=3, log=lambda m: None)
     early = sorted((tiny_run / "checkpoints").iterdir())[0]
-    d = imagine(tiny_run, tmp_path / "d", clips=2, split="train", seed=0, steps=3, checkpoint=early, log=lambda m: None)
+    imagine(tiny_run, tmp_path / "d", clips=2, split="train", seed=0, steps=3, checkpoint=early, log=lambda m: None)
     fa, fb, fc, fd = (frames(tmp_path / x) for x in "abcd")
     assert fa.keys() == {"clip-000.png", "clip-001.png"} and all((tmp_path / "a" / f"clip-00{i}.mp4").stat().st_size > 0
                                                                   for i in range(2))

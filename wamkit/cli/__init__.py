@@ -119,12 +119,28 @@ def _known_error(args: argparse.Namespace, exc: Exception) -> int:
             print(line, file=sys.stderr)
         return EXIT_USAGE
     if isinstance(exc, (MaskRuleError, ValueError, UnknownComponent)):
-        print(f"wamkit {args.command}: {exc}", file=sys.stderr)
+        print(f"wamkit {args.command}: {_message(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    if isinstance(exc, OSError):  # a file or folder the run needs and the system refuses
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"wamkit {args.command}: {exc.strerror or exc}{where} (wamkit --debug {args.command} ... shows "
+              f"the traceback)", file=sys.stderr)
+        return EXIT_FAIL
     if isinstance(exc, PluginError):
         print(f"wamkit: plugin error: {exc}", file=sys.stderr)
         return EXIT_PLUGIN
     raise exc
+
+
+def _message(exc: BaseException) -> str:
+    """The error's own message; for one a DataLoader worker re-raised here (its message is the
+    worker's traceback), the original error line."""
+    text = str(exc)
+    if "Original Traceback" not in text:
+        return text
+    last = [line for line in text.splitlines() if line.strip()][-1].strip()
+    name = type(exc).__name__
+    return last.split(f"{name}: ", 1)[1] + " (in a data-loader worker)" if f"{name}: " in last else last
 
 
 def entry() -> None:  # pragma: no cover

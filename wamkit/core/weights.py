@@ -20,7 +20,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 import torch
 import torch.nn.functional as F
@@ -61,6 +61,35 @@ def read_shapes(files: Iterable[Path]) -> dict[str, tuple[tuple[int, ...], Path]
         except Exception as exc:  # corrupt header, truncated file...
             raise CheckpointError(f"{f}: not a readable safetensors file ({exc})") from exc
     return out
+
+
+def read_tensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """Every tensor of one safetensors file; a damaged or truncated file is a
+    :class:`CheckpointError` that names it."""
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(str(path))
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({type(exc).__name__}: {exc})") from None
+
+
+def read_torch_weights(path: str | os.PathLike) -> Any:
+    """A torch-pickled weights file, loaded with ``weights_only=True`` (tensors and plain
+    containers only); a damaged file, or one that needs arbitrary unpickling, is a
+    :class:`CheckpointError` that names it (never advice to load it unsafely)."""
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such file") from None
+    except Exception as exc:
+        import pickle
+
+        why = ("holds objects other than tensors, which wamkit does not unpickle"
+               if isinstance(exc, pickle.UnpicklingError) and "Weights only load failed" in str(exc)
+               else f"damaged or not a torch weights file ({type(exc).__name__}: "
+                    f"{(str(exc).strip().splitlines() or [''])[0].split('. ')[0]})")
+        raise CheckpointError(f"{path}: {why}") from None
 
 
 def check_keys(expected: Mapping[str, torch.Tensor], found: Mapping[str, tuple[int, ...]], where: str,
@@ -116,7 +145,14 @@ def save_atomic(tensors: Mapping[str, torch.Tensor], path: str | os.PathLike,
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp, metadata=dict(metadata or {}))
+        try:
+            save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp,
+                      metadata=dict(metadata or {}))
+        except Exception as exc:  # safetensors reports a failed write as its own error type
+            io = re.search(r"I/O error: (.*) \(os error (\d+)\)", str(exc))
+            if io is None:
+                raise
+            raise OSError(int(io[2]), io[1], str(path)) from exc
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -108,15 +108,13 @@ class WorldActionModel(nn.Module):
         present, every shape equal, all named otherwise, nothing loaded — then re-derive what is
         initialised from the backbone (the branch's hot-start copy, an action expert with
         ``init: from-backbone``)."""
-        from safetensors.torch import load_file
-
-        from wamkit.core.weights import check_keys, read_shapes
+        from wamkit.core.weights import check_keys, read_shapes, read_tensors
 
         file = Path(ckpt) / "model.safetensors"
         found = {k: s for k, (s, _) in read_shapes([file]).items() if k.startswith(self.INIT_PREFIXES)}
         expected = {k: v for k, v in self.state_dict().items() if k.startswith(self.INIT_PREFIXES)}
         check_keys(expected, found, where=f"model.init_from {file}")
-        tensors = {k: v for k, v in load_file(str(file)).items() if k.startswith(self.INIT_PREFIXES)}
+        tensors = {k: v for k, v in read_tensors(file).items() if k.startswith(self.INIT_PREFIXES)}
         missing, _ = self.load_state_dict(tensors, strict=False)
         assert not set(expected) & set(missing)
         if self.branch is not None:

@@ -56,6 +56,7 @@ from pydantic import Field, field_validator
 
 from wamkit.core.interfaces import BuildContext, ComponentConfig, Teacher
 from wamkit.core.io import model_folder_problem
+from wamkit.core.weights import read_torch_weights
 
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -453,7 +454,7 @@ class EfficientNetLite0Teacher(Teacher):
         net._blocks = net._blocks[:n_blocks]
         for head in ("_conv_head", "_bn1", "_avg_pooling", "_dropout", "_fc"):
             delattr(net, head)
-        state = torch.load(str(path), map_location="cpu", weights_only=True)
+        state = read_torch_weights(path)
         keep = {k: v for k, v in state.items() if k in net.state_dict()}
         missing = sorted(set(net.state_dict()) - set(keep))
         if missing:

@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from wamkit.core.weights import CheckpointError, check_keys
+from wamkit.core.weights import CheckpointError, check_keys, read_tensors, read_torch_weights
 
 POSENC_DEGREES = 10
 """Octaves of the displacement encoding (2⁰ … 2⁹), as the official model."""
@@ -369,16 +369,8 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     with ``weights_only=True``; a dict nested under ``"model"`` is unwrapped)."""
     path = Path(path)
     if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        try:
-            return load_file(str(path))
-        except Exception as exc:
-            raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from exc
-    try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"{path}: not a torch state dict loadable with weights_only=True ({exc})") from exc
+        return read_tensors(path)
+    obj = read_torch_weights(path)
     if isinstance(obj, Mapping) and isinstance(obj.get("model"), Mapping):
         obj = obj["model"]
     if not isinstance(obj, Mapping):

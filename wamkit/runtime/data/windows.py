@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from wamkit.core.config.sections import DataConfig
+from wamkit.runtime.data.layout import check_layout
 from wamkit.runtime.data.normalize import Normalizer, compute_stats
 
 
@@ -44,8 +45,13 @@ def _open(src: Source, delta: dict[str, list[float]] | None):
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    where = f"dataset {src.repo_id!r} at {src.root}"
     if not (src.root / "meta" / "info.json").is_file():
-        raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: no LeRobot dataset there (meta/info.json missing)")
+        raise DatasetError(f"{where}: no LeRobot dataset there (meta/info.json missing)")
+    try:
+        check_layout(src.root, where)
+    except ValueError as exc:
+        raise DatasetError(str(exc)) from None
     try:
         return LeRobotDataset(src.repo_id, root=src.root, delta_timestamps=delta)
     except DatasetError:
@@ -173,7 +179,7 @@ class WindowDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         d, local = self.locate(index)
-        item = self.datasets[d][local]
+        item = self._read(d, local)
         video, video_pad = self._frames(item)
         state = item[self.cfg.state_key]
         if self.cfg.state_key in self.columns:  # read at several offsets: the current frame's
@@ -194,6 +200,25 @@ class WindowDataset(Dataset):
             "task": task, "prompt": self.cfg.prompt_template.format(task=task),
             "dataset_index": d, "episode_index": int(item["episode_index"]), "frame_index": int(item["frame_index"]),
         }
+
+    def _read(self, d: int, local: int) -> dict[str, Any]:
+        """Row ``local`` of dataset ``d`` with its windows decoded; a failure names the episode,
+        the frame and the video files it reads."""
+        ds = self.datasets[d]
+        try:
+            return ds[local]
+        except Exception as exc:
+            src = self.sources[d]
+            try:
+                row = ds.hf_dataset[local]
+                ep, frame = int(row["episode_index"]), int(row["frame_index"])
+                files = ", ".join(str(ds.meta.get_video_file_path(ep, k)) for k in ds.meta.video_keys)
+                what = f"episode {ep} frame {frame} (videos {files})"
+            except Exception:  # the table itself is what failed
+                what = f"row {local}"
+            first = (str(exc).strip().splitlines() or [""])[0]
+            raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: {what} cannot be read "
+                               f"({type(exc).__name__}: {first})") from exc
 
     def _produce(self, name: str, p: Any, item: dict) -> dict[str, torch.Tensor]:
         window = {}

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from safetensors.torch import load_file
 
 from wamkit.core.io import write_text_atomic
 from wamkit.core.runs import CODEC_FILE, CONFIG_FILE, config_identity, config_section, latest, resolve  # noqa: F401
-from wamkit.core.weights import CheckpointError, check_keys, load_strict, read_shapes, safetensors_files, save_atomic
+from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
+                                 safetensors_files, save_atomic)
 
 
 def versions() -> dict[str, Any]:
@@ -115,17 +115,21 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     final = ckpts / f"{step:07d}"
     tmp = ckpts / f".tmp-{step:07d}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save_atomic(model_state, tmp / "model.safetensors", {"step": str(step)})
-    tensors, meta = _split(optimizer_state)
-    save_atomic(tensors, tmp / "optimizer.safetensors")
-    state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
-             "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
-    if config_text is not None:
-        state["config_identity"] = config_identity(yaml.safe_load(config_text)["config"])
-    write_text_atomic(tmp / "trainer.json", json.dumps(state))
-    write_text_atomic(tmp / "normalization.json", normalization_json)
-    _self_contained(run, tmp, config_text)
+    try:
+        tmp.mkdir(parents=True)
+        save_atomic(model_state, tmp / "model.safetensors", {"step": str(step)})
+        tensors, meta = _split(optimizer_state)
+        save_atomic(tensors, tmp / "optimizer.safetensors")
+        state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
+                 "torch_rng": torch.get_rng_state().tolist(), "rng": _rng_state()}
+        if config_text is not None:
+            state["config_identity"] = config_identity(yaml.safe_load(config_text)["config"])
+        write_text_atomic(tmp / "trainer.json", json.dumps(state))
+        write_text_atomic(tmp / "normalization.json", normalization_json)
+        _self_contained(run, tmp, config_text)
+    except OSError:  # disk full, folder not writable: free what was written, keep the last checkpoint
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -157,6 +161,20 @@ def read_trainer_state(ckpt: Path) -> dict[str, Any]:
         raise CheckpointError(f"{ckpt}: unreadable trainer state ({exc})") from None
 
 
+def check_readable(run: Path, ckpt: Path) -> None:
+    """Read the headers of everything resume loads from ``ckpt``, so a damaged file is named
+    before anything is built, with the run's earlier checkpoints to fall back on."""
+    try:
+        read_trainer_state(ckpt)
+        read_shapes([ckpt / "model.safetensors", ckpt / "optimizer.safetensors"])
+    except CheckpointError as exc:
+        earlier = sorted(p.name for p in (run / "checkpoints").iterdir()
+                         if p.is_dir() and not p.name.startswith(".") and p.name < ckpt.name)
+        hint = (f"; earlier checkpoints: {', '.join(earlier)} (write one's name into {run / 'last'} to resume "
+                f"from it)" if earlier else "; the run has no earlier checkpoint")
+        raise CheckpointError(f"{exc}{hint}") from None
+
+
 def load_model_weights(ckpt: Path, model: torch.nn.Module, param_names: list[str]) -> dict[str, Any]:
     """Check model keys/shapes and the optimizer's parameter set, then load the weights.
 
@@ -176,7 +194,7 @@ def load_model_weights(ckpt: Path, model: torch.nn.Module, param_names: list[str
 
 def optimizer_state(ckpt: Path, state: dict[str, Any]) -> dict[str, Any]:
     """The saved optimizer state, keyed by parameter name."""
-    return _join(load_file(str(ckpt / "optimizer.safetensors")), state["optimizer"])
+    return _join(read_tensors(ckpt / "optimizer.safetensors"), state["optimizer"])
 
 
 def restore_rng(state: dict[str, Any]) -> None:

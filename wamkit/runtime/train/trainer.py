@@ -103,6 +103,7 @@ class Trainer:
         if resume and ckpt is None:
             raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
         if resume:
+            ck.check_readable(self.run, ckpt)
             try:  # the run's config.yaml must be what the checkpoint was trained with
                 ck.check_resume(self.run, ckpt, ("train.steps",) if steps is not None else ())
             except CheckpointError as exc:
@@ -480,9 +481,14 @@ class Trainer:
                                 f"{self.last_ckpt or 'none'}")
         model_state, optim_state = self._full_states()  # collective under FSDP: every rank calls it
         if self.main:
-            self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
-                                                {"world": self.world, "parallel": self.cfg.train.parallel},
-                                                self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints,
-                                                config_text=self.config_text)
+            try:
+                self.last_ckpt = ck.save_checkpoint(self.run, self.step, model_state, optim_state, self.sched,
+                                                    {"world": self.world, "parallel": self.cfg.train.parallel},
+                                                    self.normalizer.to_json(), keep=self.cfg.train.keep_checkpoints,
+                                                    config_text=self.config_text)
+            except OSError as exc:
+                raise TrainingError(f"checkpoint of step {self.step} could not be written in {self.run / 'checkpoints'} "
+                                    f"({exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''}); "
+                                    f"last good checkpoint: {self.last_ckpt or 'none'}") from exc
         if self.world > 1:
             dist.barrier()
