@@ -51,6 +51,24 @@ class MixtureOfTransformers:
                 raise ValueError(f"expert {name!r} has {e.num_layers} layers, the model has {num_layers}")
         self.experts = dict(experts)
         self.num_layers = num_layers
+        self._schedules: dict[int, tuple[torch.Tensor, dict]] = {}  # id(mask) → (mask, per-layer plans)
+
+    # ------------------------------------------------------------------ per-geometry plans
+    def _plan(self, mask: torch.Tensor, key: tuple, build):
+        """What one layer needs that depends only on the geometry (active groups, runs of
+        experts, the mask block), built once per ``mask`` and ``key``. The memo holds the mask
+        it was built for (so an id is never reused while its entry lives) and keeps the few
+        most recent masks."""
+        entry = self._schedules.get(id(mask))
+        if entry is None or entry[0] is not mask:
+            if len(self._schedules) >= 8:
+                self._schedules.pop(next(iter(self._schedules)))
+            entry = self._schedules[id(mask)] = (mask, {})
+        plans = entry[1]
+        plan = plans.get(key)
+        if plan is None:
+            plan = plans[key] = build()
+        return plan
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -85,18 +103,18 @@ class MixtureOfTransformers:
         its block for the groups active there. ``enter(layer, states)`` may add expert
         states before a layer (a branch forking from the backbone)."""
         cache = KVCache() if record else None
-        masks: dict[tuple[str, ...], torch.Tensor] = {}  # one block per distinct active set
         for layer in range(self.num_layers):
             if enter is not None:
                 enter(layer, states)
-            active = self._active(layout, layer, states)
-            runs = self._runs(active)
-            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
+            present = tuple(g for s in states.values() for g in s.groups)
+
+            def build(layer=layer, present=present):
+                active = self._active(layout, layer, states)
+                return tuple(active.names), self._runs(active), restrict(mask, layout, active)
+
+            names, runs, m = self._plan(mask, (layout, layer, present), build)
+            qkv = [self._qkv(self.experts[e], layer, states[e], group_names) for e, group_names in runs]
             q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
-            key = tuple(active.names)
-            if key not in masks:
-                masks[key] = restrict(mask, layout, active)
-            m = masks[key]
             out = attention(q, k, v, m)
             start = 0
             for (e, _), (qe, _, _) in zip(runs, qkv):
@@ -106,7 +124,7 @@ class MixtureOfTransformers:
             if cache is not None:
                 cache.k.append(k)
                 cache.v.append(v)
-                cache.groups.append(tuple(active.names))
+                cache.groups.append(names)
         return states, cache
 
     # ------------------------------------------------------------------ cached pass
@@ -120,27 +138,23 @@ class MixtureOfTransformers:
         """
         if len(cache) != self.num_layers:
             raise ValueError(f"cache has {len(cache)} layers, the model has {self.num_layers}")
-        masks: dict[tuple, torch.Tensor] = {}
         for layer in range(self.num_layers):
-            active = self._active(layout, layer, states)
-            runs = self._runs(active)
-            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
-            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
             cached = cache.groups[layer]
+            present = tuple(g for s in states.values() for g in s.groups)
 
-            def build(active=active, cached=cached):
+            def build(layer=layer, cached=cached):
+                active = self._active(layout, layer, states)
                 cols = layout.select(lambda g: g.name in cached)
                 if [g.name for g in cols] != list(cached):
                     raise ValueError(f"cached groups {cached} are not in layout order")
                 idx = lambda lay: torch.cat([torch.arange(layout.span(g.name).start,  # noqa: E731
                                                           layout.span(g.name).stop) for g in lay])
                 rows, colidx = idx(active), torch.cat([idx(cols), idx(active)])
-                return mask[rows][:, colidx]
+                return self._runs(active), mask[rows][:, colidx.to(mask.device)]
 
-            key = (tuple(active.names), cached)
-            if key not in masks:
-                masks[key] = build()
-            m = masks[key]
+            runs, m = self._plan(mask, ("cached", layout, layer, present, cached), build)
+            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
+            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
             out = attention(q, torch.cat([cache.k[layer], k], 1), torch.cat([cache.v[layer], v], 1), m)
             start = 0
             for (e, _), (qe, _, _) in zip(runs, qkv):

@@ -85,6 +85,10 @@ class TokenLayout:
             offsets[g.name] = (start, start + g.length)
             start += g.length
         object.__setattr__(self, "_offsets", offsets)
+        object.__setattr__(self, "_hash", hash(self.groups))  # layouts key per-geometry memos
+
+    def __hash__(self) -> int:
+        return self._hash
 
     @classmethod
     def of(cls, groups: Iterable[TokenGroup]) -> "TokenLayout":

@@ -249,14 +249,29 @@ class WorldActionModel(nn.Module):
 
     # ------------------------------------------------------------------ inference
     def inference_layout(self) -> TokenLayout:
-        return self.layout.for_inference()
+        return self._memo("inference", self.layout.for_inference)
+
+    def _memo(self, name: str, build):
+        """A sub-layout of the training layout, computed once (the layout never changes)."""
+        memo = self.__dict__.setdefault("_layouts", {})
+        if name not in memo:
+            memo[name] = build()
+        return memo[name]
+
+    def _block(self, sub: TokenLayout) -> torch.Tensor:
+        """The mask block of ``sub``, once per sub-layout and mask (a move to another device
+        gives a new mask, and new blocks)."""
+        memo = self.__dict__.setdefault("_blocks", {})
+        hit = memo.get(sub)
+        if hit is None or hit[0] is not self.mask:
+            hit = memo[sub] = (self.mask, restrict(self.mask, self.layout, sub))
+        return hit[1]
 
     def prefill(self, ref: torch.Tensor, ctx: torch.Tensor, future: torch.Tensor | None = None) -> KVCache:
         """Run every non-action expert once over the inference groups; per-layer K/V."""
-        inf = self.inference_layout()
-        cached = inf.select(lambda g: g.expert != "action")
+        cached = self._memo("cached", lambda: self.inference_layout().select(lambda g: g.expert != "action"))
         states = {"video": self.backbone.embed(self._video_inputs(cached, ref, future, None), ctx)}
-        _, cache = self.mot.forward(states, cached, restrict(self.mask, self.layout, cached), record=True,
+        _, cache = self.mot.forward(states, cached, self._block(cached), record=True,
                                     enter=self._enter(cached))
         return cache
 
@@ -268,7 +283,7 @@ class WorldActionModel(nn.Module):
         expert's embedded context and text K/V, which do not change between steps."""
         inf = self.inference_layout()
         states = {"action": self.action_expert.embed(actions, t, ctx, context_cache)}
-        states = self.mot.forward_cached(states, cache, inf, restrict(self.mask, self.layout, inf))
+        states = self.mot.forward_cached(states, cache, inf, self._block(inf))
         return self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t)
 
     def velocities_full(self, ref: torch.Tensor, future: torch.Tensor, t_video: torch.Tensor,
@@ -278,8 +293,7 @@ class WorldActionModel(nn.Module):
         layout = layout or self.layout
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, future, t_video), ctx),
                   "action": self.action_expert.embed(actions, t_action, ctx)}
-        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout),
-                                     enter=self._enter(layout))
+        states, _ = self.mot.forward(states, layout, self._block(layout), enter=self._enter(layout))
         noisy = [g.name for g in layout if g.expert == "video" and g.noisy]
         video = None
         if noisy:
@@ -315,6 +329,9 @@ class WorldActionModel(nn.Module):
     def world_layout(self) -> TokenLayout:
         """The noisy future-video group and the groups it reads under the mask: what imagines
         the future without actions (every policy; IDM's first stage)."""
+        return self._memo("world", self._world_layout)
+
+    def _world_layout(self) -> TokenLayout:
         noisy = [g.name for g in self.layout if g.expert == "video" and g.noisy]
         if not noisy:
             raise ValueError(f"mask policy {self.asm.policy.name!r} has no noisy future-video group")
@@ -350,7 +367,7 @@ class WorldActionModel(nn.Module):
 
     def _video_only(self, ref, video, t, ctx, layout):
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
-        states, _ = self.mot.forward(states, layout, restrict(self.mask, self.layout, layout))
+        states, _ = self.mot.forward(states, layout, self._block(layout))
         raw = self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
         return self.as_velocity("video", raw, video, t, ref)
 

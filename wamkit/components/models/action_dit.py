@@ -21,7 +21,7 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from wamkit.components.models.layers import WanBlock, embed_time, rope_table, text_mlp, time_mlps, wan_init
+from wamkit.components.models.layers import RopeTables, WanBlock, embed_time, rope_table, text_mlp, time_mlps, wan_init
 from wamkit.core.interfaces import ActionExpert, BuildContext, ComponentConfig, ExpertState
 
 
@@ -42,6 +42,7 @@ class ActionDiT(ActionExpert):
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()
+        self.rope = RopeTables()  # per geometry, built on first use
         d, g = ctx.dims, ctx.geometry
         self.config = config
         self.dim, self.freq_dim = d.action_hidden_dim, d.freq_dim
@@ -70,10 +71,9 @@ class ActionDiT(ActionExpert):
         else:
             if "context" not in context_cache:
                 context_cache["context"] = self.text_embedding(context.to(dtype))
-                context_cache["freqs"] = rope_table(torch.arange(n), self.head_dim, self.config.rope_theta)
             emb, cross_kv = context_cache["context"], context_cache.setdefault("cross_kv", {})
-        freqs = context_cache["freqs"] if context_cache else rope_table(torch.arange(n), self.head_dim,
-                                                                         self.config.rope_theta)
+        freqs = self.rope.get((n,), actions.device,
+                              lambda: rope_table(torch.arange(n), self.head_dim, self.config.rope_theta))
         return ExpertState(
             x=self.action_encoder(actions.to(dtype)), groups=("action",), lengths=(n,),
             extras={"t_mod": t_mod, "freqs": freqs, "context": emb, "cross_kv": cross_kv},

@@ -78,6 +78,22 @@ def rope_3d(frames: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, head_d
                       rope_table(cols, dw, theta)], dim=-1)
 
 
+class RopeTables:
+    """Rotary tables built once per geometry (key) and device, kept as complex64 — what
+    :func:`apply_rope` multiplies by — so no denoising step or layer rebuilds or converts them."""
+
+    def __init__(self) -> None:
+        self._tables: dict[tuple, torch.Tensor] = {}
+
+    def get(self, key: tuple, device: torch.device, build) -> torch.Tensor:
+        """The table of ``key`` on ``device``; ``build()`` gives it (complex128, any device) once."""
+        full = (*key, str(device))
+        table = self._tables.get(full)
+        if table is None:
+            table = self._tables[full] = build().to(device, torch.complex64)
+        return table
+
+
 def apply_rope(x: torch.Tensor, freqs: torch.Tensor) -> torch.Tensor:
     """Rotate ``x`` ``[B, L, H, Dh]`` (pairs of channels) by ``freqs`` ``[L, Dh/2]``.
 
@@ -85,7 +101,9 @@ def apply_rope(x: torch.Tensor, freqs: torch.Tensor) -> torch.Tensor:
     (complex64), which keeps parity with the reference's float64 path to ~1e-7."""
     b, l, h, d = x.shape
     xc = torch.view_as_complex(x.float().reshape(b, l, h, d // 2, 2))
-    out = torch.view_as_real(xc * freqs.to(x.device, torch.complex64)[None, :, None, :]).flatten(3)
+    if freqs.dtype != torch.complex64 or freqs.device != x.device:
+        freqs = freqs.to(x.device, torch.complex64)
+    out = torch.view_as_real(xc * freqs[None, :, None, :]).flatten(3)
     return out.to(x.dtype)
 
 

@@ -25,7 +25,8 @@ import torch
 from pydantic import Field, field_validator
 from torch import nn
 
-from wamkit.components.models.layers import LayerNorm32, WanBlock, embed_time, rope_3d, text_mlp, time_mlps, wan_init
+from wamkit.components.models.layers import (LayerNorm32, RopeTables, WanBlock, embed_time, rope_3d, text_mlp,
+                                             time_mlps, wan_init)
 from wamkit.core.interfaces import Backbone, BuildContext, ComponentConfig, ExpertState
 from wamkit.core.tokens import TokenGroup
 
@@ -86,6 +87,7 @@ class WanVideoDiT(Backbone):
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()
+        self.rope = RopeTables()  # per geometry, built on first use
         d, g = ctx.dims, ctx.geometry
         self.config = config
         self.dim, self.freq_dim = d.hidden_dim, d.freq_dim
@@ -126,17 +128,23 @@ class WanVideoDiT(Backbone):
             n = f * gh * gw
             embs.append(e[:, None].expand(b, n, self.dim))
             mods.append(t_mod[:, None].expand(b, n, 6, self.dim))
-            fi, ri, ci = torch.meshgrid(torch.arange(f) + group.first_frame, torch.arange(gh), torch.arange(gw),
-                                        indexing="ij")
-            freqs.append(rope_3d(fi.flatten(), ri.flatten(), ci.flatten(), self.head_dim, self.config.rope_theta))
+            freqs.append((group.first_frame, f, gh, gw))
             grids.append((f, gh, gw))
         return ExpertState(
             x=torch.cat(tokens, 1), groups=tuple(g.name for g, _, _ in inputs),
             lengths=tuple(g.length for g, _, _ in inputs),
             extras={"t_mod": torch.cat(mods, 1), "e": torch.cat(embs, 1),
-                    "freqs": torch.cat(freqs, 0).to(tokens[0].device), "grids": grids,
+                    "freqs": self.rope.get(tuple(freqs), tokens[0].device, lambda: self._rope(freqs)), "grids": grids,
                     "context": self.text_embedding(context.to(dtype))},
         )
+
+    def _rope(self, grids: list[tuple[int, int, int, int]]) -> torch.Tensor:
+        """3-D rotary table ``[L, Dh/2]`` of token groups given as (first frame, f, gh, gw)."""
+        out = []
+        for first, f, gh, gw in grids:
+            fi, ri, ci = torch.meshgrid(torch.arange(f) + first, torch.arange(gh), torch.arange(gw), indexing="ij")
+            out.append(rope_3d(fi.flatten(), ri.flatten(), ci.flatten(), self.head_dim, self.config.rope_theta))
+        return torch.cat(out, 0)
 
     # ---------------------------------------------------------------- joint attention halves
     def attn_qkv(self, layer: int, state: ExpertState):
