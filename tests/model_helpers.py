@@ -109,6 +109,9 @@ def stream_batch(model, batch, seed=0):
             "feature.targets": torch.randn(b, g.cameras, p, 16, 3, generator=gen)}
 
 
+FIXED_THREADS = torch.get_num_threads()  # tests compare runs bit for bit: no adaptive threads
+
+
 def run_overlay(tmp_path, dataset, model=None, **train):
     """A YAML overlay (path) that trains the tiny size on ``dataset`` (32×32, 9-frame windows)."""
     import yaml
@@ -117,7 +120,7 @@ def run_overlay(tmp_path, dataset, model=None, **train):
            "data": {"datasets": [{"root": str(dataset), "repo_id": "test/tiny"}], "image_size": [32, 32],
                     "num_frames": 9, "video_stride": 2},
            "train": {"steps": 6, "batch_size": 4, "save_every": 3, "log_every": 3, "num_workers": 0,
-                     "run_dir": str(tmp_path / "runs"), **train}}
+                     "threads": FIXED_THREADS, "run_dir": str(tmp_path / "runs"), **train}}
     path = tmp_path / f"cfg-{len(list(tmp_path.glob('cfg-*')))}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path

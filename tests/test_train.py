@@ -190,6 +190,26 @@ def test_two_processes_match_one_and_a_signal_to_one_rank_stops_both(tmp_path, d
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
+def test_the_thread_policy_is_applied_and_recorded(tmp_path, dataset):
+    from wamkit.runtime.threads import available_cores
+
+    said = []
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=2, save_every=2, threads=0)])
+    before = torch.get_num_threads()
+    try:
+        Trainer(cfg, tmp_path / "runs" / "adaptive", log=said.append).train()
+        rows = [json.loads(line) for line in (tmp_path / "runs" / "adaptive" / "metrics.jsonl").read_text().splitlines()]
+        assert all(1 <= r["threads"] <= available_cores() for r in rows)
+        mode = "adaptive" if available_cores() > 1 else "fixed"
+        assert f"threads: {available_cores()} of {available_cores()} available cores ({mode}; train.threads)" in said
+        cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=1, save_every=1, threads=1, name="one")])
+        Trainer(cfg, tmp_path / "runs" / "one", log=said.append).train()
+        assert json.loads((tmp_path / "runs" / "one" / "metrics.jsonl").read_text())["threads"] == 1
+        assert any(m.startswith("threads: 1 of") and m.endswith("(fixed; train.threads)") for m in said)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):
     import importlib.util
 

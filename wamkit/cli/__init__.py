@@ -144,4 +144,7 @@ def _message(exc: BaseException) -> str:
 
 
 def entry() -> None:  # pragma: no cover
+    from wamkit.runtime.threads import bound_spinning
+
+    bound_spinning()  # before torch loads: libgomp reads its settings once
     raise SystemExit(main())

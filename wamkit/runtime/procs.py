@@ -55,6 +55,9 @@ def loader_worker_init(owner: int, worker_id: int) -> None:
     """``worker_init_fn`` of the training DataLoader (bind ``owner`` with functools.partial)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     watch_owner(owner)
+    from wamkit.runtime.threads import single_threaded
+
+    single_threaded()  # torch, its inter-op pool and OpenCV: one thread per worker
 
 
 class StopSignals:

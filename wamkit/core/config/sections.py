@@ -103,6 +103,10 @@ class TrainConfig(_Section):
     save_every: int = Field(default=200, gt=0, description="Steps between checkpoints (and one at the end).")
     keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
     num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
+    threads: int = Field(default=0, ge=0, description=(
+        "Torch intra-op threads of the trainer. 0: adaptive — at most the cores this process may use (affinity, "
+        "cgroup quota), halved while other processes keep its threads waiting for a CPU and restored when they "
+        "stop (changes float summation order; set a number for bit-exact reruns)."))
     run_dir: str = Field(default="runs", description="Parent folder of run directories.")
     name: Optional[str] = Field(default=None, description=(
         "Run name (one folder under run_dir: letters, digits, '.', '_', '-'); default: the preset name."))

@@ -192,10 +192,10 @@ class _Runner:
 
 
 def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int) -> None:
-    import torch
-
     warnings.filterwarnings("ignore")
-    torch.set_num_threads(threads)
+    from wamkit.runtime.threads import configure
+
+    configure(threads)  # torch, inter-op and OpenCV threads of this worker
     runner = None
     try:
         runner = _Runner(spec, eval_spec)
@@ -379,7 +379,9 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
 def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
     ctx = mp.get_context("forkserver")
     jq, rq = ctx.Queue(), ctx.Queue()
-    threads = threads or max(1, (os.cpu_count() or 1) // n)
+    from wamkit.runtime.threads import available_cores
+
+    threads = threads or max(1, available_cores() // n)
     procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid()), daemon=True)
              for _ in range(n)]
     for p in procs:

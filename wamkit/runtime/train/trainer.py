@@ -33,6 +33,7 @@ from wamkit.core.io import write_text_atomic
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
+from wamkit.runtime.threads import ThreadGovernor, configure
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import plan as make_plan
@@ -162,6 +163,10 @@ class Trainer:
         self.config_text = (self.run / ck.CONFIG_FILE).read_text() if self.main else None
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
+        self.threads = configure(t.threads or None)
+        self.governor = ThreadGovernor(self.threads["threads"]) if not t.threads else None
+        self._say(f"threads: {self.threads['threads']} of {self.threads['cores']} available cores "
+                  f"({'adaptive' if self.governor and self.governor.enabled else 'fixed'}; train.threads)")
 
     def _train_longer(self, config: Any, steps: int, ckpt: Path) -> Any:
         """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N`` and the change is
@@ -438,7 +443,11 @@ class Trainer:
             window_steps += 1
             avg = self._mean({"loss": loss_sum, **terms})
             loss_sum, terms = avg.pop("loss"), avg
-            row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm}
+            row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm,
+                   "threads": torch.get_num_threads()}
+            if self.governor is not None and self.governor.step() is not None:
+                self._say(f"threads: {self.governor.threads} from step {self.step + 1} (other processes "
+                          f"{'hold' if self.governor.threads < self.governor.most else 'left'} the cores)")
             last = row
             if self.main:
                 with open(metrics_path, "a") as f:

@@ -1,0 +1,55 @@
+"""The thread policy: cores from affinity and the cgroup quota; adaptive threads halve while the
+process waits for a CPU and come back when the cores are free; every wamkit process applies it."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from wamkit.runtime.threads import ThreadGovernor, _quota, _runqueue_wait_ns, available_cores
+
+
+@pytest.mark.parametrize("files, want", [
+    ({"cpu.max": "150000 100000\n"}, 1.5),
+    ({"cpu.max": "max 100000\n"}, None),
+    ({"cpu/cpu.cfs_quota_us": "300000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 3.0),
+    ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),
+    ({}, None),
+])
+def test_the_cgroup_quota_is_read_in_both_layouts(tmp_path, files, want):
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    assert _quota(tmp_path) == want
+
+
+def test_available_cores_is_the_affinity_mask():
+    assert 1 <= available_cores() <= len(os.sched_getaffinity(0))
+
+
+def test_the_kernel_reports_runqueue_waits_here():
+    wait = _runqueue_wait_ns()
+    assert wait is None or wait >= 0
+
+
+def test_the_governor_halves_under_contention_and_restores_when_free():
+    clock = {"t": 0.0, "wait": 0}
+    applied = []
+    gov = ThreadGovernor(4, every_s=2.0, sample=lambda: (clock["t"], clock["wait"]), apply=applied.append)
+
+    def after(seconds, waited_share):  # each running thread waited this share of the window
+        clock["t"] += seconds
+        clock["wait"] += int(waited_share * seconds * gov.threads * 1e9)
+        return gov.step()
+
+    assert after(1.0, 0.9) is None  # too soon to judge
+    assert after(1.5, 0.5) == 2 and after(2.0, 0.5) == 1 and after(2.0, 0.5) is None  # floor: one thread
+    assert after(2.0, 0.1) is None  # still some waiting: stay
+    assert after(2.0, 0.0) == 2 and after(2.0, 0.01) == 4 and after(2.0, 0.0) is None  # ceiling: `most`
+    assert applied == [2, 1, 2, 4] and gov.changes == 4
+
+
+def test_a_fixed_thread_count_or_one_core_disables_the_governor():
+    assert not ThreadGovernor(1, sample=lambda: (0.0, 0)).enabled
+    assert not ThreadGovernor(4, sample=lambda: (0.0, None)).enabled  # no schedstat: nothing to judge by

@@ -1,0 +1,147 @@
+"""One thread policy for every wamkit process: the trainer, its loader workers, the teachers it
+runs and the evaluation workers size their threads from the cores this process may actually
+use, and OpenMP threads do not spin for long while they wait.
+
+Why (``benchmarks/contention.py``, 2-core machine, CPU default): a training step with torch's
+default 2 OpenMP threads took 0.66 s alone and **20.6 s** beside one other 2-thread torch job —
+each parallel region waits at a barrier for a thread the kernel has descheduled, and the waiting
+threads spin (libgomp's default spin count), taking the core the late thread needs. Bounding the
+spin (``GOMP_SPINCOUNT``) costs a few per cent alone and removes the collapse.
+
+* cores: the CPUs in this process's affinity mask, capped by a cgroup CPU quota
+  (``cpu.max``, v2; ``cpu.cfs_quota_us``, v1) — what a container or ``taskset`` grants, not
+  what the machine has;
+* torch intra-op threads = those cores (``train.threads`` / ``eval --threads`` override),
+  inter-op threads 1, OpenCV threads the same number, loader workers 1 thread each;
+* ``GOMP_SPINCOUNT`` (unless set): read once, when libgomp loads, so :func:`bound_spinning`
+  runs before anything imports torch (the ``wamkit`` command does it first); the value in
+  effect is recorded with the run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+SPINCOUNT = "100000"  # libgomp's default is 300000 (×1000 when OMP_WAIT_POLICY=active)
+
+
+def bound_spinning() -> None:
+    """Bound how long idle OpenMP threads spin, unless the user chose (``GOMP_SPINCOUNT`` or
+    ``OMP_WAIT_POLICY`` set); has an effect only before torch is imported."""
+    if "torch" not in sys.modules and "OMP_WAIT_POLICY" not in os.environ:
+        os.environ.setdefault("GOMP_SPINCOUNT", SPINCOUNT)
+
+
+def _quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
+    """CPUs granted by the cgroup CPU quota, or None when there is no quota."""
+    try:
+        quota, period = (root / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
+        return None if quota == "max" else int(quota) / int(period)
+    except (OSError, ValueError):
+        pass
+    try:
+        quota = int((root / "cpu" / "cpu.cfs_quota_us").read_text())
+        period = int((root / "cpu" / "cpu.cfs_period_us").read_text())
+        return None if quota <= 0 else quota / period
+    except (OSError, ValueError):
+        return None
+
+
+def available_cores() -> int:
+    """CPUs this process may run on: its affinity mask, capped by the cgroup quota."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    quota = _quota()
+    if quota is not None:
+        cores = min(cores, max(1, math.ceil(quota)))
+    return max(1, cores)
+
+
+def configure(threads: int | None = None) -> dict[str, Any]:
+    """Apply the policy to this process (``threads``: intra-op threads, default the available
+    cores) and return what is in effect, to record with the run."""
+    import torch
+
+    n = threads or available_cores()
+    torch.set_num_threads(n)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # only settable before the first inter-op work; keep what is there
+        pass
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(n)
+    return {"threads": n, "cores": available_cores(), "interop_threads": torch.get_num_interop_threads(),
+            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"), "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")}
+
+
+def _runqueue_wait_ns() -> int | None:
+    """Nanoseconds this process's threads have spent runnable but waiting for a CPU
+    (``/proc/self/task/*/schedstat``), or None where the kernel does not report it."""
+    total, seen = 0, False
+    for stat in Path("/proc/self/task").glob("*/schedstat"):
+        try:
+            total += int(stat.read_text().split()[1])
+            seen = True
+        except (OSError, IndexError, ValueError):  # a thread that just ended
+            continue
+    return total if seen else None
+
+
+class ThreadGovernor:
+    """Adaptive intra-op threads (``train.threads: 0``): every ``every_s`` seconds, at a step
+    boundary (:meth:`step`, from the thread that runs the model), compare how long this
+    process's threads waited for a CPU with the time they could have run. Above ``high`` (other
+    processes hold the cores: each parallel region would wait for a descheduled thread) the
+    threads are halved; below ``low`` they are doubled again, up to ``most``.
+
+    ``sample``: ``() -> (seconds, runqueue wait ns)``; the clock and ``/proc`` by default."""
+
+    def __init__(self, most: int, every_s: float = 2.0, high: float = 0.2, low: float = 0.05,
+                 sample=None, apply=None) -> None:
+        import time
+
+        self.most, self.threads, self.every_s, self.high, self.low = most, most, every_s, high, low
+        self._sample = sample or (lambda: (time.monotonic(), _runqueue_wait_ns()))
+        self._apply = apply or self._set
+        self.last = self._sample()
+        self.enabled = self.last[1] is not None and most > 1
+        self.changes = 0
+
+    @staticmethod
+    def _set(n: int) -> None:
+        import torch
+
+        torch.set_num_threads(n)
+
+    def step(self) -> int | None:
+        """The new thread count when it changed, else None."""
+        if not self.enabled:
+            return None
+        now = self._sample()
+        elapsed = now[0] - self.last[0]
+        if elapsed < self.every_s:
+            return None
+        waited = (now[1] - self.last[1]) / 1e9 / (elapsed * self.threads)  # share of each thread's time
+        self.last = now
+        want = self.threads
+        if waited > self.high and self.threads > 1:
+            want = max(1, self.threads // 2)
+        elif waited < self.low and self.threads < self.most:
+            want = min(self.most, self.threads * 2)
+        if want == self.threads:
+            return None
+        self.threads = want
+        self._apply(want)
+        self.changes += 1
+        return want
+
+
+def single_threaded() -> None:
+    """A helper process's policy (loader workers, teachers' workers): one thread everywhere."""
+    configure(1)
