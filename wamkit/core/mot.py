@@ -52,6 +52,7 @@ class MixtureOfTransformers:
         self.experts = dict(experts)
         self.num_layers = num_layers
         self._schedules: dict[int, tuple[torch.Tensor, dict]] = {}  # id(mask) → (mask, per-layer plans)
+        self.checkpointing = False  # activation checkpointing per layer in training passes
 
     # ------------------------------------------------------------------ per-geometry plans
     def _plan(self, mask: torch.Tensor, key: tuple, build):
@@ -113,19 +114,44 @@ class MixtureOfTransformers:
                 return tuple(active.names), self._runs(active), restrict(mask, layout, active)
 
             names, runs, m = self._plan(mask, (layout, layer, present), build)
-            qkv = [self._qkv(self.experts[e], layer, states[e], group_names) for e, group_names in runs]
-            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
-            out = attention(q, k, v, m)
-            start = 0
-            for (e, _), (qe, _, _) in zip(runs, qkv):
-                n = qe.shape[1]
-                states[e] = self.experts[e].attn_post(layer, states[e], out[:, start:start + n])
-                start += n
+            if self.checkpointing and cache is None and torch.is_grad_enabled():
+                self._layer_checkpointed(layer, runs, m, states)
+                continue
+            k, v = self._layer(layer, runs, m, states)
             if cache is not None:
                 cache.k.append(k)
                 cache.v.append(v)
                 cache.groups.append(names)
         return states, cache
+
+    def _layer(self, layer: int, runs, mask: torch.Tensor, states: dict[str, ExpertState]):
+        """One joint layer over the experts of ``runs``, in place in ``states``; its K/V."""
+        qkv = [self._qkv(self.experts[e], layer, states[e], group_names) for e, group_names in runs]
+        q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
+        out = attention(q, k, v, mask)
+        start = 0
+        for (e, _), (qe, _, _) in zip(runs, qkv):
+            n = qe.shape[1]
+            states[e] = self.experts[e].attn_post(layer, states[e], out[:, start:start + n])
+            start += n
+        return k, v
+
+    def _layer_checkpointed(self, layer: int, runs, mask: torch.Tensor, states: dict[str, ExpertState]) -> None:
+        """:meth:`_layer` under activation checkpointing: only each expert's input ``x`` is kept,
+        the layer runs again in the backward pass (``train.activation_checkpointing``)."""
+        from torch.utils.checkpoint import checkpoint
+
+        experts = [e for e, _ in runs]
+
+        def run(*xs):
+            for e, x in zip(experts, xs):
+                states[e].x = x
+            self._layer(layer, runs, mask, states)
+            return tuple(states[e].x for e in experts)
+
+        outs = checkpoint(run, *(states[e].x for e in experts), use_reentrant=False)
+        for e, x in zip(experts, outs):
+            states[e].x = x
 
     # ------------------------------------------------------------------ cached pass
     def forward_cached(self, states: dict[str, ExpertState], cache: KVCache, layout: TokenLayout,

@@ -78,6 +78,7 @@ class WorldActionModel(nn.Module):
         if missing:
             raise ValueError(f"token groups need experts {sorted(missing)}, which this model does not build")
         self.mot = MixtureOfTransformers(self.experts, m.dims.num_layers)
+        self.mot.checkpointing = config.train.activation_checkpointing
         self.layout: TokenLayout = asm.layout
         self.register_buffer("mask", asm.mask(), persistent=False)
         self.video_flow = self._flow("video")

@@ -103,6 +103,9 @@ class TrainConfig(_Section):
     save_every: int = Field(default=200, gt=0, description="Steps between checkpoints (and one at the end).")
     keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
     num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
+    activation_checkpointing: bool = Field(default=False, description=(
+        "Keep only each joint layer's inputs in the forward pass and run the layer again in the backward "
+        "(less activation memory for about a third more compute; for the paper size)."))
     threads: int = Field(default=0, ge=0, description=(
         "Torch intra-op threads of the trainer. 0: adaptive — at most the cores this process may use (affinity, "
         "cgroup quota), halved while other processes keep its threads waiting for a CPU and restored when they "
