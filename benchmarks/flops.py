@@ -24,8 +24,14 @@ PAPER = ["model.size=paper", "data.image_size=[224, 224]", "data.num_frames=33",
          "model.text_encoder.path=/not/loaded"]  # the paper profile's Wan VAE and umT5; nothing is loaded
 
 
+def paper_sets(preset: str) -> list[str]:
+    """PAPER, plus teacher horizons matching its 2 future latent frames where the preset has teachers."""
+    teachers = resolve(preset).model.teachers
+    return PAPER + [f"model.teachers.{name}.horizon=2" for name in teachers]
+
+
 def replan_flops(preset: str, steps: int = 10) -> tuple[float, dict[str, int]]:
-    cfg = resolve(preset, sets=PAPER)
+    cfg = resolve(preset, sets=paper_sets(preset))
     with torch.device("meta"):
         model = WorldActionModel(cfg)
     g = model.asm.geometry
