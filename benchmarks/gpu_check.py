@@ -70,9 +70,7 @@ def check(preset: str) -> dict:
     torch.cuda.synchronize()
     out["train_pass_s"] = time.perf_counter() - t0
     out["train_peak_gib"] = torch.cuda.max_memory_allocated() / 2 ** 30
-    del model, batch, loss
-    torch.cuda.empty_cache()
-    return out
+    return out  # the model is freed with this frame
 
 
 def main() -> None:
@@ -81,6 +79,7 @@ def main() -> None:
     res = {"device": torch.cuda.get_device_name(), "torch": torch.__version__}
     for preset in ("fast-wam", "mt-wam", "fast-wam-joint"):
         res[preset] = check(preset)
+        torch.cuda.empty_cache()
         print(preset, json.dumps(res[preset]), flush=True)
     res["mt-wam/fast-wam"] = res["mt-wam"]["replan_ms"] / res["fast-wam"]["replan_ms"]
     res["joint/cached"] = res["fast-wam-joint"]["replan_ms"] / res["fast-wam"]["replan_ms"]
