@@ -142,6 +142,15 @@ class ThreadGovernor:
         return want
 
 
+def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
+    """The trainer's policy for ``train.threads`` (0: adaptive): what is in effect, the governor
+    (None when the count is fixed) and the line that says so."""
+    info = configure(threads or None)
+    governor = ThreadGovernor(info["threads"]) if not threads else None
+    mode = "adaptive" if governor is not None and governor.enabled else "fixed"
+    return info, governor, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; train.threads)"
+
+
 def single_threaded() -> None:
     """A helper process's policy (loader workers, teachers' workers): one thread everywhere."""
     configure(1)

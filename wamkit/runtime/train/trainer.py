@@ -33,7 +33,7 @@ from wamkit.core.io import write_text_atomic
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
-from wamkit.runtime.threads import ThreadGovernor, configure
+from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import plan as make_plan
@@ -163,10 +163,8 @@ class Trainer:
         self.config_text = (self.run / ck.CONFIG_FILE).read_text() if self.main else None
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
-        self.threads = configure(t.threads or None)
-        self.governor = ThreadGovernor(self.threads["threads"]) if not t.threads else None
-        self._say(f"threads: {self.threads['threads']} of {self.threads['cores']} available cores "
-                  f"({'adaptive' if self.governor and self.governor.enabled else 'fixed'}; train.threads)")
+        self.threads, self.governor, said = trainer_threads(t.threads)
+        self._say(said)
 
     def _train_longer(self, config: Any, steps: int, ckpt: Path) -> Any:
         """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N`` and the change is
@@ -446,8 +444,7 @@ class Trainer:
             row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm,
                    "threads": torch.get_num_threads()}
             if self.governor is not None and self.governor.step() is not None:
-                self._say(f"threads: {self.governor.threads} from step {self.step + 1} (other processes "
-                          f"{'hold' if self.governor.threads < self.governor.most else 'left'} the cores)")
+                self._say(f"threads: {self.governor.threads} from step {self.step + 1} (adaptive, train.threads: 0)")
             last = row
             if self.main:
                 with open(metrics_path, "a") as f:
