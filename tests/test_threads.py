@@ -53,3 +53,26 @@ def test_the_governor_halves_under_contention_and_restores_when_free():
 def test_a_fixed_thread_count_or_one_core_disables_the_governor():
     assert not ThreadGovernor(1, sample=lambda: (0.0, 0)).enabled
     assert not ThreadGovernor(4, sample=lambda: (0.0, None)).enabled  # no schedstat: nothing to judge by
+
+
+def test_governed_loops_step_the_trainers_governor_before_each_module_call():
+    import torch
+
+    from wamkit.runtime import threads
+
+    calls = []
+    gov = ThreadGovernor(2, sample=lambda: (0.0, 0))
+    gov.step = lambda: calls.append(1)
+    layer = torch.nn.Linear(2, 2)
+    with threads.governed():  # no trainer governor: nothing is paced
+        layer(torch.ones(2))
+    assert calls == []
+    threads._ACTIVE[:] = [gov]
+    try:
+        with threads.governed():
+            layer(torch.ones(2))
+            layer(torch.ones(2))
+        layer(torch.ones(2))  # outside: the hook is gone
+    finally:
+        threads._ACTIVE.clear()
+    assert calls == [1, 1]

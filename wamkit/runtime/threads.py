@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -142,13 +143,35 @@ class ThreadGovernor:
         return want
 
 
+_ACTIVE: list[ThreadGovernor] = []  # the governor of the trainer in this process, when adaptive
+
+
 def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
     """The trainer's policy for ``train.threads`` (0: adaptive): what is in effect, the governor
-    (None when the count is fixed) and the line that says so."""
+    (None when the count is fixed; it also paces :func:`governed` loops) and the line that says so."""
     info = configure(threads or None)
     governor = ThreadGovernor(info["threads"]) if not threads else None
+    _ACTIVE[:] = [governor] if governor is not None else []
     mode = "adaptive" if governor is not None and governor.enabled else "fixed"
     return info, governor, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; train.threads)"
+
+
+@contextmanager
+def governed():
+    """Pace the trainer's governor inside loops that are not the training loop (a codec fitted
+    on the data before training, a plugin's own fit): it is stepped before each module call in
+    this thread, and judges every ``every_s`` seconds as in training. No-op without one."""
+    if not _ACTIVE:
+        yield
+        return
+    import torch
+
+    governor = _ACTIVE[0]
+    handle = torch.nn.modules.module.register_module_forward_pre_hook(lambda module, args: governor.step())
+    try:
+        yield
+    finally:
+        handle.remove()
 
 
 def single_threaded() -> None:

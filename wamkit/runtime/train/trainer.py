@@ -98,6 +98,8 @@ class Trainer:
 
     def _build(self, config: Any, resume: bool, steps: int | None) -> None:
         t = config.train
+        self.threads, self.governor, said = trainer_threads(t.threads)  # before a codec is fitted
+        self._say(said)
         self.device = _device(t)
         torch.manual_seed(t.seed)
         ckpt = ck.latest(self.run) if resume else None
@@ -163,8 +165,6 @@ class Trainer:
         self.config_text = (self.run / ck.CONFIG_FILE).read_text() if self.main else None
         self.last_ckpt = ckpt
         self.sinks = self._sinks() if self.main else []
-        self.threads, self.governor, said = trainer_threads(t.threads)
-        self._say(said)
 
     def _train_longer(self, config: Any, steps: int, ckpt: Path) -> Any:
         """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N`` and the change is
