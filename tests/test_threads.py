@@ -62,7 +62,7 @@ def test_governed_loops_step_the_trainers_governor_before_each_module_call():
 
     calls = []
     gov = ThreadGovernor(2, sample=lambda: (0.0, 0))
-    gov.step = lambda: calls.append(1)
+    gov.step = lambda: calls.append(1) or 1  # as when the thread count changes: a new count
     layer = torch.nn.Linear(2, 2)
     with threads.governed():  # no trainer governor: nothing is paced
         layer(torch.ones(2))
@@ -70,8 +70,9 @@ def test_governed_loops_step_the_trainers_governor_before_each_module_call():
     threads._ACTIVE[:] = [gov]
     try:
         with threads.governed():
+            out = layer(torch.ones(2))
             layer(torch.ones(2))
-            layer(torch.ones(2))
+        assert torch.equal(out, layer(torch.ones(2)))  # the module saw its own inputs
         layer(torch.ones(2))  # outside: the hook is gone
     finally:
         threads._ACTIVE.clear()

@@ -167,7 +167,11 @@ def governed():
     import torch
 
     governor = _ACTIVE[0]
-    handle = torch.nn.modules.module.register_module_forward_pre_hook(lambda module, args: governor.step())
+
+    def pace(module, args) -> None:  # returns None: a pre-hook's return value would replace the inputs
+        governor.step()
+
+    handle = torch.nn.modules.module.register_module_forward_pre_hook(pace)
     try:
         yield
     finally:
