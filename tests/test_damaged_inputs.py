@@ -124,7 +124,7 @@ def test_a_truncated_optimizer_state_is_named_before_anything_is_built(stopped_r
     data = (ck / "optimizer.safetensors").read_bytes()
     (ck / "optimizer.safetensors").write_bytes(data[: len(data) // 2])
     code = main(["train", "--resume", str(stopped_run)])
-    err = capsys.readouterr().err.strip().splitlines()
+    err = capsys.readouterr().err.strip().splitlines()[-1:]  # after the run's own info lines
     assert code == 2 and err == [f"wamkit train: {ck}/optimizer.safetensors: not a readable safetensors file "
                                  f"(Error while deserializing header: incomplete metadata, file not fully covered); "
                                  f"the run has no earlier checkpoint"]
