@@ -4,6 +4,7 @@ process waits for a CPU and come back when the cores are free; every wamkit proc
 from __future__ import annotations
 
 import os
+import weakref
 
 import pytest
 
@@ -67,7 +68,7 @@ def test_governed_loops_step_the_trainers_governor_before_each_module_call():
     with threads.governed():  # no trainer governor: nothing is paced
         layer(torch.ones(2))
     assert calls == []
-    threads._ACTIVE[:] = [gov]
+    threads._ACTIVE[:] = [weakref.ref(gov)]
     try:
         with threads.governed():
             out = layer(torch.ones(2))
@@ -77,3 +78,9 @@ def test_governed_loops_step_the_trainers_governor_before_each_module_call():
     finally:
         threads._ACTIVE.clear()
     assert calls == [1, 1]
+    threads._ACTIVE[:] = [weakref.ref(gov)]
+    del gov  # the trainer that owned it is gone: its governor no longer paces anything
+    with threads.governed():
+        layer(torch.ones(2))
+    assert calls == [1, 1]
+    threads._ACTIVE.clear()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import weakref
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -143,7 +144,7 @@ class ThreadGovernor:
         return want
 
 
-_ACTIVE: list[ThreadGovernor] = []  # the governor of the trainer in this process, when adaptive
+_ACTIVE: list[weakref.ref] = []  # the governor of the live trainer in this process, when adaptive
 
 
 def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
@@ -151,7 +152,7 @@ def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None
     (None when the count is fixed; it also paces :func:`governed` loops) and the line that says so."""
     info = configure(threads or None)
     governor = ThreadGovernor(info["threads"]) if not threads else None
-    _ACTIVE[:] = [governor] if governor is not None else []
+    _ACTIVE[:] = [weakref.ref(governor)] if governor is not None else []  # lives as long as the trainer
     mode = "adaptive" if governor is not None and governor.enabled else "fixed"
     return info, governor, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; train.threads)"
 
@@ -161,12 +162,11 @@ def governed():
     """Pace the trainer's governor inside loops that are not the training loop (a codec fitted
     on the data before training, a plugin's own fit): it is stepped before each module call in
     this thread, and judges every ``every_s`` seconds as in training. No-op without one."""
-    if not _ACTIVE:
+    governor = _ACTIVE[0]() if _ACTIVE else None
+    if governor is None:
         yield
         return
     import torch
-
-    governor = _ACTIVE[0]
 
     def pace(module, args) -> None:  # returns None: a pre-hook's return value would replace the inputs
         governor.step()
