@@ -135,10 +135,11 @@ def _known_error(args: argparse.Namespace, exc: Exception) -> int:
 def _message(exc: BaseException) -> str:
     """The error's own message; for one a DataLoader worker re-raised here (its message is the
     worker's traceback), the original error line."""
-    text = str(exc)
-    if "Original Traceback" not in text:
-        return text
-    last = [line for line in text.splitlines() if line.strip()][-1].strip()
+    from wamkit.cli.faults import worker_error_line
+
+    last = worker_error_line(exc)
+    if last is None:
+        return str(exc)
     name = type(exc).__name__
     return last.split(f"{name}: ", 1)[1] + " (in a data-loader worker)" if f"{name}: " in last else last
 

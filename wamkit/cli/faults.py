@@ -65,12 +65,22 @@ def _in_process(exc: BaseException, roots: dict[str, str]) -> tuple[str, type | 
 _FRAME = re.compile(r'^\s*File "([^"]+)", line \d+, in (\S+)', re.M)
 
 
-def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any) -> tuple[str, type | None, str, str] | None:
-    """The same for an exception a DataLoader worker re-raised in this process: its frames exist
-    only as text ("Original Traceback" in the message). Also returns the original error line."""
+def worker_error_line(exc: BaseException) -> str | None:
+    """The original error line (``module.Type: message``) of an exception a DataLoader worker
+    re-raised in this process (its message is the worker's traceback), or None."""
     text = str(exc)
     if "Original Traceback" not in text:
         return None
+    return [line for line in text.splitlines() if line.strip()][-1].strip()
+
+
+def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any) -> tuple[str, type | None, str, str] | None:
+    """The same for an exception a DataLoader worker re-raised in this process: its frames exist
+    only as text ("Original Traceback" in the message). Also returns the original error line."""
+    last = worker_error_line(exc)
+    if last is None:
+        return None
+    text = str(exc)
     dirs = {}
     for root, plugin in roots.items():
         spec = importlib.util.find_spec(root)
@@ -86,7 +96,6 @@ def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any) -> tuple[str
     file, func, plugin = hit
     cls = next((e.obj for kind in KINDS for e in reg.entries(kind) if func in vars(e.obj)
                 and Path(inspect.getsourcefile(e.obj) or "") == Path(file)), None)
-    last = [line for line in text.splitlines() if line.strip()][-1].strip()
     return plugin, cls, func, last
 
 

@@ -124,11 +124,16 @@ class MixtureOfTransformers:
                 cache.groups.append(names)
         return states, cache
 
-    def _layer(self, layer: int, runs, mask: torch.Tensor, states: dict[str, ExpertState]):
-        """One joint layer over the experts of ``runs``, in place in ``states``; its K/V."""
+    def _layer(self, layer: int, runs, mask: torch.Tensor, states: dict[str, ExpertState],
+               past: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """One joint layer over the experts of ``runs``, in place in ``states``; its K/V.
+        ``past``: cached keys/values the queries also attend to, placed before their own."""
         qkv = [self._qkv(self.experts[e], layer, states[e], group_names) for e, group_names in runs]
         q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
-        out = attention(q, k, v, mask)
+        if past is None:
+            out = attention(q, k, v, mask)
+        else:
+            out = attention(q, torch.cat([past[0], k], 1), torch.cat([past[1], v], 1), mask)
         start = 0
         for (e, _), (qe, _, _) in zip(runs, qkv):
             n = qe.shape[1]
@@ -179,12 +184,5 @@ class MixtureOfTransformers:
                 return self._runs(active), mask[rows][:, colidx.to(mask.device)]
 
             runs, m = self._plan(mask, ("cached", layout, layer, present, cached), build)
-            qkv = [self._qkv(self.experts[e], layer, states[e], names) for e, names in runs]
-            q, k, v = (torch.cat(parts, dim=1) for parts in zip(*qkv))
-            out = attention(q, torch.cat([cache.k[layer], k], 1), torch.cat([cache.v[layer], v], 1), m)
-            start = 0
-            for (e, _), (qe, _, _) in zip(runs, qkv):
-                n = qe.shape[1]
-                states[e] = self.experts[e].attn_post(layer, states[e], out[:, start:start + n])
-                start += n
+            self._layer(layer, runs, m, states, past=(cache.k[layer], cache.v[layer]))
         return states

@@ -81,6 +81,8 @@ class WorldActionModel(nn.Module):
         self.mot.checkpointing = config.train.activation_checkpointing
         self.layout: TokenLayout = asm.layout
         self.register_buffer("mask", asm.mask(), persistent=False)
+        self._layouts: dict[str, TokenLayout] = {}  # sub-layouts of self.layout, by name (_memo)
+        self._blocks: dict[TokenLayout, tuple[torch.Tensor, torch.Tensor]] = {}  # (mask, block) (_block)
         self.video_flow = self._flow("video")
         self.action_flow = self._flow("action")
 
@@ -254,18 +256,16 @@ class WorldActionModel(nn.Module):
 
     def _memo(self, name: str, build):
         """A sub-layout of the training layout, computed once (the layout never changes)."""
-        memo = self.__dict__.setdefault("_layouts", {})
-        if name not in memo:
-            memo[name] = build()
-        return memo[name]
+        if name not in self._layouts:
+            self._layouts[name] = build()
+        return self._layouts[name]
 
     def _block(self, sub: TokenLayout) -> torch.Tensor:
         """The mask block of ``sub``, once per sub-layout and mask (a move to another device
         gives a new mask, and new blocks)."""
-        memo = self.__dict__.setdefault("_blocks", {})
-        hit = memo.get(sub)
+        hit = self._blocks.get(sub)
         if hit is None or hit[0] is not self.mask:
-            hit = memo[sub] = (self.mask, restrict(self.mask, self.layout, sub))
+            hit = self._blocks[sub] = (self.mask, restrict(self.mask, self.layout, sub))
         return hit[1]
 
     def prefill(self, ref: torch.Tensor, ctx: torch.Tensor, future: torch.Tensor | None = None) -> KVCache:

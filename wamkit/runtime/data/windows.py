@@ -41,17 +41,19 @@ class Source:
     repo_id: str
 
 
-def _open(src: Source, delta: dict[str, list[float]] | None):
+def _open(src: Source, delta: dict[str, list[float]] | None, check: bool = False):
+    """The LeRobot dataset of ``src``; ``check``: first check its folder (once per source)."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     where = f"dataset {src.repo_id!r} at {src.root}"
     if not (src.root / "meta" / "info.json").is_file():
         raise DatasetError(f"{where}: no LeRobot dataset there (meta/info.json missing)")
-    try:
-        check_layout(src.root, where)
-    except ValueError as exc:
-        raise DatasetError(str(exc)) from None
+    if check:
+        try:
+            check_layout(src.root, where)
+        except ValueError as exc:
+            raise DatasetError(str(exc)) from None
     try:
         return LeRobotDataset(src.repo_id, root=src.root, delta_timestamps=delta)
     except DatasetError:
@@ -94,7 +96,7 @@ class WindowDataset(Dataset):
         self.image_keys = [f"observation.images.{c}" for c in self.cameras]
         self.n_video = 1 + (data_cfg.num_frames - 1) // data_cfg.video_stride
         self.horizon = data_cfg.num_frames - 1
-        plain = [_open(s, None) for s in sources]
+        plain = [_open(s, None, check=True) for s in sources]
         fps = {s.repo_id: d.fps for s, d in zip(sources, plain)}
         if len(set(fps.values())) > 1:
             raise DatasetError(f"datasets must share one fps, got {fps}")

@@ -211,7 +211,8 @@ def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any,
     return [] if old == new else [(prefix.rstrip("."), old, new)]
 
 
-RUNTIME_KEYS = ("train.num_workers", "train.threads", "train.activation_checkpointing", "train.log_every", "train.tensorboard", "train.wandb")
+RUNTIME_KEYS = ("train.num_workers", "train.threads", "train.activation_checkpointing", "train.log_every",
+                "train.tensorboard", "train.wandb")
 """Run-config keys that change how a run is executed or logged, never what it computes (the data
 order and the noise do not depend on them): a resume may change them."""
 
