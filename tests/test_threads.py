@@ -4,7 +4,6 @@ process waits for a CPU and come back when the cores are free; every wamkit proc
 from __future__ import annotations
 
 import os
-import weakref
 
 import pytest
 
@@ -55,32 +54,3 @@ def test_a_fixed_thread_count_or_one_core_disables_the_governor():
     assert not ThreadGovernor(1, sample=lambda: (0.0, 0)).enabled
     assert not ThreadGovernor(4, sample=lambda: (0.0, None)).enabled  # no schedstat: nothing to judge by
 
-
-def test_governed_loops_step_the_trainers_governor_before_each_module_call():
-    import torch
-
-    from wamkit.runtime import threads
-
-    calls = []
-    gov = ThreadGovernor(2, sample=lambda: (0.0, 0))
-    gov.step = lambda: calls.append(1) or 1  # as when the thread count changes: a new count
-    layer = torch.nn.Linear(2, 2)
-    with threads.governed():  # no trainer governor: nothing is paced
-        layer(torch.ones(2))
-    assert calls == []
-    threads._ACTIVE[:] = [weakref.ref(gov)]
-    try:
-        with threads.governed():
-            out = layer(torch.ones(2))
-            layer(torch.ones(2))
-        assert torch.equal(out, layer(torch.ones(2)))  # the module saw its own inputs
-        layer(torch.ones(2))  # outside: the hook is gone
-    finally:
-        threads._ACTIVE.clear()
-    assert calls == [1, 1]
-    threads._ACTIVE[:] = [weakref.ref(gov)]
-    del gov  # the trainer that owned it is gone: its governor no longer paces anything
-    with threads.governed():
-        layer(torch.ones(2))
-    assert calls == [1, 1]
-    threads._ACTIVE.clear()

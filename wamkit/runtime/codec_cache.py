@@ -23,7 +23,6 @@ from wamkit.core.cache import TensorCache, fingerprint
 from wamkit.core.io import write_text_atomic
 from wamkit.core.registry import registry
 from wamkit.runtime.data.fingerprint import dataset_fingerprint
-from wamkit.runtime.threads import governed
 
 FIT_VERSION = 1
 
@@ -84,8 +83,7 @@ def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
         return path, report
     log(f"latent codec {lc.type!r}: fitting on the training data ({lc.fit.steps} steps; cached afterwards)")
     train, held = collect_windows(dataset, lc.fit)
-    with governed():  # the trainer's adaptive threads also pace the fit
-        codec, report = cls.fit(lc, train, log, held)
+    codec, report = cls.fit(lc, train, log, held)
     state = {k: v.detach().cpu().contiguous() for k, v in codec.state_dict().items()}
     cache.write(inputs, state)
     write_text_atomic(report_path, json.dumps(report, indent=1))

@@ -23,8 +23,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import weakref
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -144,38 +142,13 @@ class ThreadGovernor:
         return want
 
 
-_ACTIVE: list[weakref.ref] = []  # the governor of the live trainer in this process, when adaptive
-
-
 def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
     """The trainer's policy for ``train.threads`` (0: adaptive): what is in effect, the governor
-    (None when the count is fixed; it also paces :func:`governed` loops) and the line that says so."""
+    (None when the count is fixed) and the line that says so."""
     info = configure(threads or None)
     governor = ThreadGovernor(info["threads"]) if not threads else None
-    _ACTIVE[:] = [weakref.ref(governor)] if governor is not None else []  # lives as long as the trainer
     mode = "adaptive" if governor is not None and governor.enabled else "fixed"
     return info, governor, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; train.threads)"
-
-
-@contextmanager
-def governed():
-    """Pace the trainer's governor inside loops that are not the training loop (a codec fitted
-    on the data before training, a plugin's own fit): it is stepped before each module call in
-    this thread, and judges every ``every_s`` seconds as in training. No-op without one."""
-    governor = _ACTIVE[0]() if _ACTIVE else None
-    if governor is None:
-        yield
-        return
-    import torch
-
-    def pace(module, args) -> None:  # returns None: a pre-hook's return value would replace the inputs
-        governor.step()
-
-    handle = torch.nn.modules.module.register_module_forward_pre_hook(pace)
-    try:
-        yield
-    finally:
-        handle.remove()
 
 
 def single_threaded() -> None:
