@@ -4,7 +4,8 @@ wamkit's presets and for lerobot's Fast-WAM port at identical dimensions, in one
     .venv/bin/python benchmarks/model_latency.py [--repeats 5]
 
 Replan = observation latents → 10-step action chunk (batch 1). "uncached" recomputes the
-reference-frame tokens in every denoising step (what the KV cache saves).
+reference-frame tokens in every denoising step (what the KV cache saves); "compiled" runs the
+blocks through ``torch.compile`` (``wamkit eval --compile``), timed after compiling.
 Training step = forward + backward of the video and action flow losses (batch 8).
 """
 
@@ -17,6 +18,7 @@ import torch
 from _timing import median_seconds  # benchmarks/ is on sys.path
 
 from wamkit.core.config.presets import resolve
+from wamkit.runtime import compiled
 from wamkit.runtime.wam import WorldActionModel
 
 warnings.filterwarnings("ignore", message=".*autocast.*")
@@ -51,6 +53,10 @@ def ours(repeats: int) -> dict[str, float]:
                 out["fast-wam uncached"] = timed(lambda: model.action_flow.sample(
                     lambda a, t: model.velocities_full(ref, None, None, a, t, ctx, layout=inf)[1],
                     torch.randn(1, model.asm.geometry.action_horizon, model.asm.geometry.action_dim), 10), repeats)
+            if preset in ("fast-wam", "mt-wam"):  # the compiled fast path (wamkit eval --compile)
+                compiled.compile_regions(model, "cpu")
+                out[f"{preset} compiled"] = timed(lambda: model.sample_actions(ref, b["text"], b["proprio"], steps=10),
+                                                  repeats)
     return out
 
 
@@ -136,4 +142,6 @@ if __name__ == "__main__":
     rows.update(lerobot(args.repeats))
     for k, v in rows.items():
         print(f"{k:<32} {v:9.1f} ms")
+    for p in ("fast-wam", "fast-wam compiled"):
+        print(f"{p} replan / lerobot fastwam replan: {rows[p] / rows['lerobot fastwam replan']:.2f}")
     print(f"KV-cache speed-up over recomputing the video each step: {rows['fast-wam uncached'] / rows['fast-wam']:.2f}x")

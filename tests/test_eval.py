@@ -173,6 +173,37 @@ def test_policy_replans_every_k_steps_and_ensembles(run):
         WamPolicy(run / "nope")
 
 
+def test_trainer_and_policy_compile_every_block_of_the_model(data, run, tmp_path):
+    """``train.compile`` and ``compile=True`` reach every transformer block of the real model
+    (their numerics against eager: ``test_compiled.py``)."""
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime import compiled
+    from wamkit.runtime.train.trainer import Trainer
+
+    if compiled.compiler_problem("cpu"):
+        pytest.skip(compiled.compiler_problem("cpu"))
+    policy = WamPolicy(run, compile=True)
+    blocks = compiled.regions(policy.model)
+    layers = policy.model.config.model.dims.num_layers
+    assert len(blocks) == 2 * layers  # the video and the action expert
+    assert all(b._compiled_call_impl is not None for b in blocks)
+    assert all(b._compiled_call_impl is None for b in compiled.regions(WamPolicy(run).model))
+    overlay = yaml.safe_load((run / "config.yaml").read_text())["config"]
+    said = []
+    trainer = Trainer(resolve("fast-wam", sets=[f"train.run_dir={tmp_path}", "train.compile=true",
+                                                f"data.datasets=[{{root: '{data}', repo_id: {demo.REPO_ID}}}]",
+                                                "model.size=tiny", "model.dims.text_dim=384",
+                                                f"data.image_size={list(SIZE)}", "data.num_frames=9",
+                                                "data.video_stride=2", "train.num_workers=0"]),
+                      tmp_path / "compiled", log=said.append)
+    try:
+        assert overlay["model"]["dims"] == trainer.cfg.model.dims.model_dump(mode="json")
+        assert all(b._compiled_call_impl is not None for b in compiled.regions(trainer.model))
+        assert any(f"train.compile: {2 * layers} blocks" in m for m in said)
+    finally:
+        trainer.close()
+
+
 def test_harness_writes_results_resumes_and_refuses(tmp_path):
     out = tmp_path / "expert"
     spec = EvalSpec(tasks=("push-v3",), episodes=2, max_steps=150, cells=("clean", "noise-1"), videos=1)

@@ -284,6 +284,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ensemble", type=float, metavar="M",
                    help="temporal ensembling of overlapping chunks with weights exp(-M*i) (use with --replan 1)")
     p.add_argument("--denoise-steps", type=int, default=10, help="Euler steps of the action flow (default: 10)")
+    p.add_argument("--compile", action="store_true", help="wamkit checkpoints: torch.compile the transformer blocks "
+                                                          "(a C++ compiler on the CPU; tens of seconds per worker first)")
     p.add_argument("--device", default="cpu", help="torch device of the policy (default: cpu)")
 
 
@@ -302,7 +304,7 @@ def _eval_run(args: argparse.Namespace) -> int:
         options: dict = {}
         if kind == "wamkit":
             options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,
-                       "denoise_steps": args.denoise_steps}
+                       "denoise_steps": args.denoise_steps, **({"compile": True} if args.compile else {})}
         elif kind == "lerobot":
             options = {"device": args.device, **({"replan": args.replan} if args.replan else {})}
         policy = PolicySpec(kind, "" if kind == "expert" else str(Path(args.checkpoint).absolute()), options)

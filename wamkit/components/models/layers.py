@@ -2,7 +2,7 @@
 
 * float32 RMSNorm and LayerNorm (Wan computes norms in float32 whatever the weights' dtype);
 * sinusoidal time embedding ``[cos | sin]`` computed in float64;
-* rotary tables (complex128) and their application to ``[B, L, H, Dh]`` in float64;
+* rotary tables (angles in float64, kept as float32 cos/sin) applied to ``[B, L, H, Dh]``;
 * :class:`ProjectedAttention`: q/k/v/o with RMSNorm on q and k over the whole attention
   width (``hidden → H·Dh → hidden``, so experts of different widths share attention);
 * :class:`WanBlock`: adaLN-modulated self-attention, un-gated text cross-attention,
@@ -79,8 +79,10 @@ def rope_3d(frames: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, head_d
 
 
 class RopeTables:
-    """Rotary tables built once per geometry (key) and device, kept as complex64 — what
-    :func:`apply_rope` multiplies by — so no denoising step or layer rebuilds or converts them."""
+    """Rotary tables built once per geometry (key) and device, kept as real float32
+    ``[L, Dh/2, 2]`` (cos, sin) — what :func:`apply_rope` multiplies by — so no denoising step
+    or layer rebuilds or converts them, and the rotation is plain real arithmetic that
+    ``torch.compile`` fuses (it does not generate code for complex numbers)."""
 
     def __init__(self) -> None:
         self._tables: dict[tuple, torch.Tensor] = {}
@@ -90,20 +92,30 @@ class RopeTables:
         full = (*key, str(device))
         table = self._tables.get(full)
         if table is None:
-            table = self._tables[full] = build().to(device, torch.complex64)
+            table = self._tables[full] = cos_sin(build()).to(device)
         return table
 
 
-def apply_rope(x: torch.Tensor, freqs: torch.Tensor) -> torch.Tensor:
-    """Rotate ``x`` ``[B, L, H, Dh]`` (pairs of channels) by ``freqs`` ``[L, Dh/2]``.
+def cos_sin(rotations: torch.Tensor) -> torch.Tensor:
+    """Complex rotations ``[L, n]`` → float32 ``[L, n, 2]`` (cos, sin)."""
+    return torch.stack([rotations.real, rotations.imag], dim=-1).float()
 
-    Angles are built in float64 (:func:`rope_table`); the rotation itself runs in float32
-    (complex64), which keeps parity with the reference's float64 path to ~1e-7."""
+
+def apply_rope(x: torch.Tensor, freqs: torch.Tensor) -> torch.Tensor:
+    """Rotate ``x`` ``[B, L, H, Dh]`` (pairs of channels) by ``freqs``: float32 ``[L, Dh/2, 2]``
+    (cos, sin; :class:`RopeTables`) or complex ``[L, Dh/2]``.
+
+    Angles are built in float64 (:func:`rope_table`); the rotation itself runs in float32,
+    which keeps parity with the reference's float64 path to ~1e-7."""
+    if freqs.is_complex():
+        freqs = cos_sin(freqs)
+    if freqs.device != x.device:
+        freqs = freqs.to(x.device)
     b, l, h, d = x.shape
-    xc = torch.view_as_complex(x.float().reshape(b, l, h, d // 2, 2))
-    if freqs.dtype != torch.complex64 or freqs.device != x.device:
-        freqs = freqs.to(x.device, torch.complex64)
-    out = torch.view_as_real(xc * freqs[None, :, None, :]).flatten(3)
+    pairs = x.float().reshape(b, l, h, d // 2, 2)
+    re, im = pairs.unbind(-1)
+    cos, sin = freqs[None, :, None, :, 0], freqs[None, :, None, :, 1]
+    out = torch.stack([re * cos - im * sin, re * sin + im * cos], dim=-1).flatten(3)
     return out.to(x.dtype)
 
 
@@ -139,6 +151,8 @@ class WanBlock(nn.Module):
     text cross-attention (no gate), modulated FFN with gated residual.
     Modulation ``t_mod`` is ``[B, 6, D]`` (one time per sample) or ``[B, L, 6, D]`` (per token).
     """
+
+    compile_region = True  # compiled on its own by the fast path (wamkit.runtime.compiled)
 
     def __init__(self, dim: int, num_heads: int, head_dim: int, ffn_dim: int, eps: float = 1e-6,
                  cross_attn: bool = True) -> None:

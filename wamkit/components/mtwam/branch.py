@@ -110,7 +110,7 @@ class DualStreamBranch(Branch):
         return ExpertState(
             x=torch.cat([x + self.stream_embeddings[s] for s in streams], dim=1),
             groups=tuple(streams), lengths=(n,) * k,
-            extras={"t_mod": t_mod.repeat(1, k, 1, 1), "freqs": freqs.repeat(k, 1)},
+            extras={"t_mod": t_mod.repeat(1, k, 1, 1), "freqs": freqs.repeat(k, *(1,) * (freqs.ndim - 1))},
         )
 
     # ------------------------------------------------------------------ joint attention halves

@@ -106,6 +106,10 @@ class TrainConfig(_Section):
     activation_checkpointing: bool = Field(default=False, description=(
         "Keep only each joint layer's inputs in the forward pass and run the layer again in the backward "
         "(less activation memory for about a third more compute; for the paper size)."))
+    compile: bool = Field(default=False, description=(
+        "Compile the model's transformer blocks with torch.compile (inductor; a C++ compiler on the CPU, triton "
+        "on CUDA). Costs 20-60 s before the first step at the CPU default and pays off on long runs; losses match "
+        "eager within float tolerance."))
     threads: int = Field(default=0, ge=0, description=(
         "Torch intra-op threads of the trainer. 0: adaptive — at most the cores this process may use (affinity, "
         "cgroup quota), halved while other processes keep its threads waiting for a CPU and restored when they "

@@ -45,7 +45,7 @@ class WamPolicy:
     """A wamkit checkpoint behind :class:`~wamkit.runtime.eval.protocol.Policy` (see module doc)."""
 
     def __init__(self, path: str | Path, device: str | torch.device = "cpu", replan: int | None = None,
-                 ensemble: float | None = None, denoise_steps: int = 10) -> None:
+                 ensemble: float | None = None, denoise_steps: int = 10, compile: bool = False) -> None:
         from wamkit.core.config.presets import ConfigError
         from wamkit.core.weights import CheckpointError, load_strict
         from wamkit.runtime.data.normalize import Normalizer, StatsError
@@ -65,6 +65,12 @@ class WamPolicy:
             self.normalizer = Normalizer.load(self.checkpoint / "normalization.json")
         except (CheckpointError, StatsError) as exc:
             raise PolicyError(str(exc)) from None
+        if compile:  # the fast path: the transformer blocks of the prefill and the action denoising
+            from wamkit.runtime import compiled
+
+            if why := compiled.compiler_problem(self.device.type):
+                raise PolicyError(f"compile=True, but {why}")
+            compiled.compile_regions(self.model, self.device.type)
         self.encoders = FrozenEncoders(cfg, self.device, self.model.asm)
         self.codec = self.encoders.codec
         self.cameras = list(cfg.data.cameras)
@@ -157,5 +163,5 @@ def load_policy(path: str | Path, **kwargs: Any) -> WamPolicy:
     """A wamkit run or checkpoint as a policy: ``load_policy("runs/mt-wam").act(observation)``.
 
     Keyword arguments go to :class:`WamPolicy` (``device``, ``replan``, ``ensemble``,
-    ``denoise_steps``)."""
+    ``denoise_steps``, ``compile``: the compiled fast path of :mod:`wamkit.runtime.compiled`)."""
     return WamPolicy(path, **kwargs)

@@ -12,6 +12,7 @@ import json
 import os
 import random
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -211,7 +212,7 @@ def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any,
     return [] if old == new else [(prefix.rstrip("."), old, new)]
 
 
-RUNTIME_KEYS = ("train.num_workers", "train.threads", "train.activation_checkpointing", "train.log_every",
+RUNTIME_KEYS = ("train.num_workers", "train.threads", "train.compile", "train.activation_checkpointing", "train.log_every",
                 "train.tensorboard", "train.wandb")
 """Run-config keys that change how a run is executed or logged, never what it computes (the data
 order and the noise do not depend on them): a resume may change them."""
@@ -255,3 +256,16 @@ def trim_metrics(path: Path, step: int) -> int:
     if dropped:
         write_text_atomic(path, "".join(f"{line}\n" for line in keep))
     return dropped
+
+
+def extend_steps(run: Path, config: Any, steps: int, done: int) -> Any:
+    """Write ``train.steps: steps`` into ``run``'s config.yaml and record the change (made at
+    step ``done``) in ``changes.jsonl``; the config with the new length."""
+    path = run / CONFIG_FILE
+    data = yaml.safe_load(path.read_text())
+    data["config"]["train"]["steps"] = steps
+    write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
+    with open(run / "changes.jsonl", "a") as f:
+        f.write(json.dumps({"at_step": done, "key": "train.steps", "from": config.train.steps, "to": steps,
+                            "time": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+    return config.model_copy(update={"train": config.train.model_copy(update={"steps": steps})})

@@ -2,10 +2,10 @@
 
 Notable features:
 
-* AdamW (β 0.9/0.95, wd 0.01), linear warmup over 5 % of the steps then cosine to 1 % of
-  the peak, gradient clipping, gradient accumulation, bf16 autocast where supported;
-* the loss is Σ λ·L over every target; every parameter of the model is optimised (frozen
-  encoders live outside the model and outside checkpoints);
+* fused AdamW (β 0.9/0.95, wd 0.01), warmup over 5 % of the steps then cosine to 1 % of the
+  peak, gradient clipping and accumulation, bf16 autocast where supported, ``train.compile``;
+* the loss is Σ λ·L over every target; every parameter is optimised (frozen encoders live
+  outside the model and its checkpoints);
 * exact resume on CPU: data order and flow noise are pure functions of (seed, micro-batch),
   and optimizer, scheduler and RNG state are restored from the checkpoint;
 * one log line per interval (total, one term per target, lr, steps/s, samples/s), a
@@ -29,9 +29,9 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from wamkit.core.io import write_text_atomic
 from wamkit.core.weights import CheckpointError
 from wamkit.runtime.data.normalize import Normalizer
+from wamkit.runtime import compiled
 from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
@@ -101,6 +101,8 @@ class Trainer:
         self.threads, self.governor, said = trainer_threads(t.threads)  # before a codec is fitted
         self._say(said)
         self.device = _device(t)
+        if t.compile and (why := compiled.compiler_problem(self.device.type)):
+            raise RunRefused(f"train.compile: true, but {why}; set train.compile=false")
         torch.manual_seed(t.seed)
         ckpt = ck.latest(self.run) if resume else None
         if resume and ckpt is None:
@@ -140,9 +142,11 @@ class Trainer:
         state = ck.load_model_weights(ckpt, self.model, self.names) if ckpt is not None else None
         self.fsdp = self.world > 1 and t.parallel == "fsdp"
         self.ddp = self._wrap() if self.world > 1 else None
-        params = list((self.ddp or self.model).parameters())
+        if t.compile:
+            self._say(f"train.compile: {compiled.compile_regions(self.model, self.device.type)} blocks (compiled at step 1)")
+        params = list((self.ddp or self.model).parameters())  # fused AdamW: one kernel (FSDP's DTensors: foreach)
         self.opt = torch.optim.AdamW(params, lr=t.lr, betas=tuple(t.betas), weight_decay=t.weight_decay,
-                                     foreach=True)
+                                     **({"foreach": True} if self.fsdp else {"fused": True}))
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(t.steps, t.warmup_frac, t.min_lr_frac))
         self.step = 0
         if state is not None:
@@ -167,23 +171,14 @@ class Trainer:
         self.sinks = self._sinks() if self.main else []
 
     def _train_longer(self, config: Any, steps: int, ckpt: Path) -> Any:
-        """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N`` and the change is
-        recorded in ``changes.jsonl`` (the learning-rate schedule follows the new length)."""
-        import yaml
-
+        """``--steps N`` on resume: the run's config.yaml gets ``train.steps: N``, recorded in
+        ``changes.jsonl`` (the learning-rate schedule follows the new length)."""
         done = ck.read_trainer_state(ckpt)["step"]
         if steps <= done:
             raise RunRefused(f"--steps {steps}: the run is at step {done} already; give more steps")
-        old = config.train.steps
-        path = self.run / ck.CONFIG_FILE
-        data = yaml.safe_load(path.read_text())
-        data["config"]["train"]["steps"] = steps
-        write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
-        with open(self.run / "changes.jsonl", "a") as f:
-            f.write(json.dumps({"at_step": done, "key": "train.steps", "from": old, "to": steps,
-                                "time": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
-        self._say(f"train.steps: {old} -> {steps} from step {done} (recorded in {self.run / 'changes.jsonl'})")
-        return config.model_copy(update={"train": config.train.model_copy(update={"steps": steps})})
+        self._say(f"train.steps: {config.train.steps} -> {steps} from step {done} "
+                  f"(recorded in {self.run / 'changes.jsonl'})")
+        return ck.extend_steps(self.run, config, steps, done)
 
     def _claim(self, resume: bool) -> FolderLock:
         """Hold the run folder's lock for the run's life; a fresh run also needs a folder that no
@@ -286,12 +281,9 @@ class Trainer:
         from torch.distributed.device_mesh import init_device_mesh
         from torch.distributed.fsdp import fully_shard
 
-        from wamkit.components.models.layers import WanBlock
-
         mesh = init_device_mesh(self.device.type, (self.world,))
-        for m in self.model.modules():
-            if isinstance(m, WanBlock):
-                fully_shard(m, mesh=mesh)
+        for m in compiled.regions(self.model):  # the transformer blocks
+            fully_shard(m, mesh=mesh)
         fully_shard(self.model, mesh=mesh)
         return None
 
