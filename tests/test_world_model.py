@@ -374,3 +374,53 @@ def test_video_pretrain_then_init_from_carries_the_world_model_and_its_codec(tmp
                                                                "latent_codec": {"type": "space-to-depth"}})])
     with pytest.raises(TrainingError, match="model.init_from: .*latent codec 'conv-vae'"):
         Trainer(other, tmp_path / "runs" / "other", log=lambda m: None)
+
+
+def test_init_from_a_fastwam_checkpoint_loads_both_experts_and_is_checked(tmp_path, dataset):
+    """``model.init_from`` takes a Fast-WAM checkpoint (lerobot and official key layouts) through
+    the trainer: both experts and the proprio encoder come from it, strictly; ``check`` refuses
+    a non-velocity target and names unknown keys; a shape mismatch names the key."""
+    from safetensors.torch import save_file
+
+    from wamkit.core.config.presets import ConfigError
+    from wamkit.core.plan import plan as make_plan
+
+    from wamkit.runtime.train.trainer import Trainer, TrainingError
+    from wamkit.runtime.wam import WorldActionModel
+    from wamkit.testing.reference import lerobot_fastwam
+
+    sets = ["model.targets.video.predict=velocity", "model.latent_codec.type=space-to-depth"]
+    overlay = _overlay(tmp_path, dataset)
+    cfg = resolve("fast-wam", [overlay], sets=sets)
+    shape = WorldActionModel(cfg)
+    video, action, mot = lerobot_fastwam(cfg.model.dims, shape.asm.geometry, seed=4)
+    proprio = {"proprio_encoder.weight": torch.randn_like(shape.proprio_encoder.weight),
+               "proprio_encoder.bias": torch.randn_like(shape.proprio_encoder.bias)}
+    layouts = {"lerobot": {f"model.mot.{k}": v for k, v in mot.state_dict().items()},
+               "official": {f"mot.mixtures.{k.split('.')[3]}.blocks.{k.split('.')[1]}.{k.split('.', 4)[4]}"
+                            if k.startswith("layers.") else f"mot.{k}": v for k, v in mot.state_dict().items()}}
+    for name, sd in layouts.items():
+        file = tmp_path / f"{name}.safetensors"
+        save_file({k: v.detach().contiguous() for k, v in {**sd, **proprio}.items()}, str(file))
+        make_plan(resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={file}"]))  # what check runs
+        logs: list[str] = []
+        t = Trainer(resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={file}"]),
+                    tmp_path / "runs" / name, log=logs.append)
+        try:
+            assert any(f"model.init_from: Fast-WAM experts from {file}" in m for m in logs)
+            assert torch.equal(t.model.action_expert.blocks[1].ffn[2].weight, action.blocks[1].ffn[2].weight)
+            assert torch.equal(t.model.backbone.blocks[0].self_attn.q.weight, video.blocks[0].self_attn.q.weight)
+            assert torch.equal(t.model.proprio_encoder.bias, proprio["proprio_encoder.bias"])
+        finally:
+            t.close()
+    lerobot = tmp_path / "lerobot.safetensors"
+    r = _cli("check", "--preset", "fast-wam", "--config", str(overlay), "--set", f"model.init_from={lerobot}")
+    assert r.returncode == 2 and "model.targets.video.predict: " in r.stderr and "trained to predict 'velocity'" in r.stderr
+    junk = tmp_path / "junk.safetensors"
+    save_file({**{k: v.detach().contiguous() for k, v in layouts["lerobot"].items()}, "optimizer.step": torch.zeros(1)},
+              str(junk))
+    with pytest.raises(ConfigError, match="model.init_from: .*keys of no known Fast-WAM layout: optimizer.step"):
+        make_plan(resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={junk}"]))
+    wide = resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={lerobot}", "model.dims.ffn_dim=96"])
+    with pytest.raises(TrainingError, match=r"(?s)model.init_from: .*ffn"):
+        Trainer(wide, tmp_path / "runs" / "wide", log=lambda m: None)

@@ -86,13 +86,7 @@ def check_encoders(config: Any, reg: Registry | None = None) -> None:
     for name, cfg in m.teachers.items():
         problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
     if m.init_from:
-        from wamkit.core.runs import resolve
-        from wamkit.core.weights import CheckpointError
-
-        try:
-            resolve(m.init_from)
-        except CheckpointError as exc:
-            problems.append(f"model.init_from: {exc}")
+        problems += _init_from_problems(config)
     te = m.text_encoder
     if te is not None and not any(p.startswith("model.text_encoder.") for p in problems):
         width = reg.get("text_encoder", te.type).width_of(te)
@@ -260,6 +254,29 @@ def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: 
     except ConfigError as exc:
         return list(exc.lines)
     return []
+
+
+def _init_from_problems(config: Any) -> list[str]:
+    """``model.init_from`` names a wamkit run or checkpoint folder, or a Fast-WAM checkpoint
+    (official or lerobot key layout), whose weights predict velocity."""
+    from wamkit.core.runs import resolve
+    from wamkit.core.weights import CheckpointError, fastwam_layout
+
+    m = config.model
+    try:
+        resolve(m.init_from)
+        return []
+    except CheckpointError as exc:
+        not_a_run = str(exc)
+    try:
+        layout = fastwam_layout(m.init_from)
+    except CheckpointError as exc:
+        return [f"model.init_from: {exc}"]
+    if layout is None:
+        return [f"model.init_from: {not_a_run}, nor a Fast-WAM checkpoint (.safetensors file or shard folder)"]
+    return [f"model.targets.{name}.predict: {t.predict!r}, but model.init_from is a Fast-WAM checkpoint "
+            f"({layout} layout) trained to predict 'velocity'; set model.targets.{name}.predict=velocity"
+            for name, t in m.targets.items() if getattr(t, "predict", "velocity") != "velocity"]
 
 
 def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:

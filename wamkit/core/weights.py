@@ -207,6 +207,25 @@ def convert_fastwam_state_dict(sd: Mapping[str, torch.Tensor]) -> dict[str, torc
     return out
 
 
+def fastwam_layout(path: str | os.PathLike) -> str | None:
+    """What ``path`` is, from its safetensors headers alone: None when it is no Fast-WAM
+    checkpoint (a file or shard folder whose every key maps to wamkit, :func:`fastwam_key`);
+    ``CheckpointError`` naming the keys when some map and others do not."""
+    p = Path(path).expanduser()
+    if p.is_dir() and not any(p.glob("*.safetensors")):
+        return None
+    if not (p.is_dir() or p.suffix == ".safetensors"):
+        return None
+    keys = list(read_shapes(safetensors_files(p)))
+    known = [k for k in keys if fastwam_key(k) is not None]
+    if not known:
+        return None
+    unknown = [k for k in keys if fastwam_key(k) is None]
+    if unknown:
+        raise CheckpointError(f"{p}: keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
+    return "lerobot" if any(re.search(r"(^|\.)layers\.\d+\.blocks\.", k) for k in keys) else "official"
+
+
 def import_fastwam(model: nn.Module, path: str | os.PathLike) -> None:
     """Load a Fast-WAM checkpoint (official or lerobot layout, safetensors) into a
     :class:`wamkit.runtime.wam.WorldActionModel`, strictly."""

@@ -124,6 +124,16 @@ class WorldActionModel(nn.Module):
             self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
         self._action_from_backbone()
 
+    def init_from_fastwam(self, path: Path) -> None:
+        """Start from a Fast-WAM checkpoint (official or lerobot key layout): both experts and the
+        proprio encoder, strictly (:func:`~wamkit.core.weights.import_fastwam`); an MT-WAM branch
+        then copies its blocks from the loaded video expert."""
+        from wamkit.core.weights import import_fastwam
+
+        import_fastwam(self, path)
+        if self.branch is not None:
+            self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
+
     def _enter(self, layout: TokenLayout):
         """Hook that forks the branch's streams (those in ``layout``) off the video state."""
         if self.branch is None:

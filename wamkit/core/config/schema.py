@@ -111,7 +111,9 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
             "Frozen teachers by name (targets refer to them by this name); each picks its plugin with `type`."))),
         init_from=(Optional[str], Field(default=None, description=(
             "A run folder (its last checkpoint) or checkpoint folder whose video expert and proprio encoder start "
-            "this model (e.g. a `video-pretrain` run); loaded strictly by `wamkit train`, not on resume."))),
+            "this model (e.g. a `video-pretrain` run), or a Fast-WAM checkpoint (.safetensors file or shard folder, "
+            "official or lerobot `fastwam` key layout: both experts and the proprio encoder; its flow targets "
+            "must predict velocity); loaded strictly by `wamkit train`, not on resume."))),
         **slots,
     )
 

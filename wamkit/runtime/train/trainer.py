@@ -128,11 +128,14 @@ class Trainer:
             self.cfg = config = self._fitted_codec(config, init)
         self.model = WorldActionModel(config, plan=self.plan)
         if init is not None:
-            try:
-                self.model.init_from_run(init[1])
-            except CheckpointError as exc:  # names "model.init_from <file>" and every bad key
-                raise TrainingError(str(exc)) from None
-            self._say(f"model.init_from: video expert from {init[1]}")
+            try:  # a wamkit run's world model, or a Fast-WAM checkpoint (no run folder)
+                if init[0] is not None:
+                    self.model.init_from_run(init[1])
+                else:
+                    self.model.init_from_fastwam(init[1])
+            except CheckpointError as exc:  # names the file and every bad key
+                raise TrainingError(f"model.init_from: {exc}" if not init[0] else str(exc)) from None
+            self._say(f"model.init_from: {'video expert' if init[0] else 'Fast-WAM experts'} from {init[1]}")
         self.model = self.model.to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.plan)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
@@ -197,14 +200,15 @@ class Trainer:
         return lock
 
     @staticmethod
-    def _init_run(config: Any) -> tuple[Path, Path] | None:
-        """``(run, checkpoint)`` that ``model.init_from`` names, or None."""
+    def _init_run(config: Any) -> tuple[Path | None, Path] | None:
+        """``(run, checkpoint)`` that ``model.init_from`` names, ``(None, file)`` for a Fast-WAM
+        checkpoint (the plan checked which it is), or None."""
         if not config.model.init_from:
             return None
         try:
             return ck.resolve(config.model.init_from)
-        except CheckpointError as exc:
-            raise TrainingError(f"model.init_from: {exc}") from None
+        except CheckpointError:
+            return None, Path(config.model.init_from).expanduser()
 
     def _fitted_codec(self, config: Any, init: tuple[Path, Path] | None) -> Any:
         """A codec fitted on the data (``conv-vae``): its weights (fitted now or taken from the
@@ -212,7 +216,7 @@ class Trainer:
         are copied into the run folder, which the run's config then names."""
         from wamkit.runtime.codec_cache import ensure_codec
 
-        if init is not None:
+        if init is not None and init[0] is not None:
             config = self._codec_of_init_run(config, init[0])
         if self.world > 1 and not self.main:
             dist.barrier()  # rank 0 fits (or finds) the codec first
