@@ -403,6 +403,11 @@ def test_init_from_a_fastwam_checkpoint_loads_both_experts_and_is_checked(tmp_pa
         file = tmp_path / f"{name}.safetensors"
         save_file({k: v.detach().contiguous() for k, v in {**sd, **proprio}.items()}, str(file))
         make_plan(resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={file}"]))  # what check runs
+        if name == "official":  # the same load on the model alone; the trainer's path below
+            fresh = WorldActionModel(cfg)
+            fresh.init_from_fastwam(file)
+            assert torch.equal(fresh.action_expert.blocks[1].ffn[2].weight, action.blocks[1].ffn[2].weight)
+            continue
         logs: list[str] = []
         t = Trainer(resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={file}"]),
                     tmp_path / "runs" / name, log=logs.append)
@@ -414,8 +419,8 @@ def test_init_from_a_fastwam_checkpoint_loads_both_experts_and_is_checked(tmp_pa
         finally:
             t.close()
     lerobot = tmp_path / "lerobot.safetensors"
-    r = _cli("check", "--preset", "fast-wam", "--config", str(overlay), "--set", f"model.init_from={lerobot}")
-    assert r.returncode == 2 and "model.targets.video.predict: " in r.stderr and "trained to predict 'velocity'" in r.stderr
+    with pytest.raises(ConfigError, match=r"model.targets.video.predict: 'residual', but .* trained to predict 'velocity'"):
+        make_plan(resolve("fast-wam", [overlay], sets=[f"model.init_from={lerobot}"]))
     junk = tmp_path / "junk.safetensors"
     save_file({**{k: v.detach().contiguous() for k, v in layouts["lerobot"].items()}, "optimizer.step": torch.zeros(1)},
               str(junk))
