@@ -429,3 +429,22 @@ def test_init_from_a_fastwam_checkpoint_loads_both_experts_and_is_checked(tmp_pa
     wide = resolve("fast-wam", [overlay], sets=[*sets, f"model.init_from={lerobot}", "model.dims.ffn_dim=96"])
     with pytest.raises(TrainingError, match=r"(?s)model.init_from: .*ffn"):
         Trainer(wide, tmp_path / "runs" / "wide", log=lambda m: None)
+
+
+def test_teacher_horizons_follow_the_geometry_unless_set():
+    """mt-wam at a geometry with two future latent frames checks ok (its teachers' horizons
+    follow it); a horizon set by hand is kept, and a wrong one is refused naming both shapes."""
+    from wamkit.core.config.presets import ConfigError
+    from wamkit.core.plan import follow_geometry, geometry
+    from wamkit.core.plan import plan as make_plan
+
+    for frames, want in ((17, 1), (33, 2)):
+        cfg = resolve("mt-wam", sets=[f"data.num_frames={frames}"])
+        make_plan(cfg)
+        filled = follow_geometry(cfg, geometry(cfg))
+        assert geometry(cfg).future_frames == want
+        assert {n: t.horizon for n, t in filled.model.teachers.items()} == {"tracker": want, "features": want}
+    kept = resolve("mt-wam", sets=["data.num_frames=33", "model.teachers.tracker.horizon=1"])
+    assert follow_geometry(kept, geometry(kept)).model.teachers["tracker"].horizon == 1
+    with pytest.raises(ConfigError, match=r"model.teachers.tracker: gives tracks \(1, 64, 2\), .*needs \(2, 64, 2\)"):
+        make_plan(kept)

@@ -71,6 +71,20 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     )
 
 
+def follow_geometry(config: Any, geom: Geometry) -> Any:
+    """``config`` with every teacher ``horizon`` that no preset or overlay sets written in as the
+    geometry's future latent frames (what the targets predict), so one preset serves every
+    data geometry and size profile. A value that is set is kept (and checked against the
+    targets by :func:`plan`). Training writes the result into the run's ``config.yaml``."""
+    teachers = dict(config.model.teachers)
+    for name, t in teachers.items():
+        if "horizon" in type(t).model_fields and "horizon" not in t.model_fields_set:
+            teachers[name] = t.model_copy(update={"horizon": max(1, geom.future_frames)})
+    if all(teachers[n] is t for n, t in config.model.teachers.items()):
+        return config
+    return config.model_copy(update={"model": config.model.model_copy(update={"teachers": teachers})})
+
+
 def check_encoders(config: Any, reg: Registry | None = None) -> None:
     """Every component's :meth:`~wamkit.core.interfaces.Component.preflight` (local weight paths...)
     and the frozen encoders' declared widths against the model's (``wamkit check`` and the
@@ -176,7 +190,7 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
     geom = stage(geometry, config, reg)
     if encoders:
         stage(check_encoders, config, reg)
-    out = stage(_compose, config, reg, geom) if geom is not None else None
+    out = stage(_compose, follow_geometry(config, geom), reg, geom) if geom is not None else None
     if problems:
         raise ConfigError(problems)
     out.encoders_checked = encoders

@@ -1,6 +1,6 @@
 # MT-WAM plus a third branch stream: future per-cell depth (the paper's suggested extension).
 # Depth frames come from the dataset (`data.depth`; the demo dataset renders them with
-# MuJoCo). One future latent frame at the default geometry, so the teacher's horizon is 1.
+# MuJoCo). The teacher's horizon follows the data geometry (its future latent frames).
 name: mt-wam-depth
 description: MT-WAM plus a future-depth branch stream (from wamkit-depth)
 extends: mt-wam
@@ -10,7 +10,6 @@ model:
   teachers:
     depth:
       type: rendered-depth
-      horizon: 1
       grid: [8, 8]
   targets:
     depth:

@@ -158,10 +158,13 @@ class BatchEncoder(FrozenEncoders):
     """
 
     def __init__(self, config: Any, device: torch.device, plan: Any, reg: Any = None) -> None:
+        from wamkit.core.interfaces import BuildContext
+        from wamkit.core.plan import follow_geometry
+
+        config = follow_geometry(config, plan.geometry)  # unset teacher horizons: the geometry's
         super().__init__(config, device, plan, reg)
         reg = reg or registry()
         m = config.model
-        from wamkit.core.interfaces import BuildContext
 
         ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         self.tf = self.codec.temporal_factor
