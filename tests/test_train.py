@@ -56,11 +56,15 @@ def test_run_directory_layout(tmp_path, dataset):
     Trainer(cfg, run, log=lambda m: None).train()
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["versions"]["wamkit"] and saved["versions"]["schema"] == 1 and "testplugin" in saved["versions"]["plugins"]
-    assert ck.read_run_config(run) == cfg
+    from wamkit.core.plan import follow_geometry, geometry
+
+    filled = follow_geometry(cfg, geometry(cfg))  # teacher horizons written in: the geometry's future frames
+    assert saved["config"]["model"]["teachers"]["tracker"]["horizon"] == geometry(cfg).future_frames
+    assert ck.read_run_config(run) == filled
     last = ck.latest(run)
     assert sorted(p.name for p in last.iterdir()) == ["config.yaml", "model.safetensors", "normalization.json",
                                                        "optimizer.safetensors", "trainer.json"]
-    assert ck.resolve(last) == (last, last) and ck.read_run_config(last) == cfg  # the folder loads on its own
+    assert ck.resolve(last) == (last, last) and ck.read_run_config(last) == filled  # the folder loads on its own
     stats = json.loads((last / "normalization.json").read_text())
     assert stats["mode"] == "minmax" and len(stats["stats"]["action"]["min"]) == 4
     keys = load_file(str(last / "model.safetensors"))
