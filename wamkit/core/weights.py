@@ -177,14 +177,20 @@ _LEROBOT = re.compile(r"^layers\.(\d+)\.blocks\.(video|action)\.(.+)$")
 _MIXTURE = re.compile(r"^mixtures\.(video|action)\.(.+)$")
 
 
-def fastwam_key(key: str) -> str | None:
-    """wamkit key of a Fast-WAM checkpoint key (None when it is not a model weight)."""
+def _strip_prefixes(key: str) -> str:
+    """``key`` without the wrapper prefixes (``model.``, ``mot.``, ``dit.``) in any order."""
     changed = True
     while changed:
         changed = False
         for p in _PREFIXES:
             if key.startswith(p):
                 key, changed = key[len(p):], True
+    return key
+
+
+def fastwam_key(key: str) -> str | None:
+    """wamkit key of a Fast-WAM checkpoint key (None when it is not a model weight)."""
+    key = _strip_prefixes(key)
     if key.startswith("proprio_encoder."):
         return key
     if m := _LEGACY.match(key):
@@ -207,6 +213,19 @@ def convert_fastwam_state_dict(sd: Mapping[str, torch.Tensor]) -> dict[str, torc
     return out
 
 
+def _fastwam_key_map(path: str | os.PathLike) -> dict[str, str | None]:
+    """Checkpoint key → wamkit key (None: no known layout), from the safetensors headers of ``path``."""
+    return {k: fastwam_key(k) for k in read_shapes(safetensors_files(path))}
+
+
+def _all_known(path: str | os.PathLike, key_map: dict[str, str | None]) -> dict[str, str | None]:
+    """``key_map``, or ``CheckpointError`` naming the keys of no known Fast-WAM layout."""
+    unknown = [k for k, v in key_map.items() if v is None]
+    if unknown:
+        raise CheckpointError(f"{path}: keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
+    return key_map
+
+
 def fastwam_layout(path: str | os.PathLike) -> str | None:
     """What ``path`` is, from its safetensors headers alone: None when it is no Fast-WAM
     checkpoint (a file or shard folder whose every key maps to wamkit, :func:`fastwam_key`);
@@ -216,24 +235,17 @@ def fastwam_layout(path: str | os.PathLike) -> str | None:
         return None
     if not (p.is_dir() or p.suffix == ".safetensors"):
         return None
-    keys = list(read_shapes(safetensors_files(p)))
-    known = [k for k in keys if fastwam_key(k) is not None]
-    if not known:
+    key_map = _fastwam_key_map(p)
+    if not any(key_map.values()):
         return None
-    unknown = [k for k in keys if fastwam_key(k) is None]
-    if unknown:
-        raise CheckpointError(f"{p}: keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
-    return "lerobot" if any(re.search(r"(^|\.)layers\.\d+\.blocks\.", k) for k in keys) else "official"
+    _all_known(p, key_map)  # some keys map: every one must
+    return "lerobot" if any(_LEROBOT.match(_strip_prefixes(k)) for k in key_map) else "official"
 
 
 def import_fastwam(model: nn.Module, path: str | os.PathLike) -> None:
     """Load a Fast-WAM checkpoint (official or lerobot layout, safetensors) into a
     :class:`wamkit.runtime.wam.WorldActionModel`, strictly."""
-    shapes = read_shapes(safetensors_files(path))
-    key_map = {k: fastwam_key(k) for k in shapes}
-    unknown = [k for k, v in key_map.items() if v is None]
-    if unknown:
-        raise CheckpointError(f"{path}: keys of no known Fast-WAM layout: {', '.join(unknown[:20])}")
+    key_map = _all_known(path, _fastwam_key_map(path))
     expected = {k for k in model.state_dict() if k.split(".")[0] in ("backbone", "action_expert", "proprio_encoder")}
     sub = _Subset(model, expected)
     load_strict(sub, path, key_map=key_map)

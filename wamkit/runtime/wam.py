@@ -120,8 +120,7 @@ class WorldActionModel(nn.Module):
         tensors = {k: v for k, v in read_tensors(file).items() if k.startswith(self.INIT_PREFIXES)}
         missing, _ = self.load_state_dict(tensors, strict=False)
         assert not set(expected) & set(missing)
-        if self.branch is not None:
-            self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
+        self._branch_from_backbone()
         self._action_from_backbone()
 
     def init_from_fastwam(self, path: Path) -> None:
@@ -131,6 +130,10 @@ class WorldActionModel(nn.Module):
         from wamkit.core.weights import import_fastwam
 
         import_fastwam(self, path)
+        self._branch_from_backbone()
+
+    def _branch_from_backbone(self) -> None:
+        """The branch's hot start: its blocks copied from the (loaded) video expert."""
         if self.branch is not None:
             self.branch.init_from(self.backbone, tuple(g.name for g in self.layout if g.expert == "branch"))
 

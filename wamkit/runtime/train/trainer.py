@@ -135,8 +135,8 @@ class Trainer:
                 else:
                     self.model.init_from_fastwam(init[1])
             except CheckpointError as exc:  # names the file and every bad key
-                raise TrainingError(f"model.init_from: {exc}" if not init[0] else str(exc)) from None
-            self._say(f"model.init_from: {'video expert' if init[0] else 'Fast-WAM experts'} from {init[1]}")
+                raise TrainingError(f"model.init_from: {exc}" if init[0] is None else str(exc)) from None
+            self._say(f"model.init_from: {'Fast-WAM experts' if init[0] is None else 'video expert'} from {init[1]}")
         self.model = self.model.to(self.device)
         self.encoder = BatchEncoder(config, self.device, self.plan)
         frozen = [n for n, p in self.model.named_parameters() if not p.requires_grad]
