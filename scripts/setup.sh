@@ -41,17 +41,40 @@ HASH=$( (cat requirements.lock; "$PY" -V) | sha256sum | cut -c1-12)
 VROOT=${WAMKIT_VENV_ROOT:-$HOME/.cache/wamkit}
 DEPS=$VROOT/deps-$HASH
 if [ ! -f "$DEPS/.complete" ]; then
-  log "creating $DEPS with $PY (the first run on a machine downloads ~2.5 GB)"
   rm -rf "$DEPS"; mkdir -p "$VROOT"
-  "$PY" -m venv "$DEPS"
+  # A lock change starts from a copy of the last complete venv of the same Python, so only the
+  # packages that changed download (a fresh machine, or a new Python, builds from scratch).
+  SEED=""
+  for old in "$VROOT"/deps-*; do
+    [ -f "$old/.complete" ] && [ "$("$old/bin/python" -V 2>&1)" = "$("$PY" -V 2>&1)" ] && SEED=$old
+  done
+  if [ -n "$SEED" ]; then
+    log "updating a copy of $SEED to the new lock in $DEPS"
+    cp -a "$SEED" "$DEPS"; rm -f "$DEPS/.complete"
+    # the venv's scripts name its own path (shebangs, activate): point them at the copy
+    grep -rlI -- "${SEED##*/}" "$DEPS/bin" "$DEPS/pyvenv.cfg" | xargs -r sed -i "s|${SEED##*/}|${DEPS##*/}|g"
+  else
+    log "creating $DEPS with $PY (the first run on a machine downloads ~2.5 GB)"
+    "$PY" -m venv "$DEPS"
+  fi
   # pip's own output goes to a log (this image's pip.conf adds noisy find-links warnings)
-  if ! { "$DEPS/bin/pip" install -q --upgrade pip && "$DEPS/bin/pip" install -q -r requirements.lock; } >"$VROOT/install-$HASH.log" 2>&1; then
+  if ! { "$DEPS/bin/python" -m pip install -q --upgrade pip && "$DEPS/bin/python" -m pip install -q -r requirements.lock; } >"$VROOT/install-$HASH.log" 2>&1; then
     grep -v "WARNING: Location" "$VROOT/install-$HASH.log" | tail -40 >&2; exit 1
   fi
-  "$DEPS/bin/pip" check
+  # what the lock no longer names leaves (names compared as pip normalises them)
+  norm() { grep -v '^#' | cut -d= -f1 | tr 'A-Z_.' 'a-z--' | sort -u; }
+  stale=$(comm -23 <("$DEPS/bin/python" -m pip freeze --exclude-editable 2>/dev/null | norm) \
+                   <(norm < requirements.lock) | grep -vx 'pip\|setuptools\|wheel' || true)
+  if [ -n "$stale" ]; then
+    log "removing packages the lock no longer names: $(echo $stale)"
+    "$DEPS/bin/python" -m pip uninstall -q -y $stale >>"$VROOT/install-$HASH.log" 2>&1
+  fi
+  "$DEPS/bin/python" -m pip check
   touch "$DEPS/.complete"
   # dependency venvs of other lock files are ~6 GB each: keep only this one
-  for old in "$VROOT"/deps-* "$VROOT"/venv-*; do [ "$old" = "$DEPS" ] || rm -rf "$old"; done
+  for old in "$VROOT"/deps-* "$VROOT"/venv-* "$VROOT"/install-*.log; do
+    [ "$old" = "$DEPS" ] || [ "$old" = "$VROOT/install-$HASH.log" ] || rm -rf "$old"
+  done
 else
   log "reusing $DEPS"
 fi

@@ -84,15 +84,12 @@ GPUs and 100 k+ steps):
   (``--policy.push_to_hub=false``, ``HF_HUB_OFFLINE=1``), simulation eval during training
   (``--env_eval_freq=0``, no ``--env``), held-out loss (``--eval_steps=0``).
 
-**accelerate**: ``lerobot-train`` needs the ``accelerate`` package (``lerobot[training]``), which
-is not in wamkit's lock. Where it is installed this script runs the ``lerobot-train`` executable
-itself. Where it is not (this venv), it runs lerobot's own entry point
-(``lerobot.scripts.lerobot_train.main``, unchanged: the same CLI, dataset, sampler, processors,
-optimiser and checkpoint format) in a child process ``python scripts/train_peers.py
-lerobot-train <the flags above>``, with a minimal single-process CPU stand-in for
-``accelerate.Accelerator`` (:func:`install_cpu_accelerate_shim`: ``prepare`` returns its
-arguments, ``backward`` is ``loss.backward()``, no mixed precision, one process). Either way
-the flags are the ones printed by ``--dry-run``.
+**accelerate**: ``lerobot-train`` needs the ``accelerate`` package (lerobot's ``accelerate-dep``
+extra, ``accelerate>=1.14,<2``); wamkit's lock pins it (``peers`` extra). Each run is lerobot's own
+entry point in a child process, ``python -m lerobot.scripts.lerobot_train <the flags above>``
+(what the ``lerobot-train`` console script calls), so the dependency venv needs no executable on
+PATH. A peer ACT run of 20 steps gave the same loss at every step as the single-process
+stand-in module this script used before ``accelerate`` was in the lock (max |Δ| 0.0).
 
 Results of the default runs (2026-12-13, shared 2-core CPU; details in benchmarks/README.md,
 "Peers"): ACT 18.7 M parameters, 560 × 16 in 437 s, final loss 0.712 (L1 0.199), open-loop action
@@ -106,9 +103,6 @@ Extra ``lerobot-train`` flags can be appended after ``--`` (they come last, so t
 from __future__ import annotations
 
 import argparse
-import contextlib
-import enum
-import importlib.machinery
 import importlib.util
 import json
 import os
@@ -117,7 +111,6 @@ import shutil
 import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -221,23 +214,12 @@ def lerobot_train_flags(policy: str, dataset_root: str | os.PathLike, output_dir
     return flags + list(extra)
 
 
-def accelerate_available() -> bool:
-    return importlib.util.find_spec("accelerate") is not None
-
-
-def lerobot_train_executable() -> str | None:
-    """``lerobot-train`` beside this interpreter, else on PATH."""
-    beside = Path(sys.executable).parent / "lerobot-train"
-    return str(beside) if beside.exists() else shutil.which("lerobot-train")
-
-
 def command(flags: Sequence[str]) -> list[str]:
-    """The process to run: ``lerobot-train`` itself, or lerobot's entry point under the CPU
-    accelerate stand-in when ``accelerate`` is not installed."""
-    exe = lerobot_train_executable()
-    if accelerate_available() and exe:
-        return [exe, *flags]
-    return [sys.executable, str(Path(__file__).resolve()), "lerobot-train", *flags]
+    """The process to run: lerobot's ``lerobot-train`` entry point with ``flags``."""
+    if importlib.util.find_spec("accelerate") is None:
+        raise RuntimeError("lerobot-train needs the accelerate package, which this venv lacks; "
+                           "run `bash scripts/setup.sh` (requirements.lock pins it)")
+    return [sys.executable, "-m", "lerobot.scripts.lerobot_train", *flags]
 
 
 def train_env() -> dict[str, str]:
@@ -245,108 +227,6 @@ def train_env() -> dict[str, str]:
     env.update(HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false",
                PYTHONUNBUFFERED="1")
     return env
-
-
-# ---------------------------------------------------------------------------------------------
-# A single-process CPU stand-in for accelerate (used only when accelerate is not installed)
-# ---------------------------------------------------------------------------------------------
-
-def install_cpu_accelerate_shim() -> None:
-    """Register minimal ``accelerate`` / ``accelerate.utils`` modules: just what
-    ``lerobot.scripts.lerobot_train`` touches in a single-process CPU run."""
-    import torch
-
-    class DistributedType(str, enum.Enum):
-        NO = "NO"
-        MULTI_CPU = "MULTI_CPU"
-        MULTI_GPU = "MULTI_GPU"
-        FSDP = "FSDP"
-        DEEPSPEED = "DEEPSPEED"
-
-    class DistributedDataParallelKwargs:
-        def __init__(self, **kwargs: Any):
-            self.kwargs = kwargs
-
-    class Accelerator:
-        """One process, no mixed precision, everything on the CPU."""
-
-        def __init__(self, step_scheduler_with_optimizer: bool = True, mixed_precision: str | None = None,
-                     kwargs_handlers: Any = None, cpu: bool = True, **_: Any):
-            if mixed_precision not in (None, "no"):
-                raise ValueError(f"the CPU accelerate stand-in has no mixed precision ({mixed_precision!r})")
-            self.device = torch.device("cpu")
-            self.is_main_process = True
-            self.is_local_main_process = True
-            self.num_processes = 1
-            self.process_index = 0
-            self.distributed_type = DistributedType.NO
-            self.mixed_precision = "no"
-
-        def prepare(self, *objs: Any) -> Any:
-            return objs[0] if len(objs) == 1 else objs
-
-        def autocast(self) -> contextlib.AbstractContextManager:
-            return contextlib.nullcontext()
-
-        def backward(self, loss: torch.Tensor, **kwargs: Any) -> None:
-            loss.backward(**kwargs)
-
-        def clip_grad_norm_(self, parameters: Any, max_norm: float, norm_type: float = 2.0) -> torch.Tensor:
-            return torch.nn.utils.clip_grad_norm_(parameters, max_norm, norm_type=norm_type)
-
-        def unwrap_model(self, model: Any, keep_fp32_wrapper: bool = True) -> Any:
-            return model
-
-        def wait_for_everyone(self) -> None:
-            pass
-
-        def reduce(self, tensor: Any, reduction: str = "sum", scale: float = 1.0) -> Any:
-            return tensor
-
-        def gather(self, tensor: Any) -> Any:
-            return tensor
-
-        def get_state_dict(self, model: Any, unwrap: bool = True) -> dict:
-            return model.state_dict()
-
-        def end_training(self) -> None:
-            pass
-
-    def set_seed(seed: int, device_specific: bool = False, deterministic: bool = False) -> None:
-        import random
-
-        import numpy as np
-
-        random.seed(seed)
-        np.random.seed(seed)
-        torch.manual_seed(seed)
-
-    acc = types.ModuleType("accelerate")
-    utils = types.ModuleType("accelerate.utils")
-    acc.__spec__ = importlib.machinery.ModuleSpec("accelerate", None, is_package=True)
-    utils.__spec__ = importlib.machinery.ModuleSpec("accelerate.utils", None)
-    acc.Accelerator, acc.utils, acc.__version__ = Accelerator, utils, "0.0.0+wamkit-cpu-shim"
-    utils.DistributedType, utils.DistributedDataParallelKwargs, utils.set_seed = (
-        DistributedType, DistributedDataParallelKwargs, set_seed)
-    sys.modules["accelerate"], sys.modules["accelerate.utils"] = acc, utils
-    from lerobot.utils import import_utils
-
-    import_utils._require_package_cache["accelerate"] = True
-
-
-def run_lerobot_train(flags: Sequence[str]) -> None:
-    """``lerobot-train <flags>`` in this process (with the stand-in if accelerate is missing)."""
-    os.environ.update(train_env())
-    shim = not accelerate_available()
-    # Import lerobot (and diffusers, transformers, which probe for accelerate at import) first,
-    # so that only lerobot_train's own late `from accelerate import ...` sees the stand-in.
-    from lerobot.scripts.lerobot_train import main as lerobot_train_main
-
-    if shim:
-        install_cpu_accelerate_shim()
-
-    sys.argv = ["lerobot-train", *flags]
-    lerobot_train_main()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -501,9 +381,6 @@ def sanity_check(model: str | os.PathLike, dataset_root: str | os.PathLike | Non
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["lerobot-train"]:
-        run_lerobot_train(argv[1:])
-        return 0
     if argv[:1] == ["check"]:
         p = argparse.ArgumentParser(prog="train_peers.py check", description=sanity_check.__doc__)
         p.add_argument("model", type=Path, help="a run folder or pretrained_model folder")

@@ -99,6 +99,8 @@ def test_training_outputs(runs):
     for policy, s in runs.items():
         assert s["steps"] == 2 and s["batch_size"] == 2
         assert s["learnable_params"] > 0 and np.isfinite(s["final_loss"])
+        # the real lerobot-train entry point, run with the real accelerate (no stand-in module)
+        assert s["command"][1:3] == ["-m", "lerobot.scripts.lerobot_train"], s["command"]
         assert [r["step"] for r in s["loss_curve"]] == [1, 2]
         model = Path(s["pretrained_model"])
         assert resolve_pretrained_path(s["output_dir"]) == model
