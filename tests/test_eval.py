@@ -1,5 +1,5 @@
 """Closed-loop evaluation: train/eval observation parity, perturbations, the harness
-(resume, refusals, workers), the policy API and the lerobot adapter — on the real simulator,
+(resume, refusals, workers), the policy API (lerobot's side: plugins/lerobot_policy_wamkit/tests) — on the real simulator,
 a real demo dataset and a real (tiny) trained run."""
 
 import json
@@ -261,43 +261,6 @@ def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run,
         weights.write_bytes(original)
     with pytest.raises(EvalError, match="policy.options"):
         evaluate(PolicySpec("wamkit", str(run), {"replan": 2}), spec, tmp_path / "a", log=lambda m: None)
-
-
-def test_lerobot_rollout_drives_the_adapter_like_the_harness(run):
-    """lerobot's own rollout loop runs a wamkit checkpoint and executes the actions `act` gives."""
-    import gymnasium as gym
-    from lerobot.processor import PolicyProcessorPipeline
-    from lerobot.scripts.lerobot_eval import rollout
-
-    from wamkit.runtime.eval.lerobot_policy import MetaWorldGymEnv, WamLeRobotPolicy, identity_processors
-
-    policy = WamLeRobotPolicy(run, replan=4)
-    assert policy.config.n_action_steps == 4 and isinstance(policy, torch.nn.Module)
-    venv = gym.vector.SyncVectorEnv([lambda: MetaWorldGymEnv("push-v3", image_size=SIZE, max_steps=10)])
-    pre, post = identity_processors()
-    torch.manual_seed(3)
-    out = rollout(venv, policy, PolicyProcessorPipeline(steps=[]), PolicyProcessorPipeline(steps=[]), pre, post,
-                  seeds=[21])
-    venv.close()
-    assert out["action"].shape == (1, 10, 4) and len(policy.wam.replan_ms) == 3
-
-    plain = WamPolicy(run, replan=4)
-    env = MetaWorldEnv("push-v3", image_size=SIZE, max_steps=10)
-    try:
-        torch.manual_seed(3)
-        obs = env.reset(21)
-        mine = []
-        for _ in range(10):
-            mine.append(plain.act(obs))
-            obs, _, _ = env.step(mine[-1])
-    finally:
-        env.close()
-    np.testing.assert_allclose(out["action"][0].numpy(), np.stack(mine), atol=1e-5)
-
-    chunk = policy.predict_action_chunk({"observation.images.corner": torch.rand(2, 3, *SIZE),
-                                         "observation.images.gripper": torch.rand(2, 3, *SIZE),
-                                         "observation.state": torch.zeros(2, 4), "task": "push the puck"})
-    assert chunk.shape == (2, plain.horizon, 4)
 
 
 def test_load_policy_and_cli(run, tmp_path):

@@ -41,6 +41,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.cli.commands",
     "wamkit.cli.data",
     "wamkit.cli.world",
+    "wamkit.cli.lerobot",
 )
 
 HOOK_KIND: dict[str, str] = {

@@ -90,9 +90,9 @@ class WamPolicy:
         """Text context ``[Lt, D]`` of the run's prompt for ``task`` (memory, disk cache, encoder)."""
         return self.encoders.prompt(self.config.data.prompt_template.format(task=task)).to(self.device)
 
-    def inputs(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]):
-        """Model inputs from a batch: ``images[cam]`` float ``[B, 3, H, W]`` in [0, 1], ``state``
-        ``[B, S]`` (dataset units) → (reference latents ``[B, C, 1, h, w]``, text, proprio)."""
+    def encode(self, images: dict[str, torch.Tensor], tasks: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``images[cam]`` float ``[B, 3, H, W]`` in [0, 1] and one task per sample → (reference
+        latents ``[B, C, 1, h, w]``, text context ``[B, Lt, D]``)."""
         from wamkit.runtime.data.windows import side_by_side, to_model_range
 
         missing = [c for c in self.cameras if c not in images]
@@ -100,19 +100,29 @@ class WamPolicy:
             raise PolicyError(f"observation lacks camera(s) {missing} (the run was trained on {self.cameras})")
         views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
         video = side_by_side(views, self.image_size).transpose(0, 1)[:, :, None]  # [B, 3, 1, H, C*W]
-        ref = self.codec.encode(to_model_range(video))
-        key = self.config.data.state_key
-        proprio = self.normalizer.normalize(key, state.to(self.device, torch.float32))
-        text = torch.stack([self.prompt(t) for t in tasks])
-        return ref, text, proprio
+        return self.codec.encode(to_model_range(video)), torch.stack([self.prompt(t) for t in tasks])
+
+    def inputs(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]):
+        """Model inputs from a batch (``state`` ``[B, S]`` in dataset units) → (reference latents,
+        text, normalised proprio)."""
+        ref, text = self.encode(images, tasks)
+        return ref, text, self.normalizer.normalize(self.config.data.state_key, state.to(self.device, torch.float32))
+
+    @torch.no_grad()
+    def predict_normalized(self, images: dict[str, torch.Tensor], proprio: torch.Tensor,
+                           tasks: list[str]) -> torch.Tensor:
+        """Action chunks ``[B, Ha, A]`` in normalised units from normalised ``proprio`` ``[B, S]``:
+        the model alone, for a caller that normalises itself (lerobot's processor pipelines)."""
+        ref, text = self.encode(images, tasks)
+        return self.model.sample_actions(ref, text, proprio.to(self.device, torch.float32),
+                                         steps=self.denoise_steps).float()
 
     @torch.no_grad()
     def predict_chunk(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]) -> torch.Tensor:
         """Action chunks ``[B, Ha, A]`` in dataset units."""
         t0 = time.perf_counter()
-        ref, text, proprio = self.inputs(images, state, tasks)
-        actions = self.model.sample_actions(ref, text, proprio, steps=self.denoise_steps)
-        out = self.normalizer.unnormalize(self.config.data.action_key, actions.float())
+        proprio = self.normalizer.normalize(self.config.data.state_key, state.to(self.device, torch.float32))
+        out = self.normalizer.unnormalize(self.config.data.action_key, self.predict_normalized(images, proprio, tasks))
         self.replan_ms.append((time.perf_counter() - t0) * 1000)
         return out
 

@@ -1,0 +1,107 @@
+"""``WamkitPolicy``: a wamkit checkpoint behind lerobot's ``PreTrainedPolicy``.
+
+lerobot's factory loads it from a pretrained folder (``wamkit export``): ``from_pretrained``
+builds the policy from ``config.json`` and then (``_load_as_safetensor``) opens the folder as a
+wamkit checkpoint with :class:`wamkit.runtime.eval.policy.WamPolicy` — the run's config, the
+strict weight load, its codec and text encoder. Batches are lerobot's, after the preprocessor:
+
+=================================  ====================================================
+``observation.images.<camera>``    float ``[B, 3, H, W]`` in [0, 1] (every camera the run reads)
+``observation.state``              ``[B, S]``, already normalised (``wamkit_normalize_state``)
+``task``                           a string or one per sample
+=================================  ====================================================
+
+``predict_action_chunk`` returns ``[B, chunk_size, A]`` and ``select_action`` ``[B, A]``, both in
+the run's normalised action units (the postprocessor's ``wamkit_unnormalize_action`` maps them
+to dataset units); ``select_action`` queues the first ``n_action_steps`` actions of a chunk,
+``reset`` empties the queue. Noise comes from torch's global generator, as in ``WamPolicy``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import OBS_IMAGES, OBS_STATE
+
+from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
+
+
+class WamkitPolicy(PreTrainedPolicy):
+    """A wamkit World Action Model as a lerobot policy (see module doc)."""
+
+    config_class = WamkitConfig
+    name = "wamkit"
+
+    def __init__(self, config: WamkitConfig, **kwargs: Any) -> None:
+        super().__init__(config)
+        config.validate_features()
+        self.wam = None  # the WamPolicy, attached when the weights load (from_pretrained)
+        self._queue: deque[torch.Tensor] = deque()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def _load_as_safetensor(cls, model: "WamkitPolicy", model_file: str, map_location: str,
+                            strict: bool) -> "WamkitPolicy":
+        model.attach(Path(model_file).parent, map_location)
+        return model
+
+    def attach(self, folder: str | Path, device: str | torch.device = "cpu") -> None:
+        """Open ``folder`` (a wamkit checkpoint folder, e.g. a ``wamkit export`` output) for inference."""
+        from wamkit.runtime.eval.policy import WamPolicy
+
+        cfg = self.config
+        wam = WamPolicy(folder, device=device, replan=cfg.n_action_steps, denoise_steps=cfg.denoise_steps,
+                        compile=cfg.compile)
+        if wam.horizon != cfg.chunk_size:
+            raise ValueError(f"{folder}: policy.chunk_size={cfg.chunk_size}, but the wamkit run predicts "
+                             f"{wam.horizon} actions per chunk")
+        want = {f"{OBS_IMAGES}.{c}": (3, *wam.image_size) for c in wam.cameras}
+        have = {k: tuple(f.shape) for k, f in cfg.image_features.items()}
+        if want != have:
+            raise ValueError(f"{folder}: policy.input_features lists cameras {have}, the wamkit run reads {want}")
+        self.wam = wam
+        self.model = wam.model  # a registered submodule: .to(), .eval(), parameters() as for any policy
+
+    def _wam(self):
+        if self.wam is None:
+            raise RuntimeError("WamkitPolicy has no weights: load it with WamkitPolicy.from_pretrained(folder) "
+                               "(a `wamkit export` folder); a wamkit model trains with `wamkit train`")
+        return self.wam
+
+    # ------------------------------------------------------------------ lerobot interface
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self) -> None:
+        self._queue.clear()
+
+    def forward(self, batch: dict[str, torch.Tensor]):
+        raise NotImplementedError("wamkit models train with `wamkit train --preset ...` (the world model needs "
+                                  "its video targets and teachers); this policy serves a trained checkpoint")
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        """``[B, chunk_size, A]`` normalised actions for a preprocessed batch."""
+        wam = self._wam()
+        images = {}
+        for c in wam.cameras:
+            key = f"{OBS_IMAGES}.{c}"
+            if key not in batch:
+                raise KeyError(f"batch has no {key!r} (have: {', '.join(sorted(batch))})")
+            images[c] = batch[key]
+        state = batch[OBS_STATE]
+        task = batch.get("task", "")
+        tasks = [task] * state.shape[0] if isinstance(task, str) else list(task)
+        return wam.predict_normalized(images, state, tasks)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        """``[B, A]``: the next queued action; a new chunk when the queue is empty."""
+        if not self._queue:
+            chunk = self.predict_action_chunk(batch)[:, :self.config.n_action_steps]
+            self._queue.extend(chunk.transpose(0, 1))
+        return self._queue.popleft()

@@ -1,0 +1,195 @@
+"""``lerobot_policy_wamkit``: a real (tiny) trained wamkit run, exported with ``wamkit export``,
+loads back through lerobot's own plugin discovery, config parser, policy factory and processor
+pipelines, and acts exactly (bit for bit) as ``wamkit.load_policy`` — stepwise, in lerobot's
+rollout loop on the real simulator, and through the ``lerobot-eval`` CLI."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from wamkit.runtime.data import demo
+
+pytestmark = pytest.mark.sim
+
+SIZE = (32, 32)
+EXE = Path(sys.executable).with_name("wamkit")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.train.trainer import Trainer
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    tmp = tmp_path_factory.mktemp("lerobot-policy")
+    data = demo.build_demo_dataset(tmp / "push", tasks=("push-v3",), episodes=2, seed=0, image_size=SIZE,
+                                   progress=False)
+    overlay = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
+               "data": {"datasets": [{"root": str(data), "repo_id": demo.REPO_ID}], "image_size": list(SIZE),
+                        "num_frames": 9, "video_stride": 2},
+               "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, "num_workers": 0,
+                         "run_dir": str(tmp)}}
+    (tmp / "overlay.yaml").write_text(yaml.safe_dump(overlay))
+    Trainer(resolve("fast-wam", [tmp / "overlay.yaml"]), tmp / "tiny", log=lambda m: None).train()
+    return tmp / "tiny"
+
+
+@pytest.fixture(scope="module")
+def folder(run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "fast-wam-lerobot"
+    done = subprocess.run([str(EXE), "export", "--checkpoint", str(run), "--out", str(out), "--n-action-steps", "4"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def _lerobot_load(folder: Path, **config_overrides):
+    """The policy and processors as lerobot's tools get them (plugin discovery, factory)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    cfg = PreTrainedConfig.from_pretrained(folder)
+    for k, v in config_overrides.items():
+        setattr(cfg, k, v)
+    cfg.pretrained_path = folder
+    policy = get_policy_class(cfg.type).from_pretrained(folder, config=cfg)
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(folder), preprocessor_overrides={
+        "device_processor": {"device": "cpu"}, "rename_observations_processor": {"rename_map": {}}})
+    return policy, pre, post
+
+
+def _obs(rng):
+    return {"observation.images.corner": rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8),
+            "observation.images.gripper": rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8),
+            "observation.state": rng.normal(size=4).astype(np.float32), "task": "push the puck to the goal"}
+
+
+def _batch(obs):
+    """What lerobot's ``preprocess_observation`` + ``add_envs_task`` make of one env observation."""
+    b = {k: torch.from_numpy(v).permute(2, 0, 1)[None].float() / 255 for k, v in obs.items() if "images" in k}
+    b["observation.state"] = torch.from_numpy(obs["observation.state"])[None]
+    b["task"] = [obs["task"]]
+    return b
+
+
+def test_export_folder_layout(folder, run):
+    import wamkit
+
+    cfg = json.loads((folder / "config.json").read_text())
+    assert cfg["type"] == "wamkit" and cfg["n_action_steps"] == 4
+    assert cfg["chunk_size"] == wamkit.load_policy(run).horizon == 8  # the tiny profile's action horizon
+    assert cfg["input_features"]["observation.images.corner"]["shape"] == [3, *SIZE]
+    assert cfg["output_features"]["action"] == {"type": "ACTION", "shape": [4]}
+    pre = json.loads((folder / "policy_preprocessor.json").read_text())
+    assert [s["registry_name"] for s in pre["steps"]][-1] == "wamkit_normalize_state"
+    assert (folder / pre["steps"][-1]["state_file"]).is_file()
+    assert not (folder / "optimizer.safetensors").exists()  # inference only
+    from wamkit.runtime.train.checkpoint import resolve
+
+    ckpt = resolve(run)[1]
+    assert (folder / "model.safetensors").read_bytes() == (ckpt / "model.safetensors").read_bytes()
+
+
+def test_lerobot_factory_gives_bit_identical_actions(folder, run):
+    """select_action through lerobot's processors equals load_policy(run).act, every step; the
+    queue empties on reset; predict_action_chunk is the chunk of the run's horizon."""
+    import wamkit
+    from lerobot_policy_wamkit.modeling_wamkit import WamkitPolicy
+
+    policy, pre, post = _lerobot_load(folder)
+    assert isinstance(policy, WamkitPolicy) and not policy.training
+    assert sum(p.numel() for p in policy.parameters()) == sum(p.numel() for p in policy.wam.model.parameters()) > 0
+    plain = wamkit.load_policy(run, replan=4)
+    rng = np.random.default_rng(0)
+    observations = [_obs(rng) for _ in range(9)]
+    torch.manual_seed(11)
+    mine = [plain.act(o) for o in observations]
+    torch.manual_seed(11)
+    theirs = [post(policy.select_action(pre(_batch(o))))[0].numpy() for o in observations]
+    assert np.array_equal(np.stack(mine), np.stack(theirs))
+    assert len(plain.replan_ms) == 3  # 9 steps at 4 per chunk
+
+    policy.reset()
+    assert not policy._queue
+    chunk = policy.predict_action_chunk(pre(_batch(observations[0])))
+    assert chunk.shape == (1, plain.horizon, 4)
+    # a different seed gives different actions: the equality above is not a constant policy
+    torch.manual_seed(12)
+    other = post(policy.select_action(pre(_batch(observations[0]))))[0].numpy()
+    assert not np.array_equal(other, theirs[0])
+
+
+def test_lerobot_rollout_executes_what_the_harness_executes(folder, run):
+    """lerobot's own rollout loop on the simulator (MetaWorldGymEnv) executes the actions
+    WamPolicy gives on wamkit's MetaWorldEnv for the same seeds."""
+    import gymnasium as gym
+    from lerobot.processor import PolicyProcessorPipeline
+    from lerobot.scripts.lerobot_eval import rollout
+
+    from wamkit.runtime.eval.envs import MetaWorldEnv
+    from wamkit.runtime.eval.lerobot_policy import MetaWorldGymEnv
+    from wamkit.runtime.eval.policy import WamPolicy
+
+    policy, pre, post = _lerobot_load(folder)
+    venv = gym.vector.SyncVectorEnv([lambda: MetaWorldGymEnv("push-v3", image_size=SIZE, max_steps=10)])
+    torch.manual_seed(3)
+    try:
+        out = rollout(venv, policy, PolicyProcessorPipeline(steps=[]), PolicyProcessorPipeline(steps=[]), pre, post,
+                      seeds=[21])
+    finally:
+        venv.close()
+    plain = WamPolicy(run, replan=4)
+    env = MetaWorldEnv("push-v3", image_size=SIZE, max_steps=10)
+    try:
+        torch.manual_seed(3)
+        obs = env.reset(21)
+        mine = []
+        for _ in range(10):
+            mine.append(plain.act(obs))
+            obs, _, _ = env.step(mine[-1])
+    finally:
+        env.close()
+    assert out["action"].shape == (1, 10, 4)
+    assert np.array_equal(out["action"][0].numpy(), np.stack(mine))
+
+
+def test_refusals_name_the_problem(folder, run, tmp_path):
+    from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
+    from lerobot_policy_wamkit.modeling_wamkit import WamkitPolicy
+
+    bad = subprocess.run([str(EXE), "export", "--checkpoint", str(tmp_path / "missing"), "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "not a wamkit run directory" in bad.stderr and not (tmp_path / "x").exists()
+    again = subprocess.run([str(EXE), "export", "--checkpoint", str(run), "--out", str(folder)],
+                           capture_output=True, text=True)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
+
+    with pytest.raises(ValueError, match="policy.n_action_steps=17"):
+        WamkitConfig(chunk_size=16, n_action_steps=17, device="cpu")
+    with pytest.raises(ValueError, match="policy.chunk_size=16, but the wamkit run predicts 8"):
+        _lerobot_load(folder, chunk_size=16, n_action_steps=4)
+    import shutil
+
+    other = shutil.copytree(folder, tmp_path / "renamed")
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["input_features"]["observation.images.top"] = cfg["input_features"].pop("observation.images.corner")
+    (other / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="lists cameras"):
+        _lerobot_load(other)
+    from lerobot.configs.policies import PreTrainedConfig
+
+    loaded = PreTrainedConfig.from_pretrained(folder)
+    fresh = WamkitPolicy(loaded)  # lerobot's "fresh policy" path: no weights to serve
+    with pytest.raises(RuntimeError, match="no weights"):
+        fresh.select_action({})
+    with pytest.raises(NotImplementedError, match="wamkit train"):
+        fresh.forward({})

@@ -1,0 +1,50 @@
+"""CLI verbs for the lerobot ecosystem: ``wamkit export`` (a checkpoint as a lerobot pretrained
+policy folder, served by the ``lerobot_policy_wamkit`` plugin in ``plugins/``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from wamkit.cli import EXIT_OK, EXIT_USAGE, Command, count
+from wamkit.core.hookspecs import hookimpl
+
+
+def _export_args(p: argparse.ArgumentParser) -> None:
+    p.description = ("Write a wamkit run (its newest checkpoint) or checkpoint folder as a lerobot pretrained-policy "
+                     "folder: config.json (policy type 'wamkit'), model.safetensors, the pre/post-processor "
+                     "pipelines with the run's normalisation, and the checkpoint's own files, so that "
+                     "`lerobot-eval --policy.path=DIR`, lerobot's policy factory and `wamkit eval --checkpoint DIR` "
+                     "all load it.")
+    p.add_argument("--checkpoint", required=True, type=Path, metavar="RUN", help="a run directory or checkpoint folder")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="the folder to write (must not exist)")
+    p.add_argument("--n-action-steps", type=count(1), default=None, metavar="N",
+                   help="actions executed per predicted chunk (default: the run's re-plan interval)")
+    p.add_argument("--denoise-steps", type=count(1), default=10, metavar="N", help="Euler steps per chunk (10)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+
+
+def _export_run(args: argparse.Namespace) -> int:
+    from wamkit.runtime.eval.protocol import PolicyError
+
+    try:
+        from lerobot_policy_wamkit.export import export
+    except ImportError as exc:
+        print(f"wamkit export: the lerobot policy plugin is not installed ({exc}); `bash scripts/setup.sh` installs "
+              f"plugins/lerobot_policy_wamkit", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        out = export(args.checkpoint, args.out, n_action_steps=args.n_action_steps, denoise_steps=args.denoise_steps,
+                     overwrite=args.overwrite)
+    except (PolicyError, FileExistsError) as exc:
+        print(f"wamkit export: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"wrote {out} (lerobot-eval --policy.path={out} ...)")
+    return EXIT_OK
+
+
+@hookimpl
+def register_commands(register):
+    register(Command("export", "a checkpoint as a lerobot pretrained policy folder (lerobot-eval --policy.path=DIR)",
+                     _export_args, _export_run))
