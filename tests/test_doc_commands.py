@@ -6,7 +6,8 @@
   ``tokens``, ``plugins``, ``info``) and must exit 0. Long verbs (``train``, ``eval``, ``imagine``,
   ``codec``) are parsed by the real CLI parser and their config resolved and planned; their
   behaviour is the subject of test_train / test_eval / test_world_model.
-* Other commands name things that must exist: a ``make`` target, a script, a plugin folder.
+* Other commands name things that must exist: a ``make`` target, a script, a plugin folder, the
+  module of a ``python -m`` line.
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", "docs/architecture.md", "docs/evaluation.md", "docs/plugin-guide.md", "docs/hooks.md",
-        "docs/results.md", "plugins/wamkit-depth/README.md", "benchmarks/README.md"]
+        "docs/results.md", "docs/lerobot.md", "plugins/wamkit-depth/README.md", "benchmarks/README.md"]
 QUICK = {"presets", "check", "masks", "tokens", "plugins", "info"}  # tokens: the guide's example verb (test plugin)
-LONG = {"train", "eval", "imagine", "codec", "data"}
+LONG = {"train", "eval", "imagine", "codec", "data", "export"}
 PLACEHOLDERS = ("path/to/", "RUN", "DIR")
 
 
@@ -134,6 +135,12 @@ def _check_other(cmd: str) -> None:
     paths = [a for a in argv if re.match(r"(scripts|benchmarks|plugins|tests)/", a)]
     for a in paths:
         assert (ROOT / a).exists(), f"{a} does not exist"
+    if "-m" in argv[:-1]:  # `python -m module`: the module must be importable here
+        import importlib.util
+
+        module = argv[argv.index("-m") + 1]
+        assert importlib.util.find_spec(module) is not None, f"`{cmd}`: no module {module!r}"
+        return
     assert paths or "pip" in argv or any(p in cmd for p in PLACEHOLDERS), f"nothing to check in {cmd!r}"
 
 

@@ -4,7 +4,6 @@ pipelines, and acts exactly (bit for bit) as ``wamkit.load_policy`` — stepwise
 rollout loop on the real simulator, and through the ``lerobot-eval`` CLI."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,42 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
-
-from wamkit.runtime.data import demo
 
 pytestmark = pytest.mark.sim
 
-SIZE = (32, 32)
+SIZE = (32, 32)  # the conftest run's image size
 EXE = Path(sys.executable).with_name("wamkit")
-
-
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    from wamkit.core.config.presets import resolve
-    from wamkit.runtime.train.trainer import Trainer
-
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    tmp = tmp_path_factory.mktemp("lerobot-policy")
-    data = demo.build_demo_dataset(tmp / "push", tasks=("push-v3",), episodes=2, seed=0, image_size=SIZE,
-                                   progress=False)
-    overlay = {"model": {"size": "tiny", "dims": {"text_dim": 384}},
-               "data": {"datasets": [{"root": str(data), "repo_id": demo.REPO_ID}], "image_size": list(SIZE),
-                        "num_frames": 9, "video_stride": 2},
-               "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1, "num_workers": 0,
-                         "run_dir": str(tmp)}}
-    (tmp / "overlay.yaml").write_text(yaml.safe_dump(overlay))
-    Trainer(resolve("fast-wam", [tmp / "overlay.yaml"]), tmp / "tiny", log=lambda m: None).train()
-    return tmp / "tiny"
-
-
-@pytest.fixture(scope="module")
-def folder(run, tmp_path_factory):
-    out = tmp_path_factory.mktemp("export") / "fast-wam-lerobot"
-    done = subprocess.run([str(EXE), "export", "--checkpoint", str(run), "--out", str(out), "--n-action-steps", "4"],
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return out
 
 
 def _lerobot_load(folder: Path, **config_overrides):
