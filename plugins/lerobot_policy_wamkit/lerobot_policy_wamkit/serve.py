@@ -54,21 +54,28 @@ def robot_features(folder: str | Path, state_names: Sequence[str] | None = None)
 
 
 @contextmanager
-def local_server(**config) -> Iterator:
+def local_server(log_dir: str | Path | None = None, **config) -> Iterator:
     """lerobot's ``PolicyServer`` on a free loopback port, in this process (tests, benchmarks):
-    yields a connected ``AsyncInferenceStub``. ``config``: ``PolicyServerConfig`` fields."""
+    yields a connected ``AsyncInferenceStub``. ``config``: ``PolicyServerConfig`` fields. The
+    server writes its log file to ``<log_dir>/logs/`` (lerobot writes to ``./logs``); default: a
+    new temporary folder, so nothing lands in the working directory."""
+    import contextlib
+    import tempfile
     from concurrent import futures
 
     import grpc
     from lerobot.async_inference.configs import PolicyServerConfig
-    from lerobot.async_inference.policy_server import PolicyServer
     from lerobot.transport import services_pb2_grpc
 
     allow_wamkit()
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    policy_server = PolicyServer(PolicyServerConfig(host="127.0.0.1", port=port, **config))
+    with contextlib.chdir(log_dir or tempfile.mkdtemp(prefix="wamkit-policy-server-")):
+        # lerobot opens the server's log file when this module is first imported (relative path)
+        from lerobot.async_inference.policy_server import PolicyServer
+
+        policy_server = PolicyServer(PolicyServerConfig(host="127.0.0.1", port=port, **config))
     grpc_server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(policy_server, grpc_server)
     grpc_server.add_insecure_port(f"127.0.0.1:{port}")
