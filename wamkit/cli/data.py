@@ -33,9 +33,57 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     demo.add_argument("--max-steps", type=int, default=150, help="steps before a rollout counts as failed")
     demo.add_argument("--force", action="store_true", help="rebuild even when a complete dataset is there")
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    inspect = sub.add_parser(
+        "inspect", help="a LeRobot dataset's features and the config overlay that trains on it",
+        description="Read a LeRobot dataset's metadata (meta/info.json; no video is decoded), print its cameras, "
+                    "vector features, fps, episodes and tasks, and the data overlay (YAML) that trains on it: "
+                    "`wamkit data inspect ROOT --write overlay.yaml`, then `wamkit train --preset fast-wam "
+                    "--config overlay.yaml`.")
+    inspect.add_argument("root", type=Path, help="the dataset folder (holds meta/info.json)")
+    inspect.add_argument("--repo-id", default="local/dataset", help="the dataset's repo id (a label offline)")
+    inspect.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the overlay here")
+
+
+def _inspect_run(args: argparse.Namespace) -> int:
+    import yaml
+
+    from wamkit.core.datasets import DatasetInfoError, read_info, suggest_overlay
+
+    try:
+        info = read_info(args.root)
+        overlay = suggest_overlay(info, args.repo_id)
+    except DatasetInfoError as exc:
+        print(f"wamkit data inspect: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"{info.root}  (LeRobot {info.version}, {info.fps:g} fps, {info.total_episodes} episodes, "
+          f"{info.total_frames} frames)")
+    for cam, (h, w) in info.cameras.items():
+        print(f"    camera  {cam}: {h}x{w}")
+    for key, width in info.vectors().items():
+        if not key.startswith("observation.images."):
+            ft = info.features[key]
+            names = ft.get("names")
+            named = f"  {names}" if isinstance(names, list) and len(names) == width else ""
+            print(f"    vector  {key}: {ft.get('dtype')} [{width}]{named}")
+    if info.tasks:
+        shown = ", ".join(repr(t) for t in info.tasks[:5]) + (", ..." if len(info.tasks) > 5 else "")
+        print(f"    tasks   {len(info.tasks)}: {shown}")
+    d = overlay["data"]
+    seconds = (d["num_frames"] - 1) / info.fps
+    h, w = next(iter(info.cameras.values()))
+    print(f"# overlay: every camera at {d['image_size'][0]}x{d['image_size'][1]} (from {h}x{w}; resized, not "
+          f"cropped), chunks of {d['num_frames'] - 1} actions = {seconds:g} s at {info.fps:g} fps")
+    text = yaml.safe_dump(overlay, sort_keys=False)
+    print(text, end="")
+    if args.write:
+        args.write.write_text(text)
+        print(f"# wrote {args.write}: wamkit train --preset fast-wam --config {args.write}")
+    return EXIT_OK
 
 
 def _data_run(args: argparse.Namespace) -> int:
+    if args.action == "inspect":
+        return _inspect_run(args)
     from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
 
     try:
@@ -60,4 +108,4 @@ def _data_run(args: argparse.Namespace) -> int:
 
 @hookimpl
 def register_commands(register):
-    register(Command("data", "build datasets (`wamkit data demo`: the Meta-World demo)", _data_args, _data_run))
+    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data inspect ROOT`)", _data_args, _data_run))

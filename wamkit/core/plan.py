@@ -3,7 +3,8 @@
 :func:`plan` gives the geometry (from the codec's and backbone's declarations), the built mask
 policy, targets and field producers, the token layout and attention mask, and which component
 produces every batch field; it checks the whole composition — geometry, local weight paths,
-encoder widths, teachers, batch fields, the parameterisation, the mask — and raises one
+encoder widths, teachers, batch fields, the parameterisation, the mask, the named datasets'
+metadata (cameras, features, widths, fps) — and raises one
 :class:`ConfigError` listing every problem with its config path. ``wamkit check`` is
 ``plan()``; training builds the model and the data pipeline from the same plan. Nothing here
 names a concrete component: everything comes from the registry and the components'
@@ -188,6 +189,7 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
             return None
 
     geom = stage(geometry, config, reg)
+    stage(check_datasets, config)
     if encoders:
         stage(check_encoders, config, reg)
     out = stage(_compose, follow_geometry(config, geom), reg, geom) if geom is not None else None
@@ -195,6 +197,15 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
         raise ConfigError(problems)
     out.encoders_checked = encoders
     return out
+
+
+def check_datasets(config: Any) -> None:
+    """The datasets ``data.datasets`` names agree with ``data`` (their metadata only: cameras,
+    state and action features and widths, one fps); :class:`ConfigError` with every problem."""
+    from wamkit.core.datasets import dataset_problems
+
+    if problems := dataset_problems(config.data):
+        raise ConfigError(problems)
 
 
 def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:

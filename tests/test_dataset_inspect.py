@@ -1,0 +1,76 @@
+"""Any LeRobot dataset in: ``wamkit data inspect`` reads a dataset written by lerobot's own API
+(another shape than the demo: one 96×128 camera, 2-d state and action, 10 fps), prints its
+features and an overlay that passes ``wamkit check`` and trains as it is; ``check`` opens the
+named datasets' metadata and names every disagreement (camera, feature, width, fps, root)."""
+
+import pytest
+import yaml
+
+from wamkit.cli import main
+from wamkit.core.config.presets import ConfigError, resolve
+from wamkit.core.datasets import read_info, suggest_overlay
+from wamkit.core.plan import plan
+from wamkit.testing.datasets import write_tiny_dataset
+
+
+@pytest.fixture(scope="module")
+def other(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("other") / "wide", episodes=2, frames=20, cameras=("top",),
+                              size=(96, 128), fps=10, action_dim=2, state_dim=2, repo_id="test/wide",
+                              tasks=["push the block", "push the block left"])
+
+
+def test_inspect_prints_the_features_and_an_overlay_that_checks_and_trains(other, tmp_path, capsys):
+    overlay = tmp_path / "overlay.yaml"
+    assert main(["data", "inspect", str(other), "--repo-id", "test/wide", "--write", str(overlay)]) == 0
+    out = capsys.readouterr().out
+    assert "10 fps, 2 episodes, 40 frames" in out and "camera  top: 96x128" in out
+    assert "vector  observation.state: float32 [2]" in out and "episode_index" not in out
+    assert "chunks of 16 actions = 1.6 s at 10 fps" in out and "'push the block'" in out
+    data = yaml.safe_load(overlay.read_text())["data"]
+    assert data["cameras"] == ["top"] and data["image_size"] == [64, 80]  # 96x128 keeps its 3:4 aspect
+    assert (data["proprio_dim"], data["action_dim"]) == (2, 2)
+    assert data["datasets"] == [{"root": str(other.absolute()), "repo_id": "test/wide"}]
+
+    assert main(["check", "--preset", "fast-wam", "--config", str(overlay)]) == 0
+    assert capsys.readouterr().out.startswith("ok: fast-wam")
+
+    from wamkit.runtime.train.trainer import Trainer
+
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(yaml.safe_dump({"model": {"size": "tiny", "dims": {"text_dim": 384}},
+                                    "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1,
+                                              "num_workers": 0, "run_dir": str(tmp_path)}}))
+    result = Trainer(resolve("fast-wam", [overlay, tiny]), tmp_path / "wide-run", log=lambda m: None).train()
+    assert (tmp_path / "wide-run" / "last").is_file(), result
+
+
+def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
+    from wamkit.testing.datasets import write_tiny_dataset as write
+
+    fast = write(tmp_path / "fast", episodes=1, frames=4, cameras=("top",), size=(96, 128), fps=20, action_dim=2,
+                 state_dim=2)
+    overlay = suggest_overlay(read_info(other))
+    sets = [f"data.datasets=[{{root: {other}}}, {{root: {fast}}}, {{root: {tmp_path / 'missing'}}}]",
+            "data.cameras=[top, wrist]", "data.action_dim=3", "data.state_key=observation.joints"]
+    path = tmp_path / "o.yaml"
+    path.write_text(yaml.safe_dump(overlay))
+    with pytest.raises(ConfigError) as err:
+        plan(resolve("fast-wam", [path], sets), encoders=False)
+    lines = err.value.lines
+    assert any(line.startswith("data.datasets[2].root:") and "no such folder" in line for line in lines)
+    assert any(line.startswith("data.cameras:") and "no camera 'wrist' (it has: top)" in line for line in lines)
+    assert any(line.startswith("data.action_dim: is 3") and "has width 2" in line for line in lines)
+    assert any(line.startswith("data.state_key:") and "1-d features: observation.state, action" in line
+               for line in lines)
+    assert any(line.startswith("data.datasets: the datasets must share one fps") for line in lines)
+
+    (tmp_path / "broken" / "meta").mkdir(parents=True)
+    (tmp_path / "broken" / "meta" / "info.json").write_text("{not json")
+    with pytest.raises(ConfigError, match=r"data.datasets\[0\].root: .*info.json: unreadable LeRobot metadata"):
+        plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {tmp_path / 'broken'}}}]"]), encoders=False)
+
+
+def test_inspect_refuses_what_is_not_a_dataset(tmp_path, capsys):
+    assert main(["data", "inspect", str(tmp_path)]) == 2
+    assert "not a LeRobot dataset (no meta/info.json)" in capsys.readouterr().err
