@@ -20,29 +20,33 @@ def other(tmp_path_factory):
                               tasks=["push the block", "push the block left"])
 
 
-def test_inspect_prints_the_features_and_an_overlay_that_checks_and_trains(other, tmp_path, capsys):
-    overlay = tmp_path / "overlay.yaml"
-    assert main(["data", "inspect", str(other), "--repo-id", "test/wide", "--write", str(overlay)]) == 0
-    out = capsys.readouterr().out
+def test_the_documented_worked_example_inspects_checks_and_trains(other, tmp_path, capsys, monkeypatch):
+    """docs/lerobot.md's "your own dataset" commands, in order, on a dataset of another shape."""
+    import shlex
+
+    from test_doc_commands import worked_example
+
+    monkeypatch.chdir(tmp_path)
+    commands = worked_example("docs/lerobot.md")
+    assert [shlex.split(c)[1] for c in commands] == ["data", "check", "train"]
+    short = ["--set", "train.steps=2", "--set", "model.size=tiny", "--set", "model.dims.text_dim=384",
+             "--set", "train.batch_size=2", "--set", "train.num_workers=0", "--set", "train.save_every=2",
+             "--set", f"train.run_dir={tmp_path / 'runs'}"]
+    outputs = []
+    for cmd in commands:
+        argv = shlex.split(cmd.replace("path/to/dataset", str(other)))[1:]
+        assert main(argv + (short if argv[0] == "train" else [])) == 0, cmd
+        outputs.append(capsys.readouterr().out)
+    out = outputs[0]
     assert "10 fps, 2 episodes, 40 frames" in out and "camera  top: 96x128" in out
     assert "vector  observation.state: float32 [2]" in out and "episode_index" not in out
     assert "chunks of 16 actions = 1.6 s at 10 fps" in out and "'push the block'" in out
-    data = yaml.safe_load(overlay.read_text())["data"]
+    data = yaml.safe_load((tmp_path / "overlay.yaml").read_text())["data"]
     assert data["cameras"] == ["top"] and data["image_size"] == [64, 80]  # 96x128 keeps its 3:4 aspect
     assert (data["proprio_dim"], data["action_dim"]) == (2, 2)
-    assert data["datasets"] == [{"root": str(other.absolute()), "repo_id": "test/wide"}]
-
-    assert main(["check", "--preset", "fast-wam", "--config", str(overlay)]) == 0
-    assert capsys.readouterr().out.startswith("ok: fast-wam")
-
-    from wamkit.runtime.train.trainer import Trainer
-
-    tiny = tmp_path / "tiny.yaml"
-    tiny.write_text(yaml.safe_dump({"model": {"size": "tiny", "dims": {"text_dim": 384}},
-                                    "train": {"steps": 2, "batch_size": 2, "save_every": 2, "log_every": 1,
-                                              "num_workers": 0, "run_dir": str(tmp_path)}}))
-    result = Trainer(resolve("fast-wam", [overlay, tiny]), tmp_path / "wide-run", log=lambda m: None).train()
-    assert (tmp_path / "wide-run" / "last").is_file(), result
+    assert data["datasets"] == [{"root": str(other.absolute()), "repo_id": "me/my-dataset"}]
+    assert outputs[1].startswith("ok: fast-wam")
+    assert (tmp_path / "runs" / "fast-wam" / "last").is_file()
 
 
 def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):

@@ -29,9 +29,24 @@ LONG = {"train", "eval", "imagine", "codec", "data", "export"}
 PLACEHOLDERS = ("path/to/", "RUN", "DIR")
 
 
+WORKED = "<!-- worked example:"
+"""A block right after this comment is run in order by the test the comment names (on real data)."""
+
+
 def _blocks(text: str):
     for m in re.finditer(r"^```[^\n]*\n(.*?)^```", text, re.S | re.M):
-        yield m.group(1).splitlines()
+        before = text[:m.start()].rstrip().splitlines()
+        if not (before and before[-1].startswith(WORKED)):
+            yield m.group(1).splitlines()
+
+
+def worked_example(doc: str, index: int = 0) -> list[str]:
+    """The command lines of the ``index``-th worked-example block of ``doc``."""
+    text = (ROOT / doc).read_text()
+    found = [m.group(1).splitlines() for m in re.finditer(r"^```[^\n]*\n(.*?)^```", text, re.S | re.M)
+             if text[:m.start()].rstrip().splitlines()[-1:] and
+             text[:m.start()].rstrip().splitlines()[-1].startswith(WORKED)]
+    return _command_lines(found[index])
 
 
 def _transcripts(lines):
