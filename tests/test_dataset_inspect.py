@@ -78,3 +78,24 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
 def test_inspect_refuses_what_is_not_a_dataset(tmp_path, capsys):
     assert main(["data", "inspect", str(tmp_path)]) == 2
     assert "not a LeRobot dataset (no meta/info.json)" in capsys.readouterr().err
+
+
+def test_cameras_of_another_aspect_ratio_are_padded_cropped_or_stretched_as_configured():
+    import torch
+
+    from wamkit.runtime.data.windows import fit_view, side_by_side
+
+    ones = torch.ones(1, 3, 96, 128)  # 3:4 into 64x64
+    pad = fit_view(ones, (64, 64), resize="pad")  # scaled by 1/2 to 48x64, centred
+    assert pad.shape == (1, 3, 64, 64)
+    assert torch.all(pad[..., 8:56, :] > 0.99) and torch.all(pad[..., :8, :] == 0) and torch.all(pad[..., 56:, :] == 0)
+    crop = fit_view(ones, (64, 64), resize="crop")  # scaled by 2/3 to 64x85, centre 64 columns
+    stretch = fit_view(ones, (64, 64), resize="stretch")
+    assert crop.shape == stretch.shape == (1, 3, 64, 64) and torch.all(crop > 0.99) and torch.all(stretch > 0.99)
+    ramp = torch.linspace(0, 1, 128).expand(1, 3, 96, 128).contiguous()  # brightness rises left to right
+    assert fit_view(ramp, (64, 64), resize="crop")[..., 0].mean() > 0.1  # the left edge was cut away
+    assert fit_view(ramp, (64, 64), resize="stretch")[..., 0].mean() < 0.02
+    same = torch.rand(2, 3, 64, 64)
+    assert all(torch.equal(fit_view(same, (64, 64), resize=m), same) for m in ("pad", "crop", "stretch"))
+    two = side_by_side([ones, torch.ones(1, 3, 64, 64)], (64, 64), resize="pad")
+    assert two.shape == (3, 1, 64, 128) and torch.all(two[:, :, :8, :64] == 0) and torch.all(two[:, :, :8, 64:] > 0.99)

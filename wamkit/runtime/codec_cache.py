@@ -69,11 +69,12 @@ def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
     cls = registry().get("latent_codec", lc.type)
     if not getattr(cls, "fits_on_data", False) or getattr(lc, "weights", None) is not None:
         return None, {}
+    from wamkit.runtime.data.windows import resize_key
     from wamkit.runtime.train.pipeline import cache_root
 
     d = config.data
     inputs = {"datasets": [dataset_fingerprint(s.root) for s in dataset.sources], "cameras": list(d.cameras),
-              "image_size": list(d.image_size), "num_frames": d.num_frames, "video_stride": d.video_stride}
+              "image_size": list(d.image_size), **resize_key(d), "num_frames": d.num_frames, "video_stride": d.video_stride}
     cache = TensorCache(cache_root() / "codecs", fingerprint(lc.type, lc.model_dump(mode="json", exclude={"weights"}),
                                                              version=FIT_VERSION))
     path, report_path = cache.path(inputs), cache.path(inputs).with_suffix(".json")

@@ -44,6 +44,10 @@ class DataConfig(_Section):
     state_key: str = Field(default="observation.state", description="Proprio state feature.")
     action_key: str = Field(default="action", description="Action feature.")
     image_size: tuple[int, int] = Field(default=(64, 64), description="Per-camera (height, width) after resizing, in pixels.")
+    resize: Literal["pad", "crop", "stretch"] = Field(
+        default="pad", description="How a camera of another aspect ratio than `image_size` is fitted: `pad` (scaled to "
+                                   "fit, black borders), `crop` (scaled to cover, centre crop) or `stretch` (aspect "
+                                   "ratio ignored). A camera already of `image_size` is unchanged.")
     num_frames: int = Field(default=17, gt=1, description="Raw frames per window: the current frame plus the action horizon.")
     video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
     action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")

@@ -62,18 +62,51 @@ def _open(src: Source, delta: dict[str, list[float]] | None, check: bool = False
         raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: cannot be opened ({type(exc).__name__}: {exc})") from exc
 
 
-def side_by_side(views: list[torch.Tensor], image_size, mode: str = "rgb") -> torch.Tensor:
-    """Camera views ``[n, ch, h0, w0]`` (float) → ``[ch, n, H, C·W]``: each resized to
-    ``image_size`` (bilinear with antialiasing for RGB, nearest for depth), then laid side by
-    side in the given camera order. Training windows and live evaluation observations both go
-    through this function, so the model sees the same pixels in both."""
+def fit_view(x: torch.Tensor, image_size, mode: str = "rgb", resize: str = "pad") -> torch.Tensor:
+    """One camera's frames ``[n, ch, h0, w0]`` → ``[n, ch, H, W]`` (``image_size``):
+
+    * ``pad``: scaled to fit inside, keeping the aspect ratio, centred on black (zero) borders;
+    * ``crop``: scaled to cover, keeping the aspect ratio, centre-cropped;
+    * ``stretch``: scaled to ``(H, W)`` whatever the aspect ratio.
+
+    Bilinear with antialiasing for RGB, nearest for depth; a view already ``(H, W)`` is unchanged."""
     h, w = image_size
-    out = []
-    for x in views:
-        if tuple(x.shape[-2:]) != (h, w):
-            x = (F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
-                 if mode == "rgb" else F.interpolate(x, size=(h, w), mode="nearest"))
-        out.append(x)
+    h0, w0 = x.shape[-2:]
+    if (h0, w0) == (h, w):
+        return x
+    if resize == "stretch":
+        th, tw = h, w
+    else:
+        s = (min if resize == "pad" else max)(h / h0, w / w0)
+        th, tw = max(1, round(h0 * s)), max(1, round(w0 * s))
+        if resize == "pad":
+            th, tw = min(th, h), min(tw, w)
+        else:
+            th, tw = max(th, h), max(tw, w)
+    if (th, tw) != (h0, w0):
+        x = (F.interpolate(x, size=(th, tw), mode="bilinear", antialias=True, align_corners=False)
+             if mode == "rgb" else F.interpolate(x, size=(th, tw), mode="nearest"))
+    if (th, tw) == (h, w):
+        return x
+    if resize == "pad":
+        top, left = (h - th) // 2, (w - tw) // 2
+        return F.pad(x, (left, w - tw - left, top, h - th - top))
+    top, left = (th - h) // 2, (tw - w) // 2
+    return x[..., top:top + h, left:left + w]
+
+
+def resize_key(data_cfg: Any) -> dict[str, str]:
+    """The resize mode as a cache-key entry; none for ``pad``, the default, so that the entries of
+    cameras already of ``image_size`` (where every mode gives the same pixels) stay valid."""
+    return {} if data_cfg.resize == "pad" else {"resize": data_cfg.resize}
+
+
+def side_by_side(views: list[torch.Tensor], image_size, mode: str = "rgb", resize: str = "pad") -> torch.Tensor:
+    """Camera views ``[n, ch, h0, w0]`` (float) → ``[ch, n, H, C·W]``: each fitted to
+    ``image_size`` (:func:`fit_view`: ``pad``, ``crop`` or ``stretch``), then laid side by side in
+    the given camera order. Training windows and live evaluation observations both go through
+    this function, so the model sees the same pixels in both."""
+    out = [fit_view(x, image_size, mode, resize) for x in views]
     return torch.cat(out, dim=-1).permute(1, 0, 2, 3).contiguous()
 
 
@@ -172,7 +205,7 @@ class WindowDataset(Dataset):
 
     def _side_by_side(self, item: dict, keys: list[str], mode: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Frames ``[ch, n, H, C·W]`` of ``keys`` resized and laid side by side, and their pads."""
-        video = side_by_side([item[key].float() for key in keys], self.cfg.image_size, mode)
+        video = side_by_side([item[key].float() for key in keys], self.cfg.image_size, mode, self.cfg.resize)
         return video, torch.stack([item[f"{key}_is_pad"] for key in keys]).any(0)
 
     def _frames(self, item: dict) -> tuple[torch.Tensor, torch.Tensor]:

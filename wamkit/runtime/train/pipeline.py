@@ -22,7 +22,7 @@ from wamkit.core.flow import SampleNoise
 from wamkit.core.registry import registry
 from wamkit.runtime.data.fingerprint import dataset_fingerprint, file_stamps
 from wamkit.runtime.data.normalize import Normalizer
-from wamkit.runtime.data.windows import Source, WindowDataset
+from wamkit.runtime.data.windows import Source, WindowDataset, resize_key
 from wamkit.runtime.procs import loader_worker_init
 
 
@@ -203,7 +203,7 @@ class BatchEncoder(FrozenEncoders):
             src = sources[batch["dataset_index"][i]]
             key = {"dataset": self.dataset_id(src), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
                    "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
-                   "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                   "size": list(self.data_cfg.image_size), **resize_key(self.data_cfg), "num_frames": self.data_cfg.num_frames,
                    "stride": self.data_cfg.video_stride}
             out.append(self.latent_cache.get_or_compute(
                 key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
@@ -249,7 +249,7 @@ class BatchEncoder(FrozenEncoders):
             keys.append({"dataset": self.dataset_id(src), "repo_id": src.repo_id,
                          "episode": batch["episode_index"][i],
                          "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
-                         "size": list(self.data_cfg.image_size), "num_frames": self.data_cfg.num_frames,
+                         "size": list(self.data_cfg.image_size), **resize_key(self.data_cfg), "num_frames": self.data_cfg.num_frames,
                          "stride": self.data_cfg.video_stride, "tf": self.tf})
             rows.append(cache.read(keys[-1], teacher.outputs))
         missing = [i for i, r in enumerate(rows) if r is None]
