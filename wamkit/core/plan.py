@@ -54,7 +54,9 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     if h % ph or w % pw:
         raise ConfigError([
             f"data.image_size: {h}x{w} per camera is not divisible by the codec factor x patch ({ph}x{pw}) "
-            f"(model.latent_codec spatial factor {sf}, model.backbone patch {patch[1]}x{patch[2]})"
+            f"(model.latent_codec spatial factor {sf}, model.backbone patch {patch[1]}x{patch[2]}); the nearest sizes "
+            f"are {_nearest(h, w, ph, pw)} — cameras of any size are fitted to it (data.resize: pad, crop "
+            f"or stretch)"
         ])
     sampled = 1 + (d.num_frames - 1) // d.video_stride
     if (sampled - 1) % tf:
@@ -197,6 +199,13 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
         raise ConfigError(problems)
     out.encoders_checked = encoders
     return out
+
+
+def _nearest(h: int, w: int, ph: int, pw: int) -> str:
+    """The multiples of ``(ph, pw)`` just below and above ``h x w``."""
+    down = (max(ph, h // ph * ph), max(pw, w // pw * pw))
+    up = (-(-h // ph) * ph, -(-w // pw) * pw)
+    return f"{down[0]}x{down[1]} and {up[0]}x{up[1]}"
 
 
 def check_datasets(config: Any) -> None:
