@@ -75,6 +75,11 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
         plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {tmp_path / 'broken'}}}]"]), encoders=False)
 
 
+def test_an_image_size_off_the_codec_multiple_names_the_nearest_sizes():
+    with pytest.raises(ConfigError, match=r"data.image_size: 84x84 .* nearest sizes are 80x80 and 96x96 .*data.resize"):
+        plan(resolve("fast-wam", [], ["data.image_size=[84, 84]"]), encoders=False)
+
+
 def test_inspect_refuses_what_is_not_a_dataset(tmp_path, capsys):
     assert main(["data", "inspect", str(tmp_path)]) == 2
     assert "not a LeRobot dataset (no meta/info.json)" in capsys.readouterr().err
