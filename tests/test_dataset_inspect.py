@@ -75,6 +75,30 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
         plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {tmp_path / 'broken'}}}]"]), encoders=False)
 
 
+def test_unset_data_fields_follow_the_dataset_and_set_ones_are_kept(other, tmp_path, capsys):
+    from wamkit.core.plan import follow_datasets
+
+    only_root = [f"data.datasets=[{{root: {other}}}]"]
+    cfg = follow_datasets(resolve("fast-wam", [], only_root))
+    d = cfg.data
+    assert (d.cameras, d.proprio_dim, d.action_dim, tuple(d.image_size)) == (["top"], 2, 2, (64, 80))
+    assert follow_datasets(cfg) is cfg  # idempotent: the filled fields count as set
+    kept = follow_datasets(resolve("fast-wam", [], only_root + ["data.image_size=[48, 64]"])).data
+    assert tuple(kept.image_size) == (48, 64) and kept.cameras == ["top"]
+    demo = resolve("fast-wam", [], [])
+    assert follow_datasets(demo) is demo
+    assert main(["check", "--preset", "fast-wam", "--set", only_root[0]]) == 0
+    assert "ok: fast-wam" in capsys.readouterr().out
+
+    from wamkit.runtime.train.trainer import Trainer
+
+    tiny = ["model.size=tiny", "model.dims.text_dim=384", "train.steps=1", "train.batch_size=2",
+            "train.num_workers=0", f"train.run_dir={tmp_path}"]
+    Trainer(resolve("fast-wam", [], only_root + tiny), tmp_path / "r", log=lambda m: None).train()
+    written = yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())["config"]["data"]
+    assert written["cameras"] == ["top"] and written["image_size"] == [64, 80] and written["action_dim"] == 2
+
+
 def test_an_image_size_off_the_codec_multiple_names_the_nearest_sizes():
     with pytest.raises(ConfigError, match=r"data.image_size: 84x84 .* nearest sizes are 80x80 and 96x96 .*data.resize"):
         plan(resolve("fast-wam", [], ["data.image_size=[84, 84]"]), encoders=False)

@@ -52,9 +52,12 @@ def count(minimum: int = 1):
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
+    """The resolved config of ``--preset`` / ``--config`` / ``--set``, with the ``data`` fields
+    left unset taken from the named dataset (:func:`wamkit.core.plan.follow_datasets`)."""
     from wamkit.core.config.presets import resolve
+    from wamkit.core.plan import follow_datasets
 
-    return resolve(args.preset, args.config, args.sets)
+    return follow_datasets(resolve(args.preset, args.config, args.sets))
 
 
 class _Parser(argparse.ArgumentParser):

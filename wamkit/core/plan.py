@@ -74,6 +74,33 @@ def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     )
 
 
+FOLLOWED_DATA = ("cameras", "state_key", "proprio_dim", "action_dim", "image_size")
+"""``data`` fields that, when no preset or overlay sets them, follow the first dataset's metadata."""
+
+
+def follow_datasets(config: Any) -> Any:
+    """``config`` with each field of :data:`FOLLOWED_DATA` that no preset or overlay sets taken
+    from the first dataset of ``data.datasets`` (:func:`wamkit.core.datasets.suggest_overlay`:
+    every camera, the state feature and the widths, a size keeping the camera's aspect ratio), so
+    ``--set "data.datasets=[{root: ...}]"`` alone trains on a dataset. The embedded demo, an
+    unreadable dataset (:func:`check_datasets` names it) and set fields are left as they are.
+    Training writes the result into the run's ``config.yaml``."""
+    from wamkit.core.datasets import DatasetInfoError, read_info, suggest_overlay
+
+    d = config.data
+    unset = [f for f in FOLLOWED_DATA if f not in d.model_fields_set]
+    if not d.datasets or not unset:
+        return config
+    try:
+        found = suggest_overlay(read_info(d.datasets[0].root))["data"]
+    except DatasetInfoError:
+        return config
+    update = {f: tuple(found[f]) if f == "image_size" else found[f] for f in unset}
+    if all(getattr(d, f) == v for f, v in update.items()):
+        return config
+    return config.model_copy(update={"data": d.model_copy(update=update)})
+
+
 def follow_geometry(config: Any, geom: Geometry) -> Any:
     """``config`` with every teacher ``horizon`` that no preset or overlay sets written in as the
     geometry's future latent frames (what the targets predict), so one preset serves every
@@ -190,6 +217,7 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
             problems.extend(exc.lines)
             return None
 
+    config = follow_datasets(config)
     geom = stage(geometry, config, reg)
     stage(check_datasets, config)
     if encoders:

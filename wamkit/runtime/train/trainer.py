@@ -36,7 +36,7 @@ from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
-from wamkit.core.plan import follow_geometry, plan as make_plan
+from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
 from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
 from wamkit.runtime.wam import WorldActionModel
 
@@ -120,6 +120,7 @@ class Trainer:
         self.cfg, t = config, config.train
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
         # the one plan (every check, before anything is read or fitted): model and data are built from it
+        config = follow_datasets(config)  # unset cameras, widths, size: the dataset's own, written in
         self.plan = make_plan(config)
         self.cfg = config = follow_geometry(config, self.plan.geometry)  # teacher horizons, written in
         self.dataset, self.sources = open_dataset(config, normalizer, self._say, self.plan.producers)
