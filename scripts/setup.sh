@@ -45,14 +45,16 @@ if [ ! -f "$DEPS/.complete" ]; then
   # A lock change starts from a copy of the last complete venv of the same Python, so only the
   # packages that changed download (a fresh machine, or a new Python, builds from scratch).
   SEED=""
-  for old in "$VROOT"/deps-*; do
-    [ -f "$old/.complete" ] && [ "$("$old/bin/python" -V 2>&1)" = "$("$PY" -V 2>&1)" ] && SEED=$old
+  for old in $(ls -dt "$VROOT"/deps-* 2>/dev/null); do  # newest first; links are other names of a venv
+    if [ ! -L "$old" ] && [ -f "$old/.complete" ] && [ "$("$old/bin/python" -V 2>&1)" = "$("$PY" -V 2>&1)" ]; then
+      SEED=$old; break
+    fi
   done
   if [ -n "$SEED" ]; then
     log "updating a copy of $SEED to the new lock in $DEPS"
-    cp -a "$SEED" "$DEPS"; rm -f "$DEPS/.complete"
+    mkdir -p "$DEPS" && cp -a "$SEED/." "$DEPS/" && rm -f "$DEPS/.complete"
     # the venv's scripts name its own path (shebangs, activate): point them at the copy
-    grep -rlI -- "${SEED##*/}" "$DEPS/bin" "$DEPS/pyvenv.cfg" | xargs -r sed -i "s|${SEED##*/}|${DEPS##*/}|g"
+    { grep -rlI -- "${SEED##*/}" "$DEPS/bin" "$DEPS/pyvenv.cfg" || true; } | xargs -r sed -i "s|${SEED##*/}|${DEPS##*/}|g"
   else
     log "creating $DEPS with $PY (the first run on a machine downloads ~2.5 GB)"
     "$PY" -m venv "$DEPS"
@@ -67,13 +69,25 @@ if [ ! -f "$DEPS/.complete" ]; then
                    <(norm < requirements.lock) | grep -vx 'pip\|setuptools\|wheel' || true)
   if [ -n "$stale" ]; then
     log "removing packages the lock no longer names: $(echo $stale)"
-    "$DEPS/bin/python" -m pip uninstall -q -y $stale >>"$VROOT/install-$HASH.log" 2>&1
+    if ! "$DEPS/bin/python" -m pip uninstall -q -y $stale >>"$VROOT/install-$HASH.log" 2>&1; then
+      tail -20 "$VROOT/install-$HASH.log" >&2; exit 1
+    fi
   fi
   "$DEPS/bin/python" -m pip check
   touch "$DEPS/.complete"
-  # dependency venvs of other lock files are ~6 GB each: keep only this one
+  # dependency venvs of other lock files are ~6 GB each: keep this one and the newest other
+  # (another checkout, or a job still running, may use it); links to removed venvs go too
+  keep=$( { ls -dt "$VROOT"/deps-* 2>/dev/null || true; } | while read -r d; do
+            [ -L "$d" ] || [ "$d" = "$DEPS" ] || echo "$d"; done | head -1 || true)
   for old in "$VROOT"/deps-* "$VROOT"/venv-* "$VROOT"/install-*.log; do
-    [ "$old" = "$DEPS" ] || [ "$old" = "$VROOT/install-$HASH.log" ] || rm -rf "$old"
+    [ -e "$old" ] || [ -L "$old" ] || continue
+    case "$old" in "$DEPS"|"$keep"|"$VROOT/install-$HASH.log") continue ;; esac
+    if [ -L "$old" ] && [ -e "$old" ]; then  # a link to a kept venv stays (jobs may run under its name)
+      target=$(readlink -f "$old")
+      [ "$target" = "$(readlink -f "$DEPS")" ] && continue
+      [ -n "$keep" ] && [ "$target" = "$(readlink -f "$keep")" ] && continue
+    fi
+    rm -rf "$old"
   done
 else
   log "reusing $DEPS"

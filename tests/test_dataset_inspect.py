@@ -4,6 +4,7 @@ features and an overlay that passes ``wamkit check`` and trains as it is; ``chec
 named datasets' metadata and names every disagreement (camera, feature, width, fps, root)."""
 
 import pytest
+import torch
 import yaml
 
 from wamkit.cli import main
@@ -42,7 +43,7 @@ def test_the_documented_worked_example_inspects_checks_and_trains(other, tmp_pat
     assert "vector  observation.state: float32 [2]" in out and "episode_index" not in out
     assert "chunks of 16 actions = 1.6 s at 10 fps" in out and "'push the block'" in out
     data = yaml.safe_load((tmp_path / "overlay.yaml").read_text())["data"]
-    assert data["cameras"] == ["top"] and data["image_size"] == [64, 80]  # 96x128 keeps its 3:4 aspect
+    assert data["cameras"] == ["top"] and data["image_size"] == [64, 80]  # height 64, the multiple of 16 nearest 3:4
     assert (data["proprio_dim"], data["action_dim"]) == (2, 2)
     assert data["datasets"] == [{"root": str(other.absolute()), "repo_id": "me/my-dataset"}]
     assert outputs[1].startswith("ok: fast-wam")
@@ -50,6 +51,9 @@ def test_the_documented_worked_example_inspects_checks_and_trains(other, tmp_pat
 
 
 def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
+    import json
+    import shutil
+
     from wamkit.testing.datasets import write_tiny_dataset as write
 
     fast = write(tmp_path / "fast", episodes=1, frames=4, cameras=("top",), size=(96, 128), fps=20, action_dim=2,
@@ -60,7 +64,7 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
     path = tmp_path / "o.yaml"
     path.write_text(yaml.safe_dump(overlay))
     with pytest.raises(ConfigError) as err:
-        plan(resolve("fast-wam", [path], sets), encoders=False)
+        plan(resolve("fast-wam", [path], sets), encoders=False, datasets=True)
     lines = err.value.lines
     assert any(line.startswith("data.datasets[2].root:") and "no such folder" in line for line in lines)
     assert any(line.startswith("data.cameras:") and "no camera 'wrist' (it has: top)" in line for line in lines)
@@ -69,10 +73,17 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
                for line in lines)
     assert any(line.startswith("data.datasets: the datasets must share one fps") for line in lines)
 
+    old = shutil.copytree(other, tmp_path / "old")
+    info = json.loads((old / "meta" / "info.json").read_text())
+    (old / "meta" / "info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
+    with pytest.raises(ConfigError, match=r"data.datasets\[0\].root: .* is a LeRobot v2.1 dataset; .*convert_dataset_v21"):
+        plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {old}}}]"]), encoders=False, datasets=True)
+
     (tmp_path / "broken" / "meta").mkdir(parents=True)
     (tmp_path / "broken" / "meta" / "info.json").write_text("{not json")
     with pytest.raises(ConfigError, match=r"data.datasets\[0\].root: .*info.json: unreadable LeRobot metadata"):
-        plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {tmp_path / 'broken'}}}]"]), encoders=False)
+        plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {tmp_path / 'broken'}}}]"]), encoders=False,
+             datasets=True)
 
 
 def test_unset_data_fields_follow_the_dataset_and_set_ones_are_kept(other, tmp_path, capsys):
@@ -94,9 +105,22 @@ def test_unset_data_fields_follow_the_dataset_and_set_ones_are_kept(other, tmp_p
 
     tiny = ["model.size=tiny", "model.dims.text_dim=384", "train.steps=1", "train.batch_size=2",
             "train.num_workers=0", f"train.run_dir={tmp_path}"]
-    Trainer(resolve("fast-wam", [], only_root + tiny), tmp_path / "r", log=lambda m: None).train()
+    import shutil
+
+    import wamkit
+
+    copy = shutil.copytree(other, tmp_path / "copy")
+    Trainer(resolve("fast-wam", [], [f"data.datasets=[{{root: {copy}}}]"] + tiny), tmp_path / "r",
+            log=lambda m: None).train()
     written = yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())["config"]["data"]
     assert written["cameras"] == ["top"] and written["image_size"] == [64, 80] and written["action_dim"] == 2
+    assert written["resize"] == "pad"
+    shutil.rmtree(copy)  # a trained model loads where its dataset is not (a robot, another machine)
+    policy = wamkit.load_policy(tmp_path / "r")
+    chunk = policy.predict_chunk({"top": torch.rand(1, 3, 96, 128)}, torch.zeros(1, 2), ["push the block"])
+    assert chunk.shape == (1, policy.horizon, 2)
+    with pytest.raises(ConfigError, match="no such folder"):  # but check and training name the missing root
+        plan(follow_datasets(resolve("fast-wam", [], [f"data.datasets=[{{root: {copy}}}]"])), datasets=True)
 
 
 def test_an_image_size_off_the_codec_multiple_names_the_nearest_sizes():
@@ -109,8 +133,17 @@ def test_inspect_refuses_what_is_not_a_dataset(tmp_path, capsys):
     assert "not a LeRobot dataset (no meta/info.json)" in capsys.readouterr().err
 
 
+def test_cached_windows_are_keyed_by_the_resize_mode_only_where_it_changes_pixels(other, tmp_path):
+    from wamkit.runtime.data.windows import resize_key
+
+    square = write_tiny_dataset(tmp_path / "square", episodes=1, frames=3, cameras=("top",), size=(64, 64))
+    for mode in ("pad", "crop", "stretch"):
+        data = resolve("fast-wam", [], [f"data.resize={mode}", "data.cameras=[top]"]).data
+        assert resize_key(data, [square]) == {}  # every mode gives the same pixels: old entries stay valid
+        assert resize_key(data, [square, other]) == {"resize": mode}
+
+
 def test_cameras_of_another_aspect_ratio_are_padded_cropped_or_stretched_as_configured():
-    import torch
 
     from wamkit.runtime.data.windows import fit_view, side_by_side
 

@@ -94,7 +94,7 @@ def _check_run(args: argparse.Namespace) -> int:
     from wamkit.core.plan import plan
 
     cfg = config_from_args(args)
-    asm = plan(cfg)  # every check, all problems at once
+    asm = plan(cfg, datasets=True)  # every check, all problems at once
     m = cfg.model
     targets = ", ".join(f"{n} ({t.type}, λ={t.weight:g})" for n, t in m.targets.items()) or "none"
     print(f"ok: {cfg.name} — size {m.size} (hidden {m.dims.hidden_dim}, {m.dims.num_layers} layers), "

@@ -71,8 +71,9 @@ def _inspect_run(args: argparse.Namespace) -> int:
     d = overlay["data"]
     seconds = (d["num_frames"] - 1) / info.fps
     h, w = next(iter(info.cameras.values()))
-    print(f"# overlay: every camera at {d['image_size'][0]}x{d['image_size'][1]} (from {h}x{w}, aspect ratio kept: "
-          f"data.resize=pad), chunks of {d['num_frames'] - 1} actions = {seconds:g} s at {info.fps:g} fps")
+    print(f"# overlay: every camera at {d['image_size'][0]}x{d['image_size'][1]} (from {h}x{w}: the multiple of 16 "
+          f"nearest its aspect ratio; data.resize=pad fits the rest), chunks of {d['num_frames'] - 1} actions = "
+          f"{seconds:g} s at {info.fps:g} fps")
     text = yaml.safe_dump(overlay, sort_keys=False)
     print(text, end="")
     if args.write:

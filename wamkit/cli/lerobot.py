@@ -22,7 +22,11 @@ def _export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-action-steps", type=count(1), default=None, metavar="N",
                    help="actions executed per predicted chunk (default: the run's re-plan interval)")
     p.add_argument("--denoise-steps", type=count(1), default=10, metavar="N", help="Euler steps per chunk (10)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    p.add_argument("--device", default="cpu", help="where lerobot loads the policy (cpu, cuda, ...; default cpu)")
+    p.add_argument("--camera-size", type=int, nargs=2, default=None, metavar=("H", "W"),
+                   help="the size every camera delivers, declared as the policy's image features (default: the "
+                        "training dataset's camera sizes); images are fitted to the run's size as in training")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous export at --out")
 
 
 def _export_run(args: argparse.Namespace) -> int:
@@ -35,8 +39,9 @@ def _export_run(args: argparse.Namespace) -> int:
               f"plugins/lerobot_policy_wamkit", file=sys.stderr)
         return EXIT_USAGE
     try:
+        cams = tuple(args.camera_size) if args.camera_size else None
         out = export(args.checkpoint, args.out, n_action_steps=args.n_action_steps, denoise_steps=args.denoise_steps,
-                     overwrite=args.overwrite)
+                     device=args.device, overwrite=args.overwrite, cameras=cams)
     except (PolicyError, FileExistsError) as exc:
         print(f"wamkit export: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -119,6 +119,10 @@ def dataset_problems(data: Any) -> list[str]:
             problems.append(f"data.datasets[{i}].root: {exc}")
     for i, info in infos:
         where = f"data.datasets[{i}] ({info.root})"
+        if not info.version.startswith("v3"):
+            problems.append(f"data.datasets[{i}].root: {info.root} is a LeRobot {info.version} dataset; lerobot 0.6.1 "
+                            f"reads v3.0 (convert it with lerobot's `python -m lerobot.scripts."
+                            f"convert_dataset_v21_to_v30 --repo-id=... --root=... --push-to-hub=false`)")
         missing = [c for c in data.cameras if c not in info.cameras]
         if missing:
             problems.append(f"data.cameras: {where} has no camera {', '.join(map(repr, missing))} "
@@ -142,14 +146,21 @@ def dataset_problems(data: Any) -> list[str]:
     return problems
 
 
-def _width_for(h: int, w: int, height: int = MODEL_HEIGHT) -> int:
-    return max(SIZE_MULTIPLE, round(height * w / h / SIZE_MULTIPLE) * SIZE_MULTIPLE)
+def model_size(h: int, w: int, multiple: tuple[int, int] = (SIZE_MULTIPLE, SIZE_MULTIPLE),
+               height: int = MODEL_HEIGHT) -> tuple[int, int]:
+    """The training size for an ``h x w`` camera: ``height`` (rounded to the multiple) and the
+    width nearest the camera's aspect ratio among the multiples (``data.resize`` fits the rest)."""
+    mh, mw = multiple
+    th = max(mh, round(height / mh) * mh)
+    return th, max(mw, round(th * w / h / mw) * mw)
 
 
-def suggest_overlay(info: DatasetInfo, repo_id: str = "local/dataset") -> dict[str, Any]:
+def suggest_overlay(info: DatasetInfo, repo_id: str = "local/dataset",
+                    multiple: tuple[int, int] = (SIZE_MULTIPLE, SIZE_MULTIPLE)) -> dict[str, Any]:
     """The ``data`` overlay that trains on ``info``'s dataset: every camera, the state and action
-    widths, a per-camera size of height 64 keeping the first camera's aspect ratio (a multiple
-    of 16), and 16-action windows (``num_frames`` 17, video every 4 frames)."""
+    widths, a per-camera size (:func:`model_size` of the first camera; ``multiple``: the
+    config's codec factor × patch, 16 at the CPU default), and 16-action windows (``num_frames``
+    17, video every 4 frames)."""
     if not info.cameras:
         raise DatasetInfoError(f"{info.root}: the dataset has no camera (observation.images.*); a WAM needs video")
     state = "observation.state" if info.vector_width("observation.state") else next(
@@ -165,7 +176,7 @@ def suggest_overlay(info: DatasetInfo, repo_id: str = "local/dataset") -> dict[s
         "action_key": "action",
         "proprio_dim": info.vector_width(state),
         "action_dim": info.vector_width("action"),
-        "image_size": [MODEL_HEIGHT, _width_for(h, w)],
+        "image_size": list(model_size(h, w, multiple)),
         "num_frames": ACTION_HORIZON + 1,
         "video_stride": 4,
     }}

@@ -4,7 +4,7 @@
 policy, targets and field producers, the token layout and attention mask, and which component
 produces every batch field; it checks the whole composition — geometry, local weight paths,
 encoder widths, teachers, batch fields, the parameterisation, the mask, the named datasets'
-metadata (cameras, features, widths, fps) — and raises one
+metadata (cameras, features, widths, fps; ``datasets=True``) — and raises one
 :class:`ConfigError` listing every problem with its config path. ``wamkit check`` is
 ``plan()``; training builds the model and the data pipeline from the same plan. Nothing here
 names a concrete component: everything comes from the registry and the components'
@@ -39,15 +39,27 @@ def codec_geometry(config: Any, reg: Registry | None = None) -> CodecGeometry:
     return NOMINAL_CODEC if lc is None else reg.get("latent_codec", lc.type).declared(lc)
 
 
+def _patch(config: Any, reg: Registry) -> tuple[int, int, int]:
+    m = config.model
+    return NOMINAL_PATCH if m.backbone is None else reg.get("backbone", m.backbone.type).patch_of(m.backbone)
+
+
+def pixel_multiple(config: Any, reg: Registry | None = None) -> tuple[int, int]:
+    """What each camera's (height, width) must be a multiple of: codec factor × patch."""
+    reg = reg or live_registry()
+    sf, patch = codec_geometry(config, reg).spatial_factor, _patch(config, reg)
+    return sf * patch[1], sf * patch[2]
+
+
 def geometry(config: Any, reg: Registry | None = None) -> Geometry:
     """Token geometry of one training window for ``config``, computed from the component
     configs' declarations (codec channels and factors, backbone patch), never from class
     attributes, so every configurable factor is honoured or refused here."""
     reg = reg or live_registry()
-    m, d = config.model, config.data
+    d = config.data
     codec = codec_geometry(config, reg)
     sf, tf, channels = codec.spatial_factor, codec.temporal_factor, codec.channels
-    patch = NOMINAL_PATCH if m.backbone is None else reg.get("backbone", m.backbone.type).patch_of(m.backbone)
+    patch = _patch(config, reg)
     h, w = d.image_size
     cams = len(d.cameras)
     ph, pw = sf * patch[1], sf * patch[2]
@@ -81,7 +93,7 @@ FOLLOWED_DATA = ("cameras", "state_key", "proprio_dim", "action_dim", "image_siz
 def follow_datasets(config: Any) -> Any:
     """``config`` with each field of :data:`FOLLOWED_DATA` that no preset or overlay sets taken
     from the first dataset of ``data.datasets`` (:func:`wamkit.core.datasets.suggest_overlay`:
-    every camera, the state feature and the widths, a size keeping the camera's aspect ratio), so
+    every camera, the state feature and the widths, a size near the camera's aspect ratio), so
     ``--set "data.datasets=[{root: ...}]"`` alone trains on a dataset. The embedded demo, an
     unreadable dataset (:func:`check_datasets` names it) and set fields are left as they are.
     Training writes the result into the run's ``config.yaml``."""
@@ -92,7 +104,11 @@ def follow_datasets(config: Any) -> Any:
     if not d.datasets or not unset:
         return config
     try:
-        found = suggest_overlay(read_info(d.datasets[0].root))["data"]
+        multiple = pixel_multiple(config)
+    except ConfigError:  # a codec that does not build: plan() names it
+        return config
+    try:
+        found = suggest_overlay(read_info(d.datasets[0].root), multiple=multiple)["data"]
     except DatasetInfoError:
         return config
     update = {f: tuple(found[f]) if f == "image_size" else found[f] for f in unset}
@@ -203,10 +219,12 @@ class Plan:
         return self.policy.mask(layout or self.layout, self.target_rules)
 
 
-def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> Plan:
+def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True, datasets: bool = False) -> Plan:
     """The plan of ``config`` (see the module docstring); one :class:`ConfigError` with every
     problem. ``encoders=False`` skips :func:`check_encoders` (local weight paths, text width) for
-    callers that build no frozen encoder."""
+    callers that build no frozen encoder; ``datasets=True`` also checks the metadata of the
+    datasets ``data.datasets`` names (:func:`check_datasets`: ``wamkit check`` and training, not
+    a trained model loaded where its datasets are not)."""
     reg = reg or live_registry()
     problems: list[str] = []
 
@@ -217,9 +235,9 @@ def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True) -> 
             problems.extend(exc.lines)
             return None
 
-    config = follow_datasets(config)
     geom = stage(geometry, config, reg)
-    stage(check_datasets, config)
+    if datasets:
+        stage(check_datasets, config)
     if encoders:
         stage(check_encoders, config, reg)
     out = stage(_compose, follow_geometry(config, geom), reg, geom) if geom is not None else None

@@ -74,7 +74,7 @@ def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
 
     d = config.data
     inputs = {"datasets": [dataset_fingerprint(s.root) for s in dataset.sources], "cameras": list(d.cameras),
-              "image_size": list(d.image_size), **resize_key(d), "num_frames": d.num_frames, "video_stride": d.video_stride}
+              "image_size": list(d.image_size), **resize_key(d, [s.root for s in dataset.sources]), "num_frames": d.num_frames, "video_stride": d.video_stride}
     cache = TensorCache(cache_root() / "codecs", fingerprint(lc.type, lc.model_dump(mode="json", exclude={"weights"}),
                                                              version=FIT_VERSION))
     path, report_path = cache.path(inputs), cache.path(inputs).with_suffix(".json")

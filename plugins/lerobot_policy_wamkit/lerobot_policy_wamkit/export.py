@@ -6,11 +6,14 @@ The folder holds lerobot's files — ``config.json`` (type ``wamkit``), ``model.
 (``config.yaml``, ``normalization.json``, ``trainer.json``, ``codec.safetensors`` where the run
 fitted a codec; the optimizer state is left out), so it is a self-contained wamkit checkpoint
 too. It is written into a temporary folder and renamed into place: a failed export leaves
-nothing behind.
+nothing behind. ``overwrite`` replaces only a previous export (a folder whose ``config.json``
+is of type ``wamkit``), never a run or any other folder; the old one steps aside until the new
+one is in place.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -24,24 +27,49 @@ from lerobot_policy_wamkit.processor_wamkit import make_wamkit_pre_post_processo
 SKIP = {"optimizer.safetensors"}
 
 
+def camera_sizes(config) -> dict[str, tuple[int, int]]:
+    """Each camera's native ``(height, width)``: the first dataset's metadata where it is readable,
+    else the embedded demo's render size, else the training size."""
+    from wamkit.core.datasets import DatasetInfoError, read_info
+
+    d = config.data
+    found: dict[str, tuple[int, int]] = {}
+    if d.datasets:
+        try:
+            found = read_info(d.datasets[0].root).cameras
+        except DatasetInfoError:
+            found = {}
+    default = tuple(d.image_size) if d.datasets else tuple(d.demo.image_size)
+    return {c: tuple(found.get(c, default)) for c in d.cameras}
+
+
 def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | None = None, denoise_steps: int = 10,
-           device: str = "cpu", overwrite: bool = False) -> Path:
+           device: str = "cpu", overwrite: bool = False,
+           cameras: dict[str, tuple[int, int]] | tuple[int, int] | None = None) -> Path:
     """Write the lerobot pretrained folder of ``checkpoint`` (a run directory → its newest
     checkpoint, or one checkpoint folder) to ``out``; returns ``out``.
 
     ``n_action_steps``: actions executed per chunk (default: the run's re-plan interval, half
-    the action horizon); ``denoise_steps``: Euler steps of the action expert."""
+    the action horizon); ``denoise_steps``: Euler steps of the action expert; ``device``: where
+    lerobot loads it; ``cameras``: the ``(height, width)`` each camera delivers (one pair: every camera), declared as the
+    policy's image features — lerobot's policy server resizes raw images to them, then the policy
+    fits them to the run's size as training did (default: :func:`camera_sizes`)."""
     from wamkit.runtime.eval.policy import WamPolicy
 
     out = Path(out).absolute()
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f"{out} exists and is not empty (pass --overwrite to replace it)")
+    replace = _check_out(out, overwrite)
     wam = WamPolicy(checkpoint, device=device, replan=n_action_steps, denoise_steps=denoise_steps)
+    for held in (wam.run, wam.checkpoint):
+        if held.resolve().is_relative_to(out.resolve()):
+            raise FileExistsError(f"{out} holds the checkpoint being exported ({held}); choose another --out")
     ckpt = wam.checkpoint
     data = wam.config.data
     state_dim = wam.normalizer.dim(data.state_key)
     action_dim = wam.normalizer.dim(data.action_key)
-    inputs = {f"{OBS_IMAGES}.{c}": PolicyFeature(FeatureType.VISUAL, (3, *wam.image_size)) for c in wam.cameras}
+    if isinstance(cameras, tuple):
+        cameras = {c: cameras for c in wam.cameras}
+    sizes = {**camera_sizes(wam.config), **(cameras or {})}
+    inputs = {f"{OBS_IMAGES}.{c}": PolicyFeature(FeatureType.VISUAL, (3, *sizes[c])) for c in wam.cameras}
     inputs[OBS_STATE] = PolicyFeature(FeatureType.STATE, (state_dim,))
     config = WamkitConfig(chunk_size=wam.horizon, n_action_steps=wam.replan, denoise_steps=denoise_steps,
                           run_name=wam.name, device=device, input_features=inputs,
@@ -63,10 +91,36 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
         config._save_pretrained(tmp)
         pre.save_pretrained(tmp)
         post.save_pretrained(tmp)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    old = out.parent / f".{out.name}.replaced-{os.getpid()}"
+    if replace:  # the previous export steps aside until the new one is in place
+        out.rename(old)
+    elif out.exists():
+        out.rmdir()  # an empty folder
+    tmp.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
     return out
+
+
+def _is_export(folder: Path) -> bool:
+    try:
+        return json.loads((folder / "config.json").read_text()).get("type") == "wamkit"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _check_out(out: Path, overwrite: bool) -> bool:
+    """Whether ``out`` holds a previous export to replace; ``FileExistsError`` for anything else
+    that is there (a file, a link, a folder that is not a wamkit export)."""
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise FileExistsError(f"{out} exists and is not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return False
+    if not overwrite:
+        raise FileExistsError(f"{out} exists and is not empty (pass --overwrite to replace a previous export)")
+    if not _is_export(out):
+        raise FileExistsError(f"{out} is not a wamkit export (no config.json of type 'wamkit'); --overwrite replaces "
+                              f"only a previous export")
+    return True

@@ -6,7 +6,8 @@ wamkit checkpoint with :class:`wamkit.runtime.eval.policy.WamPolicy` — the run
 strict weight load, its codec and text encoder. Batches are lerobot's, after the preprocessor:
 
 =================================  ====================================================
-``observation.images.<camera>``    float ``[B, 3, H, W]`` in [0, 1] (every camera the run reads)
+``observation.images.<camera>``    float ``[B, 3, h, w]`` in [0, 1] (every camera the run reads, any
+                                   size: fitted to the run's image size as in training, ``data.resize``)
 ``observation.state``              ``[B, S]``, already normalised (``wamkit_normalize_state``)
 ``task``                           a string or one per sample
 =================================  ====================================================
@@ -59,12 +60,21 @@ class WamkitPolicy(PreTrainedPolicy):
         if wam.horizon != cfg.chunk_size:
             raise ValueError(f"{folder}: policy.chunk_size={cfg.chunk_size}, but the wamkit run predicts "
                              f"{wam.horizon} actions per chunk")
-        want = {f"{OBS_IMAGES}.{c}": (3, *wam.image_size) for c in wam.cameras}
-        have = {k: tuple(f.shape) for k, f in cfg.image_features.items()}
-        if want != have:
-            raise ValueError(f"{folder}: policy.input_features lists cameras {have}, the wamkit run reads {want}")
+        want = sorted(f"{OBS_IMAGES}.{c}" for c in wam.cameras)
+        if sorted(cfg.image_features) != want:
+            raise ValueError(f"{folder}: policy.input_features lists cameras {sorted(cfg.image_features)}, the wamkit "
+                             f"run reads {want}")
         self.wam = wam
         self.model = wam.model  # a registered submodule: .to(), .eval(), parameters() as for any policy
+
+    def to(self, *args: Any, **kwargs: Any) -> "WamkitPolicy":
+        """As ``nn.Module.to``; a device change also moves the codec and text encoder (lerobot's
+        policy server moves a loaded policy to the client's device)."""
+        device = torch._C._nn._parse_to(*args, **kwargs)[0]
+        out = super().to(*args, **kwargs)
+        if device is not None and self.wam is not None and torch.device(device) != self.wam.device:
+            self.wam.to(device)
+        return out
 
     def _wam(self):
         if self.wam is None:

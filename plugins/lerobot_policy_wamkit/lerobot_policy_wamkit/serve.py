@@ -15,7 +15,6 @@ and raw observations as for any lerobot policy; :func:`robot_features` gives the
 from __future__ import annotations
 
 import json
-import socket
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -58,7 +57,7 @@ def local_server(log_dir: str | Path | None = None, **config) -> Iterator:
     """lerobot's ``PolicyServer`` on a free loopback port, in this process (tests, benchmarks):
     yields a connected ``AsyncInferenceStub``. ``config``: ``PolicyServerConfig`` fields. The
     server writes its log file to ``<log_dir>/logs/`` (lerobot writes to ``./logs``); default: a
-    new temporary folder, so nothing lands in the working directory."""
+    temporary folder, removed again, so nothing lands in the working directory."""
     import contextlib
     import tempfile
     from concurrent import futures
@@ -68,17 +67,16 @@ def local_server(log_dir: str | Path | None = None, **config) -> Iterator:
     from lerobot.transport import services_pb2_grpc
 
     allow_wamkit()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    with contextlib.chdir(log_dir or tempfile.mkdtemp(prefix="wamkit-policy-server-")):
-        # lerobot opens the server's log file when this module is first imported (relative path)
-        from lerobot.async_inference.policy_server import PolicyServer
-
-        policy_server = PolicyServer(PolicyServerConfig(host="127.0.0.1", port=port, **config))
     grpc_server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
+    port = grpc_server.add_insecure_port("127.0.0.1:0")  # a free port, bound here: no race
+    with contextlib.ExitStack() as stack:
+        where = log_dir or stack.enter_context(tempfile.TemporaryDirectory(prefix="wamkit-policy-server-"))
+        with contextlib.chdir(where):
+            # lerobot opens the server's log file when this module is first imported (relative path)
+            from lerobot.async_inference.policy_server import PolicyServer
+
+            policy_server = PolicyServer(PolicyServerConfig(host="127.0.0.1", port=port, **config))
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(policy_server, grpc_server)
-    grpc_server.add_insecure_port(f"127.0.0.1:{port}")
     grpc_server.start()
     channel = grpc.insecure_channel(f"127.0.0.1:{port}")
     try:

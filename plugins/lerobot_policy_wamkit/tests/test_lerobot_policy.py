@@ -88,6 +88,7 @@ def test_lerobot_factory_gives_bit_identical_actions(folder, run):
 
     policy.reset()
     assert not policy._queue
+    policy.to("cpu")  # a move to the device it is on changes nothing
     chunk = policy.predict_action_chunk(pre(_batch(observations[0])))
     assert chunk.shape == (1, plain.horizon, 4)
     # a different seed gives different actions: the equality above is not a constant policy
@@ -141,6 +142,20 @@ def test_refusals_name_the_problem(folder, run, tmp_path):
                            capture_output=True, text=True)
     assert again.returncode == 2 and "--overwrite" in again.stderr
 
+    from lerobot_policy_wamkit.export import export
+
+    with pytest.raises(FileExistsError, match="is not a wamkit export"):
+        export(run, run.parent, overwrite=True)  # --out above the run would delete it
+    with pytest.raises(FileExistsError, match="is not a wamkit export"):
+        export(run, run / "checkpoints", overwrite=True)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(FileExistsError, match="is not a folder"):
+        export(run, tmp_path / "file")
+    redo = export(run, tmp_path / "redo")
+    (redo / "stale.txt").write_text("from the previous export")
+    assert export(run, redo, overwrite=True) == redo and not (redo / "stale.txt").exists()
+    assert (run / "config.yaml").is_file() and sorted(p.name for p in tmp_path.iterdir()) == ["file", "redo"]
+
     with pytest.raises(ValueError, match="policy.n_action_steps=17"):
         WamkitConfig(chunk_size=16, n_action_steps=17, device="cpu")
     with pytest.raises(ValueError, match="policy.chunk_size=16, but the wamkit run predicts 8"):
@@ -161,3 +176,14 @@ def test_refusals_name_the_problem(folder, run, tmp_path):
         fresh.select_action({})
     with pytest.raises(NotImplementedError, match="wamkit train"):
         fresh.forward({})
+
+
+def test_moving_the_policy_moves_its_encoders(folder):
+    """lerobot's policy server moves a loaded policy to the client's device: the codec, the text
+    encoder and where inputs go follow the transformer (the meta device stands in for a GPU)."""
+    policy, _, _ = _lerobot_load(folder)
+    policy.to("meta")
+    wam = policy.wam
+    assert wam.device.type == "meta" and wam.encoders.device.type == "meta"
+    for module in (wam.model, wam.codec, wam.encoders.text):
+        assert {p.device.type for p in module.parameters()} <= {"meta"}

@@ -11,8 +11,6 @@ import torch
 
 pytestmark = pytest.mark.sim
 
-SIZE = (32, 32)  # the conftest run's image size
-
 
 @pytest.fixture
 def server():
@@ -22,7 +20,17 @@ def server():
         yield stub
 
 
-def test_policy_server_serves_the_same_actions_as_local_inference(server, folder):
+@pytest.fixture(scope="module")
+def wide(run, tmp_path_factory):
+    """The conftest run exported for cameras that deliver 48x64 (it was trained at 32x32)."""
+    from lerobot_policy_wamkit.export import export
+
+    return export(run, tmp_path_factory.mktemp("wide") / "policy", cameras=(48, 64))
+
+
+def test_policy_server_serves_the_same_actions_as_local_inference(server, wide):
+    """Raw 48x64 camera images: the server's own resize is a no-op at the declared size and the
+    policy fits them to 32x32 as training did, so served and local actions agree bit for bit."""
     import wamkit
     from lerobot.async_inference.helpers import RemotePolicyConfig, TimedObservation
     from lerobot.transport import services_pb2
@@ -30,15 +38,17 @@ def test_policy_server_serves_the_same_actions_as_local_inference(server, folder
 
     from lerobot_policy_wamkit.serve import robot_features
 
+    folder = wide
     features = robot_features(folder)
     assert set(features) == {"observation.state", "observation.images.corner", "observation.images.gripper"}
+    assert tuple(features["observation.images.corner"]["shape"]) == (48, 64, 3)
     server.Ready(services_pb2.Empty())
     setup = RemotePolicyConfig(policy_type="wamkit", pretrained_name_or_path=str(folder), lerobot_features=features,
                                actions_per_chunk=6, device="cpu")
     server.SendPolicyInstructions(services_pb2.PolicySetup(data=pickle.dumps(setup)))
 
     rng = np.random.default_rng(4)
-    cams = {c: rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8) for c in ("corner", "gripper")}
+    cams = {c: rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for c in ("corner", "gripper")}
     state = rng.normal(size=4).astype(np.float32)
     raw = {**cams, **{f"state_{i}": float(v) for i, v in enumerate(state)}, "task": "push the puck to the goal"}
     obs = TimedObservation(timestamp=time.time(), timestep=0, observation=raw, must_go=True)

@@ -95,10 +95,22 @@ def fit_view(x: torch.Tensor, image_size, mode: str = "rgb", resize: str = "pad"
     return x[..., top:top + h, left:left + w]
 
 
-def resize_key(data_cfg: Any) -> dict[str, str]:
-    """The resize mode as a cache-key entry; none for ``pad``, the default, so that the entries of
-    cameras already of ``image_size`` (where every mode gives the same pixels) stay valid."""
-    return {} if data_cfg.resize == "pad" else {"resize": data_cfg.resize}
+def resize_key(data_cfg: Any, roots) -> dict[str, str]:
+    """The resize mode as a cache-key entry for windows of the datasets at ``roots``: none when
+    every configured camera already has ``image_size`` (no mode changes a pixel, so entries
+    written before ``data.resize`` existed stay valid), else ``{"resize": mode}`` (entries of
+    another mode, or of the stretch-only past, are never reused)."""
+    from wamkit.core.datasets import DatasetInfoError, read_info
+
+    size = tuple(data_cfg.image_size)
+    for root in roots:
+        try:
+            cams = read_info(root).cameras
+        except DatasetInfoError:
+            return {"resize": data_cfg.resize}
+        if any(tuple(cams.get(c, ())) != size for c in data_cfg.cameras):
+            return {"resize": data_cfg.resize}
+    return {}
 
 
 def side_by_side(views: list[torch.Tensor], image_size, mode: str = "rgb", resize: str = "pad") -> torch.Tensor:

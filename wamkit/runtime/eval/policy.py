@@ -85,6 +85,16 @@ class WamPolicy:
         self.replan_ms: list[float] = []
         self.reset()
 
+    def to(self, device: str | torch.device) -> "WamPolicy":
+        """Move the model, the codec and the text encoder, and where inputs go, to ``device``."""
+        self.device = torch.device(device)
+        enc = self.encoders
+        for module in (self.model, enc.codec, enc.text):
+            module.to(self.device)
+        enc.device = self.device
+        enc._prompts = {k: v.to(self.device) for k, v in enc._prompts.items()}
+        return self
+
     # ----------------------------------------------------------------- pipeline
     def prompt(self, task: str) -> torch.Tensor:
         """Text context ``[Lt, D]`` of the run's prompt for ``task`` (memory, disk cache, encoder)."""

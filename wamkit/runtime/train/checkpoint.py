@@ -63,6 +63,9 @@ def read_run_config(run: Path) -> Any:
     lc = (cfg.get("model") or {}).get("latent_codec") if isinstance(cfg, dict) else None
     if isinstance(lc, dict) and isinstance(lc.get("weights"), str) and not Path(lc["weights"]).is_absolute():
         lc["weights"] = str(Path(run).resolve() / lc["weights"])  # relative to the run folder
+    data = cfg.get("data") if isinstance(cfg, dict) else None
+    if isinstance(data, dict) and "resize" not in data:
+        data["resize"] = "stretch"  # a run from before data.resize: its cameras were stretched
     return validate(cfg)
 
 

@@ -179,12 +179,19 @@ class BatchEncoder(FrozenEncoders):
         self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
         self.field_keys = sorted(k for p in plan.producers.values() for k in p.fields())
         self._dataset_ids: dict[Any, str] = {}
+        self._view_keys: dict[Any, dict[str, str]] = {}
 
         for name, target in plan.targets.items():
             teacher = getattr(target.config, "teacher", None)
             if teacher is not None:
                 target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)
+
+    def view_key(self, src: Source) -> dict[str, str]:
+        """:func:`~wamkit.runtime.data.windows.resize_key` of one dataset (once per encoder)."""
+        if src.root not in self._view_keys:
+            self._view_keys[src.root] = resize_key(self.data_cfg, [src.root])
+        return self._view_keys[src.root]
 
     def dataset_id(self, src: Source) -> str:
         """The dataset's content fingerprint (once per encoder): what cache keys name it by, so a
@@ -203,7 +210,7 @@ class BatchEncoder(FrozenEncoders):
             src = sources[batch["dataset_index"][i]]
             key = {"dataset": self.dataset_id(src), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
                    "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
-                   "size": list(self.data_cfg.image_size), **resize_key(self.data_cfg), "num_frames": self.data_cfg.num_frames,
+                   "size": list(self.data_cfg.image_size), **self.view_key(src), "num_frames": self.data_cfg.num_frames,
                    "stride": self.data_cfg.video_stride}
             out.append(self.latent_cache.get_or_compute(
                 key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
@@ -249,7 +256,7 @@ class BatchEncoder(FrozenEncoders):
             keys.append({"dataset": self.dataset_id(src), "repo_id": src.repo_id,
                          "episode": batch["episode_index"][i],
                          "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
-                         "size": list(self.data_cfg.image_size), **resize_key(self.data_cfg), "num_frames": self.data_cfg.num_frames,
+                         "size": list(self.data_cfg.image_size), **self.view_key(src), "num_frames": self.data_cfg.num_frames,
                          "stride": self.data_cfg.video_stride, "tf": self.tf})
             rows.append(cache.read(keys[-1], teacher.outputs))
         missing = [i for i, r in enumerate(rows) if r is None]

@@ -121,7 +121,7 @@ class Trainer:
         normalizer = Normalizer.load(ckpt / "normalization.json") if ckpt else None
         # the one plan (every check, before anything is read or fitted): model and data are built from it
         config = follow_datasets(config)  # unset cameras, widths, size: the dataset's own, written in
-        self.plan = make_plan(config)
+        self.plan = make_plan(config, datasets=True)
         self.cfg = config = follow_geometry(config, self.plan.geometry)  # teacher horizons, written in
         self.dataset, self.sources = open_dataset(config, normalizer, self._say, self.plan.producers)
         self.normalizer = self.dataset.normalizer
