@@ -180,3 +180,16 @@ def suggest_overlay(info: DatasetInfo, repo_id: str = "local/dataset",
         "num_frames": ACTION_HORIZON + 1,
         "video_stride": 4,
     }}
+
+
+def native_camera_sizes(data: Any) -> dict[str, tuple[int, int]]:
+    """Each configured camera's native ``(height, width)``: the first dataset's metadata where it
+    is readable, else the embedded demo's render size (no datasets), else ``data.image_size``."""
+    found: dict[str, tuple[int, int]] = {}
+    if data.datasets:
+        try:
+            found = read_info(data.datasets[0].root).cameras
+        except DatasetInfoError:
+            found = {}
+    default = tuple(data.image_size) if data.datasets else tuple(data.demo.image_size)
+    return {c: tuple(found.get(c, default)) for c in data.cameras}

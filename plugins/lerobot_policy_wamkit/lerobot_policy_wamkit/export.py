@@ -21,26 +21,12 @@ from pathlib import Path
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from wamkit.core.datasets import native_camera_sizes
+
 from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
 from lerobot_policy_wamkit.processor_wamkit import make_wamkit_pre_post_processors
 
 SKIP = {"optimizer.safetensors"}
-
-
-def camera_sizes(config) -> dict[str, tuple[int, int]]:
-    """Each camera's native ``(height, width)``: the first dataset's metadata where it is readable,
-    else the embedded demo's render size, else the training size."""
-    from wamkit.core.datasets import DatasetInfoError, read_info
-
-    d = config.data
-    found: dict[str, tuple[int, int]] = {}
-    if d.datasets:
-        try:
-            found = read_info(d.datasets[0].root).cameras
-        except DatasetInfoError:
-            found = {}
-    default = tuple(d.image_size) if d.datasets else tuple(d.demo.image_size)
-    return {c: tuple(found.get(c, default)) for c in d.cameras}
 
 
 def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | None = None, denoise_steps: int = 10,
@@ -53,7 +39,8 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     the action horizon); ``denoise_steps``: Euler steps of the action expert; ``device``: where
     lerobot loads it; ``cameras``: the ``(height, width)`` each camera delivers (one pair: every camera), declared as the
     policy's image features — lerobot's policy server resizes raw images to them, then the policy
-    fits them to the run's size as training did (default: :func:`camera_sizes`)."""
+    fits them to the run's size as training did (default:
+    :func:`wamkit.core.datasets.native_camera_sizes`)."""
     from wamkit.runtime.eval.policy import WamPolicy
 
     out = Path(out).absolute()
@@ -68,7 +55,7 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     action_dim = wam.normalizer.dim(data.action_key)
     if isinstance(cameras, tuple):
         cameras = {c: cameras for c in wam.cameras}
-    sizes = {**camera_sizes(wam.config), **(cameras or {})}
+    sizes = {**native_camera_sizes(wam.config.data), **(cameras or {})}
     inputs = {f"{OBS_IMAGES}.{c}": PolicyFeature(FeatureType.VISUAL, (3, *sizes[c])) for c in wam.cameras}
     inputs[OBS_STATE] = PolicyFeature(FeatureType.STATE, (state_dim,))
     config = WamkitConfig(chunk_size=wam.horizon, n_action_steps=wam.replan, denoise_steps=denoise_steps,

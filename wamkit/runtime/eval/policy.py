@@ -74,7 +74,11 @@ class WamPolicy:
         self.encoders = FrozenEncoders(cfg, self.device, self.model.asm)
         self.codec = self.encoders.codec
         self.cameras = list(cfg.data.cameras)
-        self.image_size = tuple(int(x) for x in cfg.data.image_size)
+        from wamkit.core.datasets import native_camera_sizes
+
+        self.model_size = tuple(int(x) for x in cfg.data.image_size)  # what the model sees per camera
+        # what the cameras deliver (the harness renders at it): fitted to model_size as in training
+        self.image_size = native_camera_sizes(cfg.data)[self.cameras[0]]
         self.horizon = self.model.asm.geometry.action_horizon
         self.replan = int(replan or max(1, self.horizon // 2))
         if not 1 <= self.replan <= self.horizon:
@@ -109,7 +113,7 @@ class WamPolicy:
         if missing:
             raise PolicyError(f"observation lacks camera(s) {missing} (the run was trained on {self.cameras})")
         views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
-        video = side_by_side(views, self.image_size, resize=self.config.data.resize)  # [3, B, H, C*W]
+        video = side_by_side(views, self.model_size, resize=self.config.data.resize)  # [3, B, H, C*W]
         video = video.transpose(0, 1)[:, :, None]  # batch as the frame axis -> [B, 3, 1, H, C*W]
         return self.codec.encode(to_model_range(video)), torch.stack([self.prompt(t) for t in tasks])
 

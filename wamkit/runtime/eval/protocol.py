@@ -38,7 +38,8 @@ class Policy(Protocol):
     cameras: list[str]
     """Camera keys it reads (``observation.images.<key>``), e.g. ``["corner", "gripper"]``."""
     image_size: tuple[int, int]
-    """(H, W) it was trained on; the harness renders at this size."""
+    """(H, W) the harness renders each camera at: what the policy's training data recorded (a
+    wamkit policy fits it to its model size itself, as training did)."""
 
     def reset(self) -> None:
         """Forget the previous episode (queued actions, ensembles)."""
