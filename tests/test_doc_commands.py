@@ -23,7 +23,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", "docs/architecture.md", "docs/evaluation.md", "docs/plugin-guide.md", "docs/hooks.md",
-        "docs/results.md", "docs/lerobot.md", "plugins/wamkit-depth/README.md", "benchmarks/README.md"]
+        "docs/results.md", "docs/lerobot.md", "docs/lerobot-env.md", "plugins/wamkit-depth/README.md",
+        "benchmarks/README.md"]
 QUICK = {"presets", "check", "masks", "tokens", "plugins", "info"}  # tokens: the guide's example verb (test plugin)
 LONG = {"train", "eval", "imagine", "codec", "data", "export"}
 PLACEHOLDERS = ("path/to/", "RUN", "DIR")
@@ -86,7 +87,8 @@ def _cases():
             if any(line.startswith("$ ") for line in block):
                 cases += [pytest.param("transcript", cmd, shown, id=f"{doc}:{cmd[:60]}")
                           for cmd, shown in _transcripts(block)]
-            elif block and re.match(r"(\.venv/bin/|make |bash |benchmarks/|pip |wamkit )", block[0].lstrip()):
+            elif block and re.match(r"(?:[A-Z_]+=\S+ +)*(\.venv/bin/|make |bash |benchmarks/|pip |wamkit )",
+                                    block[0].lstrip()):
                 cases += [pytest.param("command", cmd, None, id=f"{doc}:{cmd[:60]}") for cmd in _command_lines(block)]
     return cases
 

@@ -4,6 +4,7 @@
 
 import importlib.util
 import json
+import os
 import threading
 from pathlib import Path
 
@@ -223,3 +224,17 @@ def test_bad_observation(peers):
     obs["observation.images.corner"] = np.zeros((32, 32, 3), np.uint8)
     with pytest.raises(PolicyError, match="64, 64, 3"):
         peer.act(obs)
+
+
+def test_wamkit_eval_runs_a_peer_with_replan(runs, tmp_path):
+    """`wamkit eval --checkpoint <lerobot-train output> --replan K`: the peer executes K actions per chunk."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "eval"
+    done = subprocess.run([str(Path(sys.executable).with_name("wamkit")), "eval", "--checkpoint",
+                           runs["act"]["output_dir"], "--replan", "2", "--tasks", "reach-v3", "--episodes", "1",
+                           "--max-steps", "3", "--workers", "0", "--videos", "0", "--out", str(out)],
+                          capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads((out / "eval.json").read_text())["policy"]["options"]["n_action_steps"] == 2

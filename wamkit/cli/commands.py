@@ -306,7 +306,7 @@ def _eval_run(args: argparse.Namespace) -> int:
             options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,
                        "denoise_steps": args.denoise_steps, **({"compile": True} if args.compile else {})}
         elif kind == "lerobot":
-            options = {"device": args.device, **({"replan": args.replan} if args.replan else {})}
+            options = {"device": args.device, **({"n_action_steps": args.replan} if args.replan else {})}
         policy = PolicySpec(kind, "" if kind == "expert" else str(Path(args.checkpoint).absolute()), options)
         spec = EvalSpec(env=args.env, tasks=tuple(args.tasks), episodes=args.episodes, seed=args.seed,
                         max_steps=args.max_steps, cells=suite_cells(args.suite, tuple(args.axes), tuple(args.levels)),

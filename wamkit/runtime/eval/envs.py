@@ -24,11 +24,6 @@ from wamkit.runtime.eval.perturb import Perturbation, SceneEditor
 from wamkit.runtime.sim.metaworld import TaskSim, quiet, task_text
 
 
-def eval_seed(seed: int, task_index: int, episode: int) -> int:
-    """Episode seeds of evaluation: disjoint streams from the demo build's ``[seed, task, attempt]``."""
-    return int(np.random.SeedSequence([seed, task_index, episode, 0xE7A1]).generate_state(1)[0])
-
-
 class MetaWorldEnv:
     """One Meta-World v3 task rendered like the demo dataset, optionally perturbed."""
 
