@@ -51,9 +51,6 @@ def test_the_documented_worked_example_inspects_checks_and_trains(other, tmp_pat
 
 
 def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
-    import json
-    import shutil
-
     from wamkit.testing.datasets import write_tiny_dataset as write
 
     fast = write(tmp_path / "fast", episodes=1, frames=4, cameras=("top",), size=(96, 128), fps=20, action_dim=2,
@@ -72,12 +69,6 @@ def test_check_names_every_disagreement_with_the_datasets(other, tmp_path):
     assert any(line.startswith("data.state_key:") and "1-d features: observation.state, action" in line
                for line in lines)
     assert any(line.startswith("data.datasets: the datasets must share one fps") for line in lines)
-
-    old = shutil.copytree(other, tmp_path / "old")
-    info = json.loads((old / "meta" / "info.json").read_text())
-    (old / "meta" / "info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
-    with pytest.raises(ConfigError, match=r"data.datasets\[0\].root: .* is a LeRobot v2.1 dataset; .*convert_dataset_v21"):
-        plan(resolve("fast-wam", [path], [f"data.datasets=[{{root: {old}}}]"]), encoders=False, datasets=True)
 
     (tmp_path / "broken" / "meta").mkdir(parents=True)
     (tmp_path / "broken" / "meta" / "info.json").write_text("{not json")

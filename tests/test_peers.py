@@ -4,7 +4,6 @@
 
 import importlib.util
 import json
-import os
 import threading
 from pathlib import Path
 
@@ -226,15 +225,11 @@ def test_bad_observation(peers):
         peer.act(obs)
 
 
-def test_wamkit_eval_runs_a_peer_with_replan(runs, tmp_path):
+def test_wamkit_eval_runs_a_peer_with_replan(runs, tmp_path, capsys):
     """`wamkit eval --checkpoint <lerobot-train output> --replan K`: the peer executes K actions per chunk."""
-    import subprocess
-    import sys
+    from wamkit.cli import main
 
     out = tmp_path / "eval"
-    done = subprocess.run([str(Path(sys.executable).with_name("wamkit")), "eval", "--checkpoint",
-                           runs["act"]["output_dir"], "--replan", "2", "--tasks", "reach-v3", "--episodes", "1",
-                           "--max-steps", "3", "--workers", "0", "--videos", "0", "--out", str(out)],
-                          capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
-    assert done.returncode == 0, done.stderr[-3000:]
+    assert main(["eval", "--checkpoint", str(runs["act"]["output_dir"]), "--replan", "2", "--tasks", "reach-v3",
+                 "--episodes", "1", "--max-steps", "3", "--workers", "0", "--videos", "0", "--out", str(out)]) == 0
     assert json.loads((out / "eval.json").read_text())["policy"]["options"]["n_action_steps"] == 2

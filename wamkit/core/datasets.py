@@ -119,10 +119,6 @@ def dataset_problems(data: Any) -> list[str]:
             problems.append(f"data.datasets[{i}].root: {exc}")
     for i, info in infos:
         where = f"data.datasets[{i}] ({info.root})"
-        if not info.version.startswith("v3"):
-            problems.append(f"data.datasets[{i}].root: {info.root} is a LeRobot {info.version} dataset; lerobot 0.6.1 "
-                            f"reads v3.0 (convert it with lerobot's `python -m lerobot.scripts."
-                            f"convert_dataset_v21_to_v30 --repo-id=... --root=... --push-to-hub=false`)")
         missing = [c for c in data.cameras if c not in info.cameras]
         if missing:
             problems.append(f"data.cameras: {where} has no camera {', '.join(map(repr, missing))} "

@@ -2,9 +2,6 @@
 recorded in the real simulator) and its ``wamkit export`` folder."""
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
@@ -12,7 +9,6 @@ import yaml
 from wamkit.runtime.data import demo
 
 SIZE = (32, 32)
-EXE = Path(sys.executable).with_name("wamkit")
 
 
 @pytest.fixture(scope="session")
@@ -37,7 +33,7 @@ def run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def folder(run, tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "fast-wam-lerobot"
-    done = subprocess.run([str(EXE), "export", "--checkpoint", str(run), "--out", str(out), "--n-action-steps", "4"],
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    from wamkit.cli import main
+
+    assert main(["export", "--checkpoint", str(run), "--out", str(out), "--n-action-steps", "4"]) == 0
     return out

@@ -4,8 +4,6 @@ pipelines, and acts exactly (bit for bit) as ``wamkit.load_policy`` — stepwise
 rollout loop on the real simulator, and through the ``lerobot-eval`` CLI."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +13,6 @@ import torch
 pytestmark = pytest.mark.sim
 
 SIZE = (32, 32)  # the conftest run's image size
-EXE = Path(sys.executable).with_name("wamkit")
 
 
 def _lerobot_load(folder: Path, **config_overrides):
@@ -131,16 +128,15 @@ def test_lerobot_rollout_executes_what_the_harness_executes(folder, run):
     assert np.array_equal(out["action"][0].numpy(), np.stack(mine))
 
 
-def test_refusals_name_the_problem(folder, run, tmp_path):
+def test_refusals_name_the_problem(folder, run, tmp_path, capsys):
     from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
     from lerobot_policy_wamkit.modeling_wamkit import WamkitPolicy
+    from wamkit.cli import main
 
-    bad = subprocess.run([str(EXE), "export", "--checkpoint", str(tmp_path / "missing"), "--out", str(tmp_path / "x")],
-                         capture_output=True, text=True)
-    assert bad.returncode == 2 and "not a wamkit run directory" in bad.stderr and not (tmp_path / "x").exists()
-    again = subprocess.run([str(EXE), "export", "--checkpoint", str(run), "--out", str(folder)],
-                           capture_output=True, text=True)
-    assert again.returncode == 2 and "--overwrite" in again.stderr
+    assert main(["export", "--checkpoint", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
+    assert "not a wamkit run directory" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    assert main(["export", "--checkpoint", str(run), "--out", str(folder)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
 
     from lerobot_policy_wamkit.export import export
 
