@@ -152,3 +152,35 @@ def test_cameras_of_another_aspect_ratio_are_padded_cropped_or_stretched_as_conf
     assert all(torch.equal(fit_view(same, (64, 64), resize=m), same) for m in ("pad", "crop", "stretch"))
     two = side_by_side([ones, torch.ones(1, 3, 64, 64)], (64, 64), resize="pad")
     assert two.shape == (3, 1, 64, 128) and torch.all(two[:, :, :8, :64] == 0) and torch.all(two[:, :, :8, 64:] > 0.99)
+
+
+def test_horizons_in_seconds_become_frames_at_the_datasets_fps(other, capsys):
+    """``data.horizon_s`` / ``data.video_fps`` give the window in seconds: at 10 fps, 1.6 s of actions
+    with video at 2.5 fps is 16 actions and every 4th frame; the horizon rounds to whole latent
+    frames (stride × the codec's temporal factor); a stride that is not whole, or a frame field
+    set to another window, is refused with both fields named."""
+    from wamkit.core.plan import codec_geometry, follow_datasets, geometry
+
+    root = [f"data.datasets=[{{root: {other}}}]"]
+    cfg = follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=1.6", "data.video_fps=2.5"]))
+    assert (cfg.data.num_frames, cfg.data.video_stride) == (17, 4)
+    assert follow_datasets(cfg) is cfg  # a run's written config (both set, consistent) loads as it is
+    tf = codec_geometry(cfg).temporal_factor
+    rounded = follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=1.1", "data.video_fps=5"])).data
+    assert rounded.video_stride == 2 and (rounded.num_frames - 1) % (2 * tf) == 0
+    assert abs((rounded.num_frames - 1) / 10 - 1.1) <= tf * 2 / 10 / 2  # the nearest whole latent frames
+    assert geometry(follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=0.1"]))).future_frames == 1
+    demo = follow_datasets(resolve("fast-wam", [], ["data.horizon_s=1.6"])).data  # the demo: 20 fps
+    assert demo.num_frames == 33 and demo.video_stride == 4
+    with pytest.raises(ConfigError, match=r"data.video_fps: 3 is not the dataset's 10 fps divided by a whole number "
+                                          r"\(allowed: 10, 5, 3.33333, 2.5"):
+        follow_datasets(resolve("fast-wam", [], root + ["data.video_fps=3"]))
+    with pytest.raises(ConfigError, match=r"data.num_frames: 9 disagrees with data.horizon_s 1.6 \(= 17 at 10 fps\)"):
+        follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=1.6", "data.num_frames=9"]))
+    assert main(["check", "--preset", "fast-wam", "--set", root[0], "--set", "data.video_fps=3"]) == 2
+    assert "data.video_fps: 3 is not" in capsys.readouterr().err
+    assert main(["data", "inspect", str(other), "--horizon-s", "3.2"]) == 0
+    out = capsys.readouterr().out
+    assert "chunks of 32 actions = 3.2 s at 10 fps, video every 4 frames" in out
+    data = yaml.safe_load(out[out.index("data:"):])["data"]
+    assert data["horizon_s"] == 3.2 and "num_frames" not in data and data["video_stride"] == 4

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from wamkit.cli import EXIT_OK, EXIT_USAGE, Command
+from wamkit.core.config.presets import ConfigError
 from wamkit.core.hookspecs import hookimpl
 
 
@@ -42,6 +43,18 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     inspect.add_argument("root", type=Path, help="the dataset folder (holds meta/info.json)")
     inspect.add_argument("--repo-id", default="local/dataset", help="the dataset's repo id (a label offline)")
     inspect.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the overlay here")
+    inspect.add_argument("--horizon-s", type=float, default=None, metavar="S",
+                         help="the action horizon in seconds (data.horizon_s) instead of 16 actions")
+    inspect.add_argument("--video-fps", type=float, default=None, metavar="F",
+                         help="the predicted video's frame rate (data.video_fps) instead of every 4th frame")
+
+
+def _window(overlay: dict, fps: float):
+    """The ``data`` section the overlay gives under the fast-wam preset, horizons in seconds resolved."""
+    from wamkit.core.config.presets import deep_merge, preset_data, validate
+    from wamkit.core.plan import follow_seconds
+
+    return follow_seconds(validate(deep_merge(preset_data("fast-wam"), overlay)), fps).data
 
 
 def _inspect_run(args: argparse.Namespace) -> int:
@@ -69,11 +82,20 @@ def _inspect_run(args: argparse.Namespace) -> int:
         shown = ", ".join(repr(t) for t in info.tasks[:5]) + (", ..." if len(info.tasks) > 5 else "")
         print(f"    tasks   {len(info.tasks)}: {shown}")
     d = overlay["data"]
-    seconds = (d["num_frames"] - 1) / info.fps
+    for flag, field, frames in (("horizon_s", "horizon_s", "num_frames"), ("video_fps", "video_fps", "video_stride")):
+        if getattr(args, flag) is not None:
+            d.pop(frames)
+            d[field] = getattr(args, flag)
+    try:
+        window = _window(overlay, info.fps)
+    except ConfigError as exc:
+        print(f"wamkit data inspect: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     h, w = next(iter(info.cameras.values()))
     print(f"# overlay: every camera at {d['image_size'][0]}x{d['image_size'][1]} (from {h}x{w}: the multiple of 16 "
-          f"nearest its aspect ratio; data.resize=pad fits the rest), chunks of {d['num_frames'] - 1} actions = "
-          f"{seconds:g} s at {info.fps:g} fps")
+          f"nearest its aspect ratio; data.resize=pad fits the rest), chunks of {window.num_frames - 1} actions = "
+          f"{(window.num_frames - 1) / info.fps:g} s at {info.fps:g} fps, video every {window.video_stride} frames"
+          f"{'' if 'horizon_s' in d else ' (--horizon-s S: give the horizon in seconds)'}")
     text = yaml.safe_dump(overlay, sort_keys=False)
     print(text, end="")
     if args.write:

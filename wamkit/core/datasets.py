@@ -23,6 +23,8 @@ SIZE_MULTIPLE = 16
 """Per-camera sizes must be multiples of this (codec factor × patch size at the CPU default)."""
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 """Columns every LeRobot dataset has (not data)."""
+DEMO_FPS = 20
+"""Frame rate of the embedded Meta-World demo dataset."""
 ACTION_HORIZON = 16
 """Actions per chunk in the suggested overlay (as the presets); the seconds it spans follow the fps."""
 

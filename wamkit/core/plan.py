@@ -94,24 +94,72 @@ def follow_datasets(config: Any) -> Any:
     """``config`` with each field of :data:`FOLLOWED_DATA` that no preset or overlay sets taken
     from the first dataset of ``data.datasets`` (:func:`wamkit.core.datasets.suggest_overlay`:
     every camera, the state feature and the widths, a size near the camera's aspect ratio), so
-    ``--set "data.datasets=[{root: ...}]"`` alone trains on a dataset. The embedded demo, an
+    ``--set "data.datasets=[{root: ...}]"`` alone trains on a dataset; then the horizons set in
+    seconds (:func:`follow_seconds`) at the dataset's fps (the demo's without datasets). An
     unreadable dataset (:func:`check_datasets` names it) and set fields are left as they are.
     Training writes the result into the run's ``config.yaml``."""
-    from wamkit.core.datasets import DatasetInfoError, read_info, suggest_overlay
+    from wamkit.core.datasets import DEMO_FPS, DatasetInfoError, read_info, suggest_overlay
 
     d = config.data
-    unset = [f for f in FOLLOWED_DATA if f not in d.model_fields_set]
-    if not d.datasets or not unset:
+    if not d.datasets:
+        return follow_seconds(config, DEMO_FPS)
+    try:
+        info = read_info(d.datasets[0].root)
+    except DatasetInfoError:
         return config
+    unset = [f for f in FOLLOWED_DATA if f not in d.model_fields_set]
     try:
         multiple = pixel_multiple(config)
     except ConfigError:  # a codec that does not build: plan() names it
         return config
-    try:
-        found = suggest_overlay(read_info(d.datasets[0].root), multiple=multiple)["data"]
-    except DatasetInfoError:
+    if unset:
+        try:
+            found = suggest_overlay(info, multiple=multiple)["data"]
+        except DatasetInfoError:  # no camera or action: check_datasets names it
+            found = {}
+        update = {f: tuple(found[f]) if f == "image_size" else found[f] for f in unset if f in found}
+        if any(getattr(d, f) != v for f, v in update.items()):
+            config = config.model_copy(update={"data": d.model_copy(update=update)})
+    return follow_seconds(config, info.fps)
+
+
+def follow_seconds(config: Any, fps: float) -> Any:
+    """``config`` with ``data.video_fps`` and ``data.horizon_s``, where set, written in as
+    ``video_stride`` and ``num_frames`` at ``fps`` (the dataset's): the stride is fps /
+    video_fps and must be whole; the horizon is the nearest one that fills whole latent frames
+    (a multiple of stride × the codec's temporal factor, at least one). A frame field set to
+    another value than the seconds give is refused (both name one window)."""
+    d = config.data
+    if d.video_fps is None and d.horizon_s is None:
         return config
-    update = {f: tuple(found[f]) if f == "image_size" else found[f] for f in unset}
+    update: dict[str, int] = {}
+    stride = d.video_stride
+    if d.video_fps is not None:
+        ratio = fps / d.video_fps
+        stride = round(ratio)
+        if stride < 1 or abs(ratio - stride) > 1e-6 * ratio:
+            rates = ", ".join(f"{fps / k:g}" for k in range(1, 7))
+            raise ConfigError([f"data.video_fps: {d.video_fps:g} is not the dataset's {fps:g} fps divided by a whole "
+                               f"number (allowed: {rates}, ...)"])
+        update["video_stride"] = stride
+    if d.horizon_s is not None:
+        try:
+            tf = codec_geometry(config).temporal_factor
+        except ConfigError:  # a codec that does not build: plan() names it
+            return config
+        step = stride * tf
+        k = max(1, int(d.horizon_s * fps / step + 0.5))
+        update["num_frames"] = 1 + k * step
+    frames = update.get("num_frames", d.num_frames)
+    if (frames - 1) % stride:
+        raise ConfigError([f"data.num_frames: {frames} - 1 is not a multiple of video_stride {stride} (from "
+                           f"data.video_fps {d.video_fps:g} at {fps:g} fps); set data.horizon_s instead"])
+    clash = [f for f, v in update.items() if f in d.model_fields_set and getattr(d, f) != v]
+    if clash:
+        why = {"video_stride": ("data.video_fps", d.video_fps), "num_frames": ("data.horizon_s", d.horizon_s)}
+        raise ConfigError([f"data.{f}: {getattr(d, f)} disagrees with {why[f][0]} {why[f][1]:g} (= {update[f]} at "
+                           f"{fps:g} fps); set "
+                           f"one of the two" for f in clash])
     if all(getattr(d, f) == v for f, v in update.items()):
         return config
     return config.model_copy(update={"data": d.model_copy(update=update)})

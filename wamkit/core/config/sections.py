@@ -50,6 +50,13 @@ class DataConfig(_Section):
                                    "ratio ignored). A camera already of `image_size` is unchanged.")
     num_frames: int = Field(default=17, gt=1, description="Raw frames per window: the current frame plus the action horizon.")
     video_stride: int = Field(default=4, gt=0, description="Future frames are subsampled every `video_stride` raw frames for the video latents.")
+    horizon_s: Optional[float] = Field(default=None, gt=0, description=(
+        "Action horizon in seconds. Set, it fixes `num_frames` at the dataset's fps: the nearest horizon that "
+        "fills whole latent frames (a multiple of `video_stride` x the codec's temporal factor, at least one), "
+        "written into the run's config. null: `num_frames` as given."))
+    video_fps: Optional[float] = Field(default=None, gt=0, description=(
+        "Frame rate of the future video frames the world model predicts. Set, it fixes `video_stride` = "
+        "dataset fps / `video_fps` (a whole number). null: `video_stride` as given."))
     action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")
     proprio_dim: int = Field(default=4, gt=0, description="Proprio state width (checked against the dataset when it is opened).")
     cache_teachers: bool = Field(default=True, description="Cache each window's teacher targets on disk (teachers are frozen).")

@@ -62,6 +62,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from wamkit.core.datasets import DEMO_FPS
 from wamkit.runtime.sim.metaworld import (  # noqa: F401
     CAMERA_KEYS,
     DEFAULT_CAMERAS,
@@ -76,7 +77,7 @@ from wamkit.runtime.sim.metaworld import (  # noqa: F401
 )
 
 REPO_ID = "wamkit/metaworld-demo"
-FPS = 20
+FPS = DEMO_FPS
 MARKER = "wamkit_demo.json"
 """Written last inside the dataset folder: present ⇔ the build completed."""
 BUILD_VERSION = 1
