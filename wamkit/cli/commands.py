@@ -260,10 +260,11 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, metavar="PATH",
                    help="wamkit run dir or checkpoint folder, a lerobot pretrained_model folder (or its "
                         "lerobot-train output dir), or `expert` (Meta-World's scripted expert, an oracle)")
-    p.add_argument("--env", default="metaworld", choices=["metaworld", "libero"],
-                   help="simulator (default: metaworld; libero needs the `libero` extra and its assets, "
-                        "tasks as <suite>/<task id>)")
-    p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), metavar="TASK", help="tasks to run")
+    p.add_argument("--env", default="metaworld", choices=["metaworld", "pusht", "libero"],
+                   help="simulator (default: metaworld; pusht: gym-pusht's Push-T, task `pusht`; libero needs the "
+                        "`libero` extra and its assets, tasks as <suite>/<task id>)")
+    p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                   help=f"tasks to run (default: {' '.join(DEFAULT_TASKS)} on metaworld, pusht on pusht)")
     p.add_argument("--episodes", type=count(1), default=10, help="episodes per task and cell (default: 10)")
     p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
                    help="standard: the clean scene; robustness: clean + every perturbation axis and level")
@@ -276,7 +277,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="parallel worker processes, each with the policy loaded once (0: in this process)")
     p.add_argument("--threads", type=count(1), help="torch threads per worker (default: CPU cores / workers); "
                                                  "keep workers x threads <= cores, oversubscribed CPUs thrash")
-    p.add_argument("--max-steps", type=count(1), default=200, help="step limit per episode (default: 200)")
+    p.add_argument("--max-steps", type=count(1), default=None,
+                   help="step limit per episode (default: 200; 300 on pusht, gym-pusht's own)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
     p.add_argument("--videos", type=count(0), default=1, help="episodes per task and cell saved as MP4 (default: 1)")
     p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
@@ -292,9 +294,14 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 def _eval_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from wamkit.runtime.eval.harness import EvalError, EvalSpec, PolicySpec, detect_kind, evaluate, suite_cells
+    from wamkit.runtime.eval.harness import (DEFAULT_TASKS, EvalError, EvalSpec, PolicySpec, detect_kind, evaluate,
+                                             suite_cells)
     from wamkit.runtime.eval.protocol import PolicyError
 
+    if args.tasks is None:
+        args.tasks = ["pusht"] if args.env == "pusht" else list(DEFAULT_TASKS)
+    if args.max_steps is None:
+        args.max_steps = 300 if args.env == "pusht" else 200
     try:
         kind = detect_kind(args.checkpoint)
         if args.episodes <= 0 or args.max_steps <= 0:

@@ -34,6 +34,17 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     demo.add_argument("--max-steps", type=int, default=150, help="steps before a rollout counts as failed")
     demo.add_argument("--force", action="store_true", help="rebuild even when a complete dataset is there")
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pusht = sub.add_parser(
+        "pusht", help="record a Push-T dataset (gym-pusht, a scripted pusher) through lerobot's API",
+        description="Roll out a scripted pusher in gym-pusht's Push-T and write the successful episodes as a "
+                    "LeRobot v3.0 dataset (one 'top' camera, 2-d state and action, 10 fps).")
+    pusht.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder to create")
+    pusht.add_argument("--episodes", type=int, default=20, help="successful episodes to keep (default: 20)")
+    pusht.add_argument("--seed", type=int, default=0, help="rollout i starts from seed + i (default: 0)")
+    pusht.add_argument("--image-size", type=int, nargs=2, default=[96, 96], metavar=("H", "W"),
+                       help="rendered height and width (default: 96 96)")
+    pusht.add_argument("--max-steps", type=int, default=300, help="steps before a rollout counts as failed")
+    pusht.add_argument("--force", action="store_true", help="replace an earlier Push-T build at --out")
     inspect = sub.add_parser(
         "inspect", help="a LeRobot dataset's features and the config overlay that trains on it",
         description="Read a LeRobot dataset's metadata (meta/info.json; no video is decoded), print its cameras, "
@@ -104,9 +115,33 @@ def _inspect_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _pusht_run(args: argparse.Namespace) -> int:
+    from wamkit.runtime.data.pusht import build_pusht_dataset, read_marker
+
+    if args.episodes <= 0 or args.max_steps <= 0:
+        print("wamkit data pusht: --episodes and --max-steps must be positive", file=sys.stderr)
+        return EXIT_USAGE
+
+    def progress(i: int, attempts: int, frames: int) -> None:
+        print(f"    episode {i}: {frames} frames ({attempts} rollouts so far)", file=sys.stderr, flush=True)
+
+    try:
+        out = build_pusht_dataset(args.out, episodes=args.episodes, seed=args.seed, image_size=tuple(args.image_size),
+                                  max_steps=args.max_steps, overwrite=args.force, on_episode=progress)
+    except (FileExistsError, RuntimeError) as exc:
+        print(f"wamkit data pusht: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    rec = read_marker(out) or {}
+    print(f"{out}\n    {rec.get('repo_id')}: {rec.get('episodes')} episodes ({rec.get('attempts')} rollouts), "
+          f"{rec.get('frames')} frames, {rec.get('fps')} fps, {rec.get('build_seconds')} s")
+    return EXIT_OK
+
+
 def _data_run(args: argparse.Namespace) -> int:
     if args.action == "inspect":
         return _inspect_run(args)
+    if args.action == "pusht":
+        return _pusht_run(args)
     from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
 
     try:
@@ -131,4 +166,4 @@ def _data_run(args: argparse.Namespace) -> int:
 
 @hookimpl
 def register_commands(register):
-    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data inspect ROOT`)", _data_args, _data_run))
+    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data pusht`, `wamkit data inspect ROOT`)", _data_args, _data_run))

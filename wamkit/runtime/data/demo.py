@@ -179,9 +179,18 @@ def _quiet_encoders() -> Iterator[None]:
         os.environ["SVT_LOG"] = "1"
     bars = datasets.utils.logging.is_progress_bar_enabled()
     datasets.utils.logging.disable_progress_bar()
+    try:  # libav's muxer notes ("Starting second pass: moving the moov atom")
+        import av.logging as av_log
+
+        av_level = av_log.get_level()
+        av_log.set_level(av_log.ERROR)
+    except (ImportError, AttributeError):
+        av_log = None
     try:
         yield
     finally:
+        if av_log is not None:
+            av_log.set_level(av_level)
         if set_svt:
             os.environ.pop("SVT_LOG", None)
         if bars:

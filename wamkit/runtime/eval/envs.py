@@ -77,21 +77,30 @@ class MetaWorldEnv:
 
 
 class ExpertPolicy:
-    """Meta-World's scripted expert behind the policy protocol (an oracle for the harness)."""
+    """The task's scripted expert behind the policy protocol (an oracle for the harness): Meta-World's
+    own, or :class:`~wamkit.runtime.sim.pusht.ScriptedPusher` for ``pusht``."""
 
     cameras: list[str] = []
     image_size = (64, 64)
 
     def __init__(self, task: str) -> None:
+        self.name = "expert"
+        if task == "pusht":
+            from wamkit.runtime.sim.pusht import ScriptedPusher
+
+            self.policy, self.image_size = ScriptedPusher(), (96, 96)
+            return
         from metaworld.policies import ENV_POLICY_MAP
 
-        self.name = "expert"
         self.policy = ENV_POLICY_MAP[task]()
 
     def reset(self) -> None:
-        pass
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
 
     def act(self, observation: dict[str, Any]) -> np.ndarray:
+        if hasattr(self.policy, "act"):
+            return self.policy.act(observation)
         with quiet():
             a = self.policy.get_action(observation["observation.environment_state"])
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
@@ -108,6 +117,32 @@ def make_libero(task: str, image_size: Sequence[int] = (256, 256), cameras: Sequ
     return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
 
 
+class PushTEnv:
+    """gym-pusht's Push-T (:mod:`wamkit.runtime.sim.pusht`) behind the harness's env interface;
+    rendered as the Push-T dataset (one ``top`` camera at ``image_size``)."""
+
+    def __init__(self, task: str = "pusht", image_size: Sequence[int] = (96, 96), cameras: Sequence[str] = (),
+                 max_steps: int = 300, perturbation: Perturbation | None = None) -> None:
+        from wamkit.runtime.sim.pusht import PushTSim
+
+        self.sim = PushTSim(image_size, max_steps)
+        self.instruction = self.sim.instruction
+        self.reward: float | None = None
+        """gym-pusht's reward after the last step: coverage / 0.95, clipped to 1 (lerobot's max_reward)."""
+
+    def reset(self, seed: int) -> dict[str, Any]:
+        self.reward = None
+        return self.sim.reset(seed)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool, bool]:
+        obs, success, done, info = self.sim.step(action)
+        self.reward = min(float(info["coverage"]) / 0.95, 1.0)
+        return obs, success, done
+
+    def close(self) -> None:
+        self.sim.close()
+
+
 def check_env(name: str) -> None:
     """Raise a clear error before any worker starts when ``name`` cannot run here."""
     if name == "libero":
@@ -120,7 +155,12 @@ def check_env(name: str) -> None:
 
 
 def check_tasks(env: str, tasks) -> None:
-    """Raise a clear error, before any worker starts, for a Meta-World task that does not exist."""
+    """Raise a clear error, before any worker starts, for a Meta-World or Push-T task that does not exist."""
+    if env == "pusht":
+        bad = [t for t in tasks if t != "pusht"]
+        if bad:
+            raise ValueError(f"unknown Push-T task(s) {', '.join(map(repr, bad))} (allowed: pusht)")
+        return
     if env != "metaworld":
         return
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
@@ -132,5 +172,5 @@ def check_tasks(env: str, tasks) -> None:
                          f"print(*d.ALL_V3_ENVIRONMENTS)\"` lists them)")
 
 
-ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero}
+ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero, "pusht": PushTEnv}
 """Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""

@@ -123,7 +123,7 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
     snap(obs)
     act_ms: list[float] = []
     digest = hashlib.sha1()
-    success, steps = False, 0
+    success, steps, best = False, 0, float("-inf")
     for steps in range(1, max_steps + 1):
         t0 = time.perf_counter()
         action = policy.act(obs)
@@ -133,6 +133,8 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
                               f"of {task} episode {episode} ({cell}): {np.asarray(action).tolist()}")
         digest.update(np.asarray(action, dtype=np.float32).tobytes())
         obs, success, done = env.step(action)
+        if getattr(env, "reward", None) is not None:  # envs with a dense reward (Push-T: coverage / 0.95)
+            best = max(best, float(env.reward))
         snap(obs)
         if success or done:
             break
@@ -144,6 +146,8 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
                        "act_p95": float(np.percentile(act_ms, 95)),
                        "replan_mean": float(np.mean(replan)) if replan else None, "replans": len(replan)},
     }
+    if best > float("-inf"):
+        rec["max_reward"] = round(best, 6)
     return rec, frames
 
 

@@ -34,6 +34,9 @@ def summarize(out: Path, spec: EvalSpec) -> dict[str, Any]:
                              "episodes": sum(r["task"] == t for r in sel)} for t in spec.tasks},
             "mean_steps": round(float(np.mean([r["steps"] for r in sel])), 1) if sel else None,
         }
+        rewards = [r["max_reward"] for r in sel if "max_reward" in r]
+        if rewards:  # envs with a dense reward: the mean of each episode's best (lerobot's avg_max_reward)
+            cells[cell]["max_reward"] = round(float(np.mean(rewards)), 4)
     axes: dict[str, Any] = {}
     for cell, v in cells.items():
         p = Perturbation.parse(cell)
@@ -71,6 +74,9 @@ def summary_markdown(s: dict[str, Any]) -> str:
             lines.append(f"| {axis} | " + " | ".join(_pct(v["levels"].get(str(lv))) for lv in levels)
                          + f" | {_pct(v['success'])} |")
         lines.append(f"\nclean {_pct(s['clean'])}, perturbed (all axes) {_pct(s['perturbed'])}")
+    rewards = {c: v["max_reward"] for c, v in cells.items() if "max_reward" in v}
+    if rewards:
+        lines.append("\nmean max reward per episode: " + ", ".join(f"{c} {r:.3f}" for c, r in rewards.items()))
     lat = s["latency_ms"]
     lines.append(f"\n{s['episodes']} episodes; mean replan latency {lat['replan_mean']} ms, "
                  f"mean per-step act {lat['act_mean']} ms")
