@@ -45,6 +45,24 @@ class WamkitPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ loading
     @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, force_download: bool = False,
+                        proxies: dict | None = None, token: str | bool | None = None,
+                        cache_dir: str | Path | None = None, local_files_only: bool = False,
+                        revision: str | None = None, **kwargs: Any) -> "WamkitPolicy":
+        """As lerobot's, but a Hub repo id is fetched whole first (``snapshot_download``: the
+        wamkit checkpoint is the folder, not only ``model.safetensors``; offline, from the local
+        Hub cache), then loaded as a local folder."""
+        if not Path(pretrained_name_or_path).is_dir():
+            from huggingface_hub import snapshot_download
+
+            pretrained_name_or_path = snapshot_download(
+                str(pretrained_name_or_path), revision=revision, cache_dir=cache_dir, force_download=force_download,
+                proxies=proxies, token=token, local_files_only=local_files_only)
+        return super().from_pretrained(pretrained_name_or_path, force_download=force_download, proxies=proxies,
+                                       token=token, cache_dir=cache_dir, local_files_only=local_files_only,
+                                       revision=revision, **kwargs)
+
+    @classmethod
     def _load_as_safetensor(cls, model: "WamkitPolicy", model_file: str, map_location: str,
                             strict: bool) -> "WamkitPolicy":
         model.attach(Path(model_file).parent, map_location)

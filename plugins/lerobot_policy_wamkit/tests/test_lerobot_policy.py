@@ -94,6 +94,37 @@ def test_lerobot_factory_gives_bit_identical_actions(folder, run):
     assert not np.array_equal(other, theirs[0])
 
 
+def test_an_export_on_the_hub_loads_by_repo_id_from_the_hub_cache(folder, run, tmp_path, monkeypatch):
+    """``--policy.path=owner/name``: lerobot's factory (config, weights, processors) and the policy
+    resolve the export through huggingface_hub — here offline, from a Hub cache in the layout
+    huggingface_hub itself writes (``models--owner--name/refs/main`` -> ``snapshots/<commit>``;
+    online, ``WamkitPolicy.from_pretrained`` first fetches the whole folder with
+    ``snapshot_download``, which cannot run here) — and act as the local folder does; a repo
+    that is not there is refused."""
+    import shutil
+
+    import huggingface_hub.constants as hub
+
+    import wamkit
+
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    repo = tmp_path / "hub" / "models--someone--wamkit-tiny"
+    shutil.copytree(folder, repo / "snapshots" / commit)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    monkeypatch.setattr(hub, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(hub, "HF_HUB_OFFLINE", True)
+    monkeypatch.chdir(tmp_path)  # no local folder of that name
+    policy, pre, post = _lerobot_load("someone/wamkit-tiny")
+    obs, plain = _obs(np.random.default_rng(5)), wamkit.load_policy(run, replan=4)
+    torch.manual_seed(2)
+    theirs = post(policy.select_action(pre(_batch(obs))))[0].numpy()
+    torch.manual_seed(2)
+    assert np.array_equal(plain.act(obs), theirs)
+    with pytest.raises(Exception, match="someone/missing|offline|cache"):
+        _lerobot_load("someone/missing")
+
+
 def test_lerobot_rollout_executes_what_the_harness_executes(folder, run):
     """lerobot's own rollout loop on the simulator (MetaWorldGymEnv) executes the actions
     WamPolicy gives on wamkit's MetaWorldEnv for the same seeds."""
