@@ -110,4 +110,11 @@ done
 if ! .venv/bin/python -m pip install -q --no-deps --no-build-isolation "${EDITABLE[@]}" >.venv/editable.log 2>&1; then
   cat .venv/editable.log >&2; exit 1
 fi
+# lerobot's executables (lerobot-eval, lerobot-train, lerobot-record, ...) on .venv/bin, run by
+# this checkout's interpreter so lerobot discovers the in-tree plugins (lerobot_policy_wamkit, ...)
+for exe in "$DEPS"/bin/lerobot-*; do
+  [ -f "$exe" ] || continue
+  { echo "#!$ROOT/.venv/bin/python"; tail -n +2 "$exe"; } > ".venv/bin/${exe##*/}"
+  chmod +x ".venv/bin/${exe##*/}"
+done
 log "ready: $(.venv/bin/python -c 'import wamkit, torch; print("wamkit", wamkit.__version__, "torch", torch.__version__)')"

@@ -8,6 +8,7 @@ import os
 import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ import pytest
 from wamkit.cli import main
 
 pytestmark = pytest.mark.sim
+ROOT = Path(__file__).resolve().parents[1]
 
 SHORT = {
     "data": ["--episodes", "1"],
@@ -61,7 +63,9 @@ def test_the_documented_pusht_path_records_trains_and_evaluates_in_both_evaluato
             assert main(argv[1:] + SHORT.get(argv[1], [])) == 0, cmd
             continue
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-        argv = [sys.executable] + argv[1:] + ["--env.episode_length=4", "--eval.n_episodes=1", "--seed=0",
+        shim = ROOT / ".venv" / "bin" / "lerobot-eval"  # the set-up's lerobot-eval, by the project's interpreter
+        exe = [str(shim)] if Path(sys.prefix) == ROOT / ".venv" else [sys.executable, "-m", argv[2]]
+        argv = exe + argv[3:] + ["--env.episode_length=4", "--eval.n_episodes=1", "--seed=0",
                                               f"--output_dir={tmp_path / 'lerobot-eval'}"]
         proc = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=400)
         assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
