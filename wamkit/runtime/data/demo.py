@@ -216,6 +216,17 @@ def _remove_stale_tmp(out: Path) -> None:
             continue
 
 
+def move_into_place(tmp: Path, out: Path) -> None:
+    """Rename the finished build ``tmp`` to ``out``; an existing ``out`` is swapped out first, then dropped."""
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
 def read_marker(root: Path) -> dict[str, Any] | None:
     """The build record of a complete demo dataset at ``root``, else ``None``."""
     try:
@@ -326,14 +337,9 @@ def build_demo_dataset(
                   "per_task": per_task, "build_seconds": round(seconds, 2), "versions": _versions(),
                   "episode_seeds": episode_log}
         (tmp / MARKER).write_text(json.dumps(record, indent=2) + "\n")
-        if out.exists():  # overwrite: swap the old folder out, then drop it
+        if out.exists():
             _check_replaceable(out, overwrite)  # (or a concurrent build finished first)
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        move_into_place(tmp, out)
         return out
     except BaseException:
         if ds is not None:  # stop the writer before deleting its folder (its __del__ would write again)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -23,7 +22,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from wamkit.runtime.data.demo import _quiet_encoders, _remove_stale_tmp, _tmp_dir
+from wamkit.runtime.data.demo import _quiet_encoders, _remove_stale_tmp, _tmp_dir, move_into_place
 from wamkit.runtime.sim.pusht import CAMERA, FPS, MAX_STEPS, PushTSim, ScriptedPusher
 
 REPO_ID = "wamkit/pusht-scripted"
@@ -122,13 +121,7 @@ def build_pusht_dataset(out: Path, episodes: int = 20, seed: int = 0, image_size
                   "image_size": list(image_size), "max_steps": max_steps}, "episode_seeds": log,
                   "build_seconds": round(time.perf_counter() - t0, 2)}
         (tmp / MARKER).write_text(json.dumps(record, indent=2) + "\n")
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        move_into_place(tmp, out)
         return out
     except BaseException:
         if ds is not None:
