@@ -60,7 +60,12 @@ if [ ! -f "$DEPS/.complete" ]; then
     "$PY" -m venv "$DEPS"
   fi
   # pip's own output goes to a log (this image's pip.conf adds noisy find-links warnings)
-  if ! { "$DEPS/bin/python" -m pip install -q --upgrade pip && "$DEPS/bin/python" -m pip install -q -r requirements.lock; } >"$VROOT/install-$HASH.log" 2>&1; then
+  # gym-pusht pulls in opencv-python (GUI build) next to opencv-python-headless, both writing cv2/:
+  # the headless build is installed again last, so its files are the ones on disk whatever pip's order
+  HEADLESS=$(grep '^opencv-python-headless==' requirements.lock || true)
+  if ! { "$DEPS/bin/python" -m pip install -q --upgrade pip && "$DEPS/bin/python" -m pip install -q -r requirements.lock &&
+         { [ -z "$HEADLESS" ] || "$DEPS/bin/python" -m pip install -q --no-deps --force-reinstall "$HEADLESS"; }; } \
+       >"$VROOT/install-$HASH.log" 2>&1; then
     grep -v "WARNING: Location" "$VROOT/install-$HASH.log" | tail -40 >&2; exit 1
   fi
   # what the lock no longer names leaves (names compared as pip normalises them)

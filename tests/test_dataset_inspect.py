@@ -170,6 +170,8 @@ def test_horizons_in_seconds_become_frames_at_the_datasets_fps(other, capsys):
     assert rounded.video_stride == 2 and (rounded.num_frames - 1) % (2 * tf) == 0
     assert abs((rounded.num_frames - 1) / 10 - 1.1) <= tf * 2 / 10 / 2  # the nearest whole latent frames
     assert geometry(follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=0.1"]))).future_frames == 1
+    odd = follow_datasets(resolve("fast-wam", [], root + ["data.horizon_s=1.6", "data.video_stride=3"])).data
+    assert (odd.video_stride, odd.num_frames) == (3, 1 + 3 * tf)  # the default 17 frames never had to fit stride 3
     demo = follow_datasets(resolve("fast-wam", [], ["data.horizon_s=1.6"])).data  # the demo: 20 fps
     assert demo.num_frames == 33 and demo.video_stride == 4
     with pytest.raises(ConfigError, match=r"data.video_fps: 3 is not the dataset's 10 fps divided by a whole number "

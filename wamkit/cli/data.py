@@ -118,8 +118,9 @@ def _inspect_run(args: argparse.Namespace) -> int:
 def _pusht_run(args: argparse.Namespace) -> int:
     from wamkit.runtime.data.pusht import build_pusht_dataset, read_marker
 
-    if args.episodes <= 0 or args.max_steps <= 0:
-        print("wamkit data pusht: --episodes and --max-steps must be positive", file=sys.stderr)
+    if args.episodes <= 0 or args.max_steps <= 0 or min(args.image_size) <= 0 or max(args.image_size) > 1024:
+        print("wamkit data pusht: --episodes and --max-steps must be positive, --image-size H W within 1..1024",
+              file=sys.stderr)
         return EXIT_USAGE
 
     def progress(i: int, attempts: int, frames: int) -> None:
@@ -132,6 +133,9 @@ def _pusht_run(args: argparse.Namespace) -> int:
         print(f"wamkit data pusht: {exc}", file=sys.stderr)
         return EXIT_USAGE
     rec = read_marker(out) or {}
+    if rec.get("episodes", 0) < args.episodes:
+        print(f"wamkit data pusht: only {rec.get('episodes')} of {args.episodes} episodes succeeded in "
+              f"{rec.get('attempts')} rollouts (kept those)", file=sys.stderr)
     print(f"{out}\n    {rec.get('repo_id')}: {rec.get('episodes')} episodes ({rec.get('attempts')} rollouts), "
           f"{rec.get('frames')} frames, {rec.get('fps')} fps, {rec.get('build_seconds')} s")
     return EXIT_OK

@@ -100,6 +100,8 @@ def read_info(root: str | Path) -> DatasetInfo:
         out = DatasetInfo(root=root, fps=float(info["fps"]), total_episodes=int(info.get("total_episodes", 0)),
                           total_frames=int(info.get("total_frames", 0)), version=str(info.get("codebase_version", "?")),
                           features=features)
+        if not out.fps > 0:
+            raise ValueError(f"fps {info['fps']!r} is not positive")
         for key, ft in features.items():
             if key.startswith(IMAGE_PREFIX) and ft.get("dtype") in ("video", "image"):
                 out.cameras[key[len(IMAGE_PREFIX):]] = _image_size(ft)

@@ -94,28 +94,43 @@ def test_lerobot_factory_gives_bit_identical_actions(folder, run):
     assert not np.array_equal(other, theirs[0])
 
 
-def test_an_export_on_the_hub_loads_by_repo_id_from_the_hub_cache(folder, run, tmp_path, monkeypatch):
+def test_an_export_on_the_hub_loads_by_repo_id(folder, run, tmp_path, monkeypatch):
     """``--policy.path=owner/name``: lerobot's factory (config, weights, processors) and the policy
-    resolve the export through huggingface_hub — here offline, from a Hub cache in the layout
-    huggingface_hub itself writes (``models--owner--name/refs/main`` -> ``snapshots/<commit>``;
-    online, ``WamkitPolicy.from_pretrained`` first fetches the whole folder with
-    ``snapshot_download``, which cannot run here) — and act as the local folder does; a repo
-    that is not there is refused."""
+    resolve the export through huggingface_hub's real cache (``models--owner--name/refs/main`` ->
+    ``snapshots/<commit>``, offline). The cache starts with what lerobot's own loader fetches
+    file by file (config, weights, processors); the rest of the folder (``config.yaml``,
+    ``trainer.json``, the statistics) only arrives through the ``snapshot_download`` that
+    ``WamkitPolicy.from_pretrained`` makes — played here by copying the export into the snapshot,
+    as the download would (there is no network). The policy then acts as the local folder does."""
     import shutil
 
+    import huggingface_hub
     import huggingface_hub.constants as hub
 
     import wamkit
 
     commit = "0123456789abcdef0123456789abcdef01234567"
     repo = tmp_path / "hub" / "models--someone--wamkit-tiny"
-    shutil.copytree(folder, repo / "snapshots" / commit)
+    snap = repo / "snapshots" / commit
+    snap.mkdir(parents=True)
+    for f in folder.iterdir():  # what hf_hub_download would have fetched for lerobot's loaders
+        if f.name in ("config.json", "model.safetensors") or f.name.startswith("policy_"):
+            shutil.copy(f, snap / f.name)
     (repo / "refs").mkdir()
     (repo / "refs" / "main").write_text(commit)
     monkeypatch.setattr(hub, "HF_HUB_CACHE", str(tmp_path / "hub"))
     monkeypatch.setattr(hub, "HF_HUB_OFFLINE", True)
     monkeypatch.chdir(tmp_path)  # no local folder of that name
+    real, calls = huggingface_hub.snapshot_download, []
+
+    def download(repo_id, **kwargs):  # the network's part: the whole repo lands in the snapshot
+        calls.append(repo_id)
+        shutil.copytree(folder, snap, dirs_exist_ok=True)
+        return real(repo_id, **kwargs)
+
+    monkeypatch.setattr(huggingface_hub, "snapshot_download", download)
     policy, pre, post = _lerobot_load("someone/wamkit-tiny")
+    assert calls == ["someone/wamkit-tiny"]
     obs, plain = _obs(np.random.default_rng(5)), wamkit.load_policy(run, replan=4)
     torch.manual_seed(2)
     theirs = post(policy.select_action(pre(_batch(obs))))[0].numpy()

@@ -80,6 +80,8 @@ class DataConfig(_Section):
 
     @model_validator(mode="after")
     def _window(self) -> "DataConfig":
+        if self.horizon_s is not None and "num_frames" not in self.model_fields_set:
+            return self  # num_frames follows the seconds (plan.follow_seconds checks the result)
         if (self.num_frames - 1) % self.video_stride:
             raise ValueError(
                 f"num_frames - 1 ({self.num_frames - 1}) must be a multiple of video_stride ({self.video_stride})"

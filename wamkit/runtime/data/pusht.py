@@ -6,7 +6,7 @@ agent's position) and 2-d ``action`` (its target position), 10 fps, plus
 
 Another shape than the Meta-World demo (one square camera, 2-d state and action, half the fps),
 for training and evaluating wamkit on a dataset it was not built around. Only successful
-rollouts are kept (the pusher succeeds in ~40 % of them); each episode ends at its success.
+rollouts are kept (the pusher succeeds in 40 % of them on seeds 0-19); each episode ends at its success.
 Written to a temp folder and renamed at the end, with ``wamkit_pusht.json`` (the parameters
 and per-episode seeds) written last.
 """

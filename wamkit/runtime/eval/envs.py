@@ -150,6 +150,11 @@ def check_env(name: str) -> None:
 
         _import_libero()
         find_assets(None)
+    elif name == "pusht":
+        try:
+            import gym_pusht  # noqa: F401
+        except ImportError:
+            raise ValueError("Push-T needs gym-pusht (the `sim` extra): run `bash scripts/setup.sh`") from None
     elif name not in ENVS:
         raise ValueError(f"unknown env {name!r} (allowed: {', '.join(ENVS)})")
 

@@ -29,8 +29,8 @@ GOAL = np.array([256.0, 256.0, np.pi / 4])
 AGENT_RADIUS = 15.0
 
 
-def make_gym_env(image_size: Sequence[int] = (96, 96)):
-    """The gym-pusht env rendering ``image_size`` (height, width) pixels."""
+def make_gym_env(image_size: Sequence[int] = (96, 96), max_steps: int = MAX_STEPS):
+    """The gym-pusht env rendering ``image_size`` (height, width) pixels, truncating at ``max_steps``."""
     import warnings
 
     import gymnasium as gym
@@ -42,14 +42,14 @@ def make_gym_env(image_size: Sequence[int] = (96, 96)):
         import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
 
         return gym.make("gym_pusht/PushT-v0", obs_type="pixels_agent_pos", render_mode="rgb_array",
-                        observation_width=w, observation_height=h, max_episode_steps=None)
+                        observation_width=w, observation_height=h, max_episode_steps=int(max_steps))
 
 
 class PushTSim:
     """Push-T with wamkit's observation layout; ``reset(seed)`` draws the start state from ``seed``."""
 
     def __init__(self, image_size: Sequence[int] = (96, 96), max_steps: int = MAX_STEPS) -> None:
-        self.env = make_gym_env(image_size)
+        self.env = make_gym_env(image_size, max_steps)
         self.image_size = tuple(int(x) for x in image_size)
         self.max_steps = max_steps
         self.instruction = TASK_TEXT
@@ -122,11 +122,11 @@ class ScriptedPusher:
     def __init__(self, push_steps: int = 6, max_step: float = 22.0, seed: int = 0) -> None:
         self.name = "scripted-pusher"
         self.pts, self.normals = _outline()
-        self.push_steps, self.max_step = push_steps, max_step
-        self.rng = np.random.default_rng(seed)
+        self.push_steps, self.max_step, self.seed = push_steps, max_step, seed
         self.reset()
 
     def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)  # ties broken alike in every episode
         self._contact: int | None = None
         self._pushing = self._walking = 0
 
