@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from wamkit.runtime.sim.pusht import PushTSim, ScriptedPusher
+from wamkit.runtime.sim.pusht import IMAGE_SIZE, MAX_STEPS, PushTSim, ScriptedPusher
 
 
 def run(policy: str, episodes: int, max_steps: int) -> dict[str, float]:
-    sim = PushTSim((96, 96), max_steps)
+    sim = PushTSim(IMAGE_SIZE, max_steps)
     rng = np.random.default_rng(0)
     success, final, best = [], [], []
     t0 = time.perf_counter()
@@ -31,7 +31,7 @@ def run(policy: str, episodes: int, max_steps: int) -> dict[str, float]:
                 action = pusher.act(obs) if policy == "pusher" else rng.uniform(0, 512, 2)
                 obs, ok, done, info = sim.step(action)
                 cov = float(info["coverage"])
-                top = max(top, min(cov / 0.95, 1.0))
+                top = max(top, info["reward"])
                 if ok or done:
                     break
             success.append(ok)
@@ -47,7 +47,7 @@ def run(policy: str, episodes: int, max_steps: int) -> dict[str, float]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS)
     args = p.parse_args()
     print(f"{args.episodes} episodes (gym seeds 0..{args.episodes - 1}), at most {args.max_steps} steps, 96x96")
     for policy in ("pusher", "random"):

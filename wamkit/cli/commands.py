@@ -298,10 +298,12 @@ def _eval_run(args: argparse.Namespace) -> int:
                                              suite_cells)
     from wamkit.runtime.eval.protocol import PolicyError
 
+    from wamkit.runtime.sim import pusht
+
     if args.tasks is None:
-        args.tasks = ["pusht"] if args.env == "pusht" else list(DEFAULT_TASKS)
+        args.tasks = [pusht.TASK] if args.env == "pusht" else list(DEFAULT_TASKS)
     if args.max_steps is None:
-        args.max_steps = 300 if args.env == "pusht" else 200
+        args.max_steps = pusht.MAX_STEPS if args.env == "pusht" else 200
     try:
         kind = detect_kind(args.checkpoint)
         if args.episodes <= 0 or args.max_steps <= 0:

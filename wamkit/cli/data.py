@@ -93,10 +93,10 @@ def _inspect_run(args: argparse.Namespace) -> int:
         shown = ", ".join(repr(t) for t in info.tasks[:5]) + (", ..." if len(info.tasks) > 5 else "")
         print(f"    tasks   {len(info.tasks)}: {shown}")
     d = overlay["data"]
-    for flag, field, frames in (("horizon_s", "horizon_s", "num_frames"), ("video_fps", "video_fps", "video_stride")):
-        if getattr(args, flag) is not None:
+    for field, frames in (("horizon_s", "num_frames"), ("video_fps", "video_stride")):
+        if getattr(args, field) is not None:  # the seconds replace the frame counts
             d.pop(frames)
-            d[field] = getattr(args, flag)
+            d[field] = getattr(args, field)
     try:
         window = _window(overlay, info.fps)
     except ConfigError as exc:

@@ -108,15 +108,13 @@ def follow_datasets(config: Any) -> Any:
     except DatasetInfoError:
         return config
     unset = [f for f in FOLLOWED_DATA if f not in d.model_fields_set]
-    try:
-        multiple = pixel_multiple(config)
-    except ConfigError:  # a codec that does not build: plan() names it
-        return config
     if unset:
         try:
-            found = suggest_overlay(info, multiple=multiple)["data"]
+            found = suggest_overlay(info, multiple=pixel_multiple(config))["data"]
         except DatasetInfoError:  # no camera or action: check_datasets names it
             found = {}
+        except ConfigError:  # a codec that does not build: plan() names it
+            return config
         update = {f: tuple(found[f]) if f == "image_size" else found[f] for f in unset if f in found}
         if any(getattr(d, f) != v for f, v in update.items()):
             config = config.model_copy(update={"data": d.model_copy(update=update)})

@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from wamkit.runtime.data.demo import _quiet_encoders, _remove_stale_tmp, _tmp_dir, move_into_place
-from wamkit.runtime.sim.pusht import CAMERA, FPS, MAX_STEPS, PushTSim, ScriptedPusher
+from wamkit.runtime.sim.pusht import CAMERA, FPS, IMAGE_SIZE, MAX_STEPS, PushTSim, ScriptedPusher
 
 REPO_ID = "wamkit/pusht-scripted"
 MARKER = "wamkit_pusht.json"
@@ -54,7 +54,7 @@ def rollout(sim: PushTSim, seed: int, max_steps: int = MAX_STEPS) -> tuple[list[
         nxt, ok, done, info = sim.step(action)
         frame = {k: v for k, v in obs.items() if k != "task"}
         frame.update({"action": action.astype(np.float32), "task": obs["task"],
-                      "next.reward": np.array([min(info["coverage"] / 0.95, 1.0)], dtype=np.float32),
+                      "next.reward": np.array([info["reward"]], dtype=np.float32),
                       "next.success": np.array([ok])})
         frames.append(frame)
         obs = nxt
@@ -70,7 +70,7 @@ def read_marker(root: Path) -> dict[str, Any] | None:
         return None
 
 
-def build_pusht_dataset(out: Path, episodes: int = 20, seed: int = 0, image_size: Sequence[int] = (96, 96),
+def build_pusht_dataset(out: Path, episodes: int = 20, seed: int = 0, image_size: Sequence[int] = IMAGE_SIZE,
                         max_steps: int = MAX_STEPS, max_attempts: int | None = None, *, overwrite: bool = False,
                         on_episode: Callable[[int, int, int], None] | None = None) -> Path:
     """Record ``episodes`` successful scripted Push-T episodes at ``out``; returns ``out``.

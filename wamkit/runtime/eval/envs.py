@@ -86,9 +86,9 @@ class ExpertPolicy:
     def __init__(self, task: str) -> None:
         self.name = "expert"
         if task == "pusht":
-            from wamkit.runtime.sim.pusht import ScriptedPusher
+            from wamkit.runtime.sim.pusht import IMAGE_SIZE, ScriptedPusher
 
-            self.policy, self.image_size = ScriptedPusher(), (96, 96)
+            self.policy, self.image_size = ScriptedPusher(), IMAGE_SIZE
             return
         from metaworld.policies import ENV_POLICY_MAP
 
@@ -121,14 +121,14 @@ class PushTEnv:
     """gym-pusht's Push-T (:mod:`wamkit.runtime.sim.pusht`) behind the harness's env interface;
     rendered as the Push-T dataset (one ``top`` camera at ``image_size``)."""
 
-    def __init__(self, task: str = "pusht", image_size: Sequence[int] = (96, 96), cameras: Sequence[str] = (),
-                 max_steps: int = 300, perturbation: Perturbation | None = None) -> None:
-        from wamkit.runtime.sim.pusht import PushTSim
+    def __init__(self, task: str = "pusht", image_size: Sequence[int] | None = None, cameras: Sequence[str] = (),
+                 max_steps: int | None = None, perturbation: Perturbation | None = None) -> None:
+        from wamkit.runtime.sim.pusht import IMAGE_SIZE, MAX_STEPS, PushTSim
 
-        self.sim = PushTSim(image_size, max_steps)
+        self.sim = PushTSim(image_size or IMAGE_SIZE, max_steps or MAX_STEPS)
         self.instruction = self.sim.instruction
         self.reward: float | None = None
-        """gym-pusht's reward after the last step: coverage / 0.95, clipped to 1 (lerobot's max_reward)."""
+        """gym-pusht's reward after the last step (coverage / 0.95, clipped to 1; lerobot's max_reward)."""
 
     def reset(self, seed: int) -> dict[str, Any]:
         self.reward = None
@@ -136,7 +136,7 @@ class PushTEnv:
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool, bool]:
         obs, success, done, info = self.sim.step(action)
-        self.reward = min(float(info["coverage"]) / 0.95, 1.0)
+        self.reward = info["reward"]
         return obs, success, done
 
     def close(self) -> None:

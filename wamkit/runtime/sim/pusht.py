@@ -25,11 +25,13 @@ FPS = 10
 """gym-pusht's control rate (one action per rendered frame)."""
 MAX_STEPS = 300
 """gym-pusht's episode limit."""
+IMAGE_SIZE = (96, 96)
+"""gym-pusht's observation size (height, width): the recorder's and the evaluator's default."""
 GOAL = np.array([256.0, 256.0, np.pi / 4])
 AGENT_RADIUS = 15.0
 
 
-def make_gym_env(image_size: Sequence[int] = (96, 96), max_steps: int = MAX_STEPS):
+def make_gym_env(image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS):
     """The gym-pusht env rendering ``image_size`` (height, width) pixels, truncating at ``max_steps``."""
     import warnings
 
@@ -48,7 +50,7 @@ def make_gym_env(image_size: Sequence[int] = (96, 96), max_steps: int = MAX_STEP
 class PushTSim:
     """Push-T with wamkit's observation layout; ``reset(seed)`` draws the start state from ``seed``."""
 
-    def __init__(self, image_size: Sequence[int] = (96, 96), max_steps: int = MAX_STEPS) -> None:
+    def __init__(self, image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS) -> None:
         self.env = make_gym_env(image_size, max_steps)
         self.image_size = tuple(int(x) for x in image_size)
         self.max_steps = max_steps
@@ -70,9 +72,11 @@ class PushTSim:
         return self._observation(obs)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool, bool, dict[str, Any]]:
-        """``(observation, success, done, info)``; ``info["coverage"]``: the block's overlap with the goal."""
+        """``(observation, success, done, info)``; ``info["coverage"]``: the block's overlap with the
+        goal; ``info["reward"]``: gym-pusht's reward, coverage / 0.95 clipped to [0, 1] (lerobot's)."""
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), 0.0, 512.0)
-        obs, _, terminated, truncated, info = self.env.step(a)
+        obs, reward, terminated, truncated, info = self.env.step(a)
+        info["reward"] = float(reward)
         self._t += 1
         done = bool(terminated or truncated) or self._t >= self.max_steps
         return self._observation(obs), bool(info["is_success"]), done, info
@@ -117,7 +121,7 @@ class ScriptedPusher:
     """
 
     cameras: list[str] = []
-    image_size = (96, 96)
+    image_size = IMAGE_SIZE
 
     def __init__(self, push_steps: int = 6, max_step: float = 22.0, seed: int = 0) -> None:
         self.name = "scripted-pusher"
