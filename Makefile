@@ -11,8 +11,12 @@ setup:
 demo: setup
 	.venv/bin/wamkit train --preset mt-wam
 
+# the suite runs on TEST_WORKERS pytest-xdist processes, one test file per process at a time
+# (module fixtures are built once); tests/conftest.py gives each one torch thread
+TEST_WORKERS ?= 2
+
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lock:  ## re-resolve the pinned versions into requirements.lock
 	rm -rf /tmp/wamkit-lock && python3.12 -m venv /tmp/wamkit-lock
