@@ -157,9 +157,9 @@ def test_policy_replans_every_k_steps_and_ensembles(run):
         torch.manual_seed(1)
         ens.reset()
         ens.act(obs)
-        c0 = ens._chunks[0][1].copy()
+        c0 = ens.queue._chunks[0][1].copy()
         got = ens.act(obs)
-        c1 = ens._chunks[1][1]
+        c1 = ens.queue._chunks[1][1]
         w = np.exp(-0.5 * np.arange(2))
         np.testing.assert_allclose(got, (w[0] * c0[1] + w[1] * c1[0]) / w.sum(), rtol=1e-6)
         with pytest.raises(PolicyError, match="observation.images.gripper"):
@@ -232,6 +232,55 @@ def test_harness_writes_results_resumes_and_refuses(tmp_path):
         evaluate(PolicySpec("expert"), EvalSpec(tasks=("push-v3",), episodes=2, max_steps=50), out, log=lambda m: None)
 
 
+class _Recording:
+    """An env that remembers the actions it was given."""
+
+    def __init__(self, env):
+        self.env, self.actions = env, []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, action):
+        self.actions.append(np.asarray(action).copy())
+        return self.env.step(action)
+
+
+def test_lockstep_replans_episodes_together_and_each_gets_its_own_rollout(run):
+    from wamkit.runtime.eval.episode import run_episode, run_lockstep
+
+    policy = WamPolicy(run, replan=4)
+    jobs = [{"task": "push-v3", "cell": "clean", "episode": k, "seed": 100 + k, "record": k == 0} for k in range(3)]
+    alone = []
+    for j in jobs:
+        env = _Recording(MetaWorldEnv("push-v3", image_size=SIZE))
+        rec, _ = run_episode(policy, env, j["task"], j["cell"], j["episode"], j["seed"], 12, False)
+        alone.append((rec, env.actions))
+        env.close()
+    envs, results, calls = {}, {}, []
+    policy.replan_ms.clear()
+    plan_many = policy.plan_many
+    policy.plan_many = lambda obs, gens: calls.append(len(obs)) or plan_many(obs, gens)
+
+    def env_for(job):
+        envs[job["episode"]] = _Recording(MetaWorldEnv("push-v3", image_size=SIZE))
+        return envs[job["episode"]]
+
+    todo = iter(jobs)
+    run_lockstep(policy, lambda: next(todo, None), env_for, lambda j, e: e.close(), 2, 12,
+                 lambda job, rec, frames: results.setdefault(job["episode"], (rec, frames)))
+    # episodes 0 and 1 re-plan together at steps 0, 4, 8; episode 2 starts when a slot frees
+    # at a multiple of `replan` (tick 12) and re-plans alone
+    assert calls == [2, 2, 2, 1, 1, 1]
+    assert [results[k][0]["latency_ms"]["batch_mean"] for k in range(3)] == [2, 2, 1]
+    assert len(results[0][1]) == 13 and results[1][1] == []  # frames only where recorded
+    for k, (rec, actions) in enumerate(alone):
+        got = envs[k].actions
+        assert len(got) == len(actions) == 12 and results[k][0]["steps"] == rec["steps"]
+        np.testing.assert_allclose(np.stack(got), np.stack(actions), atol=1e-4)  # its own noise, as alone
+    assert not np.allclose(envs[0].actions[0], envs[1].actions[0], atol=1e-3)  # seeds differ, noise differs
+
+
 def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run, tmp_path):
     spec = EvalSpec(tasks=("push-v3",), episodes=2, max_steps=20, videos=0)
     pol = PolicySpec("wamkit", str(run), {"replan": 4})
@@ -243,6 +292,13 @@ def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run,
         rb = json.loads(episode_path(tmp_path / "b", "clean", "push-v3", k).read_text())
         assert (ra["actions_sha1"], ra["steps"], ra["success"]) == (rb["actions_sha1"], rb["steps"], rb["success"])
     assert a["latency_ms"]["replan_mean"] > 0
+    c = evaluate(pol, spec, tmp_path / "c", workers=1, threads=1, log=lambda m: None, batch=2)  # lockstep
+    assert c["throughput"]["batch"] == 2
+    for k in range(2):
+        ra = json.loads(episode_path(tmp_path / "a", "clean", "push-v3", k).read_text())
+        rc = json.loads(episode_path(tmp_path / "c", "clean", "push-v3", k).read_text())
+        assert (rc["steps"], rc["success"], rc["seed"]) == (ra["steps"], ra["success"], ra["seed"])
+        assert rc["latency_ms"]["batch_mean"] == 2 and rc["latency_ms"]["replans"] == ra["latency_ms"]["replans"]
 
     from safetensors.torch import load_file, save_file
 

@@ -277,6 +277,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="parallel worker processes, each with the policy loaded once (0: in this process)")
     p.add_argument("--threads", type=count(1), help="torch threads per worker (default: CPU cores / workers); "
                                                  "keep workers x threads <= cores, oversubscribed CPUs thrash")
+    p.add_argument("--batch", type=count(1), default=8,
+                   help="wamkit checkpoints: episodes each worker runs in lockstep, re-planned in one batched "
+                        "call (default: 8; 1: one episode at a time)")
     p.add_argument("--max-steps", type=count(1), default=None,
                    help="step limit per episode (default: 200; 300 on pusht, gym-pusht's own)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
@@ -327,7 +330,7 @@ def _eval_run(args: argparse.Namespace) -> int:
             out = Path(args.checkpoint) / f"eval-{args.suite}"
         else:
             out = Path("runs") / "eval" / f"{Path(args.checkpoint).name or kind}-{args.suite}"
-        summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads)
+        summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads, batch=args.batch)
     except (EvalError, PolicyError, ValueError) as exc:
         print(f"wamkit eval: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -107,6 +107,14 @@ class SampleNoise:
     def __init__(self, seeds: list[int]) -> None:
         self.gens = [torch.Generator().manual_seed(int(s)) for s in seeds]
 
+    @classmethod
+    def of(cls, generators: list[torch.Generator]) -> "SampleNoise":
+        """Streams that go on from existing generators (one per sample), e.g. one per evaluation
+        episode across its re-plans."""
+        out = cls([])
+        out.gens = list(generators)
+        return out
+
     def __len__(self) -> int:
         return len(self.gens)
 

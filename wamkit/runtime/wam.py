@@ -43,6 +43,13 @@ def _randn(like: torch.Tensor, generator: torch.Generator | SampleNoise | None) 
     return torch.randn(like.shape, generator=generator, dtype=torch.float32).to(like.device, like.dtype)
 
 
+def _normal(shape: tuple[int, ...], generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+    """``[B, ...]`` standard normal; a :class:`SampleNoise` draws each sample from its own stream."""
+    if isinstance(generator, SampleNoise):
+        return generator.randn(tuple(shape[1:]))
+    return torch.randn(shape, generator=generator)
+
+
 def _rand(b: int, generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
     return generator.rand() if isinstance(generator, SampleNoise) else torch.rand(b, generator=generator)
 
@@ -316,20 +323,23 @@ class WorldActionModel(nn.Module):
 
     @torch.no_grad()
     def sample_actions(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
-                       generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]``."""
+                       generator: torch.Generator | SampleNoise | None = None,
+                       noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]``;
+        with a :class:`SampleNoise` each sample's noise comes from its own stream, so a sample's
+        chunk does not depend on what else is in the batch."""
         geom = self.asm.geometry
         b = ref.shape[0]
         ctx = self.context(text, proprio)
         shape = (b, geom.action_horizon, geom.action_dim)
-        x = noise if noise is not None else torch.randn(shape, generator=generator).to(ref.device, ref.dtype)
+        x = noise if noise is not None else _normal(shape, generator).to(ref.device, ref.dtype)
         mode = self.asm.policy.inference()
         if mode == "cached":
             cache, text_cache = self.prefill(ref, ctx), {}
             return self.action_flow.sample(
                 lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
         fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
-        video = torch.randn(fshape, generator=generator).to(ref.device, ref.dtype)
+        video = _normal(fshape, generator).to(ref.device, ref.dtype)
         if mode == "joint":
             return self._sample_joint(ref, video, x, ctx, steps)[1]
         if mode == "two_stage":

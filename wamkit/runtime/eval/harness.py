@@ -15,8 +15,9 @@ Resuming: episodes whose JSON exists are never rerun; an existing ``eval.json`` 
 another checkpoint or spec is refused (:class:`EvalError`) before anything runs.
 
 Workers (``workers`` > 0) are long-lived processes started from a forkserver; each loads the
-policy once and keeps one environment per task, and the parent writes every result
-atomically as it arrives.
+policy once and keeps its environments per task for reuse, and the parent writes every result
+atomically as it arrives. With ``batch`` > 1 a worker runs that many episodes of a wamkit
+policy in lockstep, re-planning them in one batched call (:mod:`wamkit.runtime.eval.episode`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from wamkit.core.io import write_text_atomic
+from wamkit.runtime.eval.episode import run_episode, run_lockstep  # noqa: F401 (run_episode: API)
 from wamkit.runtime.eval.perturb import Perturbation
 from wamkit.runtime.eval.protocol import PolicyError
 from wamkit.runtime.eval.spec import DEFAULT_TASKS, EvalError, EvalSpec, PolicySpec, episode_seed, suite_cells  # noqa: F401
@@ -98,66 +100,18 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
             "options": dict(sorted(spec.options.items()))}
 
 
-# --------------------------------------------------------------------------- one episode
-
-
-def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_steps: int,
-                record: bool) -> tuple[dict[str, Any], list[np.ndarray]]:
-    """One rollout; returns its record and (when ``record``) the frames, cameras side by side."""
-    import torch
-
-    torch.manual_seed(seed)
-    np.random.seed(seed % (2**32))
-    t_start = time.perf_counter()
-    obs = env.reset(seed, init_state=episode) if getattr(env, "episode_indexed", False) else env.reset(seed)
-    policy.reset()
-    if hasattr(policy, "replan_ms"):
-        policy.replan_ms.clear()
-    frames: list[np.ndarray] = []
-    cams = sorted(k for k in obs if k.startswith("observation.images."))
-
-    def snap(o):
-        if record:
-            frames.append(np.concatenate([o[k] for k in cams], axis=1))
-
-    snap(obs)
-    act_ms: list[float] = []
-    digest = hashlib.sha1()
-    success, steps, best = False, 0, float("-inf")
-    for steps in range(1, max_steps + 1):
-        t0 = time.perf_counter()
-        action = policy.act(obs)
-        act_ms.append((time.perf_counter() - t0) * 1000)
-        if not np.isfinite(np.asarray(action, dtype=np.float64)).all():
-            raise PolicyError(f"policy {getattr(policy, 'name', '?')!r} returned a non-finite action at step {steps} "
-                              f"of {task} episode {episode} ({cell}): {np.asarray(action).tolist()}")
-        digest.update(np.asarray(action, dtype=np.float32).tobytes())
-        obs, success, done = env.step(action)
-        if getattr(env, "reward", None) is not None:  # envs with a dense reward (Push-T: coverage / 0.95)
-            best = max(best, float(env.reward))
-        snap(obs)
-        if success or done:
-            break
-    replan = list(getattr(policy, "replan_ms", []) or [])
-    rec = {
-        "task": task, "cell": cell, "episode": episode, "seed": seed, "instruction": env.instruction,
-        "success": bool(success), "steps": steps, "actions_sha1": digest.hexdigest(), "wall_s": round(time.perf_counter() - t_start, 3),
-        "latency_ms": {"act_mean": float(np.mean(act_ms)), "act_p50": float(np.percentile(act_ms, 50)),
-                       "act_p95": float(np.percentile(act_ms, 95)),
-                       "replan_mean": float(np.mean(replan)) if replan else None, "replans": len(replan)},
-    }
-    if best > float("-inf"):
-        rec["max_reward"] = round(best, 6)
-    return rec, frames
+# --------------------------------------------------------------------------- workers
 
 
 class _Runner:
-    """A policy plus one env per task (reused across cells and episodes)."""
+    """A policy plus a pool of envs per task (reused across cells and episodes); runs jobs one
+    at a time, or ``batch`` at a time in lockstep for a policy with batched re-plans."""
 
-    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec) -> None:
-        self.spec, self.eval_spec = spec, eval_spec
+    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1) -> None:
+        self.spec, self.eval_spec, self.batch = spec, eval_spec, max(1, batch)
         self.policies: dict[str | None, Any] = {}
-        self.envs: dict[str, Any] = {}
+        self.idle: dict[str, list[Any]] = {}  # task -> envs not in use
+        self.current: list[dict[str, Any]] = []  # the jobs running (named when one fails)
 
     def policy(self, task: str):
         key = task if self.spec.kind == "expert" else None
@@ -166,9 +120,11 @@ class _Runner:
         return self.policies[key]
 
     def env(self, task: str, cell: str, image_size, camera_keys):
-        """The task's env (built on first use), set to ``cell``; :func:`evaluate` has checked that
-        the env exists and that only Meta-World gets perturbation cells."""
-        if task not in self.envs:
+        """An env of ``task`` (built when none is idle), set to ``cell``; :func:`evaluate` has
+        checked that the env exists and that only Meta-World gets perturbation cells."""
+        if self.idle.get(task):
+            env = self.idle[task].pop()
+        else:
             from wamkit.runtime.eval.envs import ENVS
             from wamkit.runtime.sim.metaworld import CAMERA_KEYS, DEFAULT_CAMERAS
 
@@ -176,54 +132,77 @@ class _Runner:
             if self.eval_spec.env == "metaworld":  # policy camera keys -> MuJoCo camera names
                 names = {v: k for k, v in CAMERA_KEYS.items()}
                 cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
-            self.envs[task] = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
-                                                       max_steps=self.eval_spec.max_steps)
-        env = self.envs[task]
+            env = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
+                                           max_steps=self.eval_spec.max_steps)
         if hasattr(env, "perturbation"):
             env.perturbation = Perturbation.parse(cell)
         return env
 
-    def __call__(self, job: dict[str, Any]):
+    def release(self, task: str, env) -> None:
+        """Take ``env`` back; idle envs of other tasks beyond ``batch`` are closed (jobs come
+        task by task, so a finished task's envs go)."""
+        self.idle.setdefault(task, []).append(env)
+        others = [(t, e) for t, envs in self.idle.items() if t != task for e in envs]
+        for t, e in others[:max(0, len(others) + len(self.idle[task]) - self.batch)]:
+            self.idle[t].remove(e)
+            e.close()
+
+    def _env_for(self, job: dict[str, Any]):
         policy = self.policy(job["task"])
-        env = self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
-                       list(getattr(policy, "cameras", []) or []))
-        return run_episode(policy, env, job["task"], job["cell"], job["episode"], job["seed"],
-                           self.eval_spec.max_steps, job["record"])
+        return self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
+                        list(getattr(policy, "cameras", []) or []))
+
+    def run(self, next_job: Callable[[], dict[str, Any] | None], done) -> None:
+        """Every job ``next_job()`` gives (None: no more); ``done(job, record, frames)`` per episode."""
+        if self.batch > 1 and self.spec.kind == "wamkit":
+            return run_lockstep(self.policy(""), next_job, self._env_for, lambda j, e: self.release(j["task"], e),
+                                self.batch, self.eval_spec.max_steps, done, self.current)
+        while (job := next_job()) is not None:
+            self.current[:] = [job]
+            env = self._env_for(job)
+            rec, frames = run_episode(self.policy(job["task"]), env, job["task"], job["cell"], job["episode"],
+                                      job["seed"], self.eval_spec.max_steps, job["record"])
+            self.release(job["task"], env)
+            done(job, rec, frames)
 
     def close(self) -> None:
-        for env in self.envs.values():
-            env.close()
+        for envs in self.idle.values():
+            for env in envs:
+                env.close()
 
 
-def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int) -> None:
+def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int,
+            batch: int = 1) -> None:
     warnings.filterwarnings("ignore")
     from wamkit.runtime.threads import configure
 
     configure(threads)  # torch, inter-op and OpenCV threads of this worker
     runner = None
-    try:
-        runner = _Runner(spec, eval_spec)
-        while True:
+    stop = False
+
+    def next_job():
+        nonlocal stop
+        while not stop:
             try:
                 job = jobs.get(timeout=2)
             except queue_mod.Empty:
                 job = ...
             if not alive(parent):  # the evaluation was killed: do not linger, and do not
                 results.cancel_join_thread()  # wait at exit to flush results nobody will read
-                break
+                raise SystemExit(0)
             if job is None:
-                break
-            if job is ...:
-                continue
-            try:
-                rec, frames = runner(job)
-                results.put(("ok", job, rec, frames))
-            except PolicyError as exc:  # a known fault: its message says what and where
-                results.put(("fault", job, str(exc), None))
-            except Exception:
-                results.put(("error", job, traceback.format_exc(), None))
+                stop = True
+            elif job is not ...:
+                return job
+        return None
+
+    try:
+        runner = _Runner(spec, eval_spec, batch)
+        runner.run(next_job, lambda job, rec, frames: results.put(("ok", job, rec, frames)))
+    except PolicyError as exc:  # a known fault: its message says what and where
+        results.put(("fault", (runner.current or [None])[0] if runner else None, str(exc), None))
     except Exception:
-        results.put(("error", None, traceback.format_exc(), None))
+        results.put(("error", (runner.current or [None])[0] if runner else None, traceback.format_exc(), None))
     finally:
         if runner is not None:
             runner.close()
@@ -293,8 +272,12 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int 
 
 
 def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
-             log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary."""
+             log: Callable[[str], None] | None = None, batch: int = 1) -> dict[str, Any]:
+    """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary.
+
+    ``batch`` > 1: each worker (or this process) runs that many episodes of a wamkit policy in
+    lockstep with batched re-plans (:func:`~wamkit.runtime.eval.episode.run_lockstep`); other
+    policies run one episode at a time."""
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out)
     for c in spec.cells:
@@ -323,13 +306,13 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     except FolderInUse as exc:
         raise EvalError(str(exc)) from None
     try:
-        return _evaluate(policy, spec, out, workers, threads, log, manifest)
+        return _evaluate(policy, spec, out, workers, threads, log, manifest, batch)
     finally:
         lock.release()
 
 
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
-              log: Callable[[str], None], manifest: dict[str, Any]) -> dict[str, Any]:
+              log: Callable[[str], None], manifest: dict[str, Any], batch: int) -> dict[str, Any]:
     check_results_dir(out, manifest)
     jobs = []
     for cell in spec.cells:
@@ -359,19 +342,18 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
         before = torch.get_num_threads()
         if threads:
             torch.set_num_threads(threads)
-        runner = _Runner(policy, spec)
+        runner = _Runner(policy, spec, batch)
+        todo = iter(jobs)
         try:
-            for job in jobs:
-                rec, frames = runner(job)
-                save(job, rec, frames)
+            runner.run(lambda: next(todo, None), save)
         finally:
             runner.close()
             torch.set_num_threads(before)
     elif jobs:
-        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save)
+        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save, batch)
     wall = time.perf_counter() - t0
     summary = summarize(out, spec)
-    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
+    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers, "batch": batch,
                              "episodes_per_min": round(60 * len(jobs) / wall, 2) if jobs and wall > 0 else None}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     write_text_atomic(out / "summary.md", summary_markdown(summary))
@@ -380,13 +362,13 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     return summary
 
 
-def _run_parallel(policy, spec, jobs, n, threads, save) -> None:
+def _run_parallel(policy, spec, jobs, n, threads, save, batch) -> None:
     ctx = mp.get_context("forkserver")
     jq, rq = ctx.Queue(), ctx.Queue()
     from wamkit.runtime.threads import available_cores
 
     threads = threads or max(1, available_cores() // n)
-    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid()), daemon=True)
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid(), batch), daemon=True)
              for _ in range(n)]
     for p in procs:
         p.start()

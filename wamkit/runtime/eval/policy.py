@@ -143,34 +143,77 @@ class WamPolicy:
 
     # ----------------------------------------------------------------- protocol
     def reset(self) -> None:
-        self._chunks: list[tuple[int, np.ndarray]] = []  # (start step, [Ha, A])
-        self._t = 0
-        self._since = None
+        self.queue = ActionQueue(self.replan, self.ensemble)
 
     @staticmethod
-    def observation_batch(obs: Observation, cameras: list[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def observation_batch(obs: Observation | list[Observation], cameras: list[str]
+                          ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """One observation (or a list) → (``images[cam]`` float ``[B, 3, H, W]`` in [0, 1], ``state`` ``[B, S]``)."""
+        batch = obs if isinstance(obs, list) else [obs]
         images = {}
         for c in cameras:
             key = f"observation.images.{c}"
-            if key not in obs:
-                raise PolicyError(f"observation has no {key!r} (have: {', '.join(sorted(obs))})")
-            img = np.asarray(obs[key])
-            if img.dtype != np.uint8 or img.ndim != 3 or img.shape[-1] != 3:
-                raise PolicyError(f"{key}: expected uint8 [H, W, 3], got {img.dtype} {list(img.shape)}")
-            images[c] = torch.from_numpy(img.copy()).permute(2, 0, 1)[None].float() / 255.0
-        state = torch.as_tensor(np.asarray(obs["observation.state"], dtype=np.float32))[None]
+            imgs = []
+            for o in batch:
+                if key not in o:
+                    raise PolicyError(f"observation has no {key!r} (have: {', '.join(sorted(o))})")
+                img = np.asarray(o[key])
+                if img.dtype != np.uint8 or img.ndim != 3 or img.shape[-1] != 3:
+                    raise PolicyError(f"{key}: expected uint8 [H, W, 3], got {img.dtype} {list(img.shape)}")
+                imgs.append(img)
+            images[c] = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255.0
+        state = torch.as_tensor(np.stack([np.asarray(o["observation.state"], dtype=np.float32) for o in batch]))
         return images, state
 
     def act(self, observation: Observation) -> np.ndarray:
-        """One action ``float32 [A]``; re-plans every ``replan`` steps."""
-        if self._since is None or self._since >= self.replan:
+        """One action ``float32 [A]``; re-plans every ``replan`` steps (noise from torch's global generator)."""
+        if self.queue.needs_plan():
             images, state = self.observation_batch(observation, self.cameras)
-            chunk = self.predict_chunk(images, state, [observation.get("task", "")])[0].cpu().numpy()
-            self._chunks.append((self._t, chunk))
-            self._chunks = [(s, c) for s, c in self._chunks if self._t - s < len(c)]
-            if self.ensemble is None:
-                self._chunks = self._chunks[-1:]
-            self._since = 0
+            self.queue.add(self.predict_chunk(images, state, [observation.get("task", "")])[0].cpu().numpy())
+        return self.queue.pop()
+
+    @torch.no_grad()
+    def plan_many(self, observations: list[Observation], generators: list[torch.Generator]) -> list[np.ndarray]:
+        """Action chunks ``[Ha, A]`` (dataset units) for several episodes in one batched call; episode
+        ``i``'s noise comes from ``generators[i]``, so its chunk is the one it would get alone
+        (up to float rounding) from a generator in the same state — the lockstep harness
+        (:mod:`wamkit.runtime.eval.episode`) gives each episode a generator seeded like
+        :meth:`act`'s global one."""
+        from wamkit.core.flow import SampleNoise
+
+        images, state = self.observation_batch(observations, self.cameras)
+        t0 = time.perf_counter()
+        ref, text, proprio = self.inputs(images, state, [o.get("task", "") for o in observations])
+        chunks = self.model.sample_actions(ref, text, proprio, steps=self.denoise_steps,
+                                           generator=SampleNoise.of(generators)).float()
+        out = self.normalizer.unnormalize(self.config.data.action_key, chunks).cpu().numpy()
+        self.replan_ms.append((time.perf_counter() - t0) * 1000)
+        return list(out)
+
+
+class ActionQueue:
+    """One episode's chunk bookkeeping: ask for a new chunk every ``replan`` steps, execute it, and
+    with ``ensemble`` = m average every live chunk's action for the step with weights
+    ``exp(−m·i)`` (i = 0 for the oldest chunk, ACT's temporal ensembling)."""
+
+    def __init__(self, replan: int, ensemble: float | None = None) -> None:
+        self.replan, self.ensemble = replan, ensemble
+        self._chunks: list[tuple[int, np.ndarray]] = []  # (start step, [Ha, A])
+        self._t = 0
+        self._since: int | None = None
+
+    def needs_plan(self) -> bool:
+        return self._since is None or self._since >= self.replan
+
+    def add(self, chunk: np.ndarray) -> None:
+        self._chunks.append((self._t, chunk))
+        self._chunks = [(s, c) for s, c in self._chunks if self._t - s < len(c)]
+        if self.ensemble is None:
+            self._chunks = self._chunks[-1:]
+        self._since = 0
+
+    def pop(self) -> np.ndarray:
+        """This step's action ``float32 [A]``."""
         live = [(s, c) for s, c in self._chunks if self._t - s < len(c)]
         if self.ensemble is None or len(live) == 1:
             s, c = live[-1]
