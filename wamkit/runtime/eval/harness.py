@@ -139,11 +139,13 @@ class _Runner:
         return env
 
     def release(self, task: str, env) -> None:
-        """Take ``env`` back; idle envs of other tasks beyond ``batch`` are closed (jobs come
-        task by task, so a finished task's envs go)."""
+        """Take ``env`` back for the next episode of ``task``. Jobs come task after task within an
+        episode index, so a worker needs about one env per task plus its lockstep slots;
+        beyond ``batch`` + tasks idle envs, those of other tasks are closed (oldest first)."""
         self.idle.setdefault(task, []).append(env)
         others = [(t, e) for t, envs in self.idle.items() if t != task for e in envs]
-        for t, e in others[:max(0, len(others) + len(self.idle[task]) - self.batch)]:
+        extra = sum(map(len, self.idle.values())) - self.batch - len(self.eval_spec.tasks)
+        for t, e in others[:max(0, extra)]:
             self.idle[t].remove(e)
             e.close()
 
@@ -314,10 +316,10 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
               log: Callable[[str], None], manifest: dict[str, Any], batch: int) -> dict[str, Any]:
     check_results_dir(out, manifest)
-    jobs = []
-    for cell in spec.cells:
-        for task in spec.tasks:
-            for k in range(spec.episodes):
+    jobs = []  # task after task within an episode index: a worker's lockstep slots then span the
+    for cell in spec.cells:  # tasks and reuse one env each, instead of building `batch` envs of one task
+        for k in range(spec.episodes):
+            for task in spec.tasks:
                 if not _episode_done(episode_path(out, cell, task, k), log):
                     jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
                                  "record": k < spec.videos})
