@@ -260,7 +260,7 @@ def test_lockstep_replans_episodes_together_and_each_gets_its_own_rollout(run):
     envs, results, calls = {}, {}, []
     policy.replan_ms.clear()
     plan_many = policy.plan_many
-    policy.plan_many = lambda obs, gens: calls.append(len(obs)) or plan_many(obs, gens)
+    policy.plan_many = lambda obs, gens, pad_to=0: calls.append(len(obs)) or plan_many(obs, gens, pad_to)
 
     def env_for(job):
         envs[job["episode"]] = _Recording(MetaWorldEnv("push-v3", image_size=SIZE))
@@ -279,6 +279,92 @@ def test_lockstep_replans_episodes_together_and_each_gets_its_own_rollout(run):
         assert len(got) == len(actions) == 12 and results[k][0]["steps"] == rec["steps"]
         np.testing.assert_allclose(np.stack(got), np.stack(actions), atol=1e-4)  # its own noise, as alone
     assert not np.allclose(envs[0].actions[0], envs[1].actions[0], atol=1e-3)  # seeds differ, noise differs
+
+    # padded to the slot count, an episode's chunk is bit-equal in any company and position
+    obs = [_first(10 + i) for i in range(3)]
+    gen = lambda i: torch.Generator().manual_seed(i)  # noqa: E731
+    alone = policy.plan_many([obs[0]], [gen(0)], pad_to=4)[0]
+    for company in ([0, 1, 2], [2, 0], [1, 2, 0]):
+        got = policy.plan_many([obs[i] for i in company], [gen(i) for i in company], pad_to=4)[company.index(0)]
+        assert np.array_equal(got, alone), company
+    assert not np.array_equal(policy.plan_many([obs[0]], [gen(5)], pad_to=4)[0], alone)
+
+
+def _first(seed):
+    env = MetaWorldEnv("push-v3", image_size=SIZE)
+    try:
+        return env.reset(seed)
+    finally:
+        env.close()
+
+
+class _FakeEnv:
+    """Succeeds at step ``length``; counts what the harness does to it."""
+
+    instruction = "fake"
+
+    def __init__(self, length):
+        self.length, self.t, self.released = length, 0, 0
+
+    def reset(self, seed):
+        self.t = 0
+        return {"observation.state": np.zeros(4, np.float32)}
+
+    def step(self, action):
+        self.t += 1
+        return {"observation.state": np.zeros(4, np.float32)}, self.t >= self.length, False
+
+
+class _FakePlanner:
+    name, replan, ensemble = "fake", 4, None
+
+    def __init__(self, fail_at=None):
+        self.calls, self.fail_at = [], fail_at
+
+    def plan_many(self, obs, gens, pad_to=0):
+        self.calls.append(len(obs))
+        if len(self.calls) == self.fail_at:
+            raise PolicyError("bad observation")
+        return [np.zeros((16, 4), np.float32)] * len(obs)
+
+
+def _lockstep(planner, lengths, slots=2):
+    from wamkit.runtime.eval.episode import run_lockstep
+
+    jobs = iter([{"task": "t", "cell": "clean", "episode": k, "seed": k, "length": n} for k, n in enumerate(lengths)])
+    envs, done, current = {}, {}, []
+
+    def env_for(job):
+        envs[job["episode"]] = _FakeEnv(job["length"])
+        return envs[job["episode"]]
+
+    def release(job, env):
+        env.released += 1
+
+    try:
+        run_lockstep(planner, lambda: next(jobs, None), env_for, release, slots, 50,
+                     lambda job, rec, frames: done.setdefault(job["episode"], rec), current)
+    except PolicyError:
+        pass
+    return envs, done, current
+
+
+def test_lockstep_refills_in_phase_with_mixed_episode_lengths():
+    planner = _FakePlanner()
+    envs, done, _ = _lockstep(planner, [6, 10, 3, 9, 2, 5])
+    # slots refill only where the running episodes re-plan, so every call re-plans both slots:
+    # 0+1 at steps 0 and 4; 2 joins 1 at step 8; 3+4 start together at 11; 5 joins 3 at 15
+    assert planner.calls == [2, 2, 2, 2, 2, 2]
+    assert [done[k]["steps"] for k in range(6)] == [6, 10, 3, 9, 2, 5] and all(done[k]["success"] for k in done)
+    assert all(e.released == 1 for e in envs.values())
+
+
+def test_a_failing_replan_names_its_episodes_and_releases_every_env():
+    planner = _FakePlanner(fail_at=3)
+    envs, done, current = _lockstep(planner, [6, 10, 3, 9])
+    assert planner.calls == [2, 2, 2] and sorted(done) == [0]  # the third call (episodes 1 and 2) fails
+    assert [j["episode"] for j in current] == [1, 2]
+    assert all(e.released == 1 for e in envs.values())  # the two running envs went back to the pool
 
 
 def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run, tmp_path):
@@ -346,13 +432,25 @@ def _alive(pid: int) -> bool:
 
 
 def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
+    _kill_midway(tmp_path / "killed", "PolicySpec('expert')", "videos=0")
+
+
+def test_a_killed_lockstep_evaluation_leaves_no_workers(run, tmp_path):
+    """One worker, two slots, three recorded episodes: the first two end together, the worker
+    takes the third and the end of the jobs, and the parent is killed. The worker must notice
+    within a step: finishing the episode and exiting would block on flushing its frames (more
+    than a pipe holds) to a queue nobody reads."""
+    _kill_midway(tmp_path / "killed", f"PolicySpec('wamkit', {str(run)!r}, {{'replan': 4}})", "videos=3",
+                 episodes=3, workers=1, batch=2)
+
+
+def _kill_midway(out, policy: str, videos: str, episodes: int = 40, workers: int = 2, batch: int = 1):
     import signal
     import time
 
-    out = tmp_path / "killed"
     code = ("from wamkit.runtime.eval.harness import EvalSpec, PolicySpec, evaluate\n"
-            f"evaluate(PolicySpec('expert'), EvalSpec(tasks=('push-v3',), episodes=40, max_steps=150, videos=0), "
-            f"{str(out)!r}, workers=2, threads=1)\n")
+            f"evaluate({policy}, EvalSpec(tasks=('push-v3',), episodes={episodes}, max_steps=150, {videos}), "
+            f"{str(out)!r}, workers={workers}, threads=1, batch={batch})\n")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not list((out / "episodes").glob("*/*/*.json")):
@@ -369,7 +467,7 @@ def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
         os.kill(k, signal.SIGKILL)
     assert not left, f"workers outlived the killed evaluation: {left}"
     done = len(list((out / "episodes").glob("*/*/*.json")))
-    assert 0 < done < 40
+    assert 0 < done < episodes
     for p in (out / "episodes").glob("*/*/*.json"):
         json.loads(p.read_text())  # every result on disk is complete (atomic writes)
 

@@ -179,3 +179,6 @@ def check_tasks(env: str, tasks) -> None:
 
 ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero, "pusht": PushTEnv}
 """Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""
+LOCKSTEP_ENVS = frozenset({"metaworld", "pusht"})
+"""Envs whose randomness is their own (seeded at each reset): several can run interleaved in
+one process (lockstep evaluation). LIBERO's robosuite seeds numpy's global generator."""

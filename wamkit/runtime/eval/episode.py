@@ -3,14 +3,16 @@
 
 Lockstep: up to ``slots`` episodes step together, one env each. At every tick the episodes
 whose action queue is empty are re-planned in one :meth:`WamPolicy.plan_many` call, then every
-episode takes one step. A finished episode's slot is refilled only at a tick that is a multiple
-of the policy's ``replan``, so all running episodes stay in phase and re-plan in the same call.
+episode takes one step. A finished episode's slot is refilled only at a tick where the running
+episodes re-plan, so they all stay in phase and re-plan in the same call.
 
 Reproducibility: episode ``k`` draws its noise from a generator seeded with its seed, in the
 same order as :func:`run_episode` draws from torch's global generator after
-``torch.manual_seed(seed)``. An episode's actions therefore match its one-at-a-time rollout up
-to float rounding of the batched arithmetic (the results are the same episodes, not bit-equal
-action digests).
+``torch.manual_seed(seed)``, and every call runs at batch ``slots`` (padded): an episode's
+actions are bit-equal whichever episodes share its calls (so whichever worker ran it), and
+equal to its one-at-a-time rollout up to float rounding (1e-7 on a chunk; the action digests
+differ between batch sizes). Envs must keep their randomness to themselves (seeded per reset,
+no global RNG), which :data:`~wamkit.runtime.eval.envs.LOCKSTEP_ENVS` names.
 
 A record (one JSON file per episode, :mod:`wamkit.runtime.eval.harness`): task, cell, episode,
 seed, instruction, success, steps, ``actions_sha1``, ``wall_s`` and ``latency_ms`` — per step,
@@ -108,49 +110,66 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
 
 def run_lockstep(policy, next_job: Callable[[], dict[str, Any] | None], env_for: Callable[[dict], Any],
                  release: Callable[[dict, Any], None], slots: int, max_steps: int, done: Done,
-                 current: list | None = None) -> None:
+                 current: list | None = None, check: Callable[[], None] | None = None) -> None:
     """Run every job ``next_job()`` gives (None: no more) in lockstep, ``slots`` at a time.
 
-    ``env_for(job)`` gives an env set to the job's cell (``release(job, env)`` takes it back);
-    ``done(job, record, frames)`` is called as each episode ends. ``current`` (a list) is kept
-    holding the jobs running, so a caller can say which episodes an exception hit."""
+    ``env_for(job)`` gives an env set to the job's cell; ``release(job, env)`` takes it back
+    (also for the episodes running when an exception leaves); ``done(job, record, frames)`` is
+    called as each episode ends; ``check()`` runs every tick (it may raise to stop). ``current``
+    (a list) is kept holding the jobs of the operation under way, so a caller can name the
+    episodes an exception hit. Every re-plan runs at batch ``slots`` (padded), so an episode's
+    actions do not depend on which episodes shared its calls."""
     import torch
 
     from wamkit.runtime.eval.policy import ActionQueue
 
     running: list[tuple[_Rollout, ActionQueue, torch.Generator]] = []
     current = current if current is not None else []
-    more, tick = True, 0
-    while True:
-        if more and len(running) < slots and (not running or tick % policy.replan == 0):
-            while len(running) < slots:
-                job = next_job()
-                if job is None:
-                    more = False
-                    break
-                running.append((_Rollout(job, env_for(job), policy.name, job.get("record", False)),
-                                ActionQueue(policy.replan, policy.ensemble),
-                                torch.Generator().manual_seed(int(job["seed"]))))
-        current[:] = [r.job for r, _, _ in running]
-        if not running:
-            return
-        need = [(r, q, g) for r, q, g in running if q.needs_plan()]
-        waited = {}
-        if need:
-            t0 = time.perf_counter()
-            chunks = policy.plan_many([r.obs for r, _, _ in need], [g for _, _, g in need])
-            ms = (time.perf_counter() - t0) * 1000
-            for (r, q, _), chunk in zip(need, chunks):
-                q.add(chunk)
-                r.replan_ms.append(ms)
-                r.batches.append(len(need))
-                waited[id(r)] = ms
-        for r, q, g in list(running):
-            t0 = time.perf_counter()
-            action = q.pop()
-            r.step(action, waited.get(id(r), 0.0) + (time.perf_counter() - t0) * 1000, max_steps)
-            if r.over:
-                running.remove((r, q, g))
-                release(r.job, r.env)
-                done(r.job, *r.result())
-        tick += 1
+    more = True
+    try:
+        while True:
+            if check is not None:
+                check()
+            # refill only where the running episodes re-plan (all are in phase), or when none runs
+            if more and len(running) < slots and (not running or running[0][1].needs_plan()):
+                while len(running) < slots:
+                    job = next_job()
+                    if job is None:
+                        more = False
+                        break
+                    current[:] = [job]
+                    env = env_for(job)
+                    try:
+                        roll = _Rollout(job, env, policy.name, job.get("record", False))
+                    except BaseException:
+                        release(job, env)
+                        raise
+                    running.append((roll, ActionQueue(policy.replan, policy.ensemble),
+                                    torch.Generator().manual_seed(int(job["seed"]))))
+            if not running:
+                return
+            need = [(r, q, g) for r, q, g in running if q.needs_plan()]
+            waited = {}
+            if need:
+                current[:] = [r.job for r, _, _ in need]
+                t0 = time.perf_counter()
+                chunks = policy.plan_many([r.obs for r, _, _ in need], [g for _, _, g in need], pad_to=slots)
+                ms = (time.perf_counter() - t0) * 1000
+                for (r, q, _), chunk in zip(need, chunks):
+                    q.add(chunk)
+                    r.replan_ms.append(ms)
+                    r.batches.append(len(need))
+                    waited[id(r)] = ms
+            for item in list(running):
+                r, q, _ = item
+                current[:] = [r.job]
+                t0 = time.perf_counter()
+                action = q.pop()
+                r.step(action, waited.get(id(r), 0.0) + (time.perf_counter() - t0) * 1000, max_steps)
+                if r.over:
+                    running.remove(item)
+                    release(r.job, r.env)
+                    done(r.job, *r.result())
+    finally:
+        for r, _, _ in running:  # an exception (or a stop) left these mid-episode
+            release(r.job, r.env)

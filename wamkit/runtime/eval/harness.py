@@ -103,6 +103,13 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
 # --------------------------------------------------------------------------- workers
 
 
+def effective_batch(spec: PolicySpec, eval_spec: EvalSpec, batch: int) -> int:
+    """Episodes run in lockstep: ``batch`` for a wamkit policy in an env that allows it, else 1."""
+    from wamkit.runtime.eval.envs import LOCKSTEP_ENVS
+
+    return max(1, batch) if spec.kind == "wamkit" and eval_spec.env in LOCKSTEP_ENVS else 1
+
+
 class _Runner:
     """A policy plus a pool of envs per task (reused across cells and episodes); runs jobs one
     at a time, or ``batch`` at a time in lockstep for a policy with batched re-plans."""
@@ -154,17 +161,23 @@ class _Runner:
         return self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
                         list(getattr(policy, "cameras", []) or []))
 
-    def run(self, next_job: Callable[[], dict[str, Any] | None], done) -> None:
-        """Every job ``next_job()`` gives (None: no more); ``done(job, record, frames)`` per episode."""
-        if self.batch > 1 and self.spec.kind == "wamkit":
+    def run(self, next_job: Callable[[], dict[str, Any] | None], done, check: Callable[[], None] | None = None
+            ) -> None:
+        """Every job ``next_job()`` gives (None: no more); ``done(job, record, frames)`` per
+        episode; ``check()`` between episodes and, in lockstep, every step (it may raise to stop)."""
+        if effective_batch(self.spec, self.eval_spec, self.batch) > 1:
             return run_lockstep(self.policy(""), next_job, self._env_for, lambda j, e: self.release(j["task"], e),
-                                self.batch, self.eval_spec.max_steps, done, self.current)
+                                self.batch, self.eval_spec.max_steps, done, self.current, check)
         while (job := next_job()) is not None:
+            if check is not None:
+                check()
             self.current[:] = [job]
             env = self._env_for(job)
-            rec, frames = run_episode(self.policy(job["task"]), env, job["task"], job["cell"], job["episode"],
-                                      job["seed"], self.eval_spec.max_steps, job["record"])
-            self.release(job["task"], env)
+            try:
+                rec, frames = run_episode(self.policy(job["task"]), env, job["task"], job["cell"], job["episode"],
+                                          job["seed"], self.eval_spec.max_steps, job["record"])
+            finally:
+                self.release(job["task"], env)
             done(job, rec, frames)
 
     def close(self) -> None:
@@ -182,6 +195,11 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
     runner = None
     stop = False
 
+    def check():
+        if not alive(parent):  # the evaluation was killed: do not linger, and do not
+            results.cancel_join_thread()  # wait at exit to flush results nobody will read
+            raise SystemExit(0)
+
     def next_job():
         nonlocal stop
         while not stop:
@@ -189,22 +207,24 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
                 job = jobs.get(timeout=2)
             except queue_mod.Empty:
                 job = ...
-            if not alive(parent):  # the evaluation was killed: do not linger, and do not
-                results.cancel_join_thread()  # wait at exit to flush results nobody will read
-                raise SystemExit(0)
+            check()
             if job is None:
                 stop = True
             elif job is not ...:
                 return job
         return None
 
+    def done(job, rec, frames):
+        check()
+        results.put(("ok", job, rec, frames))
+
     try:
         runner = _Runner(spec, eval_spec, batch)
-        runner.run(next_job, lambda job, rec, frames: results.put(("ok", job, rec, frames)))
+        runner.run(next_job, done, check)
     except PolicyError as exc:  # a known fault: its message says what and where
-        results.put(("fault", (runner.current or [None])[0] if runner else None, str(exc), None))
+        results.put(("fault", list(runner.current) if runner else [], str(exc), None))
     except Exception:
-        results.put(("error", (runner.current or [None])[0] if runner else None, traceback.format_exc(), None))
+        results.put(("error", list(runner.current) if runner else [], traceback.format_exc(), None))
     finally:
         if runner is not None:
             runner.close()
@@ -298,6 +318,8 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     if spec.env != "metaworld" and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
+    if (lockstep := effective_batch(policy, spec, batch)) > 1:  # the batch size enters the arithmetic
+        manifest["policy"]["batch"] = lockstep
     root = out.resolve()
     for task in spec.tasks:  # task names become folder and file names under --out
         if not episode_path(out, spec.cells[0], task, 0).resolve().is_relative_to(root) or "__" in task:
@@ -355,7 +377,8 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
         _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save, batch)
     wall = time.perf_counter() - t0
     summary = summarize(out, spec)
-    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers, "batch": batch,
+    summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
+                             "batch": effective_batch(policy, spec, batch),
                              "episodes_per_min": round(60 * len(jobs) / wall, 2) if jobs and wall > 0 else None}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     write_text_atomic(out / "summary.md", summary_markdown(summary))
@@ -388,7 +411,8 @@ def _run_parallel(policy, spec, jobs, n, threads, save, batch) -> None:
                     raise EvalError(f"eval workers exited with {pending} episodes unfinished") from None
                 continue
             if status in ("error", "fault"):
-                where = f"episode {job['cell']}/{job['task']}/{job['episode']}" if job else "worker start-up"
+                where = (f"episode{'s' if len(job) > 1 else ''} "
+                         + ", ".join(f"{j['cell']}/{j['task']}/{j['episode']}" for j in job)) if job else "worker start-up"
                 raise EvalError(f"eval: {where} failed: {rec}" if status == "fault" else f"eval: {where} failed:\n{rec}")
             save(job, rec, frames)
             pending -= 1

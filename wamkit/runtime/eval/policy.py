@@ -173,14 +173,22 @@ class WamPolicy:
         return self.queue.pop()
 
     @torch.no_grad()
-    def plan_many(self, observations: list[Observation], generators: list[torch.Generator]) -> list[np.ndarray]:
-        """Action chunks ``[Ha, A]`` (dataset units) for several episodes in one batched call; episode
-        ``i``'s noise comes from ``generators[i]``, so its chunk is the one it would get alone
-        (up to float rounding) from a generator in the same state — the lockstep harness
+    def plan_many(self, observations: list[Observation], generators: list[torch.Generator],
+                  pad_to: int = 0) -> list[np.ndarray]:
+        """Action chunks ``[Ha, A]`` (dataset units) for several episodes in one batched call.
+
+        Episode ``i``'s noise comes from ``generators[i]``, so its chunk is the one it would get
+        alone (up to float rounding) from a generator in the same state — the lockstep harness
         (:mod:`wamkit.runtime.eval.episode`) gives each episode a generator seeded like
-        :meth:`act`'s global one."""
+        :meth:`act`'s global one. ``pad_to``: run the batch at that size (repeating the first
+        observation, with noise from a throwaway generator), so an episode's chunk does not
+        depend on how many others were re-planned with it (test: bit-equal in any company)."""
         from wamkit.core.flow import SampleNoise
 
+        n = len(observations)
+        if pad_to > n:
+            observations = observations + [observations[0]] * (pad_to - n)
+            generators = generators + [torch.Generator().manual_seed(0) for _ in range(pad_to - n)]
         images, state = self.observation_batch(observations, self.cameras)
         t0 = time.perf_counter()
         ref, text, proprio = self.inputs(images, state, [o.get("task", "") for o in observations])
@@ -188,7 +196,7 @@ class WamPolicy:
                                            generator=SampleNoise.of(generators)).float()
         out = self.normalizer.unnormalize(self.config.data.action_key, chunks).cpu().numpy()
         self.replan_ms.append((time.perf_counter() - t0) * 1000)
-        return list(out)
+        return list(out[:n])
 
 
 class ActionQueue:
