@@ -9,7 +9,7 @@ table needs (per-episode results, the training summary) into ``benchmarks/result
 is committed. A unit whose results are there is skipped, so a later session (a fresh machine, no
 checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
-variants, then the other seeds of both presets.
+variants, the other seeds of both presets, then the MT-WAM ablations (``ABLATIONS``), seed by seed.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). Every other policy gets the same
   wall-clock time *on the same machine*: a short probe measures its steady seconds per step
@@ -21,7 +21,9 @@ variants, then the other seeds of both presets.
   checked open-loop on held-out episodes (rollout seed 1000) against the mean-action predictor, and
   only a variant that beats it is evaluated.
 * **eval**: ``wamkit eval`` clean (5 tasks × 10 episodes) and robustness (7 axes × levels 1, 3 ×
-  5 tasks × 3 episodes), 150 steps max, 2 workers × 1 thread.
+  5 tasks × 3 episodes), 150 steps max, 2 workers × 1 thread, one episode at a time (``--batch 1``).
+* **probes** need quiet cores: a probe run beside other work (or paused) under-measures its
+  preset's speed and shortens its budget; pausing a unit's training or evaluation is harmless.
 """
 
 from __future__ import annotations
@@ -41,6 +43,16 @@ WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
+# MT-WAM ablations, after both presets' seeds: seed 0 of each, then the other seeds. The depth sweep's
+# M = 10 of 30 (fraction 1/3) is mt-wam itself.
+ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5", "mt-wam-branch-m20"]
+
+
+def eval_args() -> list[str]:
+    """EVAL, and one episode at a time where ``wamkit eval`` has lockstep (``--batch``, default 8):
+    the units before it ran one at a time, and paired comparisons want the same arithmetic."""
+    helptext = subprocess.run([WAMKIT, "eval", "--help"], capture_output=True, text=True).stdout
+    return EVAL + (["--batch", "1"] if "--batch" in helptext else [])
 # Diffusion Policy for a minutes-long CPU budget (the base recipe: scripts/train_peers.py): one
 # observation frame halves the ResNet work (twice the steps fit), a higher lr for the short schedule,
 # x0 ("sample") or ε prediction.
@@ -184,9 +196,10 @@ class Pipeline:
         ev = self.runs / "eval" / name
         logf = self.logs / f"eval-{name}.log"
         t0 = time.perf_counter()
-        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *EVAL, "--out", str(ev)], logf)
+        args = eval_args()
+        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *args, "--out", str(ev)], logf)
         run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--suite", "robustness", "--levels", "1", "3", "--episodes",
-             "3", *EVAL, "--out", str(ev)], logf)
+             "3", *args, "--out", str(ev)], logf)
         dst = RESULTS / name
         dst.mkdir(parents=True, exist_ok=True)
         rows = [json.loads(p.read_text()) for p in sorted((ev / "episodes").glob("*/*/*.json"))]
@@ -217,6 +230,9 @@ class Pipeline:
         for s in rest:
             self.wam("mt-wam", s)
             self.wam("fast-wam", s)
+        for s in self.seeds:
+            for preset in ABLATIONS:
+                self.wam(preset, s)
 
 
 def main(argv: list[str] | None = None) -> int:
