@@ -319,16 +319,17 @@ class _FakePlanner:
     name, replan, ensemble = "fake", 4, None
 
     def __init__(self, fail_at=None):
-        self.calls, self.fail_at = [], fail_at
+        self.calls, self.pads, self.fail_at = [], [], fail_at
 
     def plan_many(self, obs, gens, pad_to=0):
         self.calls.append(len(obs))
+        self.pads.append(pad_to)
         if len(self.calls) == self.fail_at:
             raise PolicyError("bad observation")
         return [np.zeros((16, 4), np.float32)] * len(obs)
 
 
-def _lockstep(planner, lengths, slots=2):
+def _lockstep(planner, lengths, slots=2, pad_to=None):
     from wamkit.runtime.eval.episode import run_lockstep
 
     jobs = iter([{"task": "t", "cell": "clean", "episode": k, "seed": k, "length": n} for k, n in enumerate(lengths)])
@@ -343,7 +344,7 @@ def _lockstep(planner, lengths, slots=2):
 
     try:
         run_lockstep(planner, lambda: next(jobs, None), env_for, release, slots, 50,
-                     lambda job, rec, frames: done.setdefault(job["episode"], rec), current)
+                     lambda job, rec, frames: done.setdefault(job["episode"], rec), current, pad_to=pad_to)
     except PolicyError:
         pass
     return envs, done, current
@@ -354,7 +355,10 @@ def test_lockstep_refills_in_phase_with_mixed_episode_lengths():
     envs, done, _ = _lockstep(planner, [6, 10, 3, 9, 2, 5])
     # slots refill only where the running episodes re-plan, so every call re-plans both slots:
     # 0+1 at steps 0 and 4; 2 joins 1 at step 8; 3+4 start together at 11; 5 joins 3 at 15
-    assert planner.calls == [2, 2, 2, 2, 2, 2]
+    assert planner.calls == [2, 2, 2, 2, 2, 2] and set(planner.pads) == {2}
+    fewer = _FakePlanner()
+    _lockstep(fewer, [6, 10, 3], slots=2, pad_to=8)  # fewer episodes at once, the same arithmetic
+    assert fewer.calls == [2, 2, 2] and set(fewer.pads) == {8}
     assert [done[k]["steps"] for k in range(6)] == [6, 10, 3, 9, 2, 5] and all(done[k]["success"] for k in done)
     assert all(e.released == 1 for e in envs.values())
 

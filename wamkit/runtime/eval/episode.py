@@ -110,15 +110,16 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
 
 def run_lockstep(policy, next_job: Callable[[], dict[str, Any] | None], env_for: Callable[[dict], Any],
                  release: Callable[[dict, Any], None], slots: int, max_steps: int, done: Done,
-                 current: list | None = None, check: Callable[[], None] | None = None) -> None:
+                 current: list | None = None, check: Callable[[], None] | None = None,
+                 pad_to: int | None = None) -> None:
     """Run every job ``next_job()`` gives (None: no more) in lockstep, ``slots`` at a time.
 
     ``env_for(job)`` gives an env set to the job's cell; ``release(job, env)`` takes it back
     (also for the episodes running when an exception leaves); ``done(job, record, frames)`` is
     called as each episode ends; ``check()`` runs every tick (it may raise to stop). ``current``
     (a list) is kept holding the jobs of the operation under way, so a caller can name the
-    episodes an exception hit. Every re-plan runs at batch ``slots`` (padded), so an episode's
-    actions do not depend on which episodes shared its calls."""
+    episodes an exception hit. Every re-plan runs at batch ``pad_to`` (default ``slots``;
+    padded), so an episode's actions do not depend on which episodes shared its calls."""
     import torch
 
     from wamkit.runtime.eval.policy import ActionQueue
@@ -153,7 +154,7 @@ def run_lockstep(policy, next_job: Callable[[], dict[str, Any] | None], env_for:
             if need:
                 current[:] = [r.job for r, _, _ in need]
                 t0 = time.perf_counter()
-                chunks = policy.plan_many([r.obs for r, _, _ in need], [g for _, _, g in need], pad_to=slots)
+                chunks = policy.plan_many([r.obs for r, _, _ in need], [g for _, _, g in need], pad_to=pad_to or slots)
                 ms = (time.perf_counter() - t0) * 1000
                 for (r, q, _), chunk in zip(need, chunks):
                     q.add(chunk)

@@ -114,8 +114,9 @@ class _Runner:
     """A policy plus a pool of envs per task (reused across cells and episodes); runs jobs one
     at a time, or ``batch`` at a time in lockstep for a policy with batched re-plans."""
 
-    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1) -> None:
+    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1, slots: int | None = None) -> None:
         self.spec, self.eval_spec, self.batch = spec, eval_spec, max(1, batch)
+        self.slots = max(1, min(slots or self.batch, self.batch))  # episodes at once; calls padded to batch
         self.policies: dict[str | None, Any] = {}
         self.idle: dict[str, list[Any]] = {}  # task -> envs not in use
         self.current: list[dict[str, Any]] = []  # the jobs running (named when one fails)
@@ -167,7 +168,7 @@ class _Runner:
         episode; ``check()`` between episodes and, in lockstep, every step (it may raise to stop)."""
         if effective_batch(self.spec, self.eval_spec, self.batch) > 1:
             return run_lockstep(self.policy(""), next_job, self._env_for, lambda j, e: self.release(j["task"], e),
-                                self.batch, self.eval_spec.max_steps, done, self.current, check)
+                                self.slots, self.eval_spec.max_steps, done, self.current, check, pad_to=self.batch)
         while (job := next_job()) is not None:
             if check is not None:
                 check()
@@ -187,7 +188,7 @@ class _Runner:
 
 
 def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int,
-            batch: int = 1) -> None:
+            batch: int = 1, slots: int | None = None) -> None:
     warnings.filterwarnings("ignore")
     from wamkit.runtime.threads import configure
 
@@ -219,7 +220,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
         results.put(("ok", job, rec, frames))
 
     try:
-        runner = _Runner(spec, eval_spec, batch)
+        runner = _Runner(spec, eval_spec, batch, slots)
         runner.run(next_job, done, check)
     except PolicyError as exc:  # a known fault: its message says what and where
         results.put(("fault", list(runner.current) if runner else [], str(exc), None))
@@ -393,7 +394,8 @@ def _run_parallel(policy, spec, jobs, n, threads, save, batch) -> None:
     from wamkit.runtime.threads import available_cores
 
     threads = threads or max(1, available_cores() // n)
-    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid(), batch), daemon=True)
+    slots = -(-len(jobs) // n)  # a small evaluation is shared out evenly, not taken `batch` at a time by one worker
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid(), batch, slots), daemon=True)
              for _ in range(n)]
     for p in procs:
         p.start()
