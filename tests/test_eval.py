@@ -389,6 +389,9 @@ def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run,
         rc = json.loads(episode_path(tmp_path / "c", "clean", "push-v3", k).read_text())
         assert (rc["steps"], rc["success"], rc["seed"]) == (ra["steps"], ra["success"], ra["seed"])
         assert rc["latency_ms"]["batch_mean"] == 2 and rc["latency_ms"]["replans"] == ra["latency_ms"]["replans"]
+    with pytest.raises(EvalError, match=r"policy.batch: 2 -> 1\) \(resume with the same --batch\)"):
+        evaluate(pol, spec, tmp_path / "c", log=lambda m: None)  # the batch enters the arithmetic
+    assert evaluate(pol, spec, tmp_path / "c", log=lambda m: None, batch=2)["episodes"] == 2  # resumes
 
     from safetensors.torch import load_file, save_file
 

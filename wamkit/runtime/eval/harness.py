@@ -263,6 +263,9 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
             old = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise EvalError(f"{path}: unreadable ({exc}); remove it or choose another --out") from None
+        if not isinstance(old, dict):
+            raise EvalError(f"{path}: not an evaluation manifest; remove it or choose another --out")
+        old["policy"] = {"batch": 1, **(old.get("policy") or {})}  # folders from before lockstep ran one at a time
         diffs = [k for k in ("policy", "spec") if old.get(k) != manifest[k]]
         if diffs:
             detail = []
@@ -270,7 +273,8 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
                 a, b = old.get(k) or {}, manifest[k]
                 keys = sorted({*a, *b})
                 detail += [f"{k}.{x}: {a.get(x)!r} -> {b.get(x)!r}" for x in keys if a.get(x) != b.get(x)]
-            raise EvalError(f"{out} holds results of another evaluation ({'; '.join(detail)}); "
+            hint = " (resume with the same --batch)" if old["policy"]["batch"] != manifest["policy"]["batch"] else ""
+            raise EvalError(f"{out} holds results of another evaluation ({'; '.join(detail)}){hint}; "
                             "use another --out, or delete the folder to start over")
         return
     out.mkdir(parents=True, exist_ok=True)
@@ -319,8 +323,7 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     if spec.env != "metaworld" and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
-    if (lockstep := effective_batch(policy, spec, batch)) > 1:  # the batch size enters the arithmetic
-        manifest["policy"]["batch"] = lockstep
+    manifest["policy"]["batch"] = effective_batch(policy, spec, batch)  # it enters the arithmetic
     root = out.resolve()
     for task in spec.tasks:  # task names become folder and file names under --out
         if not episode_path(out, spec.cells[0], task, 0).resolve().is_relative_to(root) or "__" in task:
