@@ -9,7 +9,8 @@ Each DIR holds a standard eval (``clean``, N episodes per task) and optionally a
 suite extending it (same dir). The table lists, per policy: clean success per task and overall
 (all clean episodes, with a 95 % Wilson interval), each perturbation axis (levels pooled) and all
 perturbed cells, with the episode counts; paired comparisons of every two policies over the
-episodes both ran (exact McNemar test on the discordant pairs); the eval cost.
+episodes both ran (exact McNemar test on the discordant pairs), and with ``--by-axis A,B`` the
+same per perturbation axis and level; the eval cost.
 """
 
 from __future__ import annotations
@@ -75,7 +76,33 @@ def load(dirs: list[Path]) -> list[dict]:
     return [{**r, "run": i} for i, d in enumerate(dirs) for r in episodes(d)]
 
 
-def table(named: dict[str, list[Path]]) -> str:
+def _paired(ra: list[dict], rb: list[dict], keep=lambda r: True) -> tuple[int, int, int]:
+    """(episodes both ran, A-only successes, B-only successes) over the episodes ``keep`` selects."""
+    ka = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in ra if keep(r)}
+    kb = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in rb if keep(r)}
+    both = sorted(set(ka) & set(kb))
+    return len(both), sum(ka[k] and not kb[k] for k in both), sum(kb[k] and not ka[k] for k in both)
+
+
+def per_axis(data: dict[str, list[dict]], a: str, b: str) -> list[str]:
+    """Paired comparison of ``a`` and ``b`` in the clean scene, on each perturbation axis and level."""
+    lines = ["", f"### Paired by axis: {a} vs {b}", "",
+             f"| episodes of | pairs | {a} only | {b} only | exact McNemar p |", "|---|---|---|---|---|"]
+    axis = lambda r: Perturbation.parse(r["cell"]).axis  # noqa: E731
+    level = lambda r: Perturbation.parse(r["cell"]).level  # noqa: E731
+    groups = [("clean", lambda r: r["cell"] == "clean")]
+    groups += [(x.replace("_", " "), lambda r, x=x: r["cell"] != "clean" and axis(r) == x) for x in AXES]
+    levels = sorted({level(r) for r in data[a] if r["cell"] != "clean"})
+    groups += [(f"level {lv}", lambda r, lv=lv: r["cell"] != "clean" and level(r) == lv) for lv in levels]
+    groups += [("all perturbed", lambda r: r["cell"] != "clean")]
+    for name, keep in groups:
+        n, x, y = _paired(data[a], data[b], keep)
+        if n:
+            lines.append(f"| {name} | {n} | {x} | {y} | {mcnemar_p(x, y):.3f} |")
+    return lines
+
+
+def table(named: dict[str, list[Path]], by_axis: list[tuple[str, str]] = ()) -> str:
     data = {n: load(d) for n, d in named.items()}
     tasks = sorted({r["task"] for rows in data.values() for r in rows if r["cell"] == "clean"})
     lines = ["### Clean scene", "",
@@ -107,12 +134,10 @@ def table(named: dict[str, list[Path]]) -> str:
     lines += ["", "### Paired comparisons (the same episodes: cell, task, seed)", "",
               "| A | B | episodes | A only | B only | exact McNemar p |", "|---|---|---|---|---|---|"]
     for (na, ra), (nb, rb) in itertools.combinations(data.items(), 2):
-        ka = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in ra}
-        kb = {(r["run"], r["cell"], r["task"], r["episode"]): r["success"] for r in rb}
-        both = sorted(set(ka) & set(kb))
-        b = sum(ka[k] and not kb[k] for k in both)
-        c = sum(kb[k] and not ka[k] for k in both)
-        lines.append(f"| {na} | {nb} | {len(both)} | {b} | {c} | {mcnemar_p(b, c):.3f} |")
+        n, b, c = _paired(ra, rb)
+        lines.append(f"| {na} | {nb} | {n} | {b} | {c} | {mcnemar_p(b, c):.3f} |")
+    for a, b in by_axis:
+        lines += per_axis(data, a, b)
     lines += ["", "### Eval cost", "", "| policy | episodes | mean steps | mean act ms | mean replan ms |",
               "|---|---|---|---|---|"]
     for n, rows in data.items():
@@ -161,9 +186,15 @@ if __name__ == "__main__":
     ap.add_argument("dirs", nargs="+", metavar="NAME=DIR")
     ap.add_argument("--out")
     ap.add_argument("--png", help="also draw the grouped bar chart here")
+    ap.add_argument("--by-axis", action="append", default=[], metavar="A,B",
+                    help="also pair policies A and B per perturbation axis and level (repeatable)")
     args = ap.parse_args()
     named = dict(s.split("=", 1) for s in args.dirs)
-    text = table({n: [Path(x) for x in d.split(",")] for n, d in named.items()})
+    pairs = [tuple(p.split(",", 1)) for p in args.by_axis]
+    unknown = [x for p in pairs for x in p if x not in named]
+    if unknown or any(len(p) != 2 for p in pairs):
+        ap.error(f"--by-axis takes A,B of the NAMEs given ({', '.join(named)}); got {args.by_axis}")
+    text = table({n: [Path(x) for x in d.split(",")] for n, d in named.items()}, pairs)
     if args.out:
         Path(args.out).write_text(text)
     if args.png:
