@@ -112,7 +112,7 @@ def effective_batch(spec: PolicySpec, eval_spec: EvalSpec, batch: int) -> int:
 
 class _Runner:
     """A policy plus a pool of envs per task (reused across cells and episodes); runs jobs one
-    at a time, or ``batch`` at a time in lockstep for a policy with batched re-plans."""
+    at a time, or in lockstep with calls of ``batch`` (> 1 only where :func:`effective_batch` allows)."""
 
     def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1, slots: int | None = None) -> None:
         self.spec, self.eval_spec, self.batch = spec, eval_spec, max(1, batch)
@@ -166,7 +166,7 @@ class _Runner:
             ) -> None:
         """Every job ``next_job()`` gives (None: no more); ``done(job, record, frames)`` per
         episode; ``check()`` between episodes and, in lockstep, every step (it may raise to stop)."""
-        if effective_batch(self.spec, self.eval_spec, self.batch) > 1:
+        if self.batch > 1:
             return run_lockstep(self.policy(""), next_job, self._env_for, lambda j, e: self.release(j["task"], e),
                                 self.slots, self.eval_spec.max_steps, done, self.current, check, pad_to=self.batch)
         while (job := next_job()) is not None:
@@ -323,7 +323,8 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     if spec.env != "metaworld" and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
-    manifest["policy"]["batch"] = effective_batch(policy, spec, batch)  # it enters the arithmetic
+    batch = effective_batch(policy, spec, batch)
+    manifest["policy"]["batch"] = batch  # it enters the arithmetic
     root = out.resolve()
     for task in spec.tasks:  # task names become folder and file names under --out
         if not episode_path(out, spec.cells[0], task, 0).resolve().is_relative_to(root) or "__" in task:
@@ -382,7 +383,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     wall = time.perf_counter() - t0
     summary = summarize(out, spec)
     summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
-                             "batch": effective_batch(policy, spec, batch),
+                             "batch": batch,
                              "episodes_per_min": round(60 * len(jobs) / wall, 2) if jobs and wall > 0 else None}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     write_text_atomic(out / "summary.md", summary_markdown(summary))

@@ -125,19 +125,22 @@ class WamPolicy:
 
     @torch.no_grad()
     def predict_normalized(self, images: dict[str, torch.Tensor], proprio: torch.Tensor,
-                           tasks: list[str]) -> torch.Tensor:
+                           tasks: list[str], generator=None) -> torch.Tensor:
         """Action chunks ``[B, Ha, A]`` in normalised units from normalised ``proprio`` ``[B, S]``:
-        the model alone, for a caller that normalises itself (lerobot's processor pipelines)."""
+        the model alone, for a caller that normalises itself (lerobot's processor pipelines).
+        ``generator``: as :meth:`WorldActionModel.sample_actions` (None: torch's global one)."""
         ref, text = self.encode(images, tasks)
         return self.model.sample_actions(ref, text, proprio.to(self.device, torch.float32),
-                                         steps=self.denoise_steps).float()
+                                         steps=self.denoise_steps, generator=generator).float()
 
     @torch.no_grad()
-    def predict_chunk(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]) -> torch.Tensor:
+    def predict_chunk(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str],
+                      generator=None) -> torch.Tensor:
         """Action chunks ``[B, Ha, A]`` in dataset units."""
         t0 = time.perf_counter()
         proprio = self.normalizer.normalize(self.config.data.state_key, state.to(self.device, torch.float32))
-        out = self.normalizer.unnormalize(self.config.data.action_key, self.predict_normalized(images, proprio, tasks))
+        out = self.normalizer.unnormalize(self.config.data.action_key,
+                                          self.predict_normalized(images, proprio, tasks, generator))
         self.replan_ms.append((time.perf_counter() - t0) * 1000)
         return out
 
@@ -190,13 +193,8 @@ class WamPolicy:
             observations = observations + [observations[0]] * (pad_to - n)
             generators = generators + [torch.Generator().manual_seed(0) for _ in range(pad_to - n)]
         images, state = self.observation_batch(observations, self.cameras)
-        t0 = time.perf_counter()
-        ref, text, proprio = self.inputs(images, state, [o.get("task", "") for o in observations])
-        chunks = self.model.sample_actions(ref, text, proprio, steps=self.denoise_steps,
-                                           generator=SampleNoise.of(generators)).float()
-        out = self.normalizer.unnormalize(self.config.data.action_key, chunks).cpu().numpy()
-        self.replan_ms.append((time.perf_counter() - t0) * 1000)
-        return list(out[:n])
+        out = self.predict_chunk(images, state, [o.get("task", "") for o in observations], SampleNoise.of(generators))
+        return list(out[:n].cpu().numpy())
 
 
 class ActionQueue:
