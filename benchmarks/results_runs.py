@@ -11,11 +11,17 @@ checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` poo
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
 variants, the other seeds of both presets, then the MT-WAM ablations (``ABLATIONS``), seed by seed.
 
-* **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). Every other policy gets the same
-  wall-clock time *on the same machine*: a short probe measures its steady seconds per step
-  against an ``mt-wam`` probe run in the same session, and its steps are 800 × (its steps/s ÷
-  mt-wam's). Step counts, not seconds, are what a unit records, so units trained on different
-  machines (this project's 2-core machines differ ~4× in speed) stay comparable.
+* **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
+  wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
+  ``benchmarks/train_rates.py`` (both presets trained interleaved, A B B A, through ``wamkit
+  train``) and committed as ``benchmarks/results/train_rates.json``. The **MT-WAM ablations** train
+  mt-wam's 800 steps (equal updates: the part removed or changed is the only difference; what each
+  part costs in time is the rate file's). The **peers** get mt-wam's wall-clock from a probe of their
+  seconds per step against mt-wam's rate in the same session. Step counts, not seconds, are what a
+  unit records, so units trained on different machines (this project's 2-core machines differ ~4×
+  in speed) stay comparable. Units of the earlier design (every WAM budget from 80-step probes,
+  which put Fast-WAM at 2× mt-wam's steps where its measured speed is ~1.3×) are kept under
+  ``benchmarks/results/old-budget/``.
 * **peers** through lerobot's trainer (``scripts/train_peers.py``) with both cores (the machine is
   theirs, as it is the WAMs'). Diffusion Policy runs in the recipes of ``DIFFUSION_VARIANTS``; each is
   checked open-loop on held-out episodes (rollout seed 1000) against the mean-action predictor, and
@@ -42,6 +48,7 @@ BIN = Path(sys.executable).parent
 WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
+RATES = "train_rates.json"  # in RESULTS: benchmarks/train_rates.py's interleaved measurement
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
 # MT-WAM ablations, after both presets' seeds: seed 0 of each, then the other seeds. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
@@ -122,6 +129,17 @@ class Pipeline:
             self._save_probes()
         return self.probes[preset]
 
+    def wam_steps(self, preset: str) -> int:
+        """mt-wam's steps for mt-wam and its ablations; equal wall-clock steps (the rate file, else a
+        probe) for any other preset."""
+        if preset == "mt-wam" or preset in ABLATIONS:
+            return MT_STEPS
+        rates = RESULTS / RATES
+        table = json.loads(rates.read_text())["presets"] if rates.is_file() else {}
+        if preset in table:
+            return int(table[preset]["equal_wall_steps"])
+        return int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1))
+
     def peer_seconds_per_step(self, name: str, policy: str, extra: list[str]) -> float:
         key = f"peer:{name}"
         if key not in self.probes:
@@ -149,15 +167,20 @@ class Pipeline:
 
     def wam(self, preset: str, seed: int) -> None:
         name = f"{preset}-s{seed}"
+        steps = self.wam_steps(preset)
         if self.unit_done(name):
+            recorded = json.loads((RESULTS / name / "train.json").read_text()).get("steps")
+            if recorded != steps:
+                raise SystemExit(f"results_runs: {RESULTS / name} was trained {recorded} steps, the budget is now "
+                                 f"{steps}: move it under {RESULTS / 'old-budget'} (or restore the rate file)")
             return
-        steps = MT_STEPS if preset == "mt-wam" else int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1))
         run_dir = self.runs / name
         logf = self.logs / f"{name}.log"
         wall = None
         wait_for_training(name)
         if not (run_dir / "checkpoints" / f"{steps:07d}").exists():
             shutil.rmtree(run_dir, ignore_errors=True)
+            shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
             wall = run([WAMKIT, "train", "--preset", preset, "--set", f"train.run_dir={self.runs}", "--set",
                         f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
