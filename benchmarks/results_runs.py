@@ -16,11 +16,14 @@ variants, the other seeds of both presets, then the MT-WAM ablations (``ABLATION
   ``benchmarks/train_rates.py`` (both presets trained interleaved, A B B A, through ``wamkit
   train``) and committed as ``benchmarks/results/train_rates.json``. The **MT-WAM ablations** train
   mt-wam's 800 steps (equal updates: the part removed or changed is the only difference; what each
-  part costs in time is the rate file's). The **peers** get mt-wam's wall-clock from a probe of their
-  seconds per step against mt-wam's rate in the same session. Step counts, not seconds, are what a
+  part costs in time is the rate file's). The **peers** get mt-wam's wall-clock the same way
+  (``benchmarks/results/peer_rates.json``: ``train_rates.py --presets mt-wam --peers ...``; lerobot's
+  trainer, both cores); a policy no rate file names falls back to an 80-step probe of this session
+  (``session.json``). Step counts, not seconds, are what a
   unit records, so units trained on different machines (this project's 2-core machines differ ~4×
   in speed) stay comparable. Units of the earlier design (every WAM budget from 80-step probes,
-  which put Fast-WAM at 2× mt-wam's steps where its measured speed is ~1.3×) are kept under
+  which put Fast-WAM at 2× mt-wam's steps where its measured speed is ~1.3×, and ACT and Diffusion
+  Policy at ~½ and ~¼ of their equal wall-clock steps) are kept under
   ``benchmarks/results/old-budget/``.
 * **peers** through lerobot's trainer (``scripts/train_peers.py``) with both cores (the machine is
   theirs, as it is the WAMs'). Diffusion Policy runs in the recipes of ``DIFFUSION_VARIANTS``; each is
@@ -48,7 +51,8 @@ BIN = Path(sys.executable).parent
 WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
-RATES = "train_rates.json"  # in RESULTS: benchmarks/train_rates.py's interleaved measurement
+# in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
+RATE_FILES = ("train_rates.json", "peer_rates.json")
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
 # MT-WAM ablations, after both presets' seeds: seed 0 of each, then the other seeds. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
@@ -129,16 +133,22 @@ class Pipeline:
             self._save_probes()
         return self.probes[preset]
 
-    def wam_steps(self, preset: str) -> int:
-        """mt-wam's steps for mt-wam and its ablations; equal wall-clock steps (the rate file, else a
-        probe) for any other preset."""
-        if preset == "mt-wam" or preset in ABLATIONS:
+    def budget(self, name: str, probed) -> int:
+        """Steps of policy ``name``: mt-wam's for mt-wam and its ablations; else the equal wall-clock
+        steps of the rate files, or ``probed()`` (this session's probes) for a policy they lack."""
+        if name == "mt-wam" or name in ABLATIONS:
             return MT_STEPS
-        rates = RESULTS / RATES
-        table = json.loads(rates.read_text())["presets"] if rates.is_file() else {}
-        if preset in table:
-            return int(table[preset]["equal_wall_steps"])
-        return int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1))
+        for f in RATE_FILES:
+            table = json.loads((RESULTS / f).read_text())["presets"] if (RESULTS / f).is_file() else {}
+            if name in table:
+                return int(table[name]["equal_wall_steps"])
+        return probed()
+
+    def check_budget(self, name: str, steps: int) -> None:
+        recorded = json.loads((RESULTS / name / "train.json").read_text()).get("steps")
+        if recorded != steps:
+            raise SystemExit(f"results_runs: {RESULTS / name} was trained {recorded} steps, the budget is now "
+                             f"{steps}: move it under {RESULTS / 'old-budget'} (or restore the rate files)")
 
     def peer_seconds_per_step(self, name: str, policy: str, extra: list[str]) -> float:
         key = f"peer:{name}"
@@ -167,12 +177,9 @@ class Pipeline:
 
     def wam(self, preset: str, seed: int) -> None:
         name = f"{preset}-s{seed}"
-        steps = self.wam_steps(preset)
+        steps = self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
-            recorded = json.loads((RESULTS / name / "train.json").read_text()).get("steps")
-            if recorded != steps:
-                raise SystemExit(f"results_runs: {RESULTS / name} was trained {recorded} steps, the budget is now "
-                                 f"{steps}: move it under {RESULTS / 'old-budget'} (or restore the rate file)")
+            self.check_budget(name, steps)
             return
         run_dir = self.runs / name
         logf = self.logs / f"{name}.log"
@@ -192,12 +199,15 @@ class Pipeline:
         self.evaluate(name, run_dir, summary)
 
     def peer(self, name: str, policy: str, extra: list[str]) -> None:
+        steps = self.budget(name, lambda: self.steps_for(self.peer_seconds_per_step(name, policy, extra)))
         if self.unit_done(name):
+            if (RESULTS / name / "train.json").is_file():
+                self.check_budget(name, steps)
             return
-        steps = self.steps_for(self.peer_seconds_per_step(name, policy, extra))
         pdir = self.runs / "peers" / name
         if not (pdir / "peer_summary.json").exists():
             shutil.rmtree(pdir, ignore_errors=True)
+            shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
             run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--threads",
                                     "0", "--quiet", "--", *extra], self.logs / f"{name}.log")
         ps = json.loads((pdir / "peer_summary.json").read_text())
