@@ -312,8 +312,8 @@ def run_lk(args) -> None:
             f = lambda key, fmt=".3f": "/".join(format(x, fmt) for x in r[key])  # noqa: E731
             print(f"  {name:16s} {cam:8s} conv {f('converged')}  FBmed {f('fb_median')}  FB<1 {f('fb_below1')}  "
                   f"vis {f('visible')}  static {f('static_mean')} p95 {f('static_p95')} (n={f('static_n', 'd')})")
-    print(f"(c) real clips against a fine-step reference (LK chained through all 32 frames at 128², window 31), "
-          f"k=1/k=2: distance to it (px): mean | median | p90 | fraction of its points visible (its points)")
+    print("(c) real clips against a fine-step reference (LK chained through all 32 frames at 128², window 31), "
+          "k=1/k=2: distance to it (px): mean | median | p90 | fraction of its points visible (its points)")
     ref = None
     for name, upd in variants:
         r, ref = lk_dense_reference(base.model_copy(update=upd), dense, ref=ref)
@@ -428,7 +428,7 @@ def run_features(args) -> None:
         yy, xx = np.meshgrid(ctr, ctr, indexing="ij")
         pts = np.stack([xx.ravel(), yy.ravel()], -1)
         nn = _cos_nn(b, a).numpy()
-        hit, near, hit_t, n_t = [], [], [], 0
+        hit, near, hit_t = [], [], []
         std = raw_features(f0, cell).std(-1).numpy()  # texture of each original cell
         for i, m in enumerate(ms):
             inv = np.linalg.inv(np.vstack([m, [0, 0, 1]]))[:2]
