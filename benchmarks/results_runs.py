@@ -9,7 +9,8 @@ table needs (per-episode results, the training summary) into ``benchmarks/result
 is committed. A unit whose results are there is skipped, so a later session (a fresh machine, no
 checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
-variants, the other seeds of both presets, then the MT-WAM ablations (``ABLATIONS``), seed by seed.
+variants, the other seeds of both presets, ACT's other seeds, the MT-WAM ablations (``ABLATIONS``) at
+seed 0, Diffusion Policy's other seeds, then the ablations' other seeds.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -198,8 +199,10 @@ class Pipeline:
                                                  for k in tail[-1] if k.startswith("loss")}}
         self.evaluate(name, run_dir, summary)
 
-    def peer(self, name: str, policy: str, extra: list[str]) -> None:
-        steps = self.budget(name, lambda: self.steps_for(self.peer_seconds_per_step(name, policy, extra)))
+    def peer(self, base: str, policy: str, extra: list[str], seed: int = 0) -> None:
+        """Peer unit ``base`` (seed 0, lerobot seed 1000: the first unit's name) or ``base-s<seed>``."""
+        name = base if seed == 0 else f"{base}-s{seed}"
+        steps = self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, policy, extra)))
         if self.unit_done(name):
             if (RESULTS / name / "train.json").is_file():
                 self.check_budget(name, steps)
@@ -208,13 +211,13 @@ class Pipeline:
         if not (pdir / "peer_summary.json").exists():
             shutil.rmtree(pdir, ignore_errors=True)
             shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
-            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--threads",
-                                    "0", "--quiet", "--", *extra], self.logs / f"{name}.log")
+            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--seed",
+                                    str(1000 + seed), "--threads", "0", "--quiet", "--", *extra], self.logs / f"{name}.log")
         ps = json.loads((pdir / "peer_summary.json").read_text())
         out = subprocess.run(self.train_peers + ["check", str(pdir), "--dataset-root", self.heldout, "--threads", "2"],
                              capture_output=True, text=True, check=True, cwd=ROOT).stdout
         check = json.loads(out[out.index("{"):])
-        summary = {"policy": policy, "extra_flags": extra, "steps": steps, "batch_size": ps["batch_size"],
+        summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "batch_size": ps["batch_size"],
                    "wall_s": ps["wall_s"], "learnable_params": ps["learnable_params"], "final_loss": ps["final_loss"],
                    "heldout_open_loop": {k: check[k] for k in ("mae", "mae_mean_action", "mae_zero_action", "frames")}}
         if check["mae"] >= check["mae_mean_action"]:
@@ -263,7 +266,15 @@ class Pipeline:
         for s in rest:
             self.wam("mt-wam", s)
             self.wam("fast-wam", s)
-        for s in self.seeds:
+        for s in rest:  # ACT's spread across training seeds: the WAMs-vs-ACT question turns on it
+            self.peer("act", "act", [], seed=s)
+        for preset in ABLATIONS:
+            self.wam(preset, first)
+        dp = next((n for n in DIFFUSION_VARIANTS if (RESULTS / n / "episodes.jsonl").is_file()), None)
+        for s in rest:
+            if dp:
+                self.peer(dp, "diffusion", DIFFUSION_VARIANTS[dp], seed=s)
+        for s in rest:
             for preset in ABLATIONS:
                 self.wam(preset, s)
 
