@@ -10,7 +10,9 @@ suite extending it (same dir). The table lists, per policy: clean success per ta
 (all clean episodes, with a 95 % Wilson interval), each perturbation axis (levels pooled) and all
 perturbed cells, with the episode counts; paired comparisons of every two policies over the
 episodes both ran (exact McNemar test on the discordant pairs), and with ``--by-axis A,B`` the
-same per perturbation axis and level; the eval cost.
+same per perturbation axis and level, and (for policies with several runs) each run's success and
+an exact permutation test over runs, the seed-to-seed spread the episode pairing leaves out; the
+eval cost.
 """
 
 from __future__ import annotations
@@ -61,6 +63,58 @@ def mcnemar_p(b: int, c: int) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(0, min(b, c) + 1)) / 2 ** n
     return min(1.0, 2 * tail)
+
+
+def permutation_p(xa: list[float], xb: list[float]) -> float:
+    """Two-sided exact permutation test of mean(xa) − mean(xb), runs (training seeds) as the unit:
+    the share of all splits of the pooled runs into groups of len(xa) and len(xb) whose mean
+    difference is at least the observed one. With 3 runs against 3 there are 20 splits, so the
+    smallest p it can give is 0.1."""
+    pooled, k = xa + xb, len(xa)
+    obs = abs(sum(xa) / k - sum(xb) / len(xb))
+    splits = list(itertools.combinations(range(len(pooled)), k))
+    hits = 0
+    for sel in splits:
+        a = [pooled[i] for i in sel]
+        b = [pooled[i] for i in range(len(pooled)) if i not in sel]
+        hits += abs(sum(a) / k - sum(b) / len(b)) >= obs - 1e-12
+    return hits / len(splits)
+
+
+def per_run(rows: list[dict], keep) -> list[float]:
+    """Success rate of each run (training seed) over the episodes ``keep`` selects."""
+    runs = sorted({r["run"] for r in rows})
+    out = []
+    for i in runs:
+        sel = [r for r in rows if r["run"] == i and keep(r)]
+        out.append(sum(r["success"] for r in sel) / len(sel) if sel else float("nan"))
+    return out
+
+
+def per_seed(data: dict[str, list[dict]], pairs: list[tuple[str, str]]) -> list[str]:
+    """Each run's clean and perturbed success, and for each pair of policies with ≥ 2 runs each a
+    permutation test over runs: the seed-to-seed spread, which the paired episode test leaves out."""
+    clean, pert = (lambda r: r["cell"] == "clean"), (lambda r: r["cell"] != "clean")
+    multi = [n for n, rows in data.items() if len({r["run"] for r in rows}) > 1]
+    if not multi:
+        return []
+    pc = lambda xs: " / ".join(f"{100 * x:.0f}" for x in xs)  # noqa: E731
+    lines = ["", "### Per training seed (success % of each run)", "",
+             "| policy | runs | clean | all perturbed | perturbed mean |", "|---|---|---|---|---|"]
+    for n in multi:
+        c, p = per_run(data[n], clean), per_run(data[n], pert)
+        lines.append(f"| {n} | {len(c)} | {pc(c)} | {pc(p)} | {100 * sum(p) / len(p):.1f} |")
+    tests = [(a, b) for a, b in pairs if a in multi and b in multi]
+    if tests:
+        lines += ["", "### Across training seeds (runs as the unit; exact permutation test)", "",
+                  "| A | B | runs | clean A − B (points) | p | perturbed A − B (points) | p |", "|---|---|---|---|---|---|---|"]
+        for a, b in tests:
+            row = [a, b, f"{len(per_run(data[a], clean))} vs {len(per_run(data[b], clean))}"]
+            for keep in (clean, pert):
+                xa, xb = per_run(data[a], keep), per_run(data[b], keep)
+                row += [f"{100 * (sum(xa) / len(xa) - sum(xb) / len(xb)):+.1f}", f"{permutation_p(xa, xb):.2f}"]
+            lines.append("| " + " | ".join(row) + " |")
+    return lines
 
 
 def episodes(d: Path) -> list[dict]:
@@ -138,6 +192,7 @@ def table(named: dict[str, list[Path]], by_axis: list[tuple[str, str]] = ()) -> 
         lines.append(f"| {na} | {nb} | {n} | {b} | {c} | {mcnemar_p(b, c):.3f} |")
     for a, b in by_axis:
         lines += per_axis(data, a, b)
+    lines += per_seed(data, list(by_axis))
     lines += ["", "### Eval cost", "", "| policy | episodes | mean steps | mean act ms | mean replan ms |",
               "|---|---|---|---|---|"]
     for n, rows in data.items():
