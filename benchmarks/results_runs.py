@@ -9,8 +9,8 @@ table needs (per-episode results, the training summary) into ``benchmarks/result
 is committed. A unit whose results are there is skipped, so a later session (a fresh machine, no
 checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
-variants, the other seeds of both presets, ACT's other seeds, the MT-WAM ablations (``ABLATIONS``) at
-seed 0, Diffusion Policy's other seeds, then the ablations' other seeds.
+variants, the other seeds of both presets, ACT's other seeds, Diffusion Policy's other seeds, the
+MT-WAM ablations (``ABLATIONS``) at seed 0, then the ablations' other seeds.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -268,12 +268,12 @@ class Pipeline:
             self.wam("fast-wam", s)
         for s in rest:  # ACT's spread across training seeds: the WAMs-vs-ACT question turns on it
             self.peer("act", "act", [], seed=s)
-        for preset in ABLATIONS:
-            self.wam(preset, first)
         dp = next((n for n in DIFFUSION_VARIANTS if (RESULTS / n / "episodes.jsonl").is_file()), None)
-        for s in rest:
+        for s in rest:  # the strongest peer's spread, before the ablations: the headline turns on it too
             if dp:
                 self.peer(dp, "diffusion", DIFFUSION_VARIANTS[dp], seed=s)
+        for preset in ABLATIONS:
+            self.wam(preset, first)
         for s in rest:
             for preset in ABLATIONS:
                 self.wam(preset, s)
