@@ -56,3 +56,27 @@ def test_table_pairs_run_i_with_run_i_and_tests_across_seeds(tmp_path):
 def test_one_run_policies_get_no_seed_table(tmp_path):
     text = rt.table({"A": [_unit(tmp_path / "a", [1], [1])], "B": [_unit(tmp_path / "b", [0], [0])]}, [("A", "B")])
     assert "Per training seed" not in text and "| A | B | 2 | 2 | 0 |" in text
+
+
+def test_units_pool_by_policy_in_seed_order(tmp_path):
+    spec_u = importlib.util.spec_from_file_location("results_units", ROOT / "benchmarks" / "results_units.py")
+    ru = importlib.util.module_from_spec(spec_u)
+    spec_u.loader.exec_module(ru)
+    for name, train in [("act-s2", {"steps": 920, "batch_size": 16, "final_loss": 0.3, "date": "d",
+                                    "heldout_open_loop": {"mae": 0.13, "mae_mean_action": 0.51}}),
+                        ("act", {"steps": 920, "batch_size": 16, "final_loss": 0.4, "date": "d",
+                                 "heldout_open_loop": {"mae": 0.14, "mae_mean_action": 0.51}}),
+                        ("fast-wam-s0", {"steps": 1070, "batch_size": 16, "wall_s": 432.0, "date": "d",
+                                         "final_losses_mean_last_50": {"loss": 1.5, "loss/video": 1.44, "loss/action": 0.083}}),
+                        ("old-budget/act", {"steps": 380, "batch_size": 16})]:
+        _unit(tmp_path / name, [1, 0], [1, 0, 0, 0])
+        (tmp_path / name / "train.json").write_text(json.dumps(train))
+    (tmp_path / "mt-wam-s1").mkdir()  # no episodes.jsonl: not a unit yet
+    groups = ru.units(tmp_path)
+    assert groups == {"fast-wam": ["fast-wam-s0"], "act": ["act", "act-s2"]}
+    assert ru.row(tmp_path, "fast-wam-s0") == ("| `fast-wam-s0` | d | 1070 × 16 (432 s) | video 1.44, action 0.083 | "
+                                               "50 % (1/2) clean, 25 % (1/4) perturbed |")
+    assert "MAE 0.130 (mean action 0.510)" in ru.row(tmp_path, "act-s2")
+    args = ru.table_args(tmp_path, groups)
+    assert args[:2] == [f"fast-wam={tmp_path}/fast-wam-s0", f"act={tmp_path}/act,{tmp_path}/act-s2"]
+    assert args[2:] == ["--by-axis", "fast-wam,act"]
