@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ORDER = ["expert", "mt-wam", "fast-wam", "act", "diffusion-sample", "diffusion-eps", "mt-wam-no-features",
          "mt-wam-actions-read-features", "mt-wam-branch-m5", "mt-wam-branch-m20"]
 BY_AXIS = [("mt-wam", "fast-wam"), ("fast-wam", "act"), ("mt-wam", "act"), ("mt-wam", "diffusion-sample"),
-           ("fast-wam", "diffusion-sample")]
+           ("fast-wam", "diffusion-sample")] + [("mt-wam", a) for a in ORDER[6:]]  # each ablation against mt-wam
 
 
 def policy_of(unit: str) -> str:
