@@ -109,11 +109,11 @@ def per_seed(data: dict[str, list[dict]], pairs: list[tuple[str, str]]) -> list[
         lines += ["", "### Across training seeds (runs as the unit; exact permutation test)", "",
                   "| A | B | runs | clean A − B (points) | p | perturbed A − B (points) | p |", "|---|---|---|---|---|---|---|"]
         for a, b in tests:
-            row = [a, b, f"{len(per_run(data[a], clean))} vs {len(per_run(data[b], clean))}"]
+            cells = []
             for keep in (clean, pert):
                 xa, xb = per_run(data[a], keep), per_run(data[b], keep)
-                row += [f"{100 * (sum(xa) / len(xa) - sum(xb) / len(xb)):+.1f}", f"{permutation_p(xa, xb):.2f}"]
-            lines.append("| " + " | ".join(row) + " |")
+                cells += [f"{100 * (sum(xa) / len(xa) - sum(xb) / len(xb)):+.1f}", f"{permutation_p(xa, xb):.2f}"]
+            lines.append(f"| {a} | {b} | {len(xa)} vs {len(xb)} | " + " | ".join(cells) + " |")
     return lines
 
 

@@ -19,12 +19,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from results_runs import ABLATIONS, DIFFUSION_VARIANTS  # noqa: E402
+from results_table import _rate, episodes  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
-# table order; a policy not named here comes after, alphabetically
-ORDER = ["expert", "mt-wam", "fast-wam", "act", "diffusion-sample", "diffusion-eps", "mt-wam-no-features",
-         "mt-wam-actions-read-features", "mt-wam-branch-m5", "mt-wam-branch-m20"]
+# table order (the pipeline's policies); a policy not named here comes after, alphabetically
+ORDER = ["expert", "mt-wam", "fast-wam", "act", *DIFFUSION_VARIANTS, *ABLATIONS]
 BY_AXIS = [("mt-wam", "fast-wam"), ("fast-wam", "act"), ("mt-wam", "act"), ("mt-wam", "diffusion-sample"),
-           ("fast-wam", "diffusion-sample")] + [("mt-wam", a) for a in ORDER[6:]]  # each ablation against mt-wam
+           ("fast-wam", "diffusion-sample")] + [("mt-wam", a) for a in ABLATIONS]
 
 
 def policy_of(unit: str) -> str:
@@ -47,19 +51,14 @@ def units(results: Path) -> dict[str, list[str]]:
     return {p: groups[p] for p in sorted(groups, key=rank)}
 
 
-def _share(rows: list[dict]) -> str:
-    k = sum(r["success"] for r in rows)
-    return f"{100 * k / len(rows):.0f} % ({k}/{len(rows)})" if rows else "–"
-
-
 def row(results: Path, unit: str) -> str:
     """One markdown row: unit, date, steps × batch (wall-clock), final losses or the peer's check, eval."""
     t = json.loads((results / unit / "train.json").read_text())
-    eps = [json.loads(x) for x in (results / unit / "episodes.jsonl").read_text().splitlines() if x.strip()]
+    eps = episodes(results / unit)
     clean = [e for e in eps if e["cell"] == "clean"]
     pert = [e for e in eps if e["cell"] != "clean"]
     minutes = f"{t['eval_s'] / 60:.0f} min: " if t.get("eval_s") else ""
-    ev = f"{minutes}{_share(clean)} clean, {_share(pert)} perturbed"
+    ev = f"{minutes}{_rate(clean)} clean, {_rate(pert)} perturbed"
     if "steps" not in t:
         return f"| `{unit}` | {t.get('policy', '–')} | – | – | {ev} |"
     steps = f"{t['steps']} × {t['batch_size']}" + (f" ({t['wall_s']:.0f} s)" if t.get("wall_s") else "")
