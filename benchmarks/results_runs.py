@@ -10,7 +10,8 @@ is committed. A unit whose results are there is skipped, so a later session (a f
 checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` pools whatever units
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
 variants, the other seeds of both presets, ACT's other seeds, Diffusion Policy's other seeds, the
-MT-WAM ablations (``ABLATIONS``) at seed 0, then the ablations' other seeds.
+MT-WAM ablations (``ABLATIONS``) at seed 0, then each ablation's other seeds, one ablation at a
+time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done).
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -55,7 +56,7 @@ MT_STEPS = 800
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
 RATE_FILES = ("train_rates.json", "peer_rates.json")
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
-# MT-WAM ablations, after both presets' seeds: seed 0 of each, then the other seeds. The depth sweep's
+# MT-WAM ablations, after both presets' seeds: seed 0 of each, then each one's other seeds in turn. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
 ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5", "mt-wam-branch-m20"]
 
@@ -274,8 +275,8 @@ class Pipeline:
                 self.peer(dp, "diffusion", DIFFUSION_VARIANTS[dp], seed=s)
         for preset in ABLATIONS:
             self.wam(preset, first)
-        for s in rest:
-            for preset in ABLATIONS:
+        for preset in ABLATIONS:
+            for s in rest:
                 self.wam(preset, s)
 
 
