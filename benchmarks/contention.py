@@ -1,15 +1,28 @@
-"""Training under CPU contention: step time of the CPU-default ``mt-wam`` training step alone,
-beside one and beside three other torch jobs that use their default threads, for wamkit's
-thread policy and for torch's defaults, in one run.
+"""Every phase under CPU contention: the CPU default's codec fit, teacher pass, training step and
+evaluation tick, alone and beside one and three other torch jobs, with wamkit's thread policy and
+with torch's defaults, side by side in one run.
 
-    .venv/bin/python benchmarks/contention.py [--steps 6] [--others 0 1 3]
+    .venv/bin/python benchmarks/contention.py [--phases fit teachers train eval] [--others 0 1 3] [--seconds 20]
 
-Each measurement is a fresh process (the OpenMP settings are read when libgomp loads) running
-forward + backward + AdamW on one batch of 8 (model only: the data pipeline is not what
-contends). The other jobs are plain ``python -c`` loops of 384² matmuls with torch's default
-threads and spin settings, started before the measured process. Reported: the median step over
-``--steps`` timed steps after two warm-up steps, and the slowdown against the same variant alone
-and against the torch default alone (fair sharing of the cores beside one job would be 2×).
+Each measurement is a fresh process (OpenMP reads its settings when libgomp loads) that runs one
+phase's real loop for ``--seconds`` after a warm-up and reports the median time per unit:
+
+* ``fit``: a ``conv-vae`` fit step (the CPU default's codec: batch 32 of 32×32 crops, AdamW) on
+  windows of the demo dataset (``make demo`` builds it; random frames of its shape otherwise);
+* ``teachers``: mt-wam's two offline teachers (LK tracks on an 8×8 grid, EfficientNet-Lite0
+  features) on a batch of 16 clips × 2 cameras, as the first training epoch runs them;
+* ``train``: the CPU-default ``mt-wam`` training step (model only, batch 8, AdamW);
+* ``eval``: one lockstep tick of 8 episodes: a batch-8 cached re-plan of ``fast-wam`` (16 actions,
+  10 denoising steps) and the 8 Meta-World steps of each episode that follow it (lazy
+  observations: the cameras render for the re-plan only).
+
+The policy variant is what the ``wamkit`` command does: the spin bound before torch loads, threads
+from the available cores, and the adaptive governor stepped by the phase's loop
+(:class:`wamkit.runtime.progress.PhaseProgress`; training: the trainer's own call). The other jobs
+are plain ``python -c`` loops of 384² matmuls with torch's default threads and spin, started before
+the measured process. Reported: ms per unit, × its own alone time, and beside three against the
+proportional share: four jobs that each want every core get a quarter of the machine each, so
+4× the alone time is fair; the goal is ≤ 3× beside one and ≤ 1.5 × that share beside three.
 """
 
 from __future__ import annotations
@@ -25,71 +38,199 @@ from pathlib import Path
 
 HOG = "import torch\na = torch.randn(384, 384)\nwhile True:\n    a = (a @ a).tanh()\n"
 CLEAN = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
-# variant -> (environment additions, intra-op threads or None for the policy's choice)
-VARIANTS = {
-    "torch default (2 threads, default spin)": ({}, 0),
-    "wamkit policy (train.threads: 0)": ({"WAMKIT_POLICY": "1"}, None),
-    "1 thread, default spin": ({}, 1),
-    "2 threads, OMP_WAIT_POLICY=passive": ({"OMP_WAIT_POLICY": "PASSIVE"}, 0),
-}
+VARIANTS = ("torch default", "wamkit policy")
+PHASES = ("fit", "teachers", "train", "eval")
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def child(steps: int, threads: int | None, policy: bool) -> None:
+class _Timer:
+    """Progress sink that records the time of each update (and paces, when given a governor)."""
+
+    def __init__(self, inner=None) -> None:
+        self.inner, self.times, self.t = inner, [], time.perf_counter()
+
+    def update(self, n: int = 1, **info) -> None:
+        now = time.perf_counter()
+        self.times.append((now - self.t) / n)
+        self.t = now
+        if self.inner is not None:
+            self.inner.update(n, **info)
+
+    def close(self) -> None:
+        if self.inner is not None:
+            self.inner.close()
+
+
+def _loop(unit, seconds: float, progress) -> None:
+    """Run ``unit()`` for 2 warm-up calls, then for ``seconds`` (at least 4 calls)."""
+    for _ in range(2):
+        unit()
+    progress.t = time.perf_counter()
+    t0, n = time.perf_counter(), 0
+    while n < 4 or time.perf_counter() - t0 < seconds:
+        unit()
+        progress.update(1)
+        n += 1
+
+
+def _fit(progress, seconds: float) -> None:
+    import torch
+
+    from wamkit.components.codecs.conv_vae import ConvVAE, fit_conv_vae
+    from wamkit.core.config.presets import resolve
+
+    cfg = resolve("mt-wam").model.latent_codec
+    try:
+        from wamkit.runtime.codec_cache import collect_windows
+        from wamkit.runtime.train.pipeline import open_dataset
+
+        full = resolve("mt-wam")
+        ds, _ = open_dataset(full, log=lambda m: None)
+        video, _ = collect_windows(ds, cfg.fit.model_copy(update={"windows": 64}))
+    except Exception:  # no demo dataset here: frames of its shape
+        video = torch.rand(64, 3, 17, 64, 128) * 2 - 1
+    assert isinstance(cfg, ConvVAE.Config)
+    steps = 10_000  # the loop is stopped by time: a huge schedule, only its first steps run
+    t0 = time.perf_counter()
+
+    class Stop(Exception):
+        pass
+
+    class Timed(_Timer):
+        def update(self, n=1, **info):
+            super().update(n, **info)
+            if len(self.times) > 2 and time.perf_counter() - t0 > seconds + 5:
+                raise Stop
+
+    timer = Timed(progress.inner)
+    try:
+        fit_conv_vae(cfg.model_copy(update={"fit": cfg.fit.model_copy(update={"steps": steps})}), video,
+                     log=lambda m: None, progress=timer)
+    except Stop:
+        pass
+    progress.times = timer.times[2:]
+
+
+def _teachers(progress, seconds: float) -> None:
+    import torch
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.core.interfaces import BuildContext
+    from wamkit.core.plan import follow_geometry, make_plan
+    from wamkit.core.registry import registry
+
+    cfg = resolve("mt-wam")
+    plan = make_plan(cfg)
+    cfg = follow_geometry(cfg, plan.geometry)
+    ctx = BuildContext(dims=cfg.model.dims, geometry=plan.geometry)
+    teachers = [registry().get("teacher", t.type).build(t, ctx).freeze() for t in cfg.model.teachers.values()]
+    g = torch.Generator().manual_seed(0)
+    frames = (torch.rand(32, 3, 3, 64, 64, generator=g) * 255).round() / 255  # 16 clips x 2 cameras, 1 + P frames
+
+    def unit():
+        with torch.no_grad():
+            for t in teachers:
+                t.extract(frames)
+
+    _loop(unit, seconds, progress)
+
+
+def _train(progress, seconds: float) -> None:
+    import torch
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from model_helpers import tiny_batch
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.wam import WorldActionModel
+
+    torch.manual_seed(0)
+    model = WorldActionModel(resolve("mt-wam", sets=["model.backbone.init=random", "model.action_expert.init=random"]))
+    batch = tiny_batch(model, 8)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def unit():
+        loss, _ = model.losses(batch)
+        loss.backward()
+        opt.step()
+        opt.zero_grad()
+
+    _loop(unit, seconds, progress)
+
+
+def _eval(progress, seconds: float) -> None:
+    import numpy as np
+    import torch
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.eval.envs import MetaWorldEnv
+    from wamkit.runtime.wam import WorldActionModel
+
+    torch.manual_seed(0)
+    model = WorldActionModel(resolve("fast-wam", sets=["model.backbone.init=random",
+                                                       "model.action_expert.init=random"])).eval()
+    g = model.asm.geometry
+    d = model.config.model.dims
+    envs = [MetaWorldEnv("push-v3") for _ in range(8)]
+    obs = [e.reset(i) for i, e in enumerate(envs)]
+    ref = torch.randn(8, g.latent_channels, g.ref_frames, *g.grid)
+    text, proprio = torch.randn(8, 5, d.text_dim), torch.randn(8, g.proprio_dim)
+    rng = np.random.default_rng(0)
+
+    def unit():
+        for o in obs:  # what the policy reads at a re-plan
+            o["observation.images.corner"], o["observation.images.gripper"]
+        with torch.no_grad():
+            model.sample_actions(ref, text, proprio, steps=10)
+        for i, e in enumerate(envs):
+            for _ in range(8):
+                obs[i], _, done = e.step(rng.uniform(-1, 1, 4))
+            if done:
+                obs[i] = e.reset(i)
+
+    try:
+        _loop(unit, seconds, progress)
+    finally:
+        for e in envs:
+            e.close()
+
+
+def child(phase: str, policy: bool, seconds: float) -> None:
     if policy:
         from wamkit.runtime.threads import bound_spinning
 
         bound_spinning()  # what the wamkit command does before torch loads
     import torch
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from model_helpers import tiny_batch
+    from wamkit.runtime import threads
 
-    from wamkit.core.config.presets import resolve
-    from wamkit.runtime.threads import configure
-    from wamkit.runtime.wam import WorldActionModel
-
-    governor = None
+    inner = None
     if policy:
-        from wamkit.runtime.threads import ThreadGovernor
+        info, gov, _ = threads.apply_policy(0)  # threads from the cores, adaptive
+        from wamkit.runtime.progress import PhaseProgress
 
-        info = configure(threads)
-        governor = ThreadGovernor(info["threads"]) if threads is None else None  # train.threads: 0
+        inner = PhaseProgress(phase, 0, show=False)
     else:
-        if threads:
-            torch.set_num_threads(threads)
         info = {"threads": torch.get_num_threads(), "gomp_spincount": os.environ.get("GOMP_SPINCOUNT")}
-    torch.manual_seed(0)
-    model = WorldActionModel(resolve("mt-wam", sets=["model.backbone.init=random", "model.action_expert.init=random"]))
-    batch = tiny_batch(model, 8)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    times = []
-    for i in range(steps + 2):
-        t0 = time.perf_counter()
-        loss, _ = model.losses(batch)
-        loss.backward()
-        opt.step()
-        opt.zero_grad()
-        if governor is not None:
-            governor.step()  # where the trainer calls it: after each optimizer step
-        if i >= 2:
-            times.append(time.perf_counter() - t0)
-    if governor is not None:
-        info.update(threads=governor.threads, changes=governor.changes)
-    print(json.dumps({"step_s": statistics.median(times), **info}))
+    timer = _Timer(inner)
+    {"fit": _fit, "teachers": _teachers, "train": _train, "eval": _eval}[phase](timer, seconds)
+    gov = threads.governor()
+    out = {"unit_s": statistics.median(timer.times), "units": len(timer.times), "threads_start": info["threads"],
+           "threads_end": torch.get_num_threads(), "changes": gov.changes if gov else 0}
+    print(json.dumps(out))
 
 
-def measure(variant: str, others: int, steps: int) -> dict:
-    extra, threads = VARIANTS[variant]
+def measure(phase: str, variant: str, others: int, seconds: float) -> dict:
     hogs = [subprocess.Popen([sys.executable, "-c", HOG], env=CLEAN) for _ in range(others)]
     try:
         time.sleep(1.0 if others else 0)
-        args = [sys.executable, __file__, "--child", "--steps", str(steps)]
-        if threads is not None:
-            args += ["--threads", str(threads)]
-        if extra.get("WAMKIT_POLICY"):
-            args += ["--policy"]
-        env = {**CLEAN, **{k: v for k, v in extra.items() if k != "WAMKIT_POLICY"}}
-        out = subprocess.run(args, env=env, capture_output=True, text=True, check=True, timeout=1800)
+        args = [sys.executable, __file__, "--child", phase, "--seconds", str(seconds)]
+        if variant == "wamkit policy":
+            args.append("--policy")
+        env = {**CLEAN, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
+        out = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
+        if out.returncode != 0:
+            raise RuntimeError(f"{phase} / {variant} beside {others}: {out.stderr[-2000:]}")
         return json.loads(out.stdout.strip().splitlines()[-1])
     finally:
         for h in hogs:
@@ -98,33 +239,41 @@ def measure(variant: str, others: int, steps: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=6)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--phases", nargs="+", default=list(PHASES), choices=PHASES)
     ap.add_argument("--others", type=int, nargs="+", default=[0, 1, 3])
-    ap.add_argument("--child", action="store_true")
-    ap.add_argument("--threads", type=int)
+    ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per measurement (after warm-up)")
+    ap.add_argument("--child", choices=PHASES)
     ap.add_argument("--policy", action="store_true")
+    ap.add_argument("--json", type=Path)
     a = ap.parse_args()
     if a.child:
-        return child(a.steps, a.threads, a.policy)
-    rows = {}
-    for others in a.others:  # variants side by side at each load level
+        return child(a.child, a.policy, a.seconds)
+    cores = len(os.sched_getaffinity(0))
+    rows: dict = {}
+    for phase in a.phases:
+        for others in a.others:
+            for variant in VARIANTS:  # side by side at each load level
+                r = rows[phase, variant, others] = measure(phase, variant, others, a.seconds)
+                print(f"{phase:8s} {variant:14s} beside {others}: {r['unit_s'] * 1000:8.1f} ms/unit "
+                      f"(threads {r['threads_start']}->{r['threads_end']}, {r['units']} units)", flush=True)
+    print(f"\ncores: {cores}; x = against the same variant alone; share = the proportional share beside 3 "
+          f"(4 jobs of {cores} threads each on {cores} cores: 4x)")
+    print("| phase | variant | alone | beside 1 | beside 3 | beside 3 / share |")
+    print("|---|---|---|---|---|---|")
+    for phase in a.phases:
         for variant in VARIANTS:
-            rows[variant, others] = measure(variant, others, a.steps)
-            print(f"{variant:42s} beside {others}: {rows[variant, others]['step_s'] * 1000:7.0f} ms/step "
-                  f"(threads {rows[variant, others]['threads']}, GOMP_SPINCOUNT "
-                  f"{rows[variant, others].get('gomp_spincount') or 'unset'})", flush=True)
-    base = rows.get(("torch default (2 threads, default spin)", 0))
-    print(f"\ncores available: {os.cpu_count()} (affinity {len(os.sched_getaffinity(0))})")
-    print(f"{'variant':42s} " + " ".join(f"beside {o}: x alone / x default-alone" for o in a.others if o))
-    for variant in VARIANTS:
-        alone = rows.get((variant, 0))
-        cells = []
-        for o in a.others:
-            if o and alone and base:
-                r = rows[variant, o]["step_s"]
-                cells.append(f"{r / alone['step_s']:5.2f}x / {r / base['step_s']:5.2f}x".ljust(36))
-        print(f"{variant:42s} " + " ".join(cells))
+            alone = rows.get((phase, variant, 0))
+            cells = []
+            for o in (1, 3):
+                r = rows.get((phase, variant, o))
+                cells.append(f"{r['unit_s'] * 1000:.0f} ms ({r['unit_s'] / alone['unit_s']:.1f}x)" if r and alone else "")
+            r3 = rows.get((phase, variant, 3))
+            share = f"{r3['unit_s'] / alone['unit_s'] / 4:.2f}" if r3 and alone else ""
+            print(f"| {phase} | {variant} | {alone['unit_s'] * 1000:.0f} ms | {cells[0]} | {cells[1]} | {share} |"
+                  if alone else f"| {phase} | {variant} | | | | |")
+    if a.json:
+        a.json.write_text(json.dumps({f"{p}|{v}|{o}": r for (p, v, o), r in rows.items()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -109,11 +109,11 @@ def test_policy_inputs_equal_training_inputs(data, run):
 def test_perturbations_are_deterministic_and_restored():
     env = MetaWorldEnv("push-v3", image_size=SIZE)
     try:
-        clean = env.reset(11)
+        clean = dict(env.reset(11))  # dict(): every image rendered now, kept past the next reset
         for axis in AXES:
             env.perturbation = Perturbation(axis, 2)
-            a = env.reset(11)
-            b = env.reset(11)
+            a = dict(env.reset(11))
+            b = dict(env.reset(11))
             for k in a:
                 assert np.array_equal(a[k], b[k]) if k != "task" else a[k] == b[k], (axis, k)
             changed = [k for k in a if not (a[k] == clean[k] if k == "task" else np.array_equal(a[k], clean[k]))]
@@ -125,7 +125,7 @@ def test_perturbations_are_deterministic_and_restored():
             other = env.reset(12)
             assert not np.array_equal(other["observation.images.corner"], a["observation.images.corner"])
         env.perturbation = Perturbation()
-        again = env.reset(11)
+        again = dict(env.reset(11))
         for k in clean:
             assert (again[k] == clean[k]) if k == "task" else np.array_equal(again[k], clean[k]), k
     finally:
@@ -134,6 +134,100 @@ def test_perturbations_are_deterministic_and_restored():
         Perturbation("fog", 1)
     with pytest.raises(ValueError, match="level 7"):
         Perturbation.parse("camera-7")
+
+
+def test_a_camera_renders_when_read_and_a_frame_of_a_past_step_is_refused():
+    import pickle
+
+    from wamkit.runtime.eval.observation import LazyObservation, StaleObservation
+
+    env = MetaWorldEnv("push-v3", image_size=SIZE)
+    eager = MetaWorldEnv("push-v3", image_size=SIZE, lazy=False)
+    try:
+        obs, want = env.reset(3), eager.reset(3)
+        assert isinstance(obs, LazyObservation) and env.clock.renders == 0
+        assert list(obs) == list(want) and len(obs) == 5 and "observation.images.corner" in obs
+        assert obs.pending() == ["observation.images.corner", "observation.images.gripper"]
+        assert obs["observation.state"].shape == (4,) and env.clock.renders == 0  # state needs no render
+        assert np.array_equal(obs["observation.images.corner"], want["observation.images.corner"])
+        assert env.clock.renders == 1 and obs.pending() == ["observation.images.gripper"]
+        obs["observation.images.corner"]
+        assert env.clock.renders == 1  # rendered once, kept
+        plain = dict(obs)  # copying reads every image
+        assert type(plain) is dict and env.clock.renders == 2 and obs.pending() == []
+        assert np.array_equal(plain["observation.images.gripper"], want["observation.images.gripper"])
+        action = np.array([0.5, 0.0, 0.0, 0.0], dtype=np.float32)
+        unread, _, _ = env.step(action)
+        eager.step(action)
+        env.step(action)  # nobody read the previous step's images: nothing rendered
+        eager.step(action)
+        assert env.clock.renders == 2 and eager.clock.renders == 6
+        with pytest.raises(StaleObservation, match="before its env stepped"):
+            unread["observation.images.corner"]
+        assert unread["task"] == "push the puck to the goal"  # values known at the step stay readable
+        last, _, _ = env.step(action)
+        same, _, _ = eager.step(action)
+        env.close()  # the last observation is rendered on close, so it outlives its env
+        assert np.array_equal(last["observation.images.gripper"], same["observation.images.gripper"])
+        back = pickle.loads(pickle.dumps(last))
+        assert type(back) is dict and np.array_equal(back["observation.images.corner"], same["observation.images.corner"])
+    finally:
+        env.close()
+        eager.close()
+
+
+def _replay(policy, task, cell, episode, seed, max_steps, lazy):
+    from wamkit.runtime.eval.episode import run_episode
+
+    env = MetaWorldEnv(task, image_size=tuple(getattr(policy, "image_size", (64, 64))),
+                       perturbation=Perturbation.parse(cell), max_steps=max_steps, lazy=lazy)
+    try:
+        return run_episode(policy, env, task, cell, episode, seed, max_steps, False)[0]
+    finally:
+        env.close()
+
+
+def test_the_committed_expert_unit_replays_bit_for_bit():
+    """Episodes of ``benchmarks/results/expert`` (one per cell of the committed robustness suite),
+    run again with lazy observations: the same actions, steps and outcome as committed."""
+    from wamkit.runtime.eval.envs import ExpertPolicy
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "expert" / "episodes.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    tasks = sorted({r["task"] for r in rows})
+    chosen = {}
+    for r in sorted(rows, key=lambda r: (r["cell"], r["steps"])):  # the shortest, of a task chosen per cell
+        cells = sorted({x["cell"] for x in rows})
+        if r["cell"] not in chosen and r["task"] == tasks[cells.index(r["cell"]) % len(tasks)]:
+            chosen[r["cell"]] = r
+    assert len(chosen) == 15
+    from wamkit.runtime.eval.episode import run_episode
+
+    envs = {}  # one per task, set to each cell in turn (as the harness reuses them)
+    try:
+        for cell, r in chosen.items():
+            if r["task"] not in envs:
+                envs[r["task"]] = (ExpertPolicy(r["task"]), MetaWorldEnv(r["task"], image_size=(64, 64), max_steps=150))
+            policy, env = envs[r["task"]]
+            env.perturbation = Perturbation.parse(cell)
+            got, _ = run_episode(policy, env, r["task"], cell, r["episode"], r["seed"], 150, False)
+            assert got["renders"] == 0  # the expert reads the simulator's state only
+            assert (got["actions_sha1"], got["steps"], got["success"], got["instruction"]) == \
+                   (r["actions_sha1"], r["steps"], r["success"], r["instruction"]), (cell, r["task"], r["episode"])
+    finally:
+        for _, env in envs.values():
+            env.close()
+
+
+def test_lazy_observations_give_a_wam_the_episodes_of_rendering_every_step(run):
+    """Bit-identical rollouts of a trained policy in the cells whose images differ (pixel noise
+    drawn per step, cameras, lighting), lazily and rendering after every step."""
+    policy = WamPolicy(run, replan=4)
+    for cell in ("clean", "noise-3", "camera-3", "lighting-1"):
+        lazy = _replay(policy, "push-v3", cell, 0, 77, 14, lazy=True)
+        eager = _replay(policy, "push-v3", cell, 0, 77, 14, lazy=False)
+        assert lazy["actions_sha1"] == eager["actions_sha1"] and lazy["steps"] == eager["steps"] == 14, cell
+        assert lazy["renders"] == 2 * 4 and eager["renders"] == 2 * 15  # re-plans at 0, 4, 8, 12; every step
 
 
 def test_policy_replans_every_k_steps_and_ensembles(run):

@@ -49,6 +49,29 @@ def test_the_scripted_pusher_moves_the_block_onto_the_target_better_than_chance(
     assert np.mean(final["pusher"]) > np.mean(final["random"]) + 0.2, final
 
 
+def test_lazy_pusht_observations_are_gym_pushts_own_frames():
+    """The eval env renders the top camera only when read, and what it renders is the ``pixels``
+    observation gym-pusht itself gives for the same state."""
+    from wamkit.runtime.eval.envs import PushTEnv
+    from wamkit.runtime.sim.pusht import ScriptedPusher, make_gym_env
+
+    env, ref = PushTEnv(image_size=(32, 32)), make_gym_env((32, 32))
+    pusher = ScriptedPusher()
+    try:
+        obs, (raw, _) = env.reset(4), ref.reset(seed=4)
+        for t in range(12):
+            if t % 4 == 0:  # read at re-plans only
+                assert np.array_equal(obs["observation.images.top"], raw["pixels"]), t
+            assert np.array_equal(obs["observation.state"], np.asarray(raw["agent_pos"], dtype=np.float32)), t
+            action = pusher.act(obs)
+            obs, _, _ = env.step(action)
+            raw, *_ = ref.step(np.clip(np.asarray(action, dtype=np.float64), 0.0, 512.0))
+        assert env.clock.renders == 3
+    finally:
+        env.close()
+        ref.close()
+
+
 def test_the_documented_pusht_path_records_trains_and_evaluates_in_both_evaluators(tmp_path, capsys, monkeypatch):
     from test_doc_commands import worked_example
 

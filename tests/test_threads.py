@@ -54,3 +54,20 @@ def test_a_fixed_thread_count_or_one_core_disables_the_governor():
     assert not ThreadGovernor(1, sample=lambda: (0.0, 0)).enabled
     assert not ThreadGovernor(4, sample=lambda: (0.0, None)).enabled  # no schedstat: nothing to judge by
 
+
+
+def test_the_installed_wamkit_command_bounds_spinning_before_torch_loads():
+    """The console script users run (not ``python -m wamkit``) sets the spin bound first, from a
+    plain environment; a value the user set is kept."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("wamkit")
+    plain = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
+    out = subprocess.run([str(exe), "info"], env=plain, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "OpenMP spinning: GOMP_SPINCOUNT=100000 (set by wamkit before torch loaded)" in out.stdout
+    mine = subprocess.run([str(exe), "info"], env={**plain, "GOMP_SPINCOUNT": "5"}, capture_output=True, text=True,
+                          timeout=300)
+    assert "OpenMP spinning: GOMP_SPINCOUNT=5 (the environment's)" in mine.stdout

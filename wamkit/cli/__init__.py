@@ -147,8 +147,10 @@ def _message(exc: BaseException) -> str:
     return last.split(f"{name}: ", 1)[1] + " (in a data-loader worker)" if f"{name}: " in last else last
 
 
-def entry() -> None:  # pragma: no cover
+def entry() -> None:
+    """The ``wamkit`` console script (``pyproject.toml``): the thread policy's OpenMP spin bound
+    first, before anything imports torch (libgomp reads its settings once, when it loads)."""
     from wamkit.runtime.threads import bound_spinning
 
-    bound_spinning()  # before torch loads: libgomp reads its settings once
+    bound_spinning()
     raise SystemExit(main())

@@ -158,6 +158,9 @@ def _info_run(args: argparse.Namespace) -> int:
     cuda = torch.cuda.is_available()
     device = torch.cuda.get_device_name(0) if cuda else "cpu"
     print(f"torch device: {device} (cuda available: {cuda}, threads: {torch.get_num_threads()})")
+    from wamkit.runtime.threads import available_cores, spin_setting
+
+    print(f"cores available: {available_cores()}; OpenMP spinning: {spin_setting()}")
     reg = registry()
     print("plugins: " + ", ".join(f"{n} {i.version}" for n, i in reg.plugins.items()))
     return EXIT_OK
@@ -292,6 +295,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compile", action="store_true", help="wamkit checkpoints: torch.compile the transformer blocks "
                                                           "(a C++ compiler on the CPU; tens of seconds per worker first)")
     p.add_argument("--device", default="cpu", help="torch device of the policy (default: cpu)")
+    p.add_argument("--render", default="lazy", choices=["lazy", "every-step"],
+                   help="lazy (default): a camera renders when the policy, a video or a perturbation reads it; "
+                        "every-step: after every step (the same episodes, slower)")
 
 
 def _eval_run(args: argparse.Namespace) -> int:
@@ -330,7 +336,8 @@ def _eval_run(args: argparse.Namespace) -> int:
             out = Path(args.checkpoint) / f"eval-{args.suite}"
         else:
             out = Path("runs") / "eval" / f"{Path(args.checkpoint).name or kind}-{args.suite}"
-        summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads, batch=args.batch)
+        summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads, batch=args.batch,
+                           render=args.render)
     except (EvalError, PolicyError, ValueError) as exc:
         print(f"wamkit eval: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -45,6 +45,9 @@ def _codec_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_USAGE
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    from wamkit.runtime.threads import apply_policy
+
+    log(apply_policy(cfg.train.threads)[2])  # the fit follows the training's thread policy
     ds, _ = open_dataset(cfg, log=log)
     path, report = fitted_codec(cfg, ds, log, force=args.force)
     if args.out:

@@ -21,16 +21,16 @@ import torch
 
 from wamkit.core.cache import TensorCache, fingerprint
 from wamkit.core.io import write_text_atomic
+from wamkit.core.progress import Progress
 from wamkit.core.registry import registry
 from wamkit.runtime.data.fingerprint import dataset_fingerprint
 
 FIT_VERSION = 1
 
 
-def collect_windows(dataset: Any, fit: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    """``fit.windows`` training windows spread evenly over the episodes that are not held out,
-    and up to 64 windows of the held-out episodes (every ``fit.holdout_every``-th), as
-    ``[N, 3, T, H, W]``."""
+def window_indices(dataset: Any, fit: Any) -> tuple[list[int], list[int]]:
+    """Indices of ``fit.windows`` training windows spread evenly over the episodes that are not
+    held out, and of up to 64 windows of the held-out episodes (every ``fit.holdout_every``-th)."""
     episodes = dataset.window_episodes()                                    # [N] episode of each window
     uniq = np.unique(episodes)
     held = set(uniq[fit.holdout_every - 1::fit.holdout_every].tolist()) if len(uniq) >= fit.holdout_every else set()
@@ -42,12 +42,25 @@ def collect_windows(dataset: Any, fit: Any) -> tuple[torch.Tensor, torch.Tensor]
             return idx.tolist()
         return idx[np.linspace(0, len(idx) - 1, k).round().astype(int)].tolist()
 
+    return spread(train_idx, fit.windows), spread(hold_idx, 64)
+
+
+def collect_windows(dataset: Any, fit: Any, progress: Progress | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The windows of :func:`window_indices` as ``[N, 3, T, H, W]`` (training, held out);
+    ``progress`` is told of each window read."""
+    progress = progress or Progress()
+
     def load(idx: list[int]) -> torch.Tensor:
         if not idx:
             return torch.zeros(0)
-        return torch.stack([dataset[i]["video"] for i in idx])
+        out = []
+        for i in idx:
+            out.append(dataset[i]["video"])
+            progress.update(1)
+        return torch.stack(out)
 
-    return load(spread(train_idx, fit.windows)), load(spread(hold_idx, 64))
+    train, held = window_indices(dataset, fit)
+    return load(train), load(held)
 
 
 def ensure_codec(config: Any, dataset: Any, log: Callable[[str], None] = print) -> Any:
@@ -83,8 +96,12 @@ def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
         log(f"latent codec {lc.type!r}: fitted weights from the cache ({path})")
         return path, report
     log(f"latent codec {lc.type!r}: fitting on the training data ({lc.fit.steps} steps; cached afterwards)")
-    train, held = collect_windows(dataset, lc.fit)
-    codec, report = cls.fit(lc, train, log, held)
+    from wamkit.runtime.progress import PhaseProgress
+
+    with PhaseProgress("codec windows", sum(map(len, window_indices(dataset, lc.fit))), unit="window", log=log) as bar:
+        train, held = collect_windows(dataset, lc.fit, bar)
+    with PhaseProgress("codec fit", lc.fit.steps, log=log) as bar:
+        codec, report = cls.fit(lc, train, log, held, progress=bar)
     state = {k: v.detach().cpu().contiguous() for k, v in codec.state_dict().items()}
     cache.write(inputs, state)
     write_text_atomic(report_path, json.dumps(report, indent=1))

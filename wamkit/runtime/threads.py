@@ -27,13 +27,27 @@ from pathlib import Path
 from typing import Any
 
 SPINCOUNT = "100000"  # libgomp's default is 300000 (×1000 when OMP_WAIT_POLICY=active)
+_spin_source = "not bounded (torch's defaults)"
 
 
 def bound_spinning() -> None:
     """Bound how long idle OpenMP threads spin, unless the user chose (``GOMP_SPINCOUNT`` or
-    ``OMP_WAIT_POLICY`` set); has an effect only before torch is imported."""
-    if "torch" not in sys.modules and "OMP_WAIT_POLICY" not in os.environ:
-        os.environ.setdefault("GOMP_SPINCOUNT", SPINCOUNT)
+    ``OMP_WAIT_POLICY`` set); has an effect only before torch is imported. The ``wamkit`` command
+    (:func:`wamkit.cli.entry`), ``python -m wamkit`` and wamkit's child processes call it first."""
+    global _spin_source
+    if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        _spin_source = "the environment's"
+    elif "torch" in sys.modules:
+        _spin_source = "not bounded (torch was imported first)"
+    else:
+        os.environ["GOMP_SPINCOUNT"] = SPINCOUNT
+        _spin_source = "set by wamkit before torch loaded"
+
+
+def spin_setting() -> str:
+    """The OpenMP wait settings in effect and where they came from (for ``wamkit info`` and runs)."""
+    said = ", ".join(f"{k}={os.environ[k]}" for k in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY") if k in os.environ)
+    return f"{said or 'GOMP_SPINCOUNT unset'} ({_spin_source})"
 
 
 def _quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
@@ -77,7 +91,8 @@ def configure(threads: int | None = None) -> dict[str, Any]:
     if "cv2" in sys.modules:
         sys.modules["cv2"].setNumThreads(n)
     return {"threads": n, "cores": available_cores(), "interop_threads": torch.get_num_interop_threads(),
-            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"), "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")}
+            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"), "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+            "spin": _spin_source}
 
 
 def _runqueue_wait_ns() -> int | None:
@@ -142,13 +157,32 @@ class ThreadGovernor:
         return want
 
 
-def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
-    """The trainer's policy for ``train.threads`` (0: adaptive): what is in effect, the governor
-    (None when the count is fixed) and the line that says so."""
+_governor: ThreadGovernor | None = None
+
+
+def governor() -> ThreadGovernor | None:
+    """This process's thread governor (set by :func:`apply_policy` with adaptive threads), stepped
+    by every phase's loop: training, the codec fit, the teachers, evaluation
+    (:class:`wamkit.runtime.progress.PhaseProgress`); None when the threads are fixed."""
+    return _governor
+
+
+def apply_policy(threads: int = 0, setting: str = "train.threads") -> tuple[dict[str, Any], ThreadGovernor | None, str]:
+    """The policy for a process's main work: ``threads`` intra-op threads, or 0 for adaptive
+    (start at the available cores; the governor halves and restores them). Returns what is in
+    effect, the governor (None when fixed, also installed as :func:`governor`) and the line that
+    says so (``setting`` names the knob)."""
+    global _governor
     info = configure(threads or None)
-    governor = ThreadGovernor(info["threads"]) if not threads else None
-    mode = "adaptive" if governor is not None and governor.enabled else "fixed"
-    return info, governor, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; train.threads)"
+    gov = ThreadGovernor(info["threads"]) if not threads else None
+    _governor = gov if gov is not None and gov.enabled else None
+    mode = "adaptive" if _governor is not None else "fixed"
+    return info, gov, f"threads: {info['threads']} of {info['cores']} available cores ({mode}; {setting})"
+
+
+def trainer_threads(threads: int) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
+    """The trainer's policy for ``train.threads`` (0: adaptive): :func:`apply_policy`."""
+    return apply_policy(threads, "train.threads")
 
 
 def single_threaded() -> None:

@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from torch import nn
 
 from wamkit.core.interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
+from wamkit.core.progress import Progress
 from wamkit.core.weights import save_atomic
 
 
@@ -171,9 +172,9 @@ class ConvVAE(LatentCodec):
 
     @classmethod
     def fit(cls, config: "ConvVAE.Config", video: torch.Tensor, log: Callable[[str], None] = print,
-            holdout: torch.Tensor | None = None):
+            holdout: torch.Tensor | None = None, progress: Progress | None = None):
         """Train on windows ``video`` ``[N, 3, T, H, W]``; ``(codec, report)`` (see :func:`fit_conv_vae`)."""
-        return fit_conv_vae(config, video, log, holdout)
+        return fit_conv_vae(config, video, log, holdout, progress)
 
     def load_weights(self, path: Path) -> None:
         """Strict load of a weights file written by :func:`save_codec`."""
@@ -265,14 +266,16 @@ def _lr(step: int, total: int, warmup: int = 50) -> float:
 
 
 def fit_conv_vae(config: Any, video: torch.Tensor, log: Callable[[str], None] = print,
-                 holdout: torch.Tensor | None = None) -> tuple[Any, dict[str, float]]:
+                 holdout: torch.Tensor | None = None, progress: Progress | None = None) -> tuple[Any, dict[str, float]]:
     """Train a ``conv-vae`` on windows ``video`` ``[N, 3, T, H, W]`` in [-1, 1].
 
     Random ``crop × crop`` crops (offsets on the latent grid) of random frame groups; loss
     = MSE + ``kl_weight`` · KL (per value). Then the per-channel latent statistics are set
     from the posterior means of every group. Returns the frozen codec and a report
-    (training loss, PSNR on ``video`` and on ``holdout``, encode/decode windows per second)."""
+    (training loss, PSNR on ``video`` and on ``holdout``, encode/decode windows per second).
+    ``progress`` is told of every step (the runtime's shows a bar and paces the threads)."""
     fit = config.fit
+    progress = progress or Progress()
     torch.manual_seed(fit.seed)
     g = torch.Generator().manual_seed(fit.seed)
     codec = ConvVAE(config, untrained=True)
@@ -307,6 +310,7 @@ def fit_conv_vae(config: Any, video: torch.Tensor, log: Callable[[str], None] = 
         sched.step()
         m = mse.item()
         ema = m if ema is None else 0.98 * ema + 0.02 * m
+        progress.update(1, psnr=10 * math.log10(4 / max(ema, 1e-12)))
         if (step + 1) % max(1, fit.steps // 10) == 0 or step + 1 == fit.steps:
             log(f"codec fit {step + 1}/{fit.steps} | mse {ema:.5f} (psnr {10 * math.log10(4 / max(ema, 1e-12)):.2f} dB) | "
                 f"kl {kl.item():.3f} | {(step + 1) / (time.perf_counter() - t0):.1f} steps/s")

@@ -16,20 +16,25 @@ full 39-d observation) for oracle policies.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Sequence
 
 import numpy as np
 
+from wamkit.runtime.eval.observation import FrameClock, LazyObservation
 from wamkit.runtime.eval.perturb import Perturbation, SceneEditor
-from wamkit.runtime.sim.metaworld import TaskSim, quiet, task_text
+from wamkit.runtime.sim.metaworld import TaskSim, camera_key, quiet, task_text
 
 
 class MetaWorldEnv:
-    """One Meta-World v3 task rendered like the demo dataset, optionally perturbed."""
+    """One Meta-World v3 task rendered like the demo dataset, optionally perturbed.
+
+    Observations are :class:`~wamkit.runtime.eval.observation.LazyObservation`: a camera renders
+    when its image is first read (``lazy=False``: every camera after every step, as before)."""
 
     def __init__(self, task: str, image_size: Sequence[int] = (64, 64),
                  cameras: Sequence[str] = ("corner", "gripperPOV"),
-                 perturbation: Perturbation | None = None, max_steps: int = 200) -> None:
+                 perturbation: Perturbation | None = None, max_steps: int = 200, lazy: bool = True) -> None:
         with quiet():
             self.sim = TaskSim(task, 0, image_size, cameras, depth=False)
         self.task = task
@@ -37,19 +42,25 @@ class MetaWorldEnv:
         self.max_steps = max_steps
         self.editor = SceneEditor(self.sim.env, tuple(cameras))
         self.instruction = task_text(task)
+        self.image_shape = (*(int(x) for x in image_size), 3)
+        self.clock = FrameClock(lazy)
         self._rng = np.random.default_rng(0)
         self._t = 0
 
-    def _observation(self, obs: np.ndarray) -> dict[str, Any]:
-        out = self.sim.render()
-        for k, img in out.items():
-            out[k] = self.editor.image(self.perturbation, img, self._rng)
-        out["observation.state"] = np.asarray(obs[:4], dtype=np.float32)
-        out["observation.environment_state"] = np.asarray(obs, dtype=np.float32)
-        out["task"] = self.instruction
-        return out
+    def _render(self, cam: str, noise: np.ndarray | None) -> np.ndarray:
+        return self.editor.apply_noise(self.sim.render_camera(cam), noise)
+
+    def _observation(self, obs: np.ndarray) -> LazyObservation:
+        loaders = {}
+        for cam in self.sim.cameras:  # noise drawn per camera in camera order, rendered or not
+            noise = self.editor.noise(self.perturbation, self.image_shape, self._rng)
+            loaders[f"observation.images.{camera_key(cam)}"] = functools.partial(self._render, cam, noise)
+        ready = {"observation.state": np.asarray(obs[:4], dtype=np.float32),
+                 "observation.environment_state": np.asarray(obs, dtype=np.float32), "task": self.instruction}
+        return self.clock.observe(ready, loaders)
 
     def reset(self, seed: int) -> dict[str, Any]:
+        self.clock.advance()
         p = self.perturbation
         self._rng = p.rng(seed)
         sim = self.sim
@@ -66,6 +77,7 @@ class MetaWorldEnv:
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool, bool]:
         a = np.clip(np.asarray(action, dtype=np.float32).reshape(-1), -1.0, 1.0)
+        self.clock.advance()
         with quiet():
             obs, _, terminated, truncated, info = self.sim.env.step(a)
         self._t += 1
@@ -73,6 +85,7 @@ class MetaWorldEnv:
         return self._observation(obs), bool(info.get("success", 0.0)), done
 
     def close(self) -> None:
+        self.clock.close()  # the last observation stays readable
         self.sim.close()
 
 
@@ -107,8 +120,9 @@ class ExpertPolicy:
 
 
 def make_libero(task: str, image_size: Sequence[int] = (256, 256), cameras: Sequence[str] = (),
-                max_steps: int | None = None, perturbation: Perturbation | None = None):
-    """A LIBERO task named ``<suite>/<task id>`` (e.g. ``libero_spatial/0``) for the harness."""
+                max_steps: int | None = None, perturbation: Perturbation | None = None, lazy: bool = True):
+    """A LIBERO task named ``<suite>/<task id>`` (e.g. ``libero_spatial/0``) for the harness
+    (robosuite renders its cameras in every step: ``lazy`` is not used yet)."""
     from wamkit.runtime.eval.libero import make_libero_env
 
     suite, _, tid = task.partition("/")
@@ -122,10 +136,11 @@ class PushTEnv:
     rendered as the Push-T dataset (one ``top`` camera at ``image_size``)."""
 
     def __init__(self, task: str = "pusht", image_size: Sequence[int] | None = None, cameras: Sequence[str] = (),
-                 max_steps: int | None = None, perturbation: Perturbation | None = None) -> None:
+                 max_steps: int | None = None, perturbation: Perturbation | None = None, lazy: bool = True) -> None:
         from wamkit.runtime.sim.pusht import IMAGE_SIZE, MAX_STEPS, PushTSim
 
-        self.sim = PushTSim(image_size or IMAGE_SIZE, max_steps or MAX_STEPS)
+        self.sim = PushTSim(image_size or IMAGE_SIZE, max_steps or MAX_STEPS, lazy=lazy)
+        self.clock = self.sim.clock
         self.instruction = self.sim.instruction
         self.reward: float | None = None
         """gym-pusht's reward after the last step (coverage / 0.95, clipped to 1; lerobot's max_reward)."""
@@ -178,7 +193,7 @@ def check_tasks(env: str, tasks) -> None:
 
 
 ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero, "pusht": PushTEnv}
-"""Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps)``."""
+"""Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps, lazy)``."""
 LOCKSTEP_ENVS = frozenset({"metaworld", "pusht"})
 """Envs whose randomness is their own (seeded at each reset): several can run interleaved in
 one process (lockstep evaluation). LIBERO's robosuite seeds numpy's global generator."""

@@ -40,6 +40,8 @@ class _Rollout:
         self.job, self.env, self.name, self.record = job, env, policy_name, record
         self.t_start = time.perf_counter()
         ep, seed = job["episode"], job["seed"]
+        clock = getattr(env, "clock", None)  # a FrameClock (wamkit.runtime.eval.observation): renders counted
+        self.renders0 = clock.renders if clock is not None else 0
         self.obs = env.reset(seed, init_state=ep) if getattr(env, "episode_indexed", False) else env.reset(seed)
         self.cams = sorted(k for k in self.obs if k.startswith("observation.images."))
         self.frames: list[np.ndarray] = []
@@ -84,6 +86,9 @@ class _Rollout:
             rec["latency_ms"]["batch_mean"] = round(float(np.mean(self.batches)), 3)
         if self.best > float("-inf"):
             rec["max_reward"] = round(self.best, 6)
+        clock = getattr(self.env, "clock", None)
+        if clock is not None:  # images rendered in this episode (lazy observations render what is read)
+            rec["renders"] = clock.renders - self.renders0
         return rec, self.frames
 
 

@@ -102,6 +102,8 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- workers
 
+RENDER_MODES = ("lazy", "every-step")
+
 
 def effective_batch(spec: PolicySpec, eval_spec: EvalSpec, batch: int) -> int:
     """Episodes run in lockstep: ``batch`` for a wamkit policy in an env that allows it, else 1."""
@@ -114,8 +116,10 @@ class _Runner:
     """A policy plus a pool of envs per task (reused across cells and episodes); runs jobs one
     at a time, or in lockstep with calls of ``batch`` (> 1 only where :func:`effective_batch` allows)."""
 
-    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1, slots: int | None = None) -> None:
+    def __init__(self, spec: PolicySpec, eval_spec: EvalSpec, batch: int = 1, slots: int | None = None,
+                 render: str = "lazy") -> None:
         self.spec, self.eval_spec, self.batch = spec, eval_spec, max(1, batch)
+        self.lazy = render == "lazy"
         self.slots = max(1, min(slots or self.batch, self.batch))  # episodes at once; calls padded to batch
         self.policies: dict[str | None, Any] = {}
         self.idle: dict[str, list[Any]] = {}  # task -> envs not in use
@@ -141,7 +145,7 @@ class _Runner:
                 names = {v: k for k, v in CAMERA_KEYS.items()}
                 cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
             env = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
-                                           max_steps=self.eval_spec.max_steps)
+                                           max_steps=self.eval_spec.max_steps, lazy=self.lazy)
         if hasattr(env, "perturbation"):
             env.perturbation = Perturbation.parse(cell)
         return env
@@ -188,7 +192,7 @@ class _Runner:
 
 
 def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int,
-            batch: int = 1, slots: int | None = None) -> None:
+            batch: int = 1, slots: int | None = None, render: str = "lazy") -> None:
     warnings.filterwarnings("ignore")
     from wamkit.runtime.threads import configure
 
@@ -220,7 +224,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
         results.put(("ok", job, rec, frames))
 
     try:
-        runner = _Runner(spec, eval_spec, batch, slots)
+        runner = _Runner(spec, eval_spec, batch, slots, render)
         runner.run(next_job, done, check)
     except PolicyError as exc:  # a known fault: its message says what and where
         results.put(("fault", list(runner.current) if runner else [], str(exc), None))
@@ -299,12 +303,16 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int 
 
 
 def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
-             log: Callable[[str], None] | None = None, batch: int = 1) -> dict[str, Any]:
+             log: Callable[[str], None] | None = None, batch: int = 1, render: str = "lazy") -> dict[str, Any]:
     """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary.
 
     ``batch`` > 1: each worker (or this process) runs that many episodes of a wamkit policy in
     lockstep with batched re-plans (:func:`~wamkit.runtime.eval.episode.run_lockstep`); other
-    policies run one episode at a time."""
+    policies run one episode at a time. ``render``: ``lazy`` (a camera renders when the policy, a
+    video or a perturbation reads it) or ``every-step`` (as before lazy observations; the same
+    episodes bit for bit, slower)."""
+    if render not in RENDER_MODES:
+        raise EvalError(f"render={render!r} (allowed: {', '.join(RENDER_MODES)})")
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out)
     for c in spec.cells:
@@ -335,13 +343,13 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     except FolderInUse as exc:
         raise EvalError(str(exc)) from None
     try:
-        return _evaluate(policy, spec, out, workers, threads, log, manifest, batch)
+        return _evaluate(policy, spec, out, workers, threads, log, manifest, batch, render)
     finally:
         lock.release()
 
 
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
-              log: Callable[[str], None], manifest: dict[str, Any], batch: int) -> dict[str, Any]:
+              log: Callable[[str], None], manifest: dict[str, Any], batch: int, render: str) -> dict[str, Any]:
     check_results_dir(out, manifest)
     jobs = []  # task after task within an episode index: a worker's lockstep slots then span the
     for cell in spec.cells:  # tasks and reuse one env each, instead of building `batch` envs of one task
@@ -371,7 +379,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
         before = torch.get_num_threads()
         if threads:
             torch.set_num_threads(threads)
-        runner = _Runner(policy, spec, batch)
+        runner = _Runner(policy, spec, batch, render=render)
         todo = iter(jobs)
         try:
             runner.run(lambda: next(todo, None), save)
@@ -379,7 +387,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
             runner.close()
             torch.set_num_threads(before)
     elif jobs:
-        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save, batch)
+        _run_parallel(policy, spec, jobs, min(workers, len(jobs)), threads, save, batch, render)
     wall = time.perf_counter() - t0
     summary = summarize(out, spec)
     summary["throughput"] = {"episodes_run": len(jobs), "wall_s": round(wall, 2), "workers": workers,
@@ -392,14 +400,15 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     return summary
 
 
-def _run_parallel(policy, spec, jobs, n, threads, save, batch) -> None:
+def _run_parallel(policy, spec, jobs, n, threads, save, batch, render) -> None:
     ctx = mp.get_context("forkserver")
     jq, rq = ctx.Queue(), ctx.Queue()
     from wamkit.runtime.threads import available_cores
 
     threads = threads or max(1, available_cores() // n)
     slots = -(-len(jobs) // n)  # a small evaluation is shared out evenly, not taken `batch` at a time by one worker
-    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid(), batch, slots), daemon=True)
+    procs = [ctx.Process(target=_worker, args=(policy, spec, jq, rq, threads, os.getpid(), batch, slots, render),
+                         daemon=True)
              for _ in range(n)]
     for p in procs:
         p.start()

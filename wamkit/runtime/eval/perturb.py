@@ -172,8 +172,21 @@ class SceneEditor:
         return PARAPHRASES[task][p.level - 1]
 
     @staticmethod
-    def image(p: Perturbation, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def noise(p: Perturbation, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray | None:
+        """This observation's pixel noise for one camera image of ``shape`` (float64), drawn from
+        ``rng`` whether or not the image is ever rendered (so later draws do not depend on what
+        was read), or None when ``p`` adds none."""
         if p.axis != "noise":
+            return None
+        return rng.normal(0.0, 8.0 * p.level, size=shape)
+
+    @staticmethod
+    def apply_noise(image: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        if noise is None:
             return image
-        noisy = image.astype(np.float32) + rng.normal(0.0, 8.0 * p.level, size=image.shape)
-        return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return np.clip(np.rint(image.astype(np.float32) + noise), 0, 255).astype(np.uint8)
+
+    @classmethod
+    def image(cls, p: Perturbation, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``image`` with ``p``'s pixel noise drawn now (:meth:`noise`, :meth:`apply_noise`)."""
+        return cls.apply_noise(image, cls.noise(p, image.shape, rng))

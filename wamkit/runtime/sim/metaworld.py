@@ -94,12 +94,16 @@ class TaskSim:
             self.close()
             raise
 
+    def render_camera(self, cam: str) -> np.ndarray:
+        """One camera's RGB image uint8 ``[H, W, 3]`` of the current state, the right way up."""
+        self.rgb.update_scene(self.data, camera=cam)
+        return orient(cam, self.rgb.render()).copy()
+
     def render(self) -> dict[str, np.ndarray]:
         out = {}
         for cam in self.cameras:
             key = camera_key(cam)
-            self.rgb.update_scene(self.data, camera=cam)
-            out[f"observation.images.{key}"] = orient(cam, self.rgb.render()).copy()
+            out[f"observation.images.{key}"] = self.render_camera(cam)
             if self.dep is not None:
                 self.dep.update_scene(self.data, camera=cam)
                 d = orient(cam, self.dep.render()).astype(np.float32)

@@ -31,8 +31,9 @@ GOAL = np.array([256.0, 256.0, np.pi / 4])
 AGENT_RADIUS = 15.0
 
 
-def make_gym_env(image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS):
-    """The gym-pusht env rendering ``image_size`` (height, width) pixels, truncating at ``max_steps``."""
+def make_gym_env(image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS, obs_type: str = "pixels_agent_pos"):
+    """The gym-pusht env rendering ``image_size`` (height, width) pixels, truncating at ``max_steps``
+    (``obs_type="state"``: observations without pixels; ``env.unwrapped._render()`` renders them)."""
     import warnings
 
     import gymnasium as gym
@@ -43,30 +44,42 @@ def make_gym_env(image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_ST
         warnings.filterwarnings("ignore", category=UserWarning, message=".*pkg_resources.*")
         import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
 
-        return gym.make("gym_pusht/PushT-v0", obs_type="pixels_agent_pos", render_mode="rgb_array",
+        return gym.make("gym_pusht/PushT-v0", obs_type=obs_type, render_mode="rgb_array",
                         observation_width=w, observation_height=h, max_episode_steps=int(max_steps))
 
 
 class PushTSim:
-    """Push-T with wamkit's observation layout; ``reset(seed)`` draws the start state from ``seed``."""
+    """Push-T with wamkit's observation layout; ``reset(seed)`` draws the start state from ``seed``.
 
-    def __init__(self, image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS) -> None:
-        self.env = make_gym_env(image_size, max_steps)
+    ``lazy``: the camera renders when its image is first read
+    (:class:`~wamkit.runtime.eval.observation.LazyObservation`; evaluation), not after every step
+    (the recorder, which keeps every frame)."""
+
+    def __init__(self, image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS, lazy: bool = False) -> None:
+        from wamkit.runtime.eval.observation import FrameClock
+
+        self.env = make_gym_env(image_size, max_steps, obs_type="state")  # pixels: rendered by _pixels
         self.image_size = tuple(int(x) for x in image_size)
         self.max_steps = max_steps
         self.instruction = TASK_TEXT
+        self.clock = FrameClock(lazy)
         self._t = 0
 
     def environment_state(self) -> np.ndarray:
         u = self.env.unwrapped
         return np.array([*u.agent.position, *u.block.position, u.block.angle], dtype=np.float32)
 
-    def _observation(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
-        return {f"observation.images.{CAMERA}": np.ascontiguousarray(obs["pixels"], dtype=np.uint8),
-                "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
-                "observation.environment_state": self.environment_state(), "task": self.instruction}
+    def _pixels(self) -> np.ndarray:
+        """What gym-pusht's ``pixels`` observation holds for the state now (its ``_render()``)."""
+        return np.ascontiguousarray(self.env.unwrapped._render(), dtype=np.uint8)
+
+    def _observation(self, obs: np.ndarray) -> dict[str, Any]:
+        ready = {"observation.state": np.asarray(obs[:2], dtype=np.float32),  # gym-pusht's agent_pos
+                 "observation.environment_state": self.environment_state(), "task": self.instruction}
+        return self.clock.observe(ready, {f"observation.images.{CAMERA}": self._pixels})
 
     def reset(self, seed: int) -> dict[str, Any]:
+        self.clock.advance()
         obs, _ = self.env.reset(seed=int(seed) % 2**32)
         self._t = 0
         return self._observation(obs)
@@ -75,6 +88,7 @@ class PushTSim:
         """``(observation, success, done, info)``; ``info["coverage"]``: the block's overlap with the
         goal; ``info["reward"]``: gym-pusht's reward, coverage / 0.95 clipped to [0, 1] (lerobot's)."""
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), 0.0, 512.0)
+        self.clock.advance()
         obs, reward, terminated, truncated, info = self.env.step(a)
         info["reward"] = float(reward)
         self._t += 1
@@ -82,6 +96,7 @@ class PushTSim:
         return self._observation(obs), bool(info["is_success"]), done, info
 
     def close(self) -> None:
+        self.clock.close()
         self.env.close()
 
 
