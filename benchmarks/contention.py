@@ -39,6 +39,7 @@ from pathlib import Path
 HOG = "import torch\na = torch.randn(384, 384)\nwhile True:\n    a = (a @ a).tanh()\n"
 CLEAN = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
 VARIANTS = ("torch default", "wamkit policy")
+EXTRA_VARIANTS = ("policy, 1 thread fixed", "policy, 2 threads fixed")  # --variants: what the governor chooses between
 PHASES = ("fit", "teachers", "train", "eval")
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -116,7 +117,8 @@ def _teachers(progress, seconds: float) -> None:
 
     from wamkit.core.config.presets import resolve
     from wamkit.core.interfaces import BuildContext
-    from wamkit.core.plan import follow_geometry, make_plan
+    from wamkit.core.plan import follow_geometry
+    from wamkit.core.plan import plan as make_plan
     from wamkit.core.registry import registry
 
     cfg = resolve("mt-wam")
@@ -173,7 +175,7 @@ def _eval(progress, seconds: float) -> None:
     d = model.config.model.dims
     envs = [MetaWorldEnv("push-v3") for _ in range(8)]
     obs = [e.reset(i) for i, e in enumerate(envs)]
-    ref = torch.randn(8, g.latent_channels, g.ref_frames, *g.grid)
+    ref = torch.randn(8, g.latent_channels, g.ref_frames, g.grid[0] * 2, g.grid[1] * 2)  # patch 2 (tiny_batch)
     text, proprio = torch.randn(8, 5, d.text_dim), torch.randn(8, g.proprio_dim)
     rng = np.random.default_rng(0)
 
@@ -195,7 +197,7 @@ def _eval(progress, seconds: float) -> None:
             e.close()
 
 
-def child(phase: str, policy: bool, seconds: float) -> None:
+def child(phase: str, policy: bool, seconds: float, fixed: int = 0) -> None:
     if policy:
         from wamkit.runtime.threads import bound_spinning
 
@@ -206,7 +208,7 @@ def child(phase: str, policy: bool, seconds: float) -> None:
 
     inner = None
     if policy:
-        info, gov, _ = threads.apply_policy(0)  # threads from the cores, adaptive
+        info, gov, _ = threads.apply_policy(fixed)  # 0: threads from the cores, adaptive
         from wamkit.runtime.progress import PhaseProgress
 
         inner = PhaseProgress(phase, 0, show=False)
@@ -225,8 +227,10 @@ def measure(phase: str, variant: str, others: int, seconds: float) -> dict:
     try:
         time.sleep(1.0 if others else 0)
         args = [sys.executable, __file__, "--child", phase, "--seconds", str(seconds)]
-        if variant == "wamkit policy":
+        if variant != "torch default":
             args.append("--policy")
+        if variant.startswith("policy, "):
+            args += ["--threads", variant.split()[1]]
         env = {**CLEAN, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
         out = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
         if out.returncode != 0:
@@ -245,15 +249,17 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per measurement (after warm-up)")
     ap.add_argument("--child", choices=PHASES)
     ap.add_argument("--policy", action="store_true")
+    ap.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS + EXTRA_VARIANTS))
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
     if a.child:
-        return child(a.child, a.policy, a.seconds)
+        return child(a.child, a.policy, a.seconds, a.threads)
     cores = len(os.sched_getaffinity(0))
     rows: dict = {}
     for phase in a.phases:
         for others in a.others:
-            for variant in VARIANTS:  # side by side at each load level
+            for variant in a.variants:  # side by side at each load level
                 r = rows[phase, variant, others] = measure(phase, variant, others, a.seconds)
                 print(f"{phase:8s} {variant:14s} beside {others}: {r['unit_s'] * 1000:8.1f} ms/unit "
                       f"(threads {r['threads_start']}->{r['threads_end']}, {r['units']} units)", flush=True)
@@ -262,7 +268,7 @@ def main() -> None:
     print("| phase | variant | alone | beside 1 | beside 3 | beside 3 / share |")
     print("|---|---|---|---|---|---|")
     for phase in a.phases:
-        for variant in VARIANTS:
+        for variant in a.variants:
             alone = rows.get((phase, variant, 0))
             cells = []
             for o in (1, 3):

@@ -533,7 +533,8 @@ def _alive(pid: int) -> bool:
 
 
 def test_a_killed_evaluation_leaves_no_workers_and_resumes(tmp_path):
-    _kill_midway(tmp_path / "killed", "PolicySpec('expert')", "videos=0")
+    # many episodes: the expert renders nothing (lazy observations), 40 would all end before the kill
+    _kill_midway(tmp_path / "killed", "PolicySpec('expert')", "videos=0", episodes=2000)
 
 
 def test_a_killed_lockstep_evaluation_leaves_no_workers(run, tmp_path):

@@ -205,13 +205,26 @@ def test_the_thread_policy_is_applied_and_recorded(tmp_path, dataset):
         rows = [json.loads(line) for line in (tmp_path / "runs" / "adaptive" / "metrics.jsonl").read_text().splitlines()]
         assert all(1 <= r["threads"] <= available_cores() for r in rows)
         mode = "adaptive" if available_cores() > 1 else "fixed"
-        assert f"threads: {available_cores()} of {available_cores()} available cores ({mode}; train.threads)" in said
+        assert (f"threads: {available_cores()} of {available_cores()} available cores ({mode}; train.threads); "
+                f"loader workers: 0 (train.num_workers)") in said
+        assert all(r["loader_workers"] == 0 for r in rows)
         cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=1, save_every=1, threads=1, name="one")])
         Trainer(cfg, tmp_path / "runs" / "one", log=said.append).train()
         assert json.loads((tmp_path / "runs" / "one" / "metrics.jsonl").read_text())["threads"] == 1
-        assert any(m.startswith("threads: 1 of") and m.endswith("(fixed; train.threads)") for m in said)
+        assert any(m.startswith("threads: 1 of") and "(fixed; train.threads)" in m for m in said)
     finally:
         torch.set_num_threads(before)
+
+
+def test_loader_workers_follow_the_cores_and_the_length_of_the_run():
+    from wamkit.runtime.train.pipeline import loader_workers
+
+    t = resolve("fast-wam").train
+    long, short = t.model_copy(update={"steps": 800}), t.model_copy(update={"steps": 20})
+    assert [loader_workers(long, cores=c) for c in (1, 2, 4, 8, 32)] == [0, 0, 1, 2, 4]
+    assert loader_workers(short, cores=32) == 0  # start-up would cost more than it saves
+    assert loader_workers(long, "cuda", cores=16) == 8 and loader_workers(long, "cuda", cores=4) == 3
+    assert loader_workers(long.model_copy(update={"num_workers": 3}), cores=2) == 3  # a set value is kept
 
 
 def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):

@@ -116,3 +116,32 @@ def test_missing_and_corrupt_datasets(tmp_path, tiny):
     (broken / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v3.0"}))
     with pytest.raises(DatasetError, match=r"dataset 'test/tiny' at .*broken: .*meta/info.json has no 'features' table"):
         WindowDataset(_cfg(), [Source(broken, "test/tiny")])
+
+
+def test_the_frame_cache_serves_lerobots_own_windows_bit_for_bit(tiny, tmp_path, monkeypatch):
+    """``data.frame_cache``: every window (pads at both episode ends included) equals what
+    LeRobotDataset returns; a damaged cache file is decoded again; workers get no frames pickled."""
+    import pickle
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    fast = WindowDataset(_cfg("data.frame_cache=always"), [Source(tiny, "test/tiny")])
+    slow = WindowDataset(_cfg("data.frame_cache=never"), [Source(tiny, "test/tiny")])
+    assert fast.fast[0] is not None and slow.fast[0] is None
+    assert fast.normalizer.stats == slow.normalizer.stats
+    assert (fast.window_episodes() == slow.window_episodes()).all()
+    for i in range(len(slow)):
+        a, b = fast[i], slow[i]
+        assert a.keys() == b.keys()
+        for k in b:
+            if isinstance(b[k], torch.Tensor):
+                assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), (i, k)
+            else:
+                assert a[k] == b[k], (i, k)
+    assert len(pickle.dumps(fast)) < len(pickle.dumps(slow)) + 100_000  # the frames stay in their file
+    store = next(iter(fast.fast[0].stores.values()))
+    raw = bytearray(store.path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    store.path.chmod(0o644)
+    store.path.write_bytes(bytes(raw))
+    again = WindowDataset(_cfg("data.frame_cache=always"), [Source(tiny, "test/tiny")])
+    assert all(torch.equal(again[i]["video"], slow[i]["video"]) for i in range(len(slow)))

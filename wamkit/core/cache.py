@@ -30,6 +30,11 @@ from wamkit.core.weights import save_atomic
 FORMAT = "wamkit-cache-2"  # 2: a content digest per entry
 
 
+def cache_root() -> Path:
+    """Where wamkit keeps its caches: ``$WAMKIT_CACHE``, else ``~/.cache/wamkit``."""
+    return Path(os.environ.get("WAMKIT_CACHE", Path.home() / ".cache" / "wamkit"))
+
+
 def canonical(obj: Any) -> str:
     """Deterministic JSON of configs and input descriptions (pydantic models included)."""
     if hasattr(obj, "model_dump"):

@@ -38,6 +38,9 @@ class LatentCodec(Frozen, Component):
     channels: int
     spatial_factor: int
     temporal_factor: int
+    cache_latents: bool = True
+    """Whether training caches each window's latents when ``data.cache_latents`` is unset: yes for a
+    codec that costs more to run than a cache read (a network); an exact reshape says no."""
 
     @classmethod
     def declared(cls, config: ComponentConfig) -> "CodecGeometry":

@@ -68,6 +68,7 @@ class SpaceToDepth(LatentCodec):
     """
 
     name = "space-to-depth"
+    cache_latents = False  # a reshape: cheaper than reading a cache entry
     channels = 3 * 4 * 8 * 8
     spatial_factor = 8
     temporal_factor = 4

@@ -60,7 +60,13 @@ class DataConfig(_Section):
     action_dim: int = Field(default=4, gt=0, description="Action width A (checked against the dataset when it is opened).")
     proprio_dim: int = Field(default=4, gt=0, description="Proprio state width (checked against the dataset when it is opened).")
     cache_teachers: bool = Field(default=True, description="Cache each window's teacher targets on disk (teachers are frozen).")
-    cache_latents: bool = Field(default=False, description="Cache each window's latents on disk (worth it for the Wan VAE, not for the exact CPU codec).")
+    cache_latents: Optional[bool] = Field(default=None, description=(
+        "Cache each window's latents on disk. null: as the codec says (`conv-vae` and the Wan VAE cache; the "
+        "exact space-to-depth codec, cheaper to run than to read, does not)."))
+    frame_cache: Literal["auto", "always", "never"] = Field(default="auto", description=(
+        "Decode each camera video once into a uint8 file in the cache and read windows from it (bit-identical "
+        "to LeRobot's own reads, ~10x faster; not with depth). auto: when a dataset's frames take at most 4 GiB; "
+        "always: whatever their size; never: every window through LeRobotDataset."))
     normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
     prompt_template: str = Field(
         default="A video recorded from a robot's point of view executing the following instruction: {task}",
@@ -115,7 +121,10 @@ class TrainConfig(_Section):
     log_every: int = Field(default=50, gt=0, description="Steps between log lines.")
     save_every: int = Field(default=200, gt=0, description="Steps between checkpoints (and one at the end).")
     keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
-    num_workers: int = Field(default=2, ge=0, description="DataLoader worker processes.")
+    num_workers: Optional[int] = Field(default=None, ge=0, description=(
+        "DataLoader worker processes. null: chosen from the cores the run gets and its length "
+        "(none on 2 cores or for runs under 100 steps, where start-up and contention cost more than they "
+        "save; else up to 4, or up to cores - 1 beside a GPU); the count in use is in every metrics row."))
     activation_checkpointing: bool = Field(default=False, description=(
         "Keep only each joint layer's inputs in the forward pass and run the layer again in the backward "
         "(less activation memory for about a third more compute; for the paper size)."))

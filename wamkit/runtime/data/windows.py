@@ -131,7 +131,7 @@ class WindowDataset(Dataset):
     """Fixed-shape training windows over one or more LeRobot datasets."""
 
     def __init__(self, data_cfg: Any, sources: list[Source], normalizer: Normalizer | None = None,
-                 producers: Any = ()) -> None:
+                 producers: Any = (), log=None) -> None:
         if not sources:
             raise DatasetError("no datasets given")
         # the static section (the schema's subclass adds `data.fields`, which the producers carry; it is
@@ -168,9 +168,44 @@ class WindowDataset(Dataset):
         self.sources = sources
         self.datasets = [_open(s, delta) for s in sources]
         self.offsets = np.cumsum([0] + [len(d) for d in self.datasets])
+        self.fast = [self._fast_reader(s, ds, delta, log) for s, ds in zip(sources, self.datasets)]
         self.normalizer = normalizer or self.compute_normalizer()
         self.normalizer.check_dims({data_cfg.action_key: data_cfg.action_dim, data_cfg.state_key: data_cfg.proprio_dim},
                                    where="data normalisation stats")
+
+    def _fast_reader(self, src: Source, ds, delta: dict[str, list[float]], log) -> Any:
+        """A :class:`~wamkit.runtime.data.frames.FastWindows` of ``ds`` (``data.frame_cache``), or None."""
+        from wamkit.runtime.data import frames
+
+        mode = self.cfg.frame_cache
+        if mode == "never" or not ds.meta.video_keys or self.depth_keys:  # depth decodes otherwise: LeRobot's path
+            return None
+        videos = [k for k in delta if k in ds.meta.video_keys]
+        if mode == "auto" and frames.decoded_bytes(ds, videos) > frames.AUTO_LIMIT_BYTES:
+            return None
+        table = frames.TableColumns(ds, [k for k in ds.meta.features if k not in ds.meta.video_keys
+                                         and ds.meta.features[k]["dtype"] not in ("string", "image", "video")
+                                         and k not in ("index", "episode_index", "frame_index", "task_index",
+                                                       "timestamp")])
+        if not table.contiguous:
+            return None
+        from lerobot.datasets.feature_utils import get_delta_indices
+
+        from wamkit.runtime.data.fingerprint import dataset_fingerprint
+        from wamkit.runtime.progress import PhaseProgress
+        from wamkit.core.cache import cache_root
+
+        dataset_id = dataset_fingerprint(src.root)
+        stores = {}
+        with PhaseProgress(f"decode {src.repo_id}", len(ds) * len(videos), unit="frame", log=log,
+                           show=log is not None) as bar:
+            for key in videos:
+                try:
+                    stores[key] = frames.FrameStore.open_or_build(ds, key, dataset_id, cache_root() / "frames",
+                                                                  bar.update)
+                except frames.FrameDecodeError as exc:
+                    raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: {exc}") from exc
+        return frames.FastWindows(table, stores, get_delta_indices(delta, ds.fps))
 
     def _validate(self, src: Source, ds) -> None:
         feats = ds.meta.features
@@ -194,9 +229,11 @@ class WindowDataset(Dataset):
 
     def compute_normalizer(self) -> Normalizer:
         """Exact statistics of actions and state over every frame of every dataset."""
+        from wamkit.runtime.data.frames import column
+
         stats = {}
         for key in (self.cfg.action_key, self.cfg.state_key):
-            cols = [np.asarray(d.hf_dataset.with_format("numpy")[key]) for d in self.datasets]
+            cols = [column(d.hf_dataset.data, key) for d in self.datasets]
             stats[key] = compute_stats(cols)
         return Normalizer(stats, self.cfg.normalization)
 
@@ -206,7 +243,9 @@ class WindowDataset(Dataset):
     def window_episodes(self) -> np.ndarray:
         """``[N]`` a global episode id of every window (dataset ``d``'s episodes offset by ``d·10⁶``),
         read from the tables without decoding any video."""
-        return np.concatenate([np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"]).astype(np.int64)
+        from wamkit.runtime.data.frames import column
+
+        return np.concatenate([column(ds.hf_dataset.data, "episode_index").astype(np.int64)
                                + d * 1_000_000 for d, ds in enumerate(self.datasets)])
 
     def locate(self, index: int) -> tuple[int, int]:
@@ -253,7 +292,7 @@ class WindowDataset(Dataset):
         the frame and the video files it reads."""
         ds = self.datasets[d]
         try:
-            return ds[local]
+            return self.fast[d][local] if self.fast[d] is not None else ds[local]
         except Exception as exc:
             src = self.sources[d]
             try:

@@ -17,17 +17,13 @@ from typing import Any, Iterator
 import torch
 from torch.utils.data import DataLoader, Sampler
 
-from wamkit.core.cache import TensorCache, fingerprint
+from wamkit.core.cache import TensorCache, cache_root, fingerprint  # noqa: F401  (cache_root: used here and re-exported)
 from wamkit.core.flow import SampleNoise
 from wamkit.core.registry import registry
 from wamkit.runtime.data.fingerprint import dataset_fingerprint, file_stamps
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.data.windows import Source, WindowDataset, resize_key
 from wamkit.runtime.procs import loader_worker_init
-
-
-def cache_root() -> Path:
-    return Path(os.environ.get("WAMKIT_CACHE", Path.home() / ".cache" / "wamkit"))
 
 
 def data_sources(config: Any, log=print) -> list[Source]:
@@ -100,6 +96,13 @@ def codec_producer(lc: Any) -> str:
     return fingerprint(lc.type, {**lc.model_dump(mode="json", exclude={"weights"}), "weights_sha256": h.hexdigest()})
 
 
+def caches_latents(config: Any, reg: Any = None) -> bool:
+    """``data.cache_latents``, or when unset, the codec's own choice (``LatentCodec.cache_latents``)."""
+    if config.data.cache_latents is not None:
+        return bool(config.data.cache_latents)
+    return bool(getattr((reg or registry()).get("latent_codec", config.model.latent_codec.type), "cache_latents", True))
+
+
 def collate(items: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k in items[0]:
@@ -169,7 +172,7 @@ class BatchEncoder(FrozenEncoders):
         ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         self.tf = self.codec.temporal_factor
         self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec))
-                             if config.data.cache_latents else None)
+                             if caches_latents(config) else None)
         self.data_cfg = config.data
         self.cameras = len(config.data.cameras)
         self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
@@ -285,10 +288,25 @@ class BatchEncoder(FrozenEncoders):
         }
 
 
+def loader_workers(train_cfg: Any, device: str = "cpu", cores: int | None = None) -> int:
+    """``train.num_workers``, or when unset, what fits the machine: none where the cores are taken by
+    the model's own threads (≤ 2 cores) or the run is too short to repay the workers' start-up
+    (< 100 micro-batches); otherwise a quarter of the cores, at most 4 — or, when a GPU computes,
+    every core but one, at most 8."""
+    if train_cfg.num_workers is not None:
+        return int(train_cfg.num_workers)
+    from wamkit.runtime.threads import available_cores
+
+    cores = cores or available_cores()
+    if cores <= 2 or train_cfg.steps * train_cfg.grad_accum < 100:
+        return 0
+    return min(8, cores - 1) if device == "cuda" else min(4, max(1, cores // 4))
+
+
 def make_loader(dataset: WindowDataset, train_cfg: Any, start: int, total: int, rank: int = 0,
-                world: int = 1) -> DataLoader:
+                world: int = 1, workers: int | None = None) -> DataLoader:
     sampler = MicroBatches(len(dataset), train_cfg.batch_size, train_cfg.seed, start, total, rank, world)
-    workers = train_cfg.num_workers
+    workers = loader_workers(train_cfg) if workers is None else workers
     # Workers start from a fresh forkserver process: a plain fork would inherit open video
     # decoders (FFmpeg state is not fork-safe) whenever the parent has read a sample first.
     # Workers ignore SIGINT (the trainer stops them after its checkpoint) and exit as soon as the
@@ -304,4 +322,4 @@ def open_dataset(config: Any, normalizer: Normalizer | None = None, log=print,
                  producers: dict | None = None) -> tuple[WindowDataset, list[Source]]:
     """The windows of the configured data; ``producers`` (the plan's) add ``data.fields``."""
     sources = data_sources(config, log)
-    return WindowDataset(config.data, sources, normalizer, producers or {}), sources
+    return WindowDataset(config.data, sources, normalizer, producers or {}, log=log), sources

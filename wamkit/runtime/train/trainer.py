@@ -37,7 +37,7 @@ from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
-from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset, sample_noise
+from wamkit.runtime.train.pipeline import BatchEncoder, loader_workers, make_loader, open_dataset, sample_noise
 from wamkit.runtime.wam import WorldActionModel
 
 
@@ -99,8 +99,10 @@ class Trainer:
     def _build(self, config: Any, resume: bool, steps: int | None) -> None:
         t = config.train
         self.threads, self.governor, said = trainer_threads(t.threads)  # before a codec is fitted
-        self._say(said)
         self.device = _device(t)
+        self.workers = loader_workers(t, self.device.type)
+        self._say(f"{said}; loader workers: {self.workers}"
+                  f"{' (train.num_workers)' if t.num_workers is not None else ' (auto; train.num_workers)'}")
         if t.compile and (why := compiled.compiler_problem(self.device.type)):
             raise RunRefused(f"train.compile: true, but {why}; set train.compile=false")
         torch.manual_seed(t.seed)
@@ -361,7 +363,7 @@ class Trainer:
         end = min(t.steps, stop_after) if stop_after else t.steps
         accum = t.grad_accum
         total_micro = t.steps * accum
-        loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world)
+        loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
         metrics_path = self.run / "metrics.jsonl"
         it = iter(loader)
         bar = None
@@ -440,7 +442,7 @@ class Trainer:
             avg = self._mean({"loss": loss_sum, **terms})
             loss_sum, terms = avg.pop("loss"), avg
             row = {"step": self.step, "loss": loss_sum, **terms, "lr": lr, "grad_norm": grad_norm,
-                   "threads": torch.get_num_threads()}
+                   "threads": torch.get_num_threads(), "loader_workers": self.workers}
             if self.governor is not None and self.governor.step() is not None:
                 self._say(f"threads: {self.governor.threads} from step {self.step + 1} (adaptive, train.threads: 0)")
             last = row
