@@ -16,7 +16,7 @@ that :class:`wamkit.runtime.eval.peers.LeRobotPeerPolicy` loads. Beside it the s
 parameter count, steps, batch size, wall time, the logged loss curve and the final loss).
 
 The exact command (``--policy act``; ``$ROOT`` is the demo dataset folder,
-``~/.cache/wamkit/datasets/metaworld-demo-42e7938af9`` for the default build)::
+``~/.cache/wamkit/datasets/metaworld-demo-9941bae6d7`` for the default build)::
 
     HF_HUB_OFFLINE=1 WANDB_MODE=disabled OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 nice -n 10 lerobot-train \\
       --dataset.repo_id=wamkit/metaworld-demo --dataset.root=$ROOT \\

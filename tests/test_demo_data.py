@@ -168,3 +168,18 @@ def test_existing_out_and_ensure(built, tmp_path, monkeypatch, capsys):
     assert root == demo.default_demo_root(**{**SMALL, "tasks": ["push-v3"], "image_size": [32, 32]})
     assert root != demo.default_demo_root(**{**SMALL, "seed": 1})
     assert demo.default_demo_root() != root
+
+
+def test_a_parallel_build_writes_the_serial_builds_episodes(built, tmp_path):
+    """Rollouts run ahead in two worker processes (one sim per worker, attempts in any order):
+    the same tables and, decoded, the same frames as the serial build — also frame 0 of a task's
+    later episodes, which once showed the previous episode's goal."""
+    import torch
+
+    par = demo.build_demo_dataset(tmp_path / "par", progress=False, workers=2, **SMALL)
+    for key in ("action", "observation.state", "episode_index", "frame_index"):
+        np.testing.assert_array_equal(_column(built, key), _column(par, key))
+    a, b = _open(built), _open(par)
+    for i in range(len(a)):
+        for cam in ("corner", "gripper"):
+            assert torch.equal(a[i][f"observation.images.{cam}"], b[i][f"observation.images.{cam}"]), (i, cam)

@@ -80,8 +80,10 @@ REPO_ID = "wamkit/metaworld-demo"
 FPS = DEMO_FPS
 MARKER = "wamkit_demo.json"
 """Written last inside the dataset folder: present ⇔ the build completed."""
-BUILD_VERSION = 1
-"""Bumped when the recording changes, so cached datasets under old hashes are not reused."""
+BUILD_VERSION = 2
+"""Bumped when the recording changes, so cached datasets under old hashes are not reused.
+2: positions recomputed after each reset (:meth:`TaskSim.reset`), so frame 0 no longer shows the
+previous episode's goal and the recorder steps the physics exactly as evaluation does."""
 POST_SUCCESS_STEPS = 5
 MAX_ATTEMPTS_FACTOR = 3
 """At most ``MAX_ATTEMPTS_FACTOR * episodes + 5`` rollouts per task."""
@@ -159,6 +161,14 @@ def _log(msg: str) -> None:
 
 
 # --------------------------------------------------------------------------- rollouts
+
+
+def build_workers(episodes: int) -> int:
+    """Rollout processes for a build of ``episodes``: the available cores (at most 4), none for a
+    build of under 4 episodes (the workers' start-up would cost more than they save)."""
+    from wamkit.runtime.threads import available_cores
+
+    return 0 if episodes < 4 else min(4, available_cores())
 
 
 def episode_seed(seed: int, task_index: int, attempt: int) -> int:
@@ -259,6 +269,7 @@ def build_demo_dataset(
     *,
     overwrite: bool = False,
     on_episode: Callable[[str, int, int], None] | None = None,
+    workers: int | None = None,
 ) -> Path:
     """Roll out the scripted experts and write the demo dataset at ``out``; returns ``out``.
 
@@ -268,7 +279,9 @@ def build_demo_dataset(
     ``out`` and renamed at the end, so an interrupted build leaves nothing at ``out``.
     ``on_episode(task, episode_index, num_frames)`` is called after each saved episode.
     An existing ``out`` is an error unless ``overwrite``, and even then only an empty folder
-    or a complete demo dataset is replaced.
+    or a complete demo dataset is replaced. ``workers``: processes that roll out ahead while
+    this one encodes (:mod:`wamkit.runtime.data.rollouts`; the same dataset whatever the
+    number; default :func:`build_workers`).
     """
     params = demo_params(tasks, episodes, seed, image_size, cameras, depth, max_steps)
     out = Path(out).expanduser().absolute()
@@ -294,14 +307,16 @@ def build_demo_dataset(
         episode_log: list[dict[str, Any]] = []
         ep_index = 0
         num_frames = 0
-        with quiet(), _quiet_encoders(), bar:
+        from wamkit.runtime.data.rollouts import RolloutPool
+
+        pool = RolloutPool(params, build_workers(total) if workers is None else workers, POST_SUCCESS_STEPS)
+        with quiet(), _quiet_encoders(), bar, contextlib.closing(pool):
             for ti, task in enumerate(params["tasks"]):
-                sim = TaskSim(task, seed, params["image_size"], params["cameras"], depth)
                 kept = attempts = 0
+                limit = MAX_ATTEMPTS_FACTOR * episodes + 5
+                runs = pool.attempts(task, (episode_seed(seed, ti, a) for a in range(limit)))
                 try:
-                    while kept < episodes and attempts < MAX_ATTEMPTS_FACTOR * episodes + 5:
-                        ep_seed = episode_seed(seed, ti, attempts)
-                        frames = sim.rollout(ep_seed, max_steps, POST_SUCCESS_STEPS)
+                    for ep_seed, frames in runs:
                         attempts += 1
                         if frames is None:
                             bar.set_postfix_str(f"{task}: {attempts - kept} failed")
@@ -319,8 +334,10 @@ def build_demo_dataset(
                         if on_episode is not None:
                             on_episode(task, ep_index, len(frames))
                         ep_index += 1
+                        if kept >= episodes:
+                            break
                 finally:
-                    sim.close()
+                    runs.close()
                 per_task[task] = {"episodes": kept, "attempts": attempts}
                 if kept < episodes:
                     bar.update(episodes - kept)

@@ -65,12 +65,7 @@ class MetaWorldEnv:
         self._rng = p.rng(seed)
         sim = self.sim
         with quiet():
-            obs = sim.reset(seed, lambda: self.editor.before_reset(p, self._rng))
-        # Meta-World moves the goal site in the model after its last mj_forward, so the first
-        # render would show the previous episode's goal; recompute the derived positions.
-        import mujoco
-
-        mujoco.mj_forward(sim.model, sim.data)
+            obs = sim.reset(seed, lambda: self.editor.before_reset(p, self._rng))  # (positions recomputed)
         self.instruction = self.editor.instruction(p, self.task, task_text(self.task))
         self._t = 0
         return self._observation(obs)

@@ -194,8 +194,10 @@ class _Runner:
 def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, parent: int,
             batch: int = 1, slots: int | None = None, render: str = "lazy") -> None:
     warnings.filterwarnings("ignore")
+    from wamkit.runtime.procs import watch_owner
     from wamkit.runtime.threads import configure
 
+    watch_owner(parent)  # gone with the evaluation, even when blocked on a job queue its death left half-written
     configure(threads)  # torch, inter-op and OpenCV threads of this worker
     runner = None
     stop = False

@@ -120,6 +120,12 @@ class TaskSim:
         if before_reset is not None:
             before_reset()
         obs, _ = self.env.reset(seed=ep_seed)
+        # Meta-World moves the goal site in the model after its last mj_forward, so the first render
+        # would show the previous episode's goal (a frame that depended on which episode came
+        # before); recompute the derived positions (the state and the physics are unchanged).
+        import mujoco
+
+        mujoco.mj_forward(self.model, self.data)
         return obs
 
     def rollout(self, ep_seed: int, max_steps: int, post_success_steps: int) -> list[dict[str, Any]] | None:
