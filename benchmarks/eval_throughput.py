@@ -23,12 +23,12 @@ from pathlib import Path
 
 
 def one(checkpoint: str, batch: int, episodes: int, workers: int, max_steps: int, seed: int,
-        render: str = "lazy") -> dict:
+        render: str = "lazy", compile: bool = False) -> dict:
     from wamkit.runtime.eval.harness import DEFAULT_TASKS, EvalSpec, PolicySpec, evaluate
 
     spec = EvalSpec(tasks=tuple(DEFAULT_TASKS), episodes=episodes, max_steps=max_steps, videos=0, seed=seed)
     pol = (PolicySpec("expert", "", {}) if checkpoint == "expert"
-           else PolicySpec("wamkit", str(Path(checkpoint).absolute()), {"replan": 8}))
+           else PolicySpec("wamkit", str(Path(checkpoint).absolute()), {"replan": 8, **({"compile": True} if compile else {})}))
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         s = evaluate(pol, spec, Path(out) / "r", workers=workers, threads=1, log=lambda m: None, batch=batch,
@@ -52,13 +52,19 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--expert", action="store_true",
                     help="also time Meta-World's scripted expert (simulation alone, lazily nothing rendered: the floor)")
+    ap.add_argument("--compile", action="store_true",
+                    help="also the last batch size with the compiled sampler (wamkit eval --compile; its compile "
+                         "time counts: reused from inductor's on-disk cache after the first run)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     settings = [(b, r) for r in args.render for b in args.batches]
+    if args.compile:
+        settings.append((args.batches[-1], "lazy+compile"))
     rows: dict = {s: [] for s in settings}
     for rnd in range(args.rounds):
         for b, r in settings:
-            rows[b, r].append(one(args.checkpoint, b, args.episodes, args.workers, args.max_steps, 0, r))
+            rows[b, r].append(one(args.checkpoint, b, args.episodes, args.workers, args.max_steps, 0,
+                                  r.split("+")[0], compile=r.endswith("+compile")))
             print(f"round {rnd} batch {b} render {r}: {rows[b, r][-1]}", flush=True)
         if args.expert:
             rows.setdefault(("expert", "lazy"), []).append(one("expert", 1, args.episodes, args.workers, args.max_steps, 0))

@@ -4,14 +4,18 @@ wamkit's presets and for lerobot's Fast-WAM port at identical dimensions, in one
     .venv/bin/python benchmarks/model_latency.py [--repeats 5]
 
 Replan = observation latents → 10-step action chunk (batch 1). "uncached" recomputes the
-reference-frame tokens in every denoising step (what the KV cache saves); "compiled" runs the
-blocks through ``torch.compile`` (``wamkit eval --compile``), timed after compiling.
-Training step = forward + backward of the video and action flow losses (batch 8).
+reference-frame tokens in every denoising step (what the KV cache saves); "regions" compiles each
+transformer block on its own (``train.compile``); "sampler" compiles the prefill and one denoising
+step as whole graphs (``wamkit eval --compile``, :func:`wamkit.runtime.compiled.compile_sampler`);
+both timed after compiling, with the aten calls one replan makes (torch profiler) and the compile
+time. Training step = forward + backward of the video and action flow losses (batch 8).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 import warnings
 
 import torch
@@ -39,25 +43,69 @@ def inputs(model: WorldActionModel, b: int):
             "text": torch.randn(b, 16, d.text_dim, generator=gen), "proprio": torch.randn(b, g.proprio_dim, generator=gen)}
 
 
-def ours(repeats: int) -> dict[str, float]:
+def ours(repeats: int, fns: dict) -> dict[str, float]:
+    """Replan functions of wamkit's presets into ``fns`` (timed later, interleaved with lerobot's);
+    the ones that are not compared (joint, IDM, uncached) are timed here."""
     out = {}
     for preset in ("fast-wam", "fast-wam-joint", "fast-wam-idm", "mt-wam"):
+        torch.manual_seed(0)
         model = WorldActionModel(resolve(preset)).eval()
         b = inputs(model, 1)
         ref = b["latents"][:, :, :1]
-        with torch.no_grad():
-            out[preset] = timed(lambda: model.sample_actions(ref, b["text"], b["proprio"], steps=10), repeats)
-            if preset == "fast-wam":
-                inf = model.inference_layout()
-                ctx = model.context(b["text"], b["proprio"])
+        run = lambda model=model: model.sample_actions(ref, b["text"], b["proprio"], steps=10)  # noqa: E731
+        if preset not in ("fast-wam", "mt-wam"):
+            with torch.no_grad():
+                out[preset] = timed(run, repeats)
+            continue
+        fns[preset] = run
+        ops[preset] = aten_calls(run)
+        if preset == "fast-wam":
+            inf = model.inference_layout()
+            ctx = model.context(b["text"], b["proprio"])
+            with torch.no_grad():
                 out["fast-wam uncached"] = timed(lambda: model.action_flow.sample(
                     lambda a, t: model.velocities_full(ref, None, None, a, t, ctx, layout=inf)[1],
                     torch.randn(1, model.asm.geometry.action_horizon, model.asm.geometry.action_dim), 10), repeats)
-            if preset in ("fast-wam", "mt-wam"):  # the compiled fast path (wamkit eval --compile)
-                compiled.compile_regions(model, "cpu")
-                out[f"{preset} compiled"] = timed(lambda: model.sample_actions(ref, b["text"], b["proprio"], steps=10),
-                                                  repeats)
+        for variant, fn in (("regions", compiled.compile_regions), ("sampler", compiled.compile_sampler)):
+            torch.manual_seed(0)
+            m = WorldActionModel(resolve(preset)).eval()
+            fn(m, "cpu")
+            run_c = lambda m=m: m.sample_actions(ref, b["text"], b["proprio"], steps=10)  # noqa: E731
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                run_c()
+                run_c()  # the sampler: eager once (the memos), then compiled
+            compile_s[f"{preset} {variant}"] = time.perf_counter() - t0
+            fns[f"{preset} {variant}"] = run_c
+            ops[f"{preset} {variant}"] = aten_calls(run_c)
     return out
+
+
+def interleaved(fns: dict, rounds: int) -> dict[str, float]:
+    """Median ms of each function over ``rounds`` rounds that call every function once in turn
+    (so a change of the machine's speed hits every variant alike); two warm-up rounds."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    with torch.no_grad():
+        for r in range(rounds + 2):
+            for k, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                if r >= 2:
+                    times[k].append((time.perf_counter() - t0) * 1000)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+ops: dict[str, int] = {}
+compile_s: dict[str, float] = {}
+
+
+def aten_calls(fn) -> int:
+    """aten operator calls of one ``fn()`` (torch profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.no_grad(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    return sum(e.count for e in prof.key_averages() if e.key.startswith("aten::"))
 
 
 def train_step_ours(repeats: int) -> float:
@@ -71,7 +119,7 @@ def train_step_ours(repeats: int) -> float:
     return timed(step, repeats)
 
 
-def lerobot(repeats: int) -> dict[str, float]:
+def lerobot(repeats: int, fns: dict) -> dict[str, float]:
     from lerobot.policies.fastwam import wan
 
     from wamkit.testing.reference import joint_mask_rows, lerobot_fastwam
@@ -103,10 +151,9 @@ def lerobot(repeats: int) -> dict[str, float]:
             x = x + action.post_dit(h, pa) * (grid[i + 1] - grid[i])
         return x
 
-    with torch.no_grad():
-        mot.eval()
-        t_replan = timed(replan, repeats)
-    mot.train()
+    mot.eval()
+    fns["lerobot fastwam replan"] = replan
+    ops["lerobot fastwam replan"] = aten_calls(replan)
     b = inputs(model, 8)
     ctx8 = torch.randn(8, 17, d.text_dim)
 
@@ -124,12 +171,15 @@ def lerobot(repeats: int) -> dict[str, float]:
         loss = video.post_dit(out["video"], pv)[:, :, 1:].pow(2).mean() + action.post_dit(out["action"], pa).pow(2).mean()
         loss.backward()
 
-    return {"lerobot fastwam replan": t_replan, "lerobot fastwam train step": timed(step, repeats)}
+    mot.train()
+    out = {"lerobot fastwam train step": timed(step, repeats)}
+    mot.eval()
+    return out
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9, help="timed rounds (replans interleaved across variants)")
     args = ap.parse_args()
     torch.set_num_threads(2)
     torch.manual_seed(0)
@@ -137,11 +187,17 @@ if __name__ == "__main__":
     m = WorldActionModel(cfg)
     print(f"CPU default: dims {cfg.model.dims.model_dump()}; tokens "
           + ", ".join(f"{g.name}={g.length}" for g in m.layout) + f"; threads {torch.get_num_threads()}")
-    rows = ours(args.repeats)
+    fns: dict = {}
+    rows = ours(args.repeats, fns)
     rows["fast-wam train step (B=8)"] = train_step_ours(args.repeats)
-    rows.update(lerobot(args.repeats))
+    rows.update(lerobot(args.repeats, fns))
+    rows.update(interleaved(fns, args.repeats))
     for k, v in rows.items():
-        print(f"{k:<32} {v:9.1f} ms")
-    for p in ("fast-wam", "fast-wam compiled"):
+        extra = f"  ({ops[k]} aten calls)" if k in ops else ""
+        extra += f"  (compiled in {compile_s[k]:.0f} s)" if k in compile_s else ""
+        print(f"{k:<32} {v:9.1f} ms{extra}")
+    for p in ("fast-wam", "fast-wam regions", "fast-wam sampler"):
         print(f"{p} replan / lerobot fastwam replan: {rows[p] / rows['lerobot fastwam replan']:.2f}")
+    for v in ("", " regions", " sampler"):
+        print(f"mt-wam{v} / fast-wam{v}: {rows['mt-wam' + v] / rows['fast-wam' + v]:.3f}")
     print(f"KV-cache speed-up over recomputing the video each step: {rows['fast-wam uncached'] / rows['fast-wam']:.2f}x")

@@ -267,21 +267,30 @@ def test_policy_replans_every_k_steps_and_ensembles(run):
         WamPolicy(run / "nope")
 
 
-def test_trainer_and_policy_compile_every_block_of_the_model(data, run, tmp_path):
-    """``train.compile`` and ``compile=True`` reach every transformer block of the real model
-    (their numerics against eager: ``test_compiled.py``)."""
+def test_trainer_compiles_every_block_and_the_policy_compiles_its_sampler_without_a_break(data, run, tmp_path):
+    """``train.compile`` reaches every transformer block of the real model (numerics against
+    eager: ``test_compiled.py``); ``compile=True`` turns the cached sampling into two whole graphs
+    (prefill, denoising step) with no graph break, whose chunks equal eager ones."""
+    from torch._dynamo.utils import counters
+
     from wamkit.core.config.presets import resolve
     from wamkit.runtime import compiled
     from wamkit.runtime.train.trainer import Trainer
 
     if compiled.compiler_problem("cpu"):
         pytest.skip(compiled.compiler_problem("cpu"))
-    policy = WamPolicy(run, compile=True)
-    blocks = compiled.regions(policy.model)
+    policy, eager = WamPolicy(run, compile=True), WamPolicy(run)
+    assert hasattr(policy.model, "_compiled_sampler") and not hasattr(eager.model, "_compiled_sampler")
+    obs = _first(21)
+    gen = lambda: [torch.Generator().manual_seed(3)]  # noqa: E731
+    want = eager.plan_many([obs], gen())[0]
+    counters.clear()
+    for _ in range(3):  # eager (fills the memos), compiling, compiled
+        got = policy.plan_many([obs], gen())[0]
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    assert not counters["graph_break"], dict(counters["graph_break"])
+    assert counters["stats"]["unique_graphs"] == 2  # the prefill and the step, each once
     layers = policy.model.config.model.dims.num_layers
-    assert len(blocks) == 2 * layers  # the video and the action expert
-    assert all(b._compiled_call_impl is not None for b in blocks)
-    assert all(b._compiled_call_impl is None for b in compiled.regions(WamPolicy(run).model))
     overlay = yaml.safe_load((run / "config.yaml").read_text())["config"]
     said = []
     trainer = Trainer(resolve("fast-wam", sets=[f"train.run_dir={tmp_path}", "train.compile=true",

@@ -292,8 +292,10 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ensemble", type=float, metavar="M",
                    help="temporal ensembling of overlapping chunks with weights exp(-M*i) (use with --replan 1)")
     p.add_argument("--denoise-steps", type=int, default=10, help="Euler steps of the action flow (default: 10)")
-    p.add_argument("--compile", action="store_true", help="wamkit checkpoints: torch.compile the transformer blocks "
-                                                          "(a C++ compiler on the CPU; tens of seconds per worker first)")
+    p.add_argument("--compile", action="store_true", help="wamkit checkpoints: torch.compile the cached sampling (the "
+                                                          "prefill and one denoising step as whole graphs; a C++ "
+                                                          "compiler on the CPU; tens of seconds per worker first, "
+                                                          "cached on disk by inductor for later runs)")
     p.add_argument("--device", default="cpu", help="torch device of the policy (default: cpu)")
     p.add_argument("--render", default="lazy", choices=["lazy", "every-step"],
                    help="lazy (default): a camera renders when the policy, a video or a perturbation reads it; "

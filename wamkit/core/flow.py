@@ -29,6 +29,7 @@ class FlowMatching:
     def __init__(self, shift: float = 5.0, num_train_timesteps: int = NUM_TRAIN_TIMESTEPS) -> None:
         self.shift = float(shift)
         self.T = int(num_train_timesteps)
+        self._grids: dict[int, tuple[float, ...]] = {}  # steps -> sigmas(steps) as plain floats
         u = torch.linspace(1.0, 0.0, self.T + 1, dtype=torch.float64, device="cpu")[:-1]
         y = self._bell(shift_sigma(u, self.shift) * self.T)
         self._y_min = float(y.min())
@@ -91,7 +92,9 @@ class FlowMatching:
 
         ``velocity_fn(x, t)`` gets the current sample and the network time ``[B]``.
         """
-        grid = self.sigmas(steps).tolist()
+        grid = self._grids.get(steps)
+        if grid is None:  # plain floats, computed once (a compiled sampler reads them as constants)
+            grid = self._grids[steps] = tuple(self.sigmas(steps).tolist())
         x = noise
         for i in range(steps):
             t = torch.full((x.shape[0],), grid[i] * self.T, device=x.device)

@@ -184,6 +184,12 @@ class ActionExpert(Expert, Component):
     def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:
         """Velocity prediction ``[B, Ha, A]``."""
 
+    def context_cache(self, context: torch.Tensor) -> dict:
+        """A ``context_cache`` for :meth:`embed` filled up front for one replan (every denoising
+        step then reads the same entries; a compiled step needs that). The default is empty:
+        :meth:`embed` fills it during the first step."""
+        return {}
+
 
 class Branch(Expert, Component):
     """Extra expert running in the last layers, forked from the backbone.

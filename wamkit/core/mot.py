@@ -113,7 +113,7 @@ class MixtureOfTransformers:
                 active = self._active(layout, layer, states)
                 return tuple(active.names), self._runs(active), restrict(mask, layout, active)
 
-            names, runs, m = self._plan(mask, (layout, layer, present), build)
+            names, runs, m = self._plan(mask, (layout.key, layer, present), build)
             if self.checkpointing and cache is None and torch.is_grad_enabled():
                 self._layer_checkpointed(layer, runs, m, states)
                 continue
@@ -183,6 +183,6 @@ class MixtureOfTransformers:
                 rows, colidx = idx(active), torch.cat([idx(cols), idx(active)])
                 return self._runs(active), mask[rows][:, colidx.to(mask.device)]
 
-            runs, m = self._plan(mask, ("cached", layout, layer, present, cached), build)
+            runs, m = self._plan(mask, ("cached", layout.key, layer, present, cached), build)
             self._layer(layer, runs, m, states, past=(cache.k[layer], cache.v[layer]))
         return states

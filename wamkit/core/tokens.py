@@ -14,7 +14,7 @@ Example (Fast-WAM, one reference latent frame of 4 tokens, 2 future frames, 3 ac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Iterable, Iterator
 
 
@@ -85,7 +85,10 @@ class TokenLayout:
             offsets[g.name] = (start, start + g.length)
             start += g.length
         object.__setattr__(self, "_offsets", offsets)
-        object.__setattr__(self, "_hash", hash(self.groups))  # layouts key per-geometry memos
+        # the layout as a tuple of plain values: what per-geometry memos are keyed by (a compiled
+        # graph can look that up; torch.compile cannot hash the dataclass itself)
+        object.__setattr__(self, "key", tuple(tuple(getattr(g, f.name) for f in fields(TokenGroup)) for g in self.groups))
+        object.__setattr__(self, "_hash", hash(self.key))
 
     def __hash__(self) -> int:
         return self._hash

@@ -7,8 +7,9 @@ on its own. Blocks of one shape share one compiled graph (inductor takes their p
 inputs), so a model compiles in seconds to tens of seconds instead of minutes, and the joint
 attention, the plans and the losses between blocks stay eager Python.
 
-Switched on by ``train.compile`` (training) and ``compile=True`` of
-:func:`wamkit.load_policy` / ``wamkit eval --compile`` (cached action denoising). A compiler
+Switched on by ``train.compile`` (training). Inference (``compile=True`` of
+:func:`wamkit.load_policy`, ``wamkit eval --compile``) compiles more: :func:`compile_sampler` turns the
+cached sampling loop into two whole graphs, the prefill and one denoising step. A compiler
 fault at run time falls back to eager for the region that failed (dynamo's
 ``suppress_errors``), with one warning; a missing C++ compiler on the CPU is refused up front by
 :func:`compiler_problem`.
@@ -70,7 +71,30 @@ def compile_regions(model: nn.Module, device_type: str = "cpu", cpp_wrapper: boo
     return len(found)
 
 
+def compile_sampler(model: nn.Module, device_type: str = "cpu") -> None:
+    """Compile a :class:`~wamkit.runtime.wam.WorldActionModel`'s cached action sampling as two
+    whole graphs: the prefill (every non-action expert once, filling the KV caches) and one
+    denoising step of the action expert against them (reused by every Euler step: the flow time
+    is an input). No graph breaks (the per-geometry memos are keyed by plain tuples and filled by
+    one eager replan first, the flow grid is plain floats, the action expert's text K/V are
+    computed up front), so dispatch overhead — ~28 000 eager aten calls per replan at the CPU
+    default — becomes inductor's fused kernels. Static shapes: a new batch size compiles again."""
+    problem = compiler_problem(device_type)
+    if problem:
+        raise RuntimeError(f"torch.compile: {problem}")
+    import torch
+    import torch._inductor.config as ic
+
+    torch._dynamo.config.suppress_errors = True
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+    ic.cpp_wrapper = device_type == "cpu"  # the C++ wrapper: ~1.3x less per-call overhead at this size
+    model._compiled_sampler = (torch.compile(model.prefill, dynamic=False),
+                               torch.compile(model.action_velocity_cached, dynamic=False))
+
+
 def uncompile(model: nn.Module) -> None:
     """Back to eager for every region of ``model``."""
     for m in regions(model):
         m._compiled_call_impl = None
+    if hasattr(model, "_compiled_sampler"):
+        del model._compiled_sampler

@@ -89,7 +89,7 @@ class WorldActionModel(nn.Module):
         self.layout: TokenLayout = asm.layout
         self.register_buffer("mask", asm.mask(), persistent=False)
         self._layouts: dict[str, TokenLayout] = {}  # sub-layouts of self.layout, by name (_memo)
-        self._blocks: dict[TokenLayout, tuple[torch.Tensor, torch.Tensor]] = {}  # (mask, block) (_block)
+        self._blocks: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}  # layout key -> (mask, block) (_block)
         self.video_flow = self._flow("video")
         self.action_flow = self._flow("action")
 
@@ -283,9 +283,9 @@ class WorldActionModel(nn.Module):
     def _block(self, sub: TokenLayout) -> torch.Tensor:
         """The mask block of ``sub``, once per sub-layout and mask (a move to another device
         gives a new mask, and new blocks)."""
-        hit = self._blocks.get(sub)
+        hit = self._blocks.get(sub.key)
         if hit is None or hit[0] is not self.mask:
-            hit = self._blocks[sub] = (self.mask, restrict(self.mask, self.layout, sub))
+            hit = self._blocks[sub.key] = (self.mask, restrict(self.mask, self.layout, sub))
         return hit[1]
 
     def prefill(self, ref: torch.Tensor, ctx: torch.Tensor, future: torch.Tensor | None = None) -> KVCache:
@@ -306,6 +306,16 @@ class WorldActionModel(nn.Module):
         states = {"action": self.action_expert.embed(actions, t, ctx, context_cache)}
         states = self.mot.forward_cached(states, cache, inf, self._block(inf))
         return self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t)
+
+    def _cached_fns(self):
+        """``(prefill, step)`` of cached sampling: the methods, or their compiled forms once
+        :func:`wamkit.runtime.compiled.compile_sampler` set them and one eager replan filled the
+        per-geometry memos (a compiled graph only reads them)."""
+        fns = getattr(self, "_compiled_sampler", None)
+        if fns is None or not getattr(self, "_sampler_warm", False):
+            self._sampler_warm = True  # after this eager replan, the memos hold this geometry
+            return self.prefill, self.action_velocity_cached
+        return fns
 
     def velocities_full(self, ref: torch.Tensor, future: torch.Tensor, t_video: torch.Tensor,
                         actions: torch.Tensor, t_action: torch.Tensor, ctx: torch.Tensor,
@@ -335,9 +345,9 @@ class WorldActionModel(nn.Module):
         x = noise if noise is not None else _normal(shape, generator).to(ref.device, ref.dtype)
         mode = self.asm.policy.inference()
         if mode == "cached":
-            cache, text_cache = self.prefill(ref, ctx), {}
-            return self.action_flow.sample(
-                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
+            prefill, step = self._cached_fns()
+            cache, text_cache = prefill(ref, ctx), self.action_expert.context_cache(ctx)
+            return self.action_flow.sample(lambda a, t: step(a, t, ctx, cache, text_cache), x, steps)
         fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
         video = _normal(fshape, generator).to(ref.device, ref.dtype)
         if mode == "joint":

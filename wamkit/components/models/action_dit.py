@@ -79,6 +79,11 @@ class ActionDiT(ActionExpert):
             extras={"t_mod": t_mod, "freqs": freqs, "context": emb, "cross_kv": cross_kv},
         )
 
+    def context_cache(self, context: torch.Tensor) -> dict:
+        """The embedded context and every layer's text K/V, computed once per replan."""
+        emb = self.text_embedding(context.to(self.action_encoder.weight.dtype))
+        return {"context": emb, "cross_kv": {i: blk.cross_kv(emb) for i, blk in enumerate(self.blocks)}}
+
     def attn_qkv(self, layer: int, state: ExpertState):
         q, k, v, pending = self.blocks[layer]("pre", state.x, state.extras["t_mod"], state.extras["freqs"])
         state.extras["pending"] = pending

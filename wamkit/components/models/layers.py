@@ -191,6 +191,11 @@ class WanBlock(nn.Module):
         q, k = apply_rope(q, freqs), apply_rope(k, freqs)
         return q, k, v, (x, gate_a, shift_f, scale_f, gate_f)
 
+    def cross_kv(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Text cross-attention keys and values ``[B, Lt, H, Dh]`` of ``context`` (embedded)."""
+        attn = self.cross_attn
+        return attn.heads(attn.norm_k(attn.k(context))), attn.heads(attn.v(context))
+
     def post(self, attn_out: torch.Tensor, pending, context: torch.Tensor | None,
              context_mask: torch.Tensor | None = None, ffn: nn.Module | None = None,
              cross_kv: dict | None = None, layer: int = 0) -> torch.Tensor:
@@ -204,12 +209,12 @@ class WanBlock(nn.Module):
             if cross_kv is not None and layer in cross_kv:
                 k, v = cross_kv[layer]
             else:
-                k, v = attn.heads(attn.norm_k(attn.k(context))), attn.heads(attn.v(context))
+                k, v = self.cross_kv(context)
                 if cross_kv is not None:
                     cross_kv[layer] = (k, v)
             mask = None if context_mask is None else context_mask[:, None, None, :]
             x = x + attn.o(attention(q, k, v, mask))
-        return x + gate_f * (ffn or self.ffn)(modulate(self.norm2(x), shift_f, scale_f))
+        return x + gate_f * (ffn if ffn is not None else self.ffn)(modulate(self.norm2(x), shift_f, scale_f))
 
 
 def time_mlps(freq_dim: int, dim: int) -> tuple[nn.Sequential, nn.Sequential]:

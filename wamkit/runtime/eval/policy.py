@@ -65,12 +65,15 @@ class WamPolicy:
             self.normalizer = Normalizer.load(self.checkpoint / "normalization.json")
         except (CheckpointError, StatsError) as exc:
             raise PolicyError(str(exc)) from None
-        if compile:  # the fast path: the transformer blocks of the prefill and the action denoising
+        if compile:  # the fast path: the prefill and the action denoising step as whole graphs
             from wamkit.runtime import compiled
 
             if why := compiled.compiler_problem(self.device.type):
                 raise PolicyError(f"compile=True, but {why}")
-            compiled.compile_regions(self.model, self.device.type)
+            if self.model.asm.policy.inference() == "cached":
+                compiled.compile_sampler(self.model, self.device.type)
+            else:  # joint / two-stage sampling: the transformer blocks
+                compiled.compile_regions(self.model, self.device.type)
         self.encoders = FrozenEncoders(cfg, self.device, self.model.asm)
         self.codec = self.encoders.codec
         self.cameras = list(cfg.data.cameras)

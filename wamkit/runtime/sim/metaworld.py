@@ -57,12 +57,30 @@ def orient(camera: str, image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image[::-1, ::-1]) if camera in ROTATED_CAMERAS else image
 
 
+_VARIATIONS: dict[tuple[str, int], list] = {}
+
+
+def make_mt1(task: str, seed: int):
+    """``gym.make("Meta-World/MT1", env_name=task, seed=seed)``, with MT1's 50 goal variations sampled
+    once per process and task (sampling builds a scene and resets it 50 times, ~1 s of the ~2 s an
+    env takes to make): the same wrappers and tasks as Meta-World's own ``make_mt_envs``."""
+    import gymnasium as gym
+    import metaworld
+
+    init = getattr(metaworld, "_init_each_env", None)
+    if init is None:  # another Meta-World than the lock's: its own path
+        return gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
+    key = (task, seed)
+    if key not in _VARIATIONS:
+        _VARIATIONS[key] = list(metaworld.MT1(task, seed=seed).train_tasks)
+    env = init(env_cls=metaworld.ALL_V3_ENVIRONMENTS[task], tasks=_VARIATIONS[key], seed=seed, num_tasks=1)
+    return gym.wrappers.OrderEnforcing(env)
+
+
 class TaskSim:
     """One Meta-World task: env, expert and offscreen renderers (closed by :meth:`close`)."""
 
     def __init__(self, task: str, seed: int, image_size: Sequence[int], cameras: Sequence[str], depth: bool):
-        import gymnasium as gym
-        import metaworld  # noqa: F401  (registers the Meta-World/* envs)
         import mujoco
         from metaworld.policies import ENV_POLICY_MAP
 
@@ -70,7 +88,7 @@ class TaskSim:
             raise ValueError(f"demo dataset: no scripted expert for task {task!r} "
                              f"(allowed: {', '.join(sorted(ENV_POLICY_MAP))})")
         self.task, self.cameras, self.depth = task, tuple(cameras), depth
-        self.env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
+        self.env = make_mt1(task, seed)
         self.renderers: list[Any] = []
         try:
             self.env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)

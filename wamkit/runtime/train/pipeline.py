@@ -190,6 +190,15 @@ class BatchEncoder(FrozenEncoders):
                 target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)
 
+    def cache_progress(self, windows: int) -> dict[str, str]:
+        """While the first epoch fills the teachers' cache: how much of it is filled, for the
+        progress bar (those steps run the teachers and are slower; the bar says why, and how long)."""
+        caches = list(self.teacher_caches.values())
+        want = windows * self.cameras
+        if not caches or min(c.misses for c in caches) == 0 or min(c.hits + c.misses for c in caches) >= want:
+            return {}
+        return {"teachers": f"{100 * min(1.0, min(c.misses for c in caches) / want):.0f}% cached"}
+
     def view_key(self, src: Source) -> dict[str, str]:
         """:func:`~wamkit.runtime.data.windows.resize_key` of one dataset (once per encoder)."""
         if src.root not in self._view_keys:

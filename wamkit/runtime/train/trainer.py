@@ -452,7 +452,7 @@ class Trainer:
                 for sink in self.sinks:
                     sink(row)
                 bar.update(1)
-                bar.set_postfix(loss=f"{loss_sum:.4f}")
+                bar.set_postfix(loss=f"{loss_sum:.4f}", **self.encoder.cache_progress(len(self.dataset)))
                 if self.step % t.log_every == 0 or self.step == t.steps:
                     dt = time.perf_counter() - window_t0
                     sps = window_steps / dt
