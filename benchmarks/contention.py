@@ -18,7 +18,9 @@ phase's real loop for ``--seconds`` after a warm-up and reports the median time 
 
 The policy variant is what the ``wamkit`` command does: the spin bound before torch loads, threads
 from the available cores, and the adaptive governor stepped by the phase's loop
-(:class:`wamkit.runtime.progress.PhaseProgress`; training: the trainer's own call). The other jobs
+(:class:`wamkit.runtime.progress.PhaseProgress`; training: the trainer's own call) — except for
+``eval``, whose workers keep a fixed share of the cores (cores / 2 workers) so that an episode's
+actions do not depend on the machine's load. The other jobs
 are plain ``python -c`` loops of 384² matmuls with torch's default threads and spin, started before
 the measured process. Reported: ms per unit, × its own alone time, and beside three against the
 proportional share: four jobs that each want every core get a quarter of the machine each, so
@@ -208,6 +210,8 @@ def child(phase: str, policy: bool, seconds: float, fixed: int = 0) -> None:
 
     inner = None
     if policy:
+        if phase == "eval" and not fixed:  # what each of `wamkit eval`'s default 2 workers gets: fixed
+            fixed = max(1, threads.available_cores() // 2)  # threads keep episodes bit-identical
         info, gov, _ = threads.apply_policy(fixed)  # 0: threads from the cores, adaptive
         from wamkit.runtime.progress import PhaseProgress
 

@@ -170,16 +170,21 @@ def test_existing_out_and_ensure(built, tmp_path, monkeypatch, capsys):
     assert demo.default_demo_root() != root
 
 
-def test_a_parallel_build_writes_the_serial_builds_episodes(built, tmp_path):
-    """Rollouts run ahead in two worker processes (one sim per worker, attempts in any order):
-    the same tables and, decoded, the same frames as the serial build — also frame 0 of a task's
-    later episodes, which once showed the previous episode's goal."""
+def test_a_parallel_build_writes_the_serial_builds_episodes(tmp_path):
+    """Rollouts run ahead in two worker processes (attempts in any order, speculative ones dropped):
+    the same tables, frames and build record as the serial build — here with failed attempts, a task
+    that runs out of attempts (push at 60 steps) and a task switch while attempts are in flight."""
     import torch
 
-    par = demo.build_demo_dataset(tmp_path / "par", progress=False, workers=2, **SMALL)
+    params = dict(tasks=("push-v3", "reach-v3"), episodes=2, seed=0, image_size=(32, 32), max_steps=60)
+    ser = demo.build_demo_dataset(tmp_path / "ser", progress=False, workers=0, **params)
+    par = demo.build_demo_dataset(tmp_path / "par", progress=False, workers=2, **params)
+    ms, mp = demo.read_marker(ser), demo.read_marker(par)
+    assert ms["per_task"] == mp["per_task"] and ms["episode_seeds"] == mp["episode_seeds"]
+    assert ms["per_task"]["push-v3"]["attempts"] > ms["per_task"]["push-v3"]["episodes"]  # failures happened
     for key in ("action", "observation.state", "episode_index", "frame_index"):
-        np.testing.assert_array_equal(_column(built, key), _column(par, key))
-    a, b = _open(built), _open(par)
+        np.testing.assert_array_equal(_column(ser, key), _column(par, key))
+    a, b = _open(ser), _open(par)
     for i in range(len(a)):
         for cam in ("corner", "gripper"):
             assert torch.equal(a[i][f"observation.images.{cam}"], b[i][f"observation.images.{cam}"]), (i, cam)

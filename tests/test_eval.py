@@ -290,6 +290,13 @@ def test_trainer_compiles_every_block_and_the_policy_compiles_its_sampler_withou
         np.testing.assert_allclose(got, want, atol=1e-5)
     assert not counters["graph_break"], dict(counters["graph_break"])
     assert counters["stats"]["unique_graphs"] == 2  # the prefill and the step, each once
+    with torch.no_grad():  # new weights in place (a reloaded checkpoint): the graphs read them, not a copy
+        for m in (policy.model, eager.model):
+            m.action_expert.head.bias.add_(0.5)
+            m.backbone.blocks[0].ffn[0].weight.mul_(1.5)
+    changed = eager.plan_many([obs], gen())[0]
+    assert not np.allclose(changed, want, atol=1e-3)
+    np.testing.assert_allclose(policy.plan_many([obs], gen())[0], changed, atol=1e-5)
     layers = policy.model.config.model.dims.num_layers
     overlay = yaml.safe_load((run / "config.yaml").read_text())["config"]
     said = []

@@ -138,6 +138,16 @@ def test_the_frame_cache_serves_lerobots_own_windows_bit_for_bit(tiny, tmp_path,
             else:
                 assert a[k] == b[k], (i, k)
     assert len(pickle.dumps(fast)) < len(pickle.dumps(slow)) + 100_000  # the frames stay in their file
+    for dtype in ("float64", "int32", "bool"):  # other column types: LeRobot's own tensors (float32, int64, bool)
+        other = write_tiny_dataset(tmp_path / dtype, episodes=2, frames=7, extra={"observation.extra": 3},
+                                   extra_dtype=dtype)
+        f2 = WindowDataset(_cfg("data.frame_cache=always"), [Source(other, "test/tiny")])
+        raw = f2.datasets[0]
+        for i in range(len(raw)):
+            a, b = f2.fast[0][i], raw[i]
+            for k in a:
+                assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]) if isinstance(b[k], torch.Tensor) \
+                    else a[k] == b[k], (dtype, i, k)
     store = next(iter(fast.fast[0].stores.values()))
     raw = bytearray(store.path.read_bytes())
     raw[len(raw) // 2] ^= 0xFF

@@ -123,6 +123,7 @@ class ThreadGovernor:
 
         self.most, self.threads, self.every_s, self.high, self.low = most, most, every_s, high, low
         self._sample = sample or (lambda: (time.monotonic(), _runqueue_wait_ns()))
+        self._clock = (lambda: self._sample()[0]) if sample is not None else time.monotonic
         self._apply = apply or self._set
         self.last = self._sample()
         self.enabled = self.last[1] is not None and most > 1
@@ -136,12 +137,10 @@ class ThreadGovernor:
 
     def step(self) -> int | None:
         """The new thread count when it changed, else None."""
-        if not self.enabled:
+        if not self.enabled or self._clock() - self.last[0] < self.every_s:  # /proc is read only when due
             return None
         now = self._sample()
         elapsed = now[0] - self.last[0]
-        if elapsed < self.every_s:
-            return None
         waited = (now[1] - self.last[1]) / 1e9 / (elapsed * self.threads)  # share of each thread's time
         self.last = now
         want = self.threads
@@ -167,13 +166,14 @@ def governor() -> ThreadGovernor | None:
     return _governor
 
 
-def apply_policy(threads: int = 0, setting: str = "train.threads") -> tuple[dict[str, Any], ThreadGovernor | None, str]:
+def apply_policy(threads: int = 0, setting: str = "train.threads", most: int | None = None
+                 ) -> tuple[dict[str, Any], ThreadGovernor | None, str]:
     """The policy for a process's main work: ``threads`` intra-op threads, or 0 for adaptive
-    (start at the available cores; the governor halves and restores them). Returns what is in
-    effect, the governor (None when fixed, also installed as :func:`governor`) and the line that
-    says so (``setting`` names the knob)."""
+    (start at ``most``, default the available cores; the governor halves and restores them).
+    Returns what is in effect, the governor (None when fixed, also installed as :func:`governor`)
+    and the line that says so (``setting`` names the knob)."""
     global _governor
-    info = configure(threads or None)
+    info = configure(threads or most or None)
     gov = ThreadGovernor(info["threads"]) if not threads else None
     _governor = gov if gov is not None and gov.enabled else None
     mode = "adaptive" if _governor is not None else "fixed"

@@ -11,8 +11,10 @@ import numpy as np
 
 def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int = 12, cameras=("corner", "gripper"),
                        size=(32, 32), fps: int = 20, action_dim: int = 4, state_dim: int = 4,
-                       repo_id: str = "test/tiny", tasks=None, extra: dict[str, int] | None = None) -> Path:
-    """``extra``: more float32 columns by name and width, each ``= 10 · frame`` in every dimension."""
+                       repo_id: str = "test/tiny", tasks=None, extra: dict[str, int] | None = None,
+                       extra_dtype: str = "float32") -> Path:
+    """``extra``: more columns by name and width (of ``extra_dtype``), each ``= 10 · frame`` in every
+    dimension."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -22,7 +24,7 @@ def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int =
     feats["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
     feats["action"] = {"dtype": "float32", "shape": (action_dim,), "names": None}
     for key, dim in (extra or {}).items():
-        feats[key] = {"dtype": "float32", "shape": (dim,), "names": None}
+        feats[key] = {"dtype": extra_dtype, "shape": (dim,), "names": None}
     ds = LeRobotDataset.create(repo_id, fps=fps, features=feats, root=Path(root), use_videos=True)
     for ep in range(episodes):
         for t in range(frames):
@@ -35,7 +37,7 @@ def write_tiny_dataset(root: str | os.PathLike, episodes: int = 2, frames: int =
             frame["observation.state"] = np.full(state_dim, t, np.float32)
             frame["action"] = np.full(action_dim, ep * 100 + t, np.float32)
             for key, dim in (extra or {}).items():
-                frame[key] = np.full(dim, 10 * t, np.float32)
+                frame[key] = np.full(dim, 10 * t, extra_dtype)
             frame["task"] = (tasks or [f"task {k}" for k in range(episodes)])[ep]
             ds.add_frame(frame)
         ds.save_episode()

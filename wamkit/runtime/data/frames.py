@@ -18,15 +18,20 @@ clamped at the episode's ends as lerobot clamps them — from array slices
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import torch
 
+NUMERIC = frozenset({"bool", "float16", "float32", "float64", "int8", "int16", "int32", "int64",
+                     "uint8", "uint16", "uint32", "uint64"})
+"""Feature dtypes read as table columns (others — strings, language, images — stay with LeRobot)."""
 AUTO_LIMIT_BYTES = 4 << 30
 """``frame_cache: auto`` decodes a dataset once when its frames take at most this much."""
 VERSION = 1
@@ -41,6 +46,10 @@ def decoded_bytes(ds: Any, keys: list[str]) -> int:
         h, w, c = shape if list(names)[:1] != ["channels"] else (shape[1], shape[2], shape[0])
         total += int(h) * int(w) * int(c) * len(ds)
     return total
+
+
+class NotContiguous(ValueError):
+    """A table whose episodes are not contiguous runs of rows (the store cannot be written in order)."""
 
 
 class FrameDecodeError(RuntimeError):
@@ -82,8 +91,13 @@ class FrameStore:
         path, meta_path = root / f"{name}.u8", root / f"{name}.json"
         meta = _read_meta(meta_path)
         if meta is not None and path.is_file() and path.stat().st_size == int(np.prod(meta["shape"])):
-            if _sha256(path) == meta["sha256"]:
+            if _sha256(path) == meta["sha256"]:  # ~0.1 s per 100 MB, once per process that opens it
                 return cls(path, tuple(meta["shape"]))
+        need = decoded_bytes(ds, [key])
+        root.mkdir(parents=True, exist_ok=True)
+        if shutil.disk_usage(root).free < need + (256 << 20):
+            raise OSError(errno.ENOSPC, f"{need / 2**30:.1f} GiB needed, {shutil.disk_usage(root).free / 2**30:.1f} "
+                                        f"GiB free")
         return cls._build(ds, key, path, meta_path, progress)
 
     @classmethod
@@ -91,33 +105,36 @@ class FrameStore:
         from lerobot.datasets.video_utils import decode_video_frames
 
         path.parent.mkdir(parents=True, exist_ok=True)
-        table = ds.hf_dataset.with_format("numpy")
-        ts_all = np.asarray(table["timestamp"], dtype=np.float64)
-        episodes = np.asarray(table["episode_index"])
+        arrow = ds.hf_dataset.data
+        ts_all = column(arrow, "timestamp").astype(np.float64)
+        episodes = column(arrow, "episode_index")
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        out = None
+        shape: tuple[int, ...] | None = None
+        h = hashlib.sha256()
         try:
-            for ep in np.unique(episodes):
-                rows = np.flatnonzero(episodes == ep)
-                info = ds.meta.episodes[int(ep)]
-                video = ds.root / ds.meta.get_video_file_path(int(ep), key)
-                shifted = [float(info[f"videos/{key}/from_timestamp"]) + float(t) for t in ts_all[rows].tolist()]
-                try:
-                    frames = decode_video_frames(video, shifted, ds.tolerance_s, _backend(ds), return_uint8=True)
-                except Exception as exc:
-                    raise FrameDecodeError(int(ep), video, exc) from exc
-                frames = frames.reshape(len(rows), *frames.shape[-3:]).numpy()
-                if out is None:
-                    out = np.memmap(tmp, dtype=np.uint8, mode="w+", shape=(len(ds), *frames.shape[1:]))
-                out[rows] = frames
-                if progress is not None:
-                    progress(len(rows))
-            if out is None:
+            with open(tmp, "wb") as f:  # written in row order (episodes are contiguous runs of rows)
+                done = 0
+                for ep in dict.fromkeys(episodes.tolist()):
+                    rows = np.flatnonzero(episodes == ep)
+                    if rows[0] != done or rows[-1] != done + len(rows) - 1:
+                        raise NotContiguous(f"episode {ep}'s rows are not one run in table order")
+                    info = ds.meta.episodes[int(ep)]
+                    video = ds.root / ds.meta.get_video_file_path(int(ep), key)
+                    shifted = [float(info[f"videos/{key}/from_timestamp"]) + float(t) for t in ts_all[rows].tolist()]
+                    try:
+                        got = decode_video_frames(video, shifted, ds.tolerance_s, _backend(ds), return_uint8=True)
+                    except Exception as exc:
+                        raise FrameDecodeError(int(ep), video, exc) from exc
+                    block = np.ascontiguousarray(got.reshape(len(rows), *got.shape[-3:]).numpy())
+                    shape = shape or (len(ds), *block.shape[1:])
+                    f.write(block.tobytes())
+                    h.update(block.tobytes())
+                    done += len(rows)
+                    if progress is not None:
+                        progress(len(rows))
+            if shape is None:
                 raise ValueError(f"{ds.root}: no frames to decode for {key}")
-            out.flush()
-            shape = tuple(out.shape)
-            del out
-            meta = {"shape": list(shape), "sha256": _sha256(tmp), "key": key, "root": str(ds.root)}
+            meta = {"shape": list(shape), "sha256": h.hexdigest(), "key": key, "root": str(ds.root)}
             os.replace(tmp, path)
             tmp_meta = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
             tmp_meta.write_text(json.dumps(meta))
@@ -163,6 +180,11 @@ def column(arrow: Any, key: str) -> np.ndarray:
         col = col.flatten()
         shape.append(len(col) // max(n, 1))
     values = col.to_numpy(zero_copy_only=False)
+    # LeRobot's rows come through torch.tensor(python values): floats as float32, integers as int64
+    if values.dtype.kind == "f":
+        values = values.astype(np.float32, copy=False)
+    elif values.dtype.kind in "iu":
+        values = values.astype(np.int64, copy=False)
     return values.reshape(len(arrow), *shape) if shape else values
 
 

@@ -24,6 +24,8 @@ _SIMS: dict[tuple, TaskSim] = {}  # a worker's simulators, one per task and rend
 def _sim(task: str, seed: int, image_size: Sequence[int], cameras: Sequence[str], depth: bool) -> TaskSim:
     key = (task, seed, tuple(image_size), tuple(cameras), depth)
     if key not in _SIMS:
+        for old in list(_SIMS):  # builds go task by task: keep one simulator (and GL context) at a time
+            _SIMS.pop(old).close()
         with quiet():
             _SIMS[key] = TaskSim(task, seed, image_size, cameras, depth)
     return _SIMS[key]

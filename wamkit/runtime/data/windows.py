@@ -183,10 +183,11 @@ class WindowDataset(Dataset):
         videos = [k for k in delta if k in ds.meta.video_keys]
         if mode == "auto" and frames.decoded_bytes(ds, videos) > frames.AUTO_LIMIT_BYTES:
             return None
-        table = frames.TableColumns(ds, [k for k in ds.meta.features if k not in ds.meta.video_keys
-                                         and ds.meta.features[k]["dtype"] not in ("string", "image", "video")
-                                         and k not in ("index", "episode_index", "frame_index", "task_index",
-                                                       "timestamp")])
+        numeric = [k for k, f in ds.meta.features.items() if f["dtype"] in frames.NUMERIC
+                   and k not in ("index", "episode_index", "frame_index", "task_index", "timestamp")]
+        if any(k not in videos and k not in numeric for k in delta):  # e.g. an image (not video) camera
+            return None
+        table = frames.TableColumns(ds, numeric)
         if not table.contiguous:
             return None
         from lerobot.datasets.feature_utils import get_delta_indices
@@ -196,15 +197,22 @@ class WindowDataset(Dataset):
         from wamkit.core.cache import cache_root
 
         dataset_id = dataset_fingerprint(src.root)
+        root = cache_root() / "frames"
         stores = {}
+        say = log or (lambda m: None)
         with PhaseProgress(f"decode {src.repo_id}", len(ds) * len(videos), unit="frame", log=log,
                            show=log is not None) as bar:
             for key in videos:
                 try:
-                    stores[key] = frames.FrameStore.open_or_build(ds, key, dataset_id, cache_root() / "frames",
-                                                                  bar.update)
+                    stores[key] = frames.FrameStore.open_or_build(ds, key, dataset_id, root, bar.update)
                 except frames.FrameDecodeError as exc:
                     raise DatasetError(f"dataset {src.repo_id!r} at {src.root}: {exc}") from exc
+                except frames.NotContiguous:
+                    return None
+                except OSError as exc:  # a full or read-only disk: slower reads, nothing lost
+                    say(f"data.frame_cache: cannot write {root} ({exc.strerror or exc}); reading {src.repo_id} "
+                        f"through LeRobotDataset")
+                    return None
         return frames.FastWindows(table, stores, get_delta_indices(delta, ds.fps))
 
     def _validate(self, src: Source, ds) -> None:

@@ -80,8 +80,10 @@ class MetaWorldEnv:
         return self._observation(obs), bool(info.get("success", 0.0)), done
 
     def close(self) -> None:
-        self.clock.close()  # the last observation stays readable
-        self.sim.close()
+        try:
+            self.clock.close()  # the last observation stays readable
+        finally:
+            self.sim.close()
 
 
 class ExpertPolicy:

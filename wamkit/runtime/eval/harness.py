@@ -195,10 +195,12 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
             batch: int = 1, slots: int | None = None, render: str = "lazy") -> None:
     warnings.filterwarnings("ignore")
     from wamkit.runtime.procs import watch_owner
-    from wamkit.runtime.threads import configure
+    from wamkit.runtime.threads import apply_policy
 
     watch_owner(parent)  # gone with the evaluation, even when blocked on a job queue its death left half-written
-    configure(threads)  # torch, inter-op and OpenCV threads of this worker
+    # torch, inter-op and OpenCV threads of this worker: its share of the cores, fixed (a changing count would
+    # change float summation and so the episodes; bit-identical in any worker is a tested promise)
+    apply_policy(threads, "eval --threads")
     runner = None
     stop = False
 
@@ -206,6 +208,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
         if not alive(parent):  # the evaluation was killed: do not linger, and do not
             results.cancel_join_thread()  # wait at exit to flush results nobody will read
             raise SystemExit(0)
+
 
     def next_job():
         nonlocal stop

@@ -66,7 +66,8 @@ class LazyObservation(dict):
                 f"observation key {key!r} was not read before its env stepped, reset or closed, so the frame it "
                 f"showed is gone (images render when first read: read what you need before the next env.step, "
                 f"or keep dict(observation))")
-        value = self._loaders.pop(key)()
+        value = self._loaders[key]()  # a render that raises leaves the loader: the next read tries again
+        del self._loaders[key]
         dict.__setitem__(self, key, value)
         return value
 
