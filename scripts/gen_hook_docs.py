@@ -1,6 +1,7 @@
 #!/usr/bin/env python
-"""Generate docs/hooks.md from the hook specifications and the interfaces, and the contract
-checks table of docs/plugin-guide.md from ``wamkit.testing.contracts.CHECKS``.
+"""Generate docs/hooks.md from the hook specifications and the interfaces, the contract
+checks table of docs/plugin-guide.md from ``wamkit.testing.contracts.CHECKS`` and the kinds
+table of docs/architecture.md from the registry's ``HOOK_KIND``.
 
     .venv/bin/python scripts/gen_hook_docs.py            # write both
     .venv/bin/python scripts/gen_hook_docs.py --check    # exit 1 if either is stale
@@ -47,7 +48,7 @@ def register_targets(register):
 
 When `register` is called the core checks the class (its interface, a `name` of letters,
 digits, `-` and `_`, a `Config` subclass of `ComponentConfig` with `type: Literal["<name>"]`,
-`extra="forbid"` and a `description` on every field), rejects a name or alias that is taken
+`extra="forbid"` and a `description` on every field), rejects a name that is taken
 (naming both plugins) and records which plugin registered what (`wamkit plugins`). A hook that
 raises is reported with the plugin and the hook's name; a `@hookimpl` whose name matches no hook
 makes loading fail. A broken third-party plugin is disabled as a whole and listed by
@@ -152,12 +153,22 @@ def render() -> str:
                       f"What the core calls on a `{iface.__name__}`:", ""]
             lines += _methods(iface, (Component,))
             lines += ["", "Contract checks: " + ", ".join(f"`{c.__name__}`" for c in CHECKS[kind]) + "."]
+        elif kind == "simulator":
+            from wamkit.core.simulators import SimEnv, Simulator
+
+            lines.append("* **Kind** `simulator`; chosen with `wamkit eval --env <name>`; interface "
+                         "`wamkit.api.Simulator` (`wamkit.core.simulators`), its envs `wamkit.api.SimEnv`.")
+            for iface in (Simulator, SimEnv):
+                lines += ["", f"`{iface.__name__}`: {_rst(inspect.getdoc(iface) or '')}", "",
+                          f"What the harness calls on a `{iface.__name__}`:", ""]
+                lines += _methods(iface, ())
+            lines += ["", "Contract checks: " + ", ".join(f"`{c.__name__}`" for c in CHECKS[kind]) + "."]
         builtins = [e for e in reg.entries(kind) if e.plugin in DEFAULT_PLUGINS]
         if builtins:
             lines += ["", "Built-in:", ""]
             for e in sorted(builtins, key=lambda e: e.name):
                 obj = e.obj
-                if kind in KINDS:
+                if kind in KINDS or kind == "simulator":
                     what = f"`{obj.__module__}.{obj.__qualname__}`: {_first_paragraph(obj)}"
                 elif kind == "preset":
                     what = _preset_description(e.name, reg)
@@ -196,11 +207,47 @@ def render_guide() -> str:
     return TABLE.sub(lambda m: m.group(1) + contract_table() + m.group(2), text)
 
 
+ARCH = ROOT / "docs" / "architecture.md"
+KINDS_TABLE = re.compile(r"(<!-- kinds-table:[^\n]*-->\n).*?(<!-- end kinds-table -->)", re.S)
+
+
+def kinds_table() -> str:
+    """``| kind | hook | interface | where it is chosen |`` from ``HOOK_KIND``, ``KINDS`` and the schema."""
+    from wamkit.core.config.schema import POOLS, SLOTS
+    from wamkit.core.interfaces import KINDS
+    from wamkit.core.registry import HOOK_KIND
+
+    rows = ["| kind | hook | interface | where it is chosen |", "|---|---|---|---|"]
+    for hook, kind in HOOK_KIND.items():
+        if kind in KINDS:
+            iface = f"`{KINDS[kind].__name__}`"
+            if kind in SLOTS:
+                path, default = SLOTS[kind]
+                where = f"`{path}`" + (f" (default `{default}`)" if default else " (optional)")
+            else:
+                where = f"`{POOLS[kind]}.<name>`"
+        elif kind == "simulator":
+            iface, where = "`Simulator` (envs: `SimEnv`)", "`wamkit eval --env <name>`"
+        elif kind == "preset":
+            iface, where = "a YAML file or mapping", "`--preset <name>`"
+        else:
+            iface, where = "`Command`", "`wamkit <verb>`"
+        rows.append(f"| `{kind}` | `{hook}` | {iface} | {where} |")
+    return "\n".join(rows) + "\n"
+
+
+def render_architecture() -> str:
+    text = ARCH.read_text()
+    if not KINDS_TABLE.search(text):
+        raise SystemExit(f"{ARCH.relative_to(ROOT)}: the kinds-table markers are missing")
+    return KINDS_TABLE.sub(lambda m: m.group(1) + kinds_table() + m.group(2), text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if docs/hooks.md differs from the generated page")
     args = ap.parse_args(argv)
-    pages = {OUTPUT: render(), GUIDE: render_guide()}
+    pages = {OUTPUT: render(), GUIDE: render_guide(), ARCH: render_architecture()}
     if args.check:
         stale = [str(p.relative_to(ROOT)) for p, text in pages.items() if p.read_text() != text]
         if stale:

@@ -57,7 +57,8 @@ def test_plugins_json_lists_builtins_and_entry_points():
     assert rows["wamkit.components.masks"]["builtin"] is True
     assert rows["wamkit.components.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "uncond"]
     assert rows["testplugin"]["components"]["target"] == ["future-proprio"]
-    assert rows["testplugin"]["hooks"] == ["register_commands", "register_presets", "register_targets"]
+    assert rows["testplugin"]["hooks"] == ["register_commands", "register_presets", "register_simulators",
+                                           "register_targets"]
 
 
 def test_plugins_all_shows_plugins_kept_out_by_allowlist():

@@ -15,6 +15,7 @@ import yaml
 from proc_helpers import descendants
 
 from wamkit.runtime.data import demo
+from wamkit.core.simulators import SimEnv
 from wamkit.runtime.eval.envs import MetaWorldEnv
 from wamkit.runtime.eval.harness import EvalError, EvalSpec, PolicySpec, episode_path, evaluate
 from wamkit.runtime.eval.perturb import AXES, Perturbation
@@ -139,7 +140,7 @@ def test_perturbations_are_deterministic_and_restored():
 def test_a_camera_renders_when_read_and_a_frame_of_a_past_step_is_refused():
     import pickle
 
-    from wamkit.runtime.eval.observation import LazyObservation, StaleObservation
+    from wamkit.core.observation import LazyObservation, StaleObservation
 
     env = MetaWorldEnv("push-v3", image_size=SIZE)
     eager = MetaWorldEnv("push-v3", image_size=SIZE, lazy=False)
@@ -190,7 +191,7 @@ def _replay(policy, task, cell, episode, seed, max_steps, lazy):
 def test_the_committed_expert_unit_replays_bit_for_bit():
     """Episodes of ``benchmarks/results/expert`` (one per cell of the committed robustness suite),
     run again with lazy observations: the same actions, steps and outcome as committed."""
-    from wamkit.runtime.eval.envs import ExpertPolicy
+    from wamkit.runtime.eval.envs import MetaWorldExpert
 
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "expert" / "episodes.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines()]
@@ -207,7 +208,7 @@ def test_the_committed_expert_unit_replays_bit_for_bit():
     try:
         for cell, r in chosen.items():
             if r["task"] not in envs:
-                envs[r["task"]] = (ExpertPolicy(r["task"]), MetaWorldEnv(r["task"], image_size=(64, 64), max_steps=150))
+                envs[r["task"]] = (MetaWorldExpert(r["task"]), MetaWorldEnv(r["task"], image_size=(64, 64), max_steps=150))
             policy, env = envs[r["task"]]
             env.perturbation = Perturbation.parse(cell)
             got, _ = run_episode(policy, env, r["task"], cell, r["episode"], r["seed"], 150, False)
@@ -408,7 +409,7 @@ def _first(seed):
         env.close()
 
 
-class _FakeEnv:
+class _FakeEnv(SimEnv):
     """Succeeds at step ``length``; counts what the harness does to it."""
 
     instruction = "fake"
@@ -416,7 +417,7 @@ class _FakeEnv:
     def __init__(self, length):
         self.length, self.t, self.released = length, 0, 0
 
-    def reset(self, seed):
+    def reset(self, seed, episode=0):
         self.t = 0
         return {"observation.state": np.zeros(4, np.float32)}
 
@@ -603,8 +604,10 @@ def test_libero_env_without_the_package_is_a_clear_error(tmp_path):
     r = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--env", "libero", "--tasks", "libero_goal/0",
                         "--out", str(tmp_path / "lib")], capture_output=True, text=True)
     assert r.returncode == 2 and "--env libero" in r.stderr and "not installed" in r.stderr, r.stderr
-    r = subprocess.run([str(exe), "eval", "--checkpoint", "expert", "--env", "libero"], capture_output=True, text=True)
-    assert r.returncode == 2 and "<suite>/<task id>" in r.stderr
+    from wamkit.core.registry import simulator
+
+    with pytest.raises(ValueError, match=r"'libero_goal', 'spatial/1': give <suite>/<task id>"):
+        simulator("libero").check_tasks(["libero_goal/3", "libero_goal", "spatial/1"])  # needs no package
     with pytest.raises(ValueError, match="axis 'fog'"):  # unknown cells are refused before anything runs
         evaluate(PolicySpec("expert"), EvalSpec(env="metaworld", tasks=("push-v3",), episodes=1,
                                                 cells=("clean", "fog-1")), tmp_path / "x", log=lambda m: None)

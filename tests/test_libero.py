@@ -371,16 +371,16 @@ def _env(sim, max_steps=100):
 def test_env_reset_step_close():
     sim = _FakeSim(success_at=3)
     env = _env(sim)
-    obs = env.reset(seed=7)
+    obs = env.reset(seed=7, episode=7)
     assert obs["task"] == env.instruction == "put the mug on the plate"
     assert obs["observation.images.image"].shape == (16, 16, 3)
-    assert sim.calls[:3] == [("seed", 7), ("reset",), ("set_init_state", 2.0)]  # 7 % 5
+    assert sim.calls[:3] == [("seed", 7), ("reset",), ("set_init_state", 2.0)]  # episode 7 % 5 states
     settle = [c for c in sim.calls if c[0] == "step"]
     assert len(settle) == L.SETTLE_STEPS and settle[0][1] == (0, 0, 0, 0, 0, 0, -1)
     results = [env.step(np.full(7, 2.0))[1:] for _ in range(3)]
     assert results == [(False, False), (False, False), (True, True)]
     assert sim.calls[-1] == ("step", (1.0,) * 7)  # clipped
-    env.reset(seed=0, init_state=4)
+    env.reset(seed=0, episode=4)
     assert ("set_init_state", 4.0) in sim.calls
     env.close()
     assert sim.calls[-1] == ("close",) and env.sim is None

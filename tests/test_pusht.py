@@ -66,7 +66,7 @@ def test_lazy_pusht_observations_are_gym_pushts_own_frames():
             action = pusher.act(obs)
             obs, _, _ = env.step(action)
             raw, *_ = ref.step(np.clip(np.asarray(action, dtype=np.float64), 0.0, 512.0))
-        assert env.clock.renders == 3
+        assert env.renders() == 3
     finally:
         env.close()
         ref.close()

@@ -19,6 +19,8 @@ What is here keeps its name and meaning across releases; everything else in the 
   :class:`TokenLayout`, :class:`MaskRule`, :func:`parse_rules`, :func:`build_mask`);
 * **errors**: :class:`ConfigError` (one ``path: message`` line per problem),
   :class:`PluginError`, :class:`CheckpointError`, :class:`MaskRuleError`;
+* **simulators** (``register_simulators``, ``wamkit eval --env``): :class:`Simulator`,
+  :class:`SimEnv`, and :class:`FrameClock` (observations whose images render when read);
 * **commands** (``register_commands``): :class:`Command`, :func:`add_config_args`,
   :func:`config_from_args`, :data:`EXIT_OK`, :data:`EXIT_FAIL`, :data:`EXIT_USAGE`;
 * **the registry and the plan**: :func:`registry`, :func:`load_registry`, :func:`plan` (:class:`Plan`).
@@ -41,7 +43,9 @@ from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext
 from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
 from wamkit.core.plan import Plan, plan
 from wamkit.core.registry import load_registry, registry
+from wamkit.core.simulators import SimEnv, Simulator
 from wamkit.core.tokens import TokenGroup, TokenLayout
+from wamkit.core.observation import FrameClock
 
 __all__ = [
     "EXIT_FAIL", "EXIT_OK", "EXIT_USAGE", "ActionExpert", "Backbone", "Branch", "BuildContext", "CheckpointError",
@@ -50,5 +54,5 @@ __all__ = [
     "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
-    "registry", "video_group",
+    "registry", "video_group", "Simulator", "SimEnv", "FrameClock",
 ]

@@ -262,12 +262,15 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--checkpoint", required=True, metavar="PATH",
                    help="wamkit run dir or checkpoint folder, a lerobot pretrained_model folder (or its "
-                        "lerobot-train output dir), or `expert` (Meta-World's scripted expert, an oracle)")
-    p.add_argument("--env", default="metaworld", choices=["metaworld", "pusht", "libero"],
-                   help="simulator (default: metaworld; pusht: gym-pusht's Push-T, task `pusht`; libero needs the "
-                        "`libero` extra and its assets, tasks as <suite>/<task id>)")
+                        "lerobot-train output dir), or `expert` (the simulator's scripted expert, an oracle)")
+    from wamkit.core.registry import registry
+
+    sims = registry().entries("simulator")
+    p.add_argument("--env", default="metaworld", choices=[e.name for e in sims], metavar="SIMULATOR",
+                   help="simulator, from the registered ones (`wamkit plugins` lists them): " +
+                        "; ".join(f"{e.name}: {e.obj.summary()}" for e in sims) + " (default: metaworld)")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
-                   help=f"tasks to run (default: {' '.join(DEFAULT_TASKS)} on metaworld, pusht on pusht)")
+                   help=f"tasks to run (default: the simulator's own; on metaworld {' '.join(DEFAULT_TASKS)})")
     p.add_argument("--episodes", type=count(1), default=10, help="episodes per task and cell (default: 10)")
     p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
                    help="standard: the clean scene; robustness: clean + every perturbation axis and level")
@@ -284,7 +287,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="wamkit checkpoints: episodes each worker runs in lockstep, re-planned in one batched "
                         "call (default: 8; 1: one episode at a time)")
     p.add_argument("--max-steps", type=count(1), default=None,
-                   help="step limit per episode (default: 200; 300 on pusht, gym-pusht's own)")
+                   help="step limit per episode (default: the simulator's; 200 on metaworld, 300 on pusht)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
     p.add_argument("--videos", type=count(0), default=1, help="episodes per task and cell saved as MP4 (default: 1)")
     p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
@@ -305,22 +308,23 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 def _eval_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from wamkit.runtime.eval.harness import (DEFAULT_TASKS, EvalError, EvalSpec, PolicySpec, detect_kind, evaluate,
+    from wamkit.runtime.eval.harness import (EvalError, EvalSpec, PolicySpec, detect_kind, evaluate,
                                              suite_cells)
     from wamkit.runtime.eval.protocol import PolicyError
 
-    from wamkit.runtime.sim import pusht
+    from wamkit.core.registry import simulator
 
+    sim = simulator(args.env)
     if args.tasks is None:
-        args.tasks = [pusht.TASK] if args.env == "pusht" else list(DEFAULT_TASKS)
+        args.tasks = list(sim.default_tasks)
     if args.max_steps is None:
-        args.max_steps = pusht.MAX_STEPS if args.env == "pusht" else 200
+        args.max_steps = sim.max_steps
     try:
         kind = detect_kind(args.checkpoint)
         if args.episodes <= 0 or args.max_steps <= 0:
             raise EvalError("--episodes and --max-steps must be positive")
-        if args.env == "libero" and not all("/" in t for t in args.tasks):
-            raise EvalError("--env libero: give --tasks as <suite>/<task id>, e.g. libero_spatial/0 libero_spatial/1")
+        if not args.tasks:
+            raise EvalError(f"--env {args.env}: the simulator names no default tasks; give --tasks")
         options: dict = {}
         if kind == "wamkit":
             options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,

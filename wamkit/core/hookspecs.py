@@ -145,6 +145,22 @@ def register_field_producers(register: Register) -> None:
 
 
 @hookspec
+def register_simulators(register: Register) -> None:
+    """Register simulators: the benchmarks ``wamkit eval --env <name>`` runs (Meta-World, Push-T,
+    LIBERO are built-in simulator plugins).
+
+    A simulator declares its default tasks, episode limit, whether several of its envs may run in
+    lockstep in one process and whether it takes wamkit's perturbation cells; ``check()`` says what
+    is missing before any worker starts, ``make(task, ...)`` builds one env, ``expert(task)`` gives
+    its scripted oracle. The contract suite resets every available simulator twice with one seed and
+    checks the observations' keys, dtypes and shapes.
+
+    :param register: call ``register(cls)`` with a subclass of
+        :class:`wamkit.core.simulators.Simulator` that has a unique ``name``.
+    """
+
+
+@hookspec
 def register_presets(register: Register) -> None:
     """Register presets: named configurations, validated when they are used.
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import inspect
 import os
 import sys
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from wamkit.core.errors import PluginError, UnknownComponent
 from wamkit.core.interfaces import KINDS, Component, ComponentConfig
 from wamkit.core.io import load_yaml
 from wamkit.core.runs import RUN_NAME
+from wamkit.core.simulators import Simulator
 
 ENTRY_POINT_GROUP = "wamkit"
 
@@ -38,6 +40,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.components.mtwam.streams",
     "wamkit.components.fields",
     "wamkit.components.presets",
+    "wamkit.runtime.eval.simulators",
     "wamkit.cli.commands",
     "wamkit.cli.data",
     "wamkit.cli.world",
@@ -54,10 +57,11 @@ HOOK_KIND: dict[str, str] = {
     "register_text_encoders": "text_encoder",
     "register_teachers": "teacher",
     "register_field_producers": "field_producer",
+    "register_simulators": "simulator",
     "register_presets": "preset",
     "register_commands": "command",
 }
-"""Hook name → registry kind (every component kind of ``KINDS`` plus presets and commands)."""
+"""Hook name → registry kind (every component kind of ``KINDS`` plus simulators, presets and commands)."""
 
 
 @dataclass
@@ -141,6 +145,30 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
     undocumented = [f for f, info in config.model_fields.items() if not info.description]
     if undocumented:
         raise PluginError(f"{where}: Config fields without a description: {', '.join(undocumented)}")
+    return name
+
+
+def check_simulator(cls: Any, plugin: str) -> str:
+    """Validate a simulator class's declarations (see :class:`wamkit.core.simulators.Simulator`)."""
+    where = f"plugin {plugin!r}: simulator {getattr(cls, '__name__', cls)!r}"
+    if not (isinstance(cls, type) and issubclass(cls, Simulator)):
+        raise PluginError(f"{where} must be a subclass of wamkit.core.simulators.Simulator")
+    name = getattr(cls, "name", "")
+    if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "").isalnum():
+        raise PluginError(f"{where} needs a class attribute `name` (letters, digits, '-', '_')")
+    if inspect.isabstract(cls):
+        raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    tasks = cls.default_tasks
+    if not (isinstance(tasks, tuple) and all(isinstance(t, str) and t for t in tasks)):
+        raise PluginError(f"{where}: default_tasks must be a tuple of task names, got {tasks!r}")
+    if not (isinstance(cls.action_dim, int) and cls.action_dim > 0):
+        raise PluginError(f"{where}: action_dim must be a positive int (the width of one action), "
+                          f"got {cls.action_dim!r}")
+    if not (isinstance(cls.max_steps, int) and cls.max_steps > 0):
+        raise PluginError(f"{where}: max_steps must be a positive int, got {cls.max_steps!r}")
+    size = cls.image_size
+    if not (isinstance(size, tuple) and len(size) == 2 and all(isinstance(x, int) and x > 0 for x in size)):
+        raise PluginError(f"{where}: image_size must be (H, W) positive ints, got {size!r}")
     return name
 
 
@@ -279,8 +307,9 @@ def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:
             raise PluginError(f"plugin {plugin!r}: a component is registered under its class attribute "
                               f"`name`; got name={name!r} for {getattr(obj, '__name__', obj)!r}")
         return check_component(kind, obj, plugin)
+    if kind == "simulator":
+        return check_simulator(obj, plugin)
     if kind == "preset":
-
         return preset_name(obj, name, plugin)
     if kind == "command":
         cname = name or getattr(obj, "name", None)
@@ -317,6 +346,11 @@ def using_registry(reg: Registry) -> Iterator[Registry]:
 
 def component(kind: str, name: str) -> type[Component]:
     return registry().get(kind, name)
+
+
+def simulator(name: str) -> type[Simulator]:
+    """The registered simulator ``name`` (``UnknownComponent`` lists the others)."""
+    return registry().get("simulator", name)
 
 
 def preset_name(obj: Any, name: str | None, plugin: str) -> str:

@@ -28,6 +28,7 @@ from wamkit.core.registry import Registry
 from wamkit.core.tokens import TokenLayout
 from wamkit.testing.failures import ContractError, fail as _fail  # noqa: F401  (ContractError: re-exported)
 from wamkit.testing.in_model import check_in_model, check_signatures
+from wamkit.testing.sim_contracts import SIMULATOR_CHECKS
 
 
 @dataclass
@@ -440,5 +441,6 @@ CHECKS: dict[str, list[Check]] = {
     "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width] + _RUN,
     "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs, check_teacher_declares_outputs] + _RUN,
     "field_producer": _COMMON + [check_field_producer_fields] + _RUN,
+    "simulator": [check_unique_name, *SIMULATOR_CHECKS],
 }
 """Checks per component kind."""

@@ -21,15 +21,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from wamkit.runtime.eval.observation import FrameClock, LazyObservation
+from wamkit.core.simulators import SimEnv
+from wamkit.core.observation import FrameClock, LazyObservation
 from wamkit.runtime.eval.perturb import Perturbation, SceneEditor
 from wamkit.runtime.sim.metaworld import TaskSim, camera_key, quiet, task_text
 
 
-class MetaWorldEnv:
+class MetaWorldEnv(SimEnv):
     """One Meta-World v3 task rendered like the demo dataset, optionally perturbed.
 
-    Observations are :class:`~wamkit.runtime.eval.observation.LazyObservation`: a camera renders
+    Observations are :class:`~wamkit.core.observation.LazyObservation`: a camera renders
     when its image is first read (``lazy=False``: every camera after every step, as before)."""
 
     def __init__(self, task: str, image_size: Sequence[int] = (64, 64),
@@ -59,7 +60,10 @@ class MetaWorldEnv:
                  "observation.environment_state": np.asarray(obs, dtype=np.float32), "task": self.instruction}
         return self.clock.observe(ready, loaders)
 
-    def reset(self, seed: int) -> dict[str, Any]:
+    def renders(self) -> int:
+        return self.clock.renders
+
+    def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.clock.advance()
         p = self.perturbation
         self._rng = p.rng(seed)
@@ -86,49 +90,49 @@ class MetaWorldEnv:
             self.sim.close()
 
 
-class ExpertPolicy:
-    """The task's scripted expert behind the policy protocol (an oracle for the harness): Meta-World's
-    own, or :class:`~wamkit.runtime.sim.pusht.ScriptedPusher` for ``pusht``."""
+class MetaWorldExpert:
+    """The task's scripted Meta-World expert behind the policy protocol (an oracle for the harness);
+    it reads ``observation.environment_state``."""
 
+    name = "expert"
     cameras: list[str] = []
     image_size = (64, 64)
 
     def __init__(self, task: str) -> None:
-        self.name = "expert"
-        if task == "pusht":
-            from wamkit.runtime.sim.pusht import IMAGE_SIZE, ScriptedPusher
-
-            self.policy, self.image_size = ScriptedPusher(), IMAGE_SIZE
-            return
         from metaworld.policies import ENV_POLICY_MAP
 
         self.policy = ENV_POLICY_MAP[task]()
+        self.replan_ms: list[float] = []
 
     def reset(self) -> None:
-        if hasattr(self.policy, "reset"):
-            self.policy.reset()
+        pass
 
     def act(self, observation: dict[str, Any]) -> np.ndarray:
-        if hasattr(self.policy, "act"):
-            return self.policy.act(observation)
         with quiet():
             a = self.policy.get_action(observation["observation.environment_state"])
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
 
 
-def make_libero(task: str, image_size: Sequence[int] = (256, 256), cameras: Sequence[str] = (),
-                max_steps: int | None = None, perturbation: Perturbation | None = None, lazy: bool = True):
-    """A LIBERO task named ``<suite>/<task id>`` (e.g. ``libero_spatial/0``) for the harness
-    (robosuite renders its cameras in every step: ``lazy`` is not used yet)."""
-    from wamkit.runtime.eval.libero import make_libero_env
+class PushTExpert:
+    """:class:`~wamkit.runtime.sim.pusht.ScriptedPusher` behind the policy protocol."""
 
-    suite, _, tid = task.partition("/")
-    if not tid.isdigit():
-        raise ValueError(f"LIBERO task {task!r}: expected '<suite>/<task id>', e.g. libero_spatial/0")
-    return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
+    name = "expert"
+    cameras: list[str] = []
+
+    def __init__(self, task: str = "pusht") -> None:
+        from wamkit.runtime.sim.pusht import IMAGE_SIZE, ScriptedPusher
+
+        self.policy, self.image_size = ScriptedPusher(), IMAGE_SIZE
+        self.replan_ms: list[float] = []
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, observation: dict[str, Any]) -> np.ndarray:
+        return self.policy.act(observation)
 
 
-class PushTEnv:
+class PushTEnv(SimEnv):
     """gym-pusht's Push-T (:mod:`wamkit.runtime.sim.pusht`) behind the harness's env interface;
     rendered as the Push-T dataset (one ``top`` camera at ``image_size``)."""
 
@@ -137,12 +141,13 @@ class PushTEnv:
         from wamkit.runtime.sim.pusht import IMAGE_SIZE, MAX_STEPS, PushTSim
 
         self.sim = PushTSim(image_size or IMAGE_SIZE, max_steps or MAX_STEPS, lazy=lazy)
-        self.clock = self.sim.clock
         self.instruction = self.sim.instruction
-        self.reward: float | None = None
-        """gym-pusht's reward after the last step (coverage / 0.95, clipped to 1; lerobot's max_reward)."""
+        self.reward: float | None = None  # gym-pusht's: coverage / 0.95, clipped to 1 (lerobot's max_reward)
 
-    def reset(self, seed: int) -> dict[str, Any]:
+    def renders(self) -> int:
+        return self.sim.clock.renders
+
+    def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.reward = None
         return self.sim.reset(seed)
 
@@ -153,44 +158,3 @@ class PushTEnv:
 
     def close(self) -> None:
         self.sim.close()
-
-
-def check_env(name: str) -> None:
-    """Raise a clear error before any worker starts when ``name`` cannot run here."""
-    if name == "libero":
-        from wamkit.runtime.eval.libero import _import_libero, find_assets
-
-        _import_libero()
-        find_assets(None)
-    elif name == "pusht":
-        try:
-            import gym_pusht  # noqa: F401
-        except ImportError:
-            raise ValueError("Push-T needs gym-pusht (the `sim` extra): run `bash scripts/setup.sh`") from None
-    elif name not in ENVS:
-        raise ValueError(f"unknown env {name!r} (allowed: {', '.join(ENVS)})")
-
-
-def check_tasks(env: str, tasks) -> None:
-    """Raise a clear error, before any worker starts, for a Meta-World or Push-T task that does not exist."""
-    if env == "pusht":
-        bad = [t for t in tasks if t != "pusht"]
-        if bad:
-            raise ValueError(f"unknown Push-T task(s) {', '.join(map(repr, bad))} (allowed: pusht)")
-        return
-    if env != "metaworld":
-        return
-    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
-
-    bad = [t for t in tasks if t not in ALL_V3_ENVIRONMENTS]
-    if bad:
-        raise ValueError(f"unknown Meta-World task(s) {', '.join(map(repr, bad))} (allowed: the 50 v3 tasks, e.g. "
-                         f"{', '.join(list(ALL_V3_ENVIRONMENTS)[:4])}, ...; `python -c \"import metaworld.env_dict as d; "
-                         f"print(*d.ALL_V3_ENVIRONMENTS)\"` lists them)")
-
-
-ENVS = {"metaworld": MetaWorldEnv, "libero": make_libero, "pusht": PushTEnv}
-"""Env factories by ``--env`` name: ``factory(task, image_size, cameras, max_steps, lazy)``."""
-LOCKSTEP_ENVS = frozenset({"metaworld", "pusht"})
-"""Envs whose randomness is their own (seeded at each reset): several can run interleaved in
-one process (lockstep evaluation). LIBERO's robosuite seeds numpy's global generator."""

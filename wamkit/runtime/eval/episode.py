@@ -12,7 +12,7 @@ same order as :func:`run_episode` draws from torch's global generator after
 actions are bit-equal whichever episodes share its calls (so whichever worker ran it), and
 equal to its one-at-a-time rollout up to float rounding (1e-7 on a chunk; the action digests
 differ between batch sizes). Envs must keep their randomness to themselves (seeded per reset,
-no global RNG), which :data:`~wamkit.runtime.eval.envs.LOCKSTEP_ENVS` names.
+no global RNG), which a simulator declares with ``lockstep`` (:class:`wamkit.core.simulators.Simulator`).
 
 A record (one JSON file per episode, :mod:`wamkit.runtime.eval.harness`): task, cell, episode,
 seed, instruction, success, steps, ``actions_sha1``, ``wall_s`` and ``latency_ms`` — per step,
@@ -40,9 +40,8 @@ class _Rollout:
         self.job, self.env, self.name, self.record = job, env, policy_name, record
         self.t_start = time.perf_counter()
         ep, seed = job["episode"], job["seed"]
-        clock = getattr(env, "clock", None)  # a FrameClock (wamkit.runtime.eval.observation): renders counted
-        self.renders0 = clock.renders if clock is not None else 0
-        self.obs = env.reset(seed, init_state=ep) if getattr(env, "episode_indexed", False) else env.reset(seed)
+        self.renders0 = env.renders()  # a SimEnv (wamkit.core.simulators)
+        self.obs = env.reset(seed, ep)
         self.cams = sorted(k for k in self.obs if k.startswith("observation.images."))
         self.frames: list[np.ndarray] = []
         self.act_ms: list[float] = []
@@ -66,7 +65,7 @@ class _Rollout:
                               f"{j['task']} episode {j['episode']} ({j['cell']}): {np.asarray(action).tolist()}")
         self.digest.update(np.asarray(action, dtype=np.float32).tobytes())
         self.obs, self.success, done = self.env.step(action)
-        if getattr(self.env, "reward", None) is not None:  # envs with a dense reward (Push-T)
+        if self.env.reward is not None:  # envs with a dense reward (Push-T)
             self.best = max(self.best, float(self.env.reward))
         self._snap()
         self.over = bool(self.success or done or self.steps >= max_steps)
@@ -86,9 +85,9 @@ class _Rollout:
             rec["latency_ms"]["batch_mean"] = round(float(np.mean(self.batches)), 3)
         if self.best > float("-inf"):
             rec["max_reward"] = round(self.best, 6)
-        clock = getattr(self.env, "clock", None)
-        if clock is not None:  # images rendered in this episode (lazy observations render what is read)
-            rec["renders"] = clock.renders - self.renders0
+        renders = self.env.renders()
+        if renders is not None:  # images rendered in this episode (lazy observations render what is read)
+            rec["renders"] = renders - self.renders0
         return rec, self.frames
 
 
@@ -101,15 +100,14 @@ def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
     job = {"task": task, "cell": cell, "episode": episode, "seed": seed}
-    roll = _Rollout(job, env, getattr(policy, "name", "?"), record)
+    roll = _Rollout(job, env, policy.name, record)
     policy.reset()
-    if hasattr(policy, "replan_ms"):
-        policy.replan_ms.clear()
+    policy.replan_ms.clear()
     while not roll.over:
         t0 = time.perf_counter()
         action = policy.act(roll.obs)
         roll.step(action, (time.perf_counter() - t0) * 1000, max_steps)
-    roll.replan_ms = list(getattr(policy, "replan_ms", []) or [])
+    roll.replan_ms = list(policy.replan_ms)
     return roll.result()
 
 

@@ -64,7 +64,7 @@ def detect_kind(path: str) -> str:
     return "lerobot"
 
 
-def build_policy(spec: PolicySpec, task: str | None = None):
+def build_policy(spec: PolicySpec, task: str | None = None, env: str = "metaworld"):
     if spec.kind == "wamkit":
         from wamkit.runtime.eval.policy import WamPolicy
 
@@ -74,9 +74,9 @@ def build_policy(spec: PolicySpec, task: str | None = None):
 
         return load_peer(spec.path, **spec.options)
     if spec.kind == "expert":
-        from wamkit.runtime.eval.envs import ExpertPolicy
+        from wamkit.core.registry import simulator
 
-        return ExpertPolicy(task)
+        return simulator(env).expert(task)
     raise EvalError(f"unknown policy kind {spec.kind!r} (allowed: wamkit, lerobot, expert)")
 
 
@@ -106,10 +106,10 @@ RENDER_MODES = ("lazy", "every-step")
 
 
 def effective_batch(spec: PolicySpec, eval_spec: EvalSpec, batch: int) -> int:
-    """Episodes run in lockstep: ``batch`` for a wamkit policy in an env that allows it, else 1."""
-    from wamkit.runtime.eval.envs import LOCKSTEP_ENVS
+    """Episodes run in lockstep: ``batch`` for a wamkit policy in a ``lockstep`` simulator, else 1."""
+    from wamkit.core.registry import simulator
 
-    return max(1, batch) if spec.kind == "wamkit" and eval_spec.env in LOCKSTEP_ENVS else 1
+    return max(1, batch) if spec.kind == "wamkit" and simulator(eval_spec.env).lockstep else 1
 
 
 class _Runner:
@@ -128,25 +128,21 @@ class _Runner:
     def policy(self, task: str):
         key = task if self.spec.kind == "expert" else None
         if key not in self.policies:
-            self.policies[key] = build_policy(self.spec, task)
+            self.policies[key] = build_policy(self.spec, task, self.eval_spec.env)
         return self.policies[key]
 
     def env(self, task: str, cell: str, image_size, camera_keys):
         """An env of ``task`` (built when none is idle), set to ``cell``; :func:`evaluate` has
-        checked that the env exists and that only Meta-World gets perturbation cells."""
+        checked that the simulator runs here and that only a ``perturbable`` one gets perturbation cells."""
+        from wamkit.core.registry import simulator
+
+        sim = simulator(self.eval_spec.env)
         if self.idle.get(task):
             env = self.idle[task].pop()
         else:
-            from wamkit.runtime.eval.envs import ENVS
-            from wamkit.runtime.sim.metaworld import CAMERA_KEYS, DEFAULT_CAMERAS
-
-            cameras: tuple[str, ...] = ()
-            if self.eval_spec.env == "metaworld":  # policy camera keys -> MuJoCo camera names
-                names = {v: k for k, v in CAMERA_KEYS.items()}
-                cameras = tuple(names.get(c, c) for c in camera_keys) or DEFAULT_CAMERAS
-            env = ENVS[self.eval_spec.env](task, image_size=image_size, cameras=cameras,
-                                           max_steps=self.eval_spec.max_steps, lazy=self.lazy)
-        if hasattr(env, "perturbation"):
+            env = sim.make(task, image_size=image_size, cameras=tuple(camera_keys),
+                           max_steps=self.eval_spec.max_steps, lazy=self.lazy)
+        if sim.perturbable:
             env.perturbation = Perturbation.parse(cell)
         return env
 
@@ -163,8 +159,7 @@ class _Runner:
 
     def _env_for(self, job: dict[str, Any]):
         policy = self.policy(job["task"])
-        return self.env(job["task"], job["cell"], tuple(getattr(policy, "image_size", (64, 64))),
-                        list(getattr(policy, "cameras", []) or []))
+        return self.env(job["task"], job["cell"], tuple(policy.image_size), list(policy.cameras))
 
     def run(self, next_job: Callable[[], dict[str, Any] | None], done, check: Callable[[], None] | None = None
             ) -> None:
@@ -322,19 +317,21 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     out = Path(out)
     for c in spec.cells:
         Perturbation.parse(c)
-    from wamkit.runtime.eval.envs import check_env, check_tasks
-    from wamkit.runtime.eval.libero import LiberoError
+    from wamkit.core.errors import UnknownComponent
+    from wamkit.core.registry import simulator
 
     try:
-        check_env(spec.env)
-    except (LiberoError, ValueError) as exc:
+        sim = simulator(spec.env)
+        sim.check()
+    except (UnknownComponent, ValueError) as exc:
         raise EvalError(f"--env {spec.env}: {exc}") from None
     try:
-        check_tasks(spec.env, spec.tasks)
+        sim.check_tasks(spec.tasks)
     except ValueError as exc:
         raise EvalError(f"--tasks: {exc}") from None
-    if spec.env != "metaworld" and spec.cells != ("clean",):
-        raise EvalError(f"the robustness suite perturbs Meta-World scenes; env {spec.env!r} runs the clean suite only")
+    if not sim.perturbable and spec.cells != ("clean",):
+        raise EvalError(f"the robustness suite perturbs scenes; simulator {spec.env!r} is not perturbable, "
+                        f"it runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
     batch = effective_batch(policy, spec, batch)
     manifest["policy"]["batch"] = batch  # it enters the arithmetic

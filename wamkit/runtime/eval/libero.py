@@ -37,11 +37,11 @@ What works without the simulator (pure Python + numpy/torch, tested everywhere):
 
 What needs the simulator and LIBERO's scene assets (not on every machine) —
 :func:`make_libero_env` returns a :class:`LiberoEnv` with the same small interface as the
-Meta-World evaluation env (:class:`wamkit.runtime.eval.envs.MetaWorldEnv`):
+Meta-World evaluation env (:class:`wamkit.core.simulators.SimEnv`):
 
-* ``reset(seed) -> observation`` — restores official init state ``seed % N`` (pass
-  ``init_state=i`` to choose it directly; the official protocol runs episode ``i`` from
-  init state ``i``), then steps 10 no-op actions so objects settle, as lerobot does;
+* ``reset(seed, episode) -> observation`` — restores official init state ``episode % N`` (the
+  official protocol runs episode ``i`` from init state ``i``), then steps 10 no-op actions so
+  objects settle, as lerobot does;
 * ``step(action) -> (observation, success, done)`` — ``success``: LIBERO's goal check after
   the action; ``done``: success, the env ended, or the suite's step budget
   (:data:`MAX_STEPS`) is spent;
@@ -60,6 +60,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from wamkit.core.simulators import SimEnv
 from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the LIBERO API in one place)
     ACTION_DIM,
     ASSET_SUBDIRS,
@@ -204,12 +205,9 @@ def _import_libero() -> Any:
     return ll
 
 
-class LiberoEnv:
-    """One LIBERO task, observations and actions in wamkit's layout (see the module doc)."""
-
-    episode_indexed = True
-    """The harness passes the episode index as ``init_state`` (the official protocol: episode k
-    starts from init state k)."""
+class LiberoEnv(SimEnv):
+    """One LIBERO task, observations and actions in wamkit's layout (see the module doc); episode k
+    starts from init state k (the official protocol)."""
 
     def __init__(self, task: LiberoTask, sim: Any, init_states: np.ndarray | None,
                  max_steps: int, cameras: Mapping[str, str] | None = None,
@@ -226,11 +224,11 @@ class LiberoEnv:
     def _observation(self, raw: Mapping[str, Any]) -> dict[str, Any]:
         return map_observation(raw, self.instruction, self.cameras)
 
-    def reset(self, seed: int, init_state: int | None = None) -> dict[str, Any]:
+    def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.sim.seed(int(seed))
         raw = self.sim.reset()
         if self.init_states is not None:
-            i = (int(seed) if init_state is None else int(init_state)) % len(self.init_states)
+            i = int(episode) % len(self.init_states)
             raw = self.sim.set_init_state(self.init_states[i])
         for _ in range(self.settle_steps):
             raw, _, _, _ = self.sim.step(NOOP_ACTION.copy())

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +128,12 @@ class LeRobotPeerPolicy:
         self.seed = seed
         self._device = torch.device(device).type
         self._generator = torch.Generator()
+        self.replan_ms: list[float] = []
+        """Wall time of the calls that ran the model (every ``n_action_steps``-th from an episode's
+        start; every call for a policy without an action queue or with temporal ensembling)."""
+        self._every = (None if getattr(cfg, "temporal_ensemble_coeff", None) is not None
+                       else self.n_action_steps)
+        self._calls = 0
         self.reset()
 
     def __repr__(self) -> str:
@@ -140,6 +147,7 @@ class LeRobotPeerPolicy:
         self.postprocessor.reset()
         if self.seed is not None:
             self._generator.manual_seed(int(self.seed))
+        self._calls = 0
 
     def to_batch(self, observation: Observation) -> dict[str, Any]:
         """The wamkit observation as a (pre-normalisation) lerobot batch of one."""
@@ -167,6 +175,9 @@ class LeRobotPeerPolicy:
 
     def act(self, observation: Observation) -> np.ndarray:
         torch = self._torch
+        t0 = time.perf_counter()
+        replans = not self._every or self._calls % int(self._every) == 0
+        self._calls += 1
         batch = self.to_batch(observation)
         with torch.inference_mode():
             batch = self.preprocessor(batch)
@@ -179,6 +190,8 @@ class LeRobotPeerPolicy:
                     action = self.policy.select_action(batch)
             action = self.postprocessor(action)
         out = action.detach().to("cpu", torch.float32).numpy().reshape(-1)
+        if replans:
+            self.replan_ms.append((time.perf_counter() - t0) * 1000)
         if out.shape != (self.action_dim,):
             raise PolicyError(f"{self.name}: expected one action [{self.action_dim}], got {list(action.shape)}")
         return out

@@ -40,6 +40,9 @@ class Policy(Protocol):
     image_size: tuple[int, int]
     """(H, W) the harness renders each camera at: what the policy's training data recorded (a
     wamkit policy fits it to its model size itself, as training did)."""
+    replan_ms: list[float]
+    """Wall time (ms) of each call that ran the model (a re-plan); the harness clears it at each
+    episode's start and reports its mean. Empty for a policy that never re-plans (a scripted one)."""
 
     def reset(self) -> None:
         """Forget the previous episode (queued actions, ensembles)."""

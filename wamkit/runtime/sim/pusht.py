@@ -52,11 +52,11 @@ class PushTSim:
     """Push-T with wamkit's observation layout; ``reset(seed)`` draws the start state from ``seed``.
 
     ``lazy``: the camera renders when its image is first read
-    (:class:`~wamkit.runtime.eval.observation.LazyObservation`; evaluation), not after every step
+    (:class:`~wamkit.core.observation.LazyObservation`; evaluation), not after every step
     (the recorder, which keeps every frame)."""
 
     def __init__(self, image_size: Sequence[int] = IMAGE_SIZE, max_steps: int = MAX_STEPS, lazy: bool = False) -> None:
-        from wamkit.runtime.eval.observation import FrameClock
+        from wamkit.core.observation import FrameClock
 
         self.env = make_gym_env(image_size, max_steps, obs_type="state")  # pixels: rendered by _pixels
         self.image_size = tuple(int(x) for x in image_size)

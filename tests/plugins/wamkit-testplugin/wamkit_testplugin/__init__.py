@@ -1,4 +1,5 @@
-"""A third-party-style plugin: a `future-proprio` target and a preset that uses it.
+"""A third-party-style plugin: a `future-proprio` target, a preset that uses it, a CLI verb and a
+simulator (`point-reach`, :mod:`wamkit_testplugin.sim`).
 
 Written only against wamkit's public plugin API (:mod:`wamkit.api`); wamkit's tests install it and expect it to show up in
 ``wamkit plugins``, validate in a preset and pass the contract suite.
@@ -58,6 +59,13 @@ class FutureProprio(PredictionTarget):
 @hookimpl
 def register_targets(register):
     register(FutureProprio)
+
+
+@hookimpl
+def register_simulators(register):
+    from wamkit_testplugin.sim import PointReach
+
+    register(PointReach)
 
 
 @hookimpl

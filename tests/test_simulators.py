@@ -1,0 +1,140 @@
+"""Simulators are plugins: the built-ins and a third party's (the test plugin's ``point-reach``) are
+listed, validated where they are registered, checked by the contract suite and run by ``wamkit eval``."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import wamkit
+from wamkit.core.registry import PluginError, load_registry, registry
+from wamkit.core.simulators import Simulator
+from wamkit.testing import ContractError, contract_cases
+
+WAMKIT = shutil.which("wamkit") or str(Path(sys.executable).with_name("wamkit"))
+PLAIN_ENV = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+
+
+def test_the_registry_holds_the_builtin_and_the_plugin_simulators():
+    reg = registry()
+    assert {"metaworld", "pusht", "libero", "point-reach"} <= set(reg.names("simulator"))
+    assert reg.entry("simulator", "point-reach").plugin == "testplugin"
+    assert reg.entry("simulator", "metaworld").plugin == "wamkit.runtime.eval.simulators"
+    mw = reg.get("simulator", "metaworld")
+    assert mw.perturbable and mw.lockstep and mw.action_dim == 4
+    assert not reg.get("simulator", "libero").lockstep
+
+
+def _broken(**attrs):
+    from wamkit_testplugin.sim import PointReach
+
+    return type("Broken", (PointReach,), {"name": "broken-sim", **attrs})
+
+
+@pytest.mark.parametrize("attrs, message", [
+    ({"action_dim": 0}, "action_dim must be a positive int"),
+    ({"default_tasks": ["a"]}, "default_tasks must be a tuple"),
+    ({"image_size": (32,)}, r"image_size must be \(H, W\)"),
+    ({"make": classmethod(Simulator.make)}, "does not implement make"),
+])
+def test_a_simulator_that_breaks_its_declarations_is_refused_naming_the_plugin(attrs, message):
+    cls = _broken(**attrs)
+
+    class BadSims:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_simulators(register):
+            register(cls)
+
+    with pytest.raises(PluginError, match=f"plugin 'BadSims': simulator 'Broken'.*{message}"):
+        load_registry(extra=(BadSims,), entry_points=False)
+
+
+def _run_checks(cls) -> dict[str, str]:
+    """Contract check name -> 'ok' or the failure."""
+    out = {}
+    reg = load_registry(entry_points=False)
+    for _, name, check in contract_cases(components=[cls], registry=reg):
+        if name == "check_unique_name":
+            continue
+        try:
+            check(cls)
+            out[name] = "ok"
+        except ContractError as exc:
+            out[name] = str(exc)
+    return out
+
+
+def test_the_contract_suite_catches_broken_simulators():
+    from wamkit_testplugin.sim import PointReach, PointReachEnv
+
+    assert set(_run_checks(PointReach).values()) == {"ok"}
+
+    class Drifting(PointReachEnv):  # the start state does not follow from the seed
+        calls = 0
+
+        def reset(self, seed, episode=0):
+            Drifting.calls += 1
+            return super().reset(seed + Drifting.calls, episode)
+
+    class Float64State(PointReachEnv):
+        def _observation(self):
+            obs = dict(super()._observation())
+            obs["observation.state"] = obs["observation.state"].astype(np.float64)
+            return obs
+
+    class Endless(PointReachEnv):
+        def step(self, action):
+            obs, success, _ = super().step(action)
+            return obs, success, False
+
+    def sim(env_cls):
+        return _broken(make=classmethod(lambda cls, task, *, image_size, cameras, max_steps, lazy=True:
+                                        env_cls(task, image_size, max_steps, lazy)))
+
+    assert "differ at step 0" in _run_checks(sim(Drifting))["check_simulator_deterministic"]
+    assert "observation.state must be a finite float32" in _run_checks(sim(Float64State))["check_simulator_observations"]
+    assert "not done after 3 steps" in _run_checks(sim(Endless))["check_simulator_step_budget"]
+    class FixedSize(PointReachEnv):  # ignores the image size it is asked for
+        def __init__(self, task, image_size, max_steps, lazy):
+            super().__init__(task, (32, 32), max_steps, lazy)
+
+    wrong_size = sim(FixedSize)
+    wrong_size.image_size = (16, 16)
+    assert "must be uint8 [16, 16, 3] (image_size (16, 16)), got uint8 [32, 32, 3]" in \
+        _run_checks(wrong_size)["check_simulator_observations"]
+
+
+def test_wamkit_eval_runs_a_plugin_simulator_from_a_plain_shell(tmp_path):
+    out = tmp_path / "eval"
+    r = subprocess.run([WAMKIT, "eval", "--env", "point-reach", "--checkpoint", "expert", "--episodes", "3",
+                        "--workers", "1", "--out", str(out)], capture_output=True, text=True, env=PLAIN_ENV,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    rows = [json.loads(p.read_text()) for p in sorted((out / "episodes").rglob("*.json"))]
+    assert sorted({x["task"] for x in rows}) == ["point-far", "point-near"] and len(rows) == 6
+    assert all(x["success"] for x in rows)
+    # the expert reads no image: only the recorded episode (the first of each task) renders, every frame
+    assert [x["renders"] == (x["steps"] + 1 if x["episode"] == 0 else 0) for x in rows] == [True] * 6
+    assert summary["throughput"]["episodes_run"] == 6
+    assert list((out / "videos").glob("*.mp4"))
+
+
+def test_wamkit_eval_names_the_simulators_and_refuses_what_one_cannot_do(tmp_path):
+    r = subprocess.run([WAMKIT, "eval", "--help"], capture_output=True, text=True, timeout=120)
+    assert "point-reach: A point agent reaching a goal" in " ".join(r.stdout.split())
+    r = subprocess.run([WAMKIT, "eval", "--env", "nope", "--checkpoint", "expert"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "invalid choice: 'nope'" in r.stderr and "point-reach" in r.stderr
+    r = subprocess.run([WAMKIT, "eval", "--env", "point-reach", "--checkpoint", "expert", "--suite", "robustness",
+                        "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "simulator 'point-reach' is not perturbable" in r.stderr
+    r = subprocess.run([WAMKIT, "eval", "--env", "point-reach", "--checkpoint", "expert", "--tasks", "point-mid",
+                        "--out", str(tmp_path / "y")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown point-reach task(s) 'point-mid' (allowed: point-near, point-far)" in r.stderr

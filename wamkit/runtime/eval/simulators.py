@@ -1,0 +1,127 @@
+"""The built-in simulators, registered like any env plugin's (hook ``register_simulators``):
+Meta-World v3 (the demo tasks, perturbable), gym-pusht's Push-T and LIBERO's suites."""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any, Sequence
+
+from wamkit.core.hookspecs import hookimpl
+from wamkit.core.simulators import SimEnv, Simulator
+from wamkit.runtime.eval.spec import DEFAULT_TASKS
+
+
+class MetaWorld(Simulator):
+    """Meta-World v3 (MT1 goal variations), rendered like the demo dataset; takes the robustness cells."""
+
+    name = "metaworld"
+    default_tasks = DEFAULT_TASKS
+    action_dim = 4
+    max_steps = 200
+    perturbable = True
+
+    @classmethod
+    def check(cls) -> None:
+        if importlib.util.find_spec("metaworld") is None:
+            raise ValueError("Meta-World is not installed (the `sim` extra): run `bash scripts/setup.sh`")
+
+    @classmethod
+    def check_tasks(cls, tasks: Sequence[str]) -> None:
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+        bad = [t for t in tasks if t not in ALL_V3_ENVIRONMENTS]
+        if bad:
+            raise ValueError(f"unknown Meta-World task(s) {', '.join(map(repr, bad))} (allowed: the 50 v3 tasks, "
+                             f"e.g. {', '.join(list(ALL_V3_ENVIRONMENTS)[:4])}, ...; `python -c \"import "
+                             f"metaworld.env_dict as d; print(*d.ALL_V3_ENVIRONMENTS)\"` lists them)")
+
+    @classmethod
+    def make(cls, task: str, *, image_size: Sequence[int], cameras: Sequence[str], max_steps: int,
+             lazy: bool = True) -> SimEnv:
+        from wamkit.runtime.eval.envs import MetaWorldEnv
+        from wamkit.runtime.sim.metaworld import CAMERA_KEYS, DEFAULT_CAMERAS
+
+        names = {v: k for k, v in CAMERA_KEYS.items()}  # policy camera keys -> MuJoCo camera names
+        mujoco_cameras = tuple(names.get(c, c) for c in cameras) or DEFAULT_CAMERAS
+        return MetaWorldEnv(task, image_size=image_size, cameras=mujoco_cameras, max_steps=max_steps, lazy=lazy)
+
+    @classmethod
+    def expert(cls, task: str) -> Any:
+        from wamkit.runtime.eval.envs import MetaWorldExpert
+
+        return MetaWorldExpert(task)
+
+
+class PushT(Simulator):
+    """gym-pusht's Push-T (one ``top`` camera, as the Push-T dataset), task ``pusht``."""
+
+    name = "pusht"
+    default_tasks = ("pusht",)
+    action_dim = 2
+    max_steps = 300
+    image_size = (96, 96)
+
+    @classmethod
+    def check(cls) -> None:
+        if importlib.util.find_spec("gym_pusht") is None:
+            raise ValueError("Push-T needs gym-pusht (the `sim` extra): run `bash scripts/setup.sh`")
+
+    @classmethod
+    def make(cls, task: str, *, image_size: Sequence[int], cameras: Sequence[str], max_steps: int,
+             lazy: bool = True) -> SimEnv:
+        from wamkit.runtime.eval.envs import PushTEnv
+
+        return PushTEnv(task, image_size=image_size, max_steps=max_steps, lazy=lazy)
+
+    @classmethod
+    def expert(cls, task: str) -> Any:
+        from wamkit.runtime.eval.envs import PushTExpert
+
+        return PushTExpert(task)
+
+
+class Libero(Simulator):
+    """LIBERO's suites (tasks as ``<suite>/<task id>``, episode k from official init state k);
+    needs the `libero` extra and LIBERO's scene assets."""
+
+    name = "libero"
+    default_tasks = tuple(f"libero_object/{i}" for i in range(10))
+    action_dim = 7
+    max_steps = 280
+    lockstep = False  # robosuite seeds numpy's global generator
+    image_size = (256, 256)
+
+    @classmethod
+    def check(cls) -> None:
+        from wamkit.runtime.eval.libero import _import_libero, find_assets
+        from wamkit.runtime.eval.libero_tasks import LiberoError
+
+        try:
+            _import_libero()
+            find_assets(None)
+        except LiberoError as exc:
+            raise ValueError(str(exc)) from None
+
+    @classmethod
+    def check_tasks(cls, tasks: Sequence[str]) -> None:
+        from wamkit.runtime.eval.libero_tasks import SUITES
+
+        bad = [t for t in tasks if t.partition("/")[0] not in SUITES or not t.partition("/")[2].isdigit()]
+        if bad:
+            raise ValueError(f"LIBERO task(s) {', '.join(map(repr, bad))}: give <suite>/<task id>, e.g. "
+                             f"libero_spatial/0 (suites: {', '.join(SUITES)})")
+
+    @classmethod
+    def make(cls, task: str, *, image_size: Sequence[int], cameras: Sequence[str], max_steps: int,
+             lazy: bool = True) -> SimEnv:
+        from wamkit.runtime.eval.libero import make_libero_env
+
+        cls.check_tasks([task])
+        suite, _, tid = task.partition("/")
+        return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
+
+
+@hookimpl
+def register_simulators(register):
+    for cls in (MetaWorld, PushT, Libero):
+        register(cls)
