@@ -138,3 +138,35 @@ def test_wamkit_eval_names_the_simulators_and_refuses_what_one_cannot_do(tmp_pat
     r = subprocess.run([WAMKIT, "eval", "--env", "point-reach", "--checkpoint", "expert", "--tasks", "point-mid",
                         "--out", str(tmp_path / "y")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "unknown point-reach task(s) 'point-mid' (allowed: point-near, point-far)" in r.stderr
+
+
+def test_an_action_of_the_wrong_width_stops_the_evaluation_naming_the_episode(tmp_path):
+    from wamkit_testplugin.sim import PointExpert, PointReach
+
+    from wamkit.core.registry import using_registry
+    from wamkit.runtime.eval.harness import EvalSpec, PolicySpec, evaluate
+    from wamkit.runtime.eval.protocol import PolicyError
+
+    class WideExpert(PointExpert):
+        def act(self, observation):
+            return np.zeros(3, np.float32)
+
+    class Wide(PointReach):
+        """Point-reach whose expert acts in 3-d."""
+
+        name = "wide-reach"
+
+        @classmethod
+        def expert(cls, task):
+            return WideExpert()
+
+    class Plugin:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_simulators(register):
+            register(Wide)
+
+    with using_registry(load_registry(extra=(Plugin,), entry_points=False)):
+        with pytest.raises(PolicyError, match=r"shape \[3\] at step 1 of point-near episode 0; this simulator takes \[2\]"):
+            evaluate(PolicySpec("expert"), EvalSpec(env="wide-reach", tasks=("point-near",), episodes=1, max_steps=5),
+                     tmp_path / "wide", log=lambda m: None)

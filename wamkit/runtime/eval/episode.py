@@ -59,8 +59,12 @@ class _Rollout:
         """Execute ``action`` (``waited_ms``: what the policy took to give it)."""
         self.steps += 1
         self.act_ms.append(waited_ms)
+        j = self.job
+        width = j.get("action_dim")  # the simulator's declared action width (None: not checked)
+        if width is not None and np.shape(action) != (width,):
+            raise PolicyError(f"policy {self.name!r} returned an action of shape {list(np.shape(action))} at step "
+                              f"{self.steps} of {j['task']} episode {j['episode']}; this simulator takes [{width}]")
         if not np.isfinite(np.asarray(action, dtype=np.float64)).all():
-            j = self.job
             raise PolicyError(f"policy {self.name!r} returned a non-finite action at step {self.steps} of "
                               f"{j['task']} episode {j['episode']} ({j['cell']}): {np.asarray(action).tolist()}")
         self.digest.update(np.asarray(action, dtype=np.float32).tobytes())
@@ -92,14 +96,15 @@ class _Rollout:
 
 
 def run_episode(policy, env, task: str, cell: str, episode: int, seed: int, max_steps: int,
-                record: bool) -> tuple[dict[str, Any], list[np.ndarray]]:
+                record: bool, action_dim: int | None = None) -> tuple[dict[str, Any], list[np.ndarray]]:
     """One rollout of any policy (``act`` per step, noise from torch's global generator seeded with
-    ``seed``); returns its record and (when ``record``) the frames, cameras side by side."""
+    ``seed``); returns its record and (when ``record``) the frames, cameras side by side.
+    ``action_dim``: the simulator's action width (an action of another shape is a ``PolicyError``)."""
     import torch
 
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
-    job = {"task": task, "cell": cell, "episode": episode, "seed": seed}
+    job = {"task": task, "cell": cell, "episode": episode, "seed": seed, "action_dim": action_dim}
     roll = _Rollout(job, env, policy.name, record)
     policy.reset()
     policy.replan_ms.clear()

@@ -175,7 +175,7 @@ class _Runner:
             env = self._env_for(job)
             try:
                 rec, frames = run_episode(self.policy(job["task"]), env, job["task"], job["cell"], job["episode"],
-                                          job["seed"], self.eval_spec.max_steps, job["record"])
+                                          job["seed"], self.eval_spec.max_steps, job["record"], job.get("action_dim"))
             finally:
                 self.release(job["task"], env)
             done(job, rec, frames)
@@ -353,13 +353,16 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
               log: Callable[[str], None], manifest: dict[str, Any], batch: int, render: str) -> dict[str, Any]:
     check_results_dir(out, manifest)
+    from wamkit.core.registry import simulator
+
+    width = simulator(spec.env).action_dim
     jobs = []  # task after task within an episode index: a worker's lockstep slots then span the
     for cell in spec.cells:  # tasks and reuse one env each, instead of building `batch` envs of one task
         for k in range(spec.episodes):
             for task in spec.tasks:
                 if not _episode_done(episode_path(out, cell, task, k), log):
                     jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
-                                 "record": k < spec.videos})
+                                 "record": k < spec.videos, "action_dim": width})
     total = len(spec.cells) * len(spec.tasks) * spec.episodes
     log(f"eval: {len(jobs)} of {total} episodes to run ({total - len(jobs)} done) -> {out}")
     t0 = time.perf_counter()
