@@ -12,7 +12,13 @@ from model_helpers import tiny_model
 from safetensors.torch import load_file, save_file
 
 from wamkit.core.weights import (CheckpointError, import_fastwam, init_action_expert_from_backbone, load_strict,
-                                 load_wan22_dit, resize_linear, save_atomic)
+                                 resize_linear, save_atomic)
+
+
+def load_wan22_dit(backbone, path):
+    """The backbone's own pretrained loading (``Backbone.load_pretrained``) with ``checkpoint: path``."""
+    backbone.config = backbone.config.model_copy(update={"checkpoint": str(path)})
+    backbone.load_pretrained()
 from wamkit.testing.reference import lerobot_fastwam
 
 wan = pytest.importorskip("lerobot.policies.fastwam.wan")

@@ -27,6 +27,7 @@ def _codec_args(p: argparse.ArgumentParser) -> None:
 def _codec_run(args: argparse.Namespace) -> int:
     import shutil
 
+    from wamkit.core.interfaces import FittedCodec
     from wamkit.core.registry import registry
     from wamkit.runtime.codec_cache import fitted_codec
     from wamkit.runtime.train.pipeline import open_dataset
@@ -34,13 +35,13 @@ def _codec_run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     lc = cfg.model.latent_codec
     cls = registry().get("latent_codec", lc.type)
-    if not getattr(cls, "fits_on_data", False):
-        fitting = [n for n in registry().names("latent_codec") if getattr(registry().get("latent_codec", n),
-                                                                           "fits_on_data", False)]
+    if not issubclass(cls, FittedCodec):
+        fitting = [n for n in registry().names("latent_codec") if issubclass(registry().get("latent_codec", n),
+                                                                             FittedCodec)]
         print(f"wamkit codec: model.latent_codec {lc.type!r} has nothing to fit (codecs fitted on data: "
               f"{', '.join(fitting) or 'none'})", file=sys.stderr)
         return EXIT_USAGE
-    if getattr(lc, "weights", None) is not None:
+    if lc.weights is not None:
         print(f"wamkit codec: model.latent_codec.weights already names {lc.weights}; set it to null to fit",
               file=sys.stderr)
         return EXIT_USAGE

@@ -7,7 +7,7 @@ the training step that noises the inputs (see :class:`wamkit.core.flow.FlowMatch
   ``<name>.sigma`` ``[B]`` the sample's noise level (for the bell-shaped weight).
 
 **Prediction parameterisation** (``predict``): what the carrier's head outputs. The loss,
-the Euler sampler and every inference mode stay velocity-based; :meth:`_FlowTarget.to_velocity`
+the Euler sampler and every inference mode stay velocity-based; :meth:`wamkit.core.interfaces.FlowTarget.to_velocity`
 converts the head output first:
 
 * ``velocity``: the head predicts ``v = ε − x0`` directly (Wan2.2's pretrained weights);
@@ -28,56 +28,15 @@ from typing import Literal, Mapping
 import torch
 from pydantic import Field
 
-from wamkit.core.flow import FlowMatching, masked_mean
+from wamkit.core.flow import masked_mean
 from wamkit.core.hookspecs import hookimpl
-from wamkit.core.interfaces import BuildContext, ComponentConfig, PredictionTarget, TargetOutput
+from wamkit.core.interfaces import FlowConfig, FlowTarget, TargetOutput
 
 
-class _FlowConfig(ComponentConfig):
-    weight: float = Field(default=1.0, ge=0, description="λ of this loss in the total loss.")
-    sigma_min: float = Field(default=0.05, gt=0, le=1, description=(
-        "σ_min of the x0 → velocity conversion v̂ = (x_σ − x̂0) / max(σ, σ_min) (unused for predict: velocity)."))
-    shift: float = Field(default=5.0, gt=0, description="Time shift s of σ = s·u / (1 + (s−1)·u).")
-    time_weighting: bool = Field(default=True, description="Multiply each sample's loss by the bell-shaped weight w(t).")
+class _FlowTarget(FlowTarget):
+    """The built-ins' shared loss finish and contract example."""
 
-
-class _FlowTarget(PredictionTarget):
     key: str = ""
-
-    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
-        super().__init__(config, ctx)
-        self.flow = FlowMatching(shift=config.shift)
-
-    @property
-    def parameterisation(self) -> str:
-        """What the carrier's head predicts: ``velocity``, ``x0`` or ``residual``."""
-        return getattr(self.config, "predict", "velocity")
-
-    def to_velocity(self, raw: torch.Tensor, x_sigma: torch.Tensor, sigma: torch.Tensor,
-                    reference: torch.Tensor | None = None) -> torch.Tensor:
-        """Velocity ``[B, ...]`` from the head output ``raw`` (same shape as ``x_sigma``).
-
-        ``x_sigma``: the noisy input the head saw; ``sigma`` ``[B]``; ``reference``: the
-        last reference frame ``[B, C, 1, h, w]`` (broadcast over future frames), needed for
-        ``residual``."""
-        mode = self.parameterisation
-        if mode == "velocity":
-            return raw
-        raw = raw.float()  # (x_σ − x̂0)/σ amplifies rounding by up to 1/σ_min: never in bf16
-        if mode == "residual":
-            if reference is None:
-                raise ValueError(f"{self.name}: predict 'residual' needs the reference latent")
-            raw = raw + reference.float()
-        return self.flow.velocity_from_x0(x_sigma.float(), raw, sigma.to(raw.device), self.config.sigma_min)
-
-    def velocity_target(self, x0: torch.Tensor, noise: torch.Tensor, x_sigma: torch.Tensor,
-                        sigma: torch.Tensor) -> torch.Tensor:
-        """The training target ``ε − x0``; for x0 / residual heads with the same σ_min clamp as the
-        prediction, ``(x_σ − x0) / max(σ, σ_min)``, so a perfect x̂0 has zero loss at every σ and
-        the loss is ``|x̂0 − x0|² / max(σ, σ_min)²`` (Li & He 2025 clip both sides)."""
-        if self.parameterisation == "velocity":
-            return self.flow.velocity(x0, noise)
-        return self.flow.velocity_from_x0(x_sigma.float(), x0.float(), sigma.to(x0.device), self.config.sigma_min)
 
     def _finish(self, per_sample: torch.Tensor, sigma: torch.Tensor) -> TargetOutput:
         raw = per_sample.mean()
@@ -106,7 +65,7 @@ class VideoFlowTarget(_FlowTarget):
     carrier = "video"
     requires = ("video.target", "video.valid", "video.sigma")
 
-    class Config(_FlowConfig):
+    class Config(FlowConfig):
         type: Literal["video-flow"] = Field(default="video-flow", description="Future video latent flow matching.")
         predict: Literal["velocity", "x0", "residual"] = Field(default="velocity", description=(
             "What the video head outputs: `velocity` ε − x0 (what Wan2.2 weights were trained for), `x0` the "
@@ -137,7 +96,7 @@ class ActionFlowTarget(_FlowTarget):
     carrier = "action"
     requires = ("action.target", "action.valid", "action.sigma")
 
-    class Config(_FlowConfig):
+    class Config(FlowConfig):
         type: Literal["action-flow"] = Field(default="action-flow", description="Action chunk flow matching.")
         predict: Literal["velocity", "x0"] = Field(default="velocity", description=(
             "What the action head outputs: `velocity` ε − x0, or `x0` the clean chunk (converted to a velocity)."))

@@ -71,7 +71,7 @@ class FlowMatching:
 
         Exact for σ ≥ σ_min (``x_σ − x0 = σ·(ε − x0)``); the clamp bounds the ``1/σ`` gain
         near the data end of the path. Training clamps the target the same way
-        (``_FlowTarget.velocity_target``), as Li & He 2025 do (σ_min = 0.05)."""
+        (``FlowTarget.velocity_target``), as Li & He 2025 do (σ_min = 0.05)."""
         s = self._bcast(sigma.clamp_min(sigma_min), x_sigma)
         return (x_sigma - x0_hat) / s
 

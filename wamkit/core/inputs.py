@@ -5,9 +5,10 @@ latent codec and text encoder, teachers, and field producers. Re-exported by
 from __future__ import annotations
 
 from abc import abstractmethod
-from typing import ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Mapping, Optional
 
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from wamkit.core.component import BuildContext, CodecGeometry, Component, ComponentConfig
@@ -61,6 +62,45 @@ class LatentCodec(Frozen, Component):
     @abstractmethod
     def decode(self, latents: torch.Tensor) -> torch.Tensor:
         """Latents ``[B, C, T', h, w]`` → video ``[B, 3, T, h·s, w·s]`` in [-1, 1] (``wamkit imagine``, ``codec train``)."""
+
+
+class FitRecipe(BaseModel):
+    """What the core reads of a fitted codec's training recipe (a codec's recipe adds its own fields)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    steps: int = Field(default=2000, gt=0, description="Optimiser steps.")
+    windows: int = Field(default=600, gt=0, description="Training windows read from the dataset (evenly spread).")
+    holdout_every: int = Field(default=10, ge=2, description=(
+        "Every n-th episode is held out of fitting; the reconstruction PSNR is reported on it."))
+    seed: int = Field(default=0, description="Seed of the initialisation, crops and noise.")
+
+
+class FittedCodecConfig(ComponentConfig):
+    """Config of a :class:`FittedCodec`: its ``weights`` file, or null to fit with ``fit``."""
+
+    weights: Optional[str] = Field(default=None, description=(
+        "Local safetensors file of trained weights + latent statistics (`wamkit codec train` writes one); "
+        "null: fitted on the training data on first use and cached by dataset content and this config."))
+    fit: FitRecipe = Field(default_factory=FitRecipe, description="Training recipe used when `weights` is null.")
+
+
+class FittedCodec(LatentCodec):
+    """A latent codec trained on the training data's own frames before a model uses it.
+
+    With ``config.weights`` null, training (and ``wamkit codec train``) collects ``fit.windows``
+    windows of the dataset (every ``fit.holdout_every``-th episode held out), calls :meth:`fit`,
+    caches the weights by dataset content and config, and builds the codec from them; the run
+    keeps a copy (``codec.safetensors``). ``Config`` derives from :class:`FittedCodecConfig`.
+    """
+
+    @classmethod
+    @abstractmethod
+    def fit(cls, config: FittedCodecConfig, video: torch.Tensor, log: Callable[[str], None],
+            holdout: torch.Tensor | None = None, progress: Any = None) -> tuple["FittedCodec", dict[str, float]]:
+        """Train on windows ``video`` ``[N, 3, T, H, W]`` in [-1, 1]; ``(codec, report)``. The report
+        holds at least ``fit_seconds`` and ``psnr_train`` (``psnr_holdout`` when ``holdout`` is
+        given). ``progress`` (a ``wamkit.core.progress.Progress``) is told of every step."""
 
 
 class TextEncoder(Frozen, Component):

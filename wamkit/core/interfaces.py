@@ -15,14 +15,17 @@ from __future__ import annotations
 
 from abc import abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Literal, Mapping
 
 import torch
+from pydantic import Field
 from torch import nn
 
 from wamkit.core.component import BuildContext, CodecGeometry, Component, ComponentConfig, Geometry  # noqa: F401
 from wamkit.core.config.dims import ModelDims
-from wamkit.core.inputs import FieldProducer, Frozen, LatentCodec, Teacher, TextEncoder  # noqa: F401
+from wamkit.core.flow import FlowMatching
+from wamkit.core.inputs import (FieldProducer, FitRecipe, FittedCodec, FittedCodecConfig, Frozen,  # noqa: F401
+                                LatentCodec, Teacher, TextEncoder)
 from wamkit.core.tokens import TokenGroup, TokenLayout
 
 
@@ -150,6 +153,22 @@ class Backbone(Expert, Component):
         or None when it loads none; the video flow target's ``predict`` must agree."""
         return None
 
+    def tail_blocks(self, start: int) -> list[nn.Module]:
+        """Deep copies of the transformer blocks of layers ``start`` .. ``num_layers - 1`` (a
+        branch's hot start; the backbone is not changed). Default: the backbone has none to give."""
+        raise NotImplementedError(f"backbone {self.name!r} does not give copies of its blocks (a branch needs them)")
+
+    def token_conditioning(self, state: ExpertState, span: slice, repeat: int = 1) -> dict[str, Any]:
+        """What a block copied by :meth:`tail_blocks` needs, besides hidden states, to run the tokens
+        ``span`` of ``state`` repeated ``repeat`` times along the sequence (for Wan: per-token time
+        modulation and rotary tables) — the ``extras`` of the branch's state."""
+        raise NotImplementedError(f"backbone {self.name!r} does not give token conditioning (a branch needs it)")
+
+    def load_pretrained(self) -> None:
+        """Load the pretrained weights its config names, strictly (a wrong key or shape is a
+        ``CheckpointError`` naming it); called once after the model is built, before the action
+        expert and the branch are initialised from it. Default: none to load."""
+
     @abstractmethod
     def embed(self, inputs: list[tuple[TokenGroup, torch.Tensor, torch.Tensor]],
               context: torch.Tensor) -> ExpertState:
@@ -184,6 +203,11 @@ class ActionExpert(Expert, Component):
     def predict(self, state: ExpertState, group: str = "action") -> torch.Tensor:
         """Velocity prediction ``[B, Ha, A]``."""
 
+    def init_from_backbone(self, backbone_state: Mapping[str, torch.Tensor]) -> None:
+        """Initialise from the video expert's (pretrained or loaded) state dict where the config
+        asks for it (the action DiT's ``init: from-backbone``: same-named tensors interpolated to
+        its widths); called after the backbone's weights are in place. Default: nothing."""
+
     def context_cache(self, context: torch.Tensor) -> dict:
         """A ``context_cache`` for :meth:`embed` filled up front for one replan (every denoising
         step then reads the same entries; a compiled step needs that). The default is empty:
@@ -213,8 +237,11 @@ class Branch(Expert, Component):
         """Initialise from the backbone (e.g. copy its last blocks) for these streams."""
 
     @abstractmethod
-    def enter(self, source: ExpertState, streams: tuple[str, ...]) -> ExpertState:
-        """Branch state at ``fork_layer`` from the backbone state of ``source_group``."""
+    def enter(self, source: ExpertState, streams: tuple[str, ...],
+              conditioning: Callable[[int], dict[str, Any]]) -> ExpertState:
+        """Branch state at ``fork_layer`` from the backbone state ``source`` (its tokens of
+        ``source_group``). ``conditioning(k)`` gives the extras for ``k`` copies of those tokens
+        (:meth:`Backbone.token_conditioning`)."""
 
 
 # --------------------------------------------------------------------------- targets
@@ -315,6 +342,64 @@ class PredictionTarget(Component):
         """Batch entries from the teacher's outputs stacked per camera (``[B, cameras, ...]``);
         ``spatial_factor`` is the latent codec's γ (for pixel quantities)."""
         raise NotImplementedError(f"target {self.name!r} names a teacher but does not implement from_teacher()")
+
+
+class FlowConfig(ComponentConfig):
+    """What every flow target's config holds (a subclass adds ``type`` and may narrow ``predict``)."""
+
+    weight: float = Field(default=1.0, ge=0, description="λ of this loss in the total loss.")
+    predict: Literal["velocity", "x0", "residual"] = Field(default="velocity", description=(
+        "What the carrier's head outputs: `velocity` ε − x0, `x0` the clean sample, or `residual` the clean "
+        "sample minus the reference (video); converted to a velocity for the loss and the sampler."))
+    sigma_min: float = Field(default=0.05, gt=0, le=1, description=(
+        "σ_min of the x0 → velocity conversion v̂ = (x_σ − x̂0) / max(σ, σ_min) (unused for predict: velocity)."))
+    shift: float = Field(default=5.0, gt=0, description="Time shift s of σ = s·u / (1 + (s−1)·u).")
+    time_weighting: bool = Field(default=True, description="Multiply each sample's loss by the bell-shaped weight w(t).")
+
+
+class FlowTarget(PredictionTarget):
+    """A flow-matching target: the core noises its carrier (``video`` or ``action``) with
+    :attr:`flow`, trains the head against :meth:`velocity_target` and samples by Euler steps on
+    :meth:`to_velocity` of the head output. One flow target per carrier; a carrier without one
+    uses a plain velocity-predicting :class:`~wamkit.core.flow.FlowMatching`.
+
+    ``Config`` derives from :class:`FlowConfig` (``shift``, ``predict``, ``sigma_min``).
+    """
+
+    def __init__(self, config: ComponentConfig, ctx: BuildContext) -> None:
+        super().__init__(config, ctx)
+        self.flow = FlowMatching(shift=config.shift)
+
+    @property
+    def parameterisation(self) -> str:
+        """What the carrier's head predicts: ``velocity``, ``x0`` or ``residual`` (``config.predict``)."""
+        return self.config.predict
+
+    def to_velocity(self, raw: torch.Tensor, x_sigma: torch.Tensor, sigma: torch.Tensor,
+                    reference: torch.Tensor | None = None) -> torch.Tensor:
+        """Velocity ``[B, ...]`` from the head output ``raw`` (same shape as ``x_sigma``).
+
+        ``x_sigma``: the noisy input the head saw; ``sigma`` ``[B]``; ``reference``: the
+        last reference frame ``[B, C, 1, h, w]`` (broadcast over future frames), needed for
+        ``residual``."""
+        mode = self.parameterisation
+        if mode == "velocity":
+            return raw
+        raw = raw.float()  # (x_σ − x̂0)/σ amplifies rounding by up to 1/σ_min: never in bf16
+        if mode == "residual":
+            if reference is None:
+                raise ValueError(f"{self.name}: predict 'residual' needs the reference latent")
+            raw = raw + reference.float()
+        return self.flow.velocity_from_x0(x_sigma.float(), raw, sigma.to(raw.device), self.config.sigma_min)
+
+    def velocity_target(self, x0: torch.Tensor, noise: torch.Tensor, x_sigma: torch.Tensor,
+                        sigma: torch.Tensor) -> torch.Tensor:
+        """The training target ``ε − x0``; for x0 / residual heads with the same σ_min clamp as the
+        prediction, ``(x_σ − x0) / max(σ, σ_min)``, so a perfect x̂0 has zero loss at every σ and
+        the loss is ``|x̂0 − x0|² / max(σ, σ_min)²`` (Li & He 2025 clip both sides)."""
+        if self.parameterisation == "velocity":
+            return self.flow.velocity(x0, noise)
+        return self.flow.velocity_from_x0(x_sigma.float(), x0.float(), sigma.to(x0.device), self.config.sigma_min)
 
 
 KINDS: dict[str, type[Component]] = {

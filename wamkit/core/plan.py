@@ -20,7 +20,8 @@ import torch
 
 from wamkit.core.config.dims import ModelDims
 from wamkit.core.config.presets import ConfigError
-from wamkit.core.interfaces import BuildContext, CodecGeometry, FieldProducer, Geometry, MaskPolicy, PredictionTarget
+from wamkit.core.interfaces import (BuildContext, CodecGeometry, FieldProducer, FlowConfig, FlowTarget, Geometry, MaskPolicy,
+                                    PredictionTarget)
 from wamkit.core.masks import MaskRuleError, check_inference_closed, check_mask
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
@@ -402,7 +403,7 @@ def _init_from_problems(config: Any) -> list[str]:
         return [f"model.init_from: {not_a_run}, nor a Fast-WAM checkpoint (.safetensors file or shard folder)"]
     return [f"model.targets.{name}.predict: {t.predict!r}, but model.init_from is a Fast-WAM checkpoint "
             f"({layout} layout) trained to predict 'velocity'; set model.targets.{name}.predict=velocity"
-            for name, t in m.targets.items() if getattr(t, "predict", "velocity") != "velocity"]
+            for name, t in m.targets.items() if isinstance(t, FlowConfig) and t.predict != "velocity"]
 
 
 def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Registry) -> None:
@@ -412,7 +413,7 @@ def _check_prediction(config: Any, targets: dict[str, PredictionTarget], reg: Re
     if want is None:
         return
     for name, t in targets.items():
-        got = getattr(t, "parameterisation", None)
+        got = t.parameterisation if isinstance(t, FlowTarget) else None
         if t.carrier == "video" and got is not None and got != want:
             raise ConfigError([f"model.targets.{name}.predict: {got!r}, but model.backbone.checkpoint holds weights "
                                f"trained to predict {want!r}; set model.targets.{name}.predict={want}"])

@@ -159,14 +159,6 @@ def save_atomic(tensors: Mapping[str, torch.Tensor], path: str | os.PathLike,
             os.unlink(tmp)
 
 
-# --------------------------------------------------------------------------- Wan2.2 DiT
-
-
-def load_wan22_dit(backbone: nn.Module, path: str | os.PathLike) -> None:
-    """Load a Wan2.2 DiT checkpoint (original key layout) into the video expert, strictly."""
-    load_strict(backbone, path)
-
-
 # --------------------------------------------------------------------------- Fast-WAM
 
 

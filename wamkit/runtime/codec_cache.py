@@ -1,6 +1,6 @@
 """Fitting latent codecs on the training data, content-addressed in the cache.
 
-A codec class that sets ``fits_on_data = True`` (``conv-vae``) is trained on the dataset's
+A :class:`~wamkit.core.interfaces.FittedCodec` (``conv-vae``) is trained on the dataset's
 own windows the first time a config needs it with ``weights: null``. Its weights are keyed
 by the **content** of the datasets (:func:`dataset_fingerprint`), the data geometry
 (cameras, image size, window) and the codec config, so a regenerated dataset or a changed
@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from wamkit.core.cache import TensorCache, fingerprint
+from wamkit.core.interfaces import FittedCodec
 from wamkit.core.io import write_text_atomic
 from wamkit.core.progress import Progress
 from wamkit.core.registry import registry
@@ -80,7 +81,7 @@ def fitted_codec(config: Any, dataset: Any, log: Callable[[str], None] = print,
     does not fit on data or already names its weights)."""
     lc = config.model.latent_codec
     cls = registry().get("latent_codec", lc.type)
-    if not getattr(cls, "fits_on_data", False) or getattr(lc, "weights", None) is not None:
+    if not issubclass(cls, FittedCodec) or lc.weights is not None:
         return None, {}
     from wamkit.runtime.data.windows import resize_key
     from wamkit.runtime.train.pipeline import cache_root

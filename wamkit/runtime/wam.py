@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from wamkit.core.flow import FlowMatching, SampleNoise
-from wamkit.core.interfaces import BuildContext, ExpertState, TargetOutput
+from wamkit.core.interfaces import BuildContext, ExpertState, FlowTarget, TargetOutput
 from wamkit.core.masks import groups_seen_by, restrict
 from wamkit.core.mot import KVCache, MixtureOfTransformers
 from wamkit.core.plan import Plan
@@ -94,20 +94,14 @@ class WorldActionModel(nn.Module):
         self.action_flow = self._flow("action")
 
     def _init_from_declarations(self) -> None:
-        """Pretrained video expert (strict), then the action expert from it (method-notes C.4)."""
-        from wamkit.core.weights import load_wan22_dit
-
-        ckpt = getattr(self.backbone.config, "checkpoint", None)
-        if ckpt:
-            load_wan22_dit(self.backbone, ckpt)
+        """Pretrained video expert (``Backbone.load_pretrained``), then the action expert from it
+        (``ActionExpert.init_from_backbone``; the paper's interpolated init)."""
+        self.backbone.load_pretrained()
         self._action_from_backbone()
 
     def _action_from_backbone(self) -> None:
-        """An action expert with ``init: from-backbone`` interpolated from the current backbone."""
-        if getattr(self.action_expert.config, "init", None) == "from-backbone":
-            from wamkit.core.weights import init_action_expert_from_backbone
-
-            init_action_expert_from_backbone(self.action_expert, self.backbone.state_dict())
+        """The action expert's initialisation from the current backbone, where it asks for one."""
+        self.action_expert.init_from_backbone(self.backbone.state_dict())
 
     INIT_PREFIXES = ("backbone.", "proprio_encoder.")
     """What ``model.init_from`` carries over: the video expert and the proprio token encoder."""
@@ -153,13 +147,16 @@ class WorldActionModel(nn.Module):
 
         def enter(layer: int, states: dict) -> None:
             if layer == fork and streams and "video" in states:
-                states["branch"] = self.branch.enter(states["video"], streams)
+                src = states["video"]
+                span = src.span(self.branch.source_group)
+                states["branch"] = self.branch.enter(
+                    src, streams, lambda k: self.backbone.token_conditioning(src, span, k))
 
         return enter
 
-    def _flow_target(self, carrier: str):
+    def _flow_target(self, carrier: str) -> FlowTarget | None:
         for t in self.targets.values():
-            if t.carrier == carrier and hasattr(t, "flow"):
+            if t.carrier == carrier and isinstance(t, FlowTarget):
                 return t
         return None
 
@@ -171,7 +168,7 @@ class WorldActionModel(nn.Module):
                 sigma: torch.Tensor) -> torch.Tensor:
         """Velocity target of ``carrier`` (clamped like its prediction for x0 parameterisations)."""
         target = self._flow_target(carrier)
-        if target is None or not hasattr(target, "velocity_target"):
+        if target is None:
             return FlowMatching.velocity(x0, noise)
         return target.velocity_target(x0, noise, x_sigma, sigma)
 
@@ -181,7 +178,7 @@ class WorldActionModel(nn.Module):
         flow target's ``predict`` parameterisation; ``x`` the noisy input at network time ``t``
         ``[B]``, ``ref`` the reference latents ``[B, C, Tr, h, w]`` (video)."""
         target = self._flow_target(carrier)
-        if target is None or not hasattr(target, "to_velocity"):
+        if target is None:
             return raw
         flow = target.flow
         return target.to_velocity(raw, x, t / flow.T, None if ref is None else ref[:, :, -1:])

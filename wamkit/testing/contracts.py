@@ -345,6 +345,31 @@ def check_codec_declares_its_geometry(cls, env):
                    f" but the built codec has {built}")
 
 
+def check_fitted_codec(cls, env):
+    """A ``FittedCodec``: its config is a ``FittedCodecConfig``, and ``fit`` on a few random windows
+    gives a frozen codec of its class and a report with ``fit_seconds`` and ``psnr_train`` (a codec
+    that fits on nothing passes trivially)."""
+    from wamkit.core.interfaces import FittedCodec, FittedCodecConfig
+
+    if not issubclass(cls, FittedCodec):
+        return
+    cfg = env.config(cls)
+    if not isinstance(cfg, FittedCodecConfig):
+        _fail(cls, f"is a FittedCodec but its Config {type(cfg).__name__} does not derive from FittedCodecConfig")
+    cfg = cfg.model_copy(update={"weights": None, "fit": cfg.fit.model_copy(update={"steps": 2, "windows": 2})})
+    s, tf = cls.declared(cfg).spatial_factor, cls.declared(cfg).temporal_factor
+    side = max(64, 4 * s)
+    video = torch.rand(2, 3, 1 + tf, side, side, generator=torch.Generator().manual_seed(env.seed)) * 2 - 1
+    codec, report = cls.fit(cfg, video, lambda *_: None)
+    if not isinstance(codec, cls):
+        _fail(cls, f"fit() returned {type(codec).__name__}, expected a {cls.__name__}")
+    missing = [k for k in ("fit_seconds", "psnr_train") if not isinstance(report.get(k), (int, float))]
+    if missing:
+        _fail(cls, f"fit() report lacks {', '.join(missing)} (got {sorted(report)})")
+    if any(p.requires_grad for p in codec.parameters()):
+        _fail(cls, "fit() returned a codec that is still trainable (freeze it)")
+
+
 def check_text_encoder_width(cls, env):
     """``width_of(config)`` (what ``check`` compares with ``model.dims.text_dim``) equals the built ``dim``."""
     cfg = env.config(cls)
@@ -437,7 +462,8 @@ CHECKS: dict[str, list[Check]] = {
     "backbone": _COMMON + _MODULE + [check_backbone_shapes] + _RUN,
     "action_expert": _COMMON + _MODULE + [check_action_expert_shapes] + _RUN,
     "branch": _COMMON + _MODULE + _RUN,
-    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry] + _RUN,
+    "latent_codec": _COMMON + _MODULE + [check_frozen, check_codec_shapes, check_codec_declares_its_geometry,
+                                                     check_fitted_codec] + _RUN,
     "text_encoder": _COMMON + _MODULE + [check_frozen, check_text_encoder_shapes, check_text_encoder_width] + _RUN,
     "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs, check_teacher_declares_outputs] + _RUN,
     "field_producer": _COMMON + [check_field_producer_fields] + _RUN,

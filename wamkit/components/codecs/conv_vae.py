@@ -28,32 +28,25 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, Literal, Optional
+from typing import Any, Callable, Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 from torch import nn
 
-from wamkit.core.interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
+from wamkit.core.interfaces import BuildContext, CodecGeometry, FitRecipe, FittedCodec, FittedCodecConfig
 from wamkit.core.progress import Progress
 from wamkit.core.weights import save_atomic
 
 
-class FitConfig(BaseModel):
+class FitConfig(FitRecipe):
     """How ``conv-vae`` is trained when it has no ``weights`` yet."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    steps: int = Field(default=2000, gt=0, description="Optimiser steps.")
     batch_size: int = Field(default=32, gt=0, description="Crops per step.")
     crop: int = Field(default=32, gt=0, description="Square crop side in pixels (a multiple of the spatial factor).")
     lr: float = Field(default=2e-3, gt=0, description="Peak learning rate (AdamW, cosine to 1 %).")
     kl_weight: float = Field(default=1e-4, ge=0, description="Weight of the KL term (per latent value) against the MSE.")
-    windows: int = Field(default=600, gt=0, description="Training windows read from the dataset (evenly spread).")
-    holdout_every: int = Field(default=10, ge=2, description=(
-        "Every n-th episode is held out of fitting; the reconstruction PSNR is reported on it."))
-    seed: int = Field(default=0, description="Seed of the initialisation, crops and noise.")
 
 
 def _norm(c: int) -> nn.GroupNorm:
@@ -104,16 +97,15 @@ class _Decoder(nn.Module):
         return self.net(z)
 
 
-class ConvVAE(LatentCodec):
+class ConvVAE(FittedCodec):
     """Small convolutional VAE fitted on the dataset's frames (see the module docstring)."""
 
     name = "conv-vae"
     channels = 16
     spatial_factor = 8
     temporal_factor = 4
-    fits_on_data = True
 
-    class Config(ComponentConfig):
+    class Config(FittedCodecConfig):
         type: Literal["conv-vae"] = Field(default="conv-vae", description=(
             "Small convolutional VAE trained on the dataset's own frames (compressive; the CPU-scale Wan VAE)."))
         channels: int = Field(default=16, ge=1, le=256, description="Latent channels C.")
@@ -121,9 +113,6 @@ class ConvVAE(LatentCodec):
         temporal_factor: int = Field(default=4, ge=1, le=16, description=(
             "tf: frames per latent frame after the first, which is encoded alone (repeated tf times)."))
         width: int = Field(default=32, ge=4, le=512, description="Conv width at half resolution (doubles per stage, ≤ 4×).")
-        weights: Optional[str] = Field(default=None, description=(
-            "Local safetensors file of trained weights + latent statistics (`wamkit codec train` writes one); "
-            "null: fitted on the training data on first use and cached by dataset content and this config."))
         fit: FitConfig = Field(default_factory=FitConfig, description="Training recipe used when `weights` is null.")
 
         @field_validator("spatial_factor")

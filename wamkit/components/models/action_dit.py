@@ -15,7 +15,7 @@ Parameter names follow the reference ActionDiT (``action_encoder``, ``blocks.N.*
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Mapping
 
 import torch
 from pydantic import Field
@@ -23,6 +23,7 @@ from torch import nn
 
 from wamkit.components.models.layers import RopeTables, WanBlock, embed_time, rope_table, text_mlp, time_mlps, wan_init
 from wamkit.core.interfaces import ActionExpert, BuildContext, ComponentConfig, ExpertState
+from wamkit.core.weights import init_action_expert_from_backbone
 
 
 class ActionDiT(ActionExpert):
@@ -78,6 +79,12 @@ class ActionDiT(ActionExpert):
             x=self.action_encoder(actions.to(dtype)), groups=("action",), lengths=(n,),
             extras={"t_mod": t_mod, "freqs": freqs, "context": emb, "cross_kv": cross_kv},
         )
+
+    def init_from_backbone(self, backbone_state: Mapping[str, torch.Tensor]) -> None:
+        """``init: from-backbone``: same-named video-expert tensors, each mismatched dimension
+        interpolated (:func:`wamkit.core.weights.init_action_expert_from_backbone`)."""
+        if self.config.init == "from-backbone":
+            init_action_expert_from_backbone(self, backbone_state)
 
     def context_cache(self, context: torch.Tensor) -> dict:
         """The embedded context and every layer's text K/V, computed once per replan."""

@@ -19,7 +19,9 @@ Sizes come from ``model.dims`` (cpu default: hidden 128, 6 layers; paper: 3072, 
 
 from __future__ import annotations
 
-from typing import Literal, Optional
+import copy
+from pathlib import Path
+from typing import Any, Literal, Optional
 
 import torch
 from pydantic import Field, field_validator
@@ -29,6 +31,7 @@ from wamkit.components.models.layers import (LayerNorm32, RopeTables, WanBlock, 
                                              time_mlps, wan_init)
 from wamkit.core.interfaces import Backbone, BuildContext, ComponentConfig, ExpertState
 from wamkit.core.tokens import TokenGroup
+from wamkit.core.weights import load_strict
 
 
 class WanHead(nn.Module):
@@ -84,6 +87,19 @@ class WanVideoDiT(Backbone):
     @classmethod
     def pretrained_prediction(cls, config: Config) -> str | None:
         return "velocity" if config.checkpoint else None
+
+    def tail_blocks(self, start: int) -> list[nn.Module]:
+        return [copy.deepcopy(self.blocks[i]) for i in range(start, self.num_layers)]
+
+    def token_conditioning(self, state: ExpertState, span: slice, repeat: int = 1) -> dict[str, Any]:
+        """``t_mod`` ``[B, k·L, 6, D]`` and ``freqs`` (the rotary table, ``[k·L, ...]``) of the span."""
+        t_mod, freqs = state.extras["t_mod"][:, span], state.extras["freqs"][span]
+        return {"t_mod": t_mod.repeat(1, repeat, 1, 1), "freqs": freqs.repeat(repeat, *(1,) * (freqs.ndim - 1))}
+
+    def load_pretrained(self) -> None:
+        """A Wan2.2 DiT checkpoint (its original key layout) at ``config.checkpoint``, strictly."""
+        if self.config.checkpoint:
+            load_strict(self, Path(self.config.checkpoint).expanduser())
 
     def __init__(self, config: Config, ctx: BuildContext) -> None:
         super().__init__()

@@ -86,8 +86,7 @@ class DualStreamBranch(Branch):
                              f"backbone ({backbone.num_layers}, {backbone.dim})")
         self.streams = tuple(streams)
         blocks = []
-        for i in range(self.fork_layer, self.num_layers):
-            block = copy.deepcopy(backbone.blocks[i])
+        for block in backbone.tail_blocks(self.fork_layer):
             block.has_cross = False
             if hasattr(block, "cross_attn"):
                 del block.cross_attn, block.norm3
@@ -100,18 +99,12 @@ class DualStreamBranch(Branch):
                 self.stream_embeddings[s] = nn.Parameter(torch.randn(self.dim) * self.config.embed_std + 0.02 * i)
 
     # ------------------------------------------------------------------ entry
-    def enter(self, source: ExpertState, streams: tuple[str, ...]) -> ExpertState:
-        span = source.span(self.source_group)
-        x = source.x[:, span]
-        n = x.shape[1]
-        t_mod = source.extras["t_mod"][:, span]
-        freqs = source.extras["freqs"][span]
+    def enter(self, source: ExpertState, streams: tuple[str, ...], conditioning) -> ExpertState:
+        """One copy of the source group's tokens per stream, each plus its stream embedding."""
+        x = source.x[:, source.span(self.source_group)]
         k = len(streams)
-        return ExpertState(
-            x=torch.cat([x + self.stream_embeddings[s] for s in streams], dim=1),
-            groups=tuple(streams), lengths=(n,) * k,
-            extras={"t_mod": t_mod.repeat(1, k, 1, 1), "freqs": freqs.repeat(k, *(1,) * (freqs.ndim - 1))},
-        )
+        return ExpertState(x=torch.cat([x + self.stream_embeddings[s] for s in streams], dim=1),
+                           groups=tuple(streams), lengths=(x.shape[1],) * k, extras=conditioning(k))
 
     # ------------------------------------------------------------------ joint attention halves
     def attn_qkv(self, layer: int, state: ExpertState):

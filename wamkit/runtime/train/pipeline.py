@@ -19,6 +19,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from wamkit.core.cache import TensorCache, cache_root, fingerprint  # noqa: F401  (cache_root: used here and re-exported)
 from wamkit.core.flow import SampleNoise
+from wamkit.core.interfaces import FittedCodecConfig
 from wamkit.core.registry import registry
 from wamkit.runtime.data.fingerprint import dataset_fingerprint, file_stamps
 from wamkit.runtime.data.normalize import Normalizer
@@ -84,7 +85,7 @@ def producer_identity(cfg: Any) -> str:
 def codec_producer(lc: Any) -> str:
     """Cache identity of a latent codec: its config, with a named weights file by content (a refit
     written to the same path must not serve stale latents)."""
-    weights = getattr(lc, "weights", None)
+    weights = lc.weights if isinstance(lc, FittedCodecConfig) else None
     if not weights:
         return fingerprint(lc.type, lc)
     import hashlib
@@ -100,7 +101,7 @@ def caches_latents(config: Any, reg: Any = None) -> bool:
     """``data.cache_latents``, or when unset, the codec's own choice (``LatentCodec.cache_latents``)."""
     if config.data.cache_latents is not None:
         return bool(config.data.cache_latents)
-    return bool(getattr((reg or registry()).get("latent_codec", config.model.latent_codec.type), "cache_latents", True))
+    return bool((reg or registry()).get("latent_codec", config.model.latent_codec.type).cache_latents)
 
 
 def collate(items: list[dict]) -> dict[str, Any]:

@@ -29,9 +29,10 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from wamkit.core.interfaces import FittedCodecConfig
 from wamkit.core.weights import CheckpointError
-from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime import compiled
+from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
@@ -227,10 +228,8 @@ class Trainer:
         resolved = ensure_codec(config, self.dataset, self._say)
         if self.world > 1 and self.main:
             dist.barrier()
-        from wamkit.core.registry import registry
-
         lc = resolved.model.latent_codec
-        if not getattr(registry().get("latent_codec", lc.type), "fits_on_data", False) or lc.weights is None:
+        if not isinstance(lc, FittedCodecConfig) or lc.weights is None:
             return resolved
         src = Path(lc.weights)
         if not src.is_file():
@@ -269,7 +268,7 @@ class Trainer:
         if theirs.type != lc.type or strip(theirs) != strip(lc):
             raise TrainingError(f"model.init_from: {run} encodes video with latent codec {theirs.type!r} "
                                 f"{strip(theirs)}, this config with {lc.type!r} {strip(lc)}; use the same codec")
-        if getattr(lc, "weights", None) is not None or getattr(theirs, "weights", None) is None:
+        if not isinstance(lc, FittedCodecConfig) or lc.weights is not None or theirs.weights is None:
             return config
         self._say(f"latent codec {lc.type!r}: the weights of {run} (model.init_from)")
         data = config.model_dump(mode="json")
@@ -390,7 +389,7 @@ class Trainer:
             self._lock = None
 
     def __del__(self) -> None:
-        if hasattr(self, "_lock"):
+        if "_lock" in vars(self):  # __init__ got as far as the lock
             self.close()
 
     def _any_rank(self, flag: bool) -> bool:
