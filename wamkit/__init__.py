@@ -4,8 +4,11 @@ Public surface: :func:`load_policy` for users, :mod:`wamkit.api` for plugin auth
 interfaces, the hook markers, the helpers a plugin needs).
 """
 
+from wamkit import _moved
 from wamkit.core import __version__
 from wamkit.core.hookspecs import hookimpl, hookspec
+
+_moved.install()  # `import wamkit.config` (a pre-0.1 path) names wamkit.api instead of failing bare
 
 __all__ = ["__version__", "hookimpl", "hookspec", "load_policy"]
 

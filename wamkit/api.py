@@ -10,7 +10,10 @@ What is here keeps its name and meaning across releases; everything else in the 
   :class:`ActionExpert`, :class:`Branch`, :class:`PredictionTarget`, :class:`MaskPolicy`,
   :class:`LatentCodec`, :class:`TextEncoder`, :class:`Teacher`, :class:`FieldProducer`, with :class:`ComponentConfig`,
   :class:`BuildContext`, :class:`Geometry`, :class:`CodecGeometry`, :class:`TargetOutput`,
-  :class:`ModelDims`;
+  :class:`ExpertState` (what an expert's ``embed`` returns), :class:`ModelDims`; the protocols
+  the core runs a component by: :class:`FlowTarget` / :class:`FlowConfig` (a flow-matching
+  target), :class:`FittedCodec` / :class:`FittedCodecConfig` / :class:`FitRecipe` (a codec
+  trained on the data first);
 * **building blocks**: :class:`StreamTarget` / :class:`StreamConfig` (a target decoded from a
   branch stream, as motion and visual features are), :class:`MaskTokenHead`,
   :func:`per_pair_mean`; the built-in mask policies to extend (:class:`UncondMask`,
@@ -38,8 +41,9 @@ from wamkit.core.config.dims import ModelDims
 from wamkit.core.errors import CheckpointError, ConfigError, PluginError
 from wamkit.core.hookspecs import hookimpl, hookspec
 from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, Component,
-                                    ComponentConfig, FieldProducer, Geometry, LatentCodec, MaskPolicy, PredictionTarget,
-                                    TargetOutput, Teacher, TextEncoder)
+                                    ComponentConfig, ExpertState, FieldProducer, FitRecipe, FittedCodec,
+                                    FittedCodecConfig, FlowConfig, FlowTarget, Geometry, LatentCodec, MaskPolicy,
+                                    PredictionTarget, TargetOutput, Teacher, TextEncoder)
 from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
 from wamkit.core.plan import Plan, plan
 from wamkit.core.registry import load_registry, registry
@@ -54,5 +58,6 @@ __all__ = [
     "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
-    "registry", "video_group", "Simulator", "SimEnv", "FrameClock",
+    "registry", "video_group", "Simulator", "SimEnv", "FrameClock", "ExpertState", "FlowTarget", "FlowConfig",
+    "FittedCodec", "FittedCodecConfig", "FitRecipe",
 ]
