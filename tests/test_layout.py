@@ -128,15 +128,18 @@ def test_the_layer_rules_see_every_layer():
 
 
 def test_shipped_plugins_use_only_the_public_api():
-    """The depth plugin and the test plugin import wamkit only through ``wamkit.api``."""
+    """Every shipped plugin imports wamkit only through ``wamkit.api`` (or, for the lerobot bridges,
+    ``wamkit.interop``); so does the test plugin."""
     root = PKG.parent
-    files = [*root.glob("plugins/*/wamkit_*/**/*.py"), *root.glob("tests/plugins/*/wamkit_*/**/*.py")]
+    files = [*root.glob("plugins/*/wamkit_*/**/*.py"), *root.glob("plugins/*/lerobot_*/**/*.py"),
+             *root.glob("tests/plugins/*/wamkit_*/**/*.py")]
     bad = []
     for f in files:  # the plugins' own packages (their tests may use the test helpers)
         for node in ast.walk(ast.parse(f.read_text())):
             mods = ([a.name for a in node.names] if isinstance(node, ast.Import)
                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
-            bad += [f"{f.relative_to(root)}: {m}" for m in mods if m.split(".")[0] == "wamkit" and m != "wamkit.api"]
+            bad += [f"{f.relative_to(root)}: {m}" for m in mods
+                    if m.split(".")[0] == "wamkit" and m not in ("wamkit", "wamkit.api", "wamkit.interop")]
     assert files and not bad, "\n".join(bad)
 
 

@@ -78,7 +78,7 @@ class WamkitMetaWorldEnv(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from wamkit.runtime.eval.perturb import AXES, LEVELS, PARAPHRASES
+        from wamkit.interop import PARAPHRASES, PERTURBATION_AXES as AXES, PERTURBATION_LEVELS as LEVELS
 
         self.tasks = _tasks(self.task)
         axis = "none" if self.axis in ("none", "clean") else self.axis
@@ -109,7 +109,7 @@ class WamkitMetaWorldEnv(EnvConfig):
         if bad or not keys or len(set(keys)) != len(keys):
             why = f"unknown {', '.join(map(repr, bad))}" if bad else ("empty" if not keys else "a camera twice")
             raise WamkitEnvConfigError(f"env.cameras: {why} (allowed: comma-separated, from {', '.join(known)})")
-        from wamkit.runtime.sim.metaworld import camera_key
+        from wamkit.interop import camera_key
 
         self.sim_cameras = tuple(CAMERA_ALIASES.get(c, c) for c in keys)
         if len(set(self.sim_cameras)) != len(keys):

@@ -36,7 +36,7 @@ def episode_index(reset_seed: Any) -> int:
 
 def scene_seed(wamkit_seed: int, task: str, reset_seed: Any) -> int:
     """The seed ``wamkit eval --seed wamkit_seed`` gives the episode that lerobot's ``reset_seed`` names."""
-    from wamkit.runtime.eval.spec import episode_seed
+    from wamkit.interop import episode_seed
 
     return episode_seed(int(wamkit_seed), task, episode_index(reset_seed))
 
@@ -66,8 +66,8 @@ class WamkitSuiteEnv(gym.Wrapper):
     def __init__(self, task: str, axis: str = "none", level: int = 0, *, wamkit_seed: int = 0,
                  episode_length: int = 200, cameras: Sequence[str] = ("corner", "gripperPOV"),
                  image_size: Sequence[int] = (64, 64), episodes_dir: str | None = None) -> None:
-        from wamkit.runtime.eval.lerobot_policy import MetaWorldGymEnv
-        from wamkit.runtime.eval.perturb import Perturbation
+        from wamkit.interop import MetaWorldGymEnv
+        from wamkit.interop import Perturbation
 
         self.perturbation = Perturbation(axis, int(level))
         super().__init__(MetaWorldGymEnv(task, image_size=tuple(image_size), cameras=tuple(cameras),
@@ -106,7 +106,7 @@ class WamkitSuiteEnv(gym.Wrapper):
         rec, self._record = self._record, None
         rec.update(success=success, actions_sha1=self._digest.hexdigest())
         if self.episodes_dir is not None:
-            from wamkit.core.io import write_text_atomic
+            from wamkit.interop import write_text_atomic
 
             path = self.episodes_dir / rec["cell"] / rec["task"] / f"{rec['episode']:03d}.json"
             write_text_atomic(path, json.dumps(rec, indent=1) + "\n")

@@ -21,7 +21,7 @@ from pathlib import Path
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from wamkit.core.datasets import native_camera_sizes
+from wamkit.interop import native_camera_sizes
 
 from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
 from lerobot_policy_wamkit.processor_wamkit import make_wamkit_pre_post_processors
@@ -41,7 +41,7 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     policy's image features — lerobot's policy server resizes raw images to them, then the policy
     fits them to the run's size as training did (default:
     :func:`wamkit.core.datasets.native_camera_sizes`)."""
-    from wamkit.runtime.eval.policy import WamPolicy
+    from wamkit.interop import WamPolicy
 
     out = Path(out).absolute()
     replace = _check_out(out, overwrite)

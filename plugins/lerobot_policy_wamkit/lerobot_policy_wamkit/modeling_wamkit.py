@@ -70,7 +70,7 @@ class WamkitPolicy(PreTrainedPolicy):
 
     def attach(self, folder: str | Path, device: str | torch.device = "cpu") -> None:
         """Open ``folder`` (a wamkit checkpoint folder, e.g. a ``wamkit export`` output) for inference."""
-        from wamkit.runtime.eval.policy import WamPolicy
+        from wamkit.interop import WamPolicy
 
         cfg = self.config
         wam = WamPolicy(folder, device=device, replan=cfg.n_action_steps, denoise_steps=cfg.denoise_steps,

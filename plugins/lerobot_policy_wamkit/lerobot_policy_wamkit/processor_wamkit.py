@@ -25,7 +25,7 @@ from lerobot.processor import (
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
 
-from wamkit.runtime.data.normalize import Normalizer
+from wamkit.interop import Normalizer
 
 STATS = ("min", "max", "mean", "std")
 
