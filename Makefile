@@ -20,5 +20,5 @@ test: setup
 
 lock:  ## re-resolve the pinned versions into requirements.lock
 	rm -rf /tmp/wamkit-lock && python3.12 -m venv /tmp/wamkit-lock
-	/tmp/wamkit-lock/bin/pip install -q -e '.[sim,pretrained,peers,serve,test]'
+	/tmp/wamkit-lock/bin/pip install -q -e '.[sim,libero,pretrained,peers,serve,test]'
 	/tmp/wamkit-lock/bin/pip freeze --exclude-editable | sed '1i # Pinned, mutually compatible versions for Python 3.12 (resolved with lerobot[dataset]==0.6.1).\n# Regenerate: make lock' > requirements.lock

@@ -99,11 +99,13 @@ def test_a_damaged_episode_result_is_named_and_run_again(tmp_path):
 def test_a_policy_that_emits_non_finite_actions_is_an_error_not_a_failure(tmp_path):
     import numpy as np
 
+    from wamkit.core.simulators import SimEnv
     from wamkit.runtime.eval.harness import run_episode
     from wamkit.runtime.eval.protocol import PolicyError
 
     class NaNPolicy:
         name = "nan"
+        replan_ms: list = []
 
         def reset(self):
             pass
@@ -111,10 +113,10 @@ def test_a_policy_that_emits_non_finite_actions_is_an_error_not_a_failure(tmp_pa
         def act(self, observation):
             return np.full(4, np.nan)
 
-    class OneStepEnv:
+    class OneStepEnv(SimEnv):
         instruction = "x"
 
-        def reset(self, seed):
+        def reset(self, seed, episode=0):
             return {}
 
         def step(self, action):
