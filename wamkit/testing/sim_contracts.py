@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import weakref
+
 import numpy as np
 
 from wamkit.testing.failures import fail
@@ -25,9 +27,36 @@ def _available(cls) -> None:
         pytest.skip(f"simulator {cls.name!r} cannot run here: {exc}")
 
 
-def _env(cls, max_steps: int = 50):
+class _Shared:
+    """One env per simulator for all its checks (a LIBERO scene takes seconds to build); not closed
+    by a check, closed when the contract env goes."""
+
+    def __init__(self, sim) -> None:
+        self.sim = sim
+
+    def __enter__(self):
+        return self.sim
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
+def _close_quietly(sim) -> None:
+    try:
+        sim.close()
+    except Exception:  # noqa: BLE001 - at interpreter exit the renderer may already be gone
+        pass
+
+
+def _env(cls, env) -> _Shared:
+    """The simulator's shared env for these checks (``max_steps`` = :data:`_STEPS`)."""
     _available(cls)
-    return cls.make(cls.default_tasks[0], image_size=cls.image_size, cameras=(), max_steps=max_steps, lazy=True)
+    key = ("simulator-env", cls)
+    if key not in env.results:
+        sim = cls.make(cls.default_tasks[0], image_size=cls.image_size, cameras=(), max_steps=_STEPS, lazy=True)
+        env.results[key] = sim
+        weakref.finalize(env, _close_quietly, sim)
+    return _Shared(env.results[key])
 
 
 def _actions(cls, n: int) -> list[np.ndarray]:
@@ -64,8 +93,7 @@ def _digest(obs: dict) -> dict[str, bytes]:
 def check_simulator_observations(cls, env):
     """reset and step give observations in the protocol's layout (images at ``image_size``), and
     ``step`` returns ``(observation, success: bool, done: bool)``."""
-    sim = _env(cls)
-    try:
+    with _env(cls, env) as sim:
         _check_observation(cls, sim.reset(3, 0), "reset(3, 0)")
         if not isinstance(sim.instruction, str) or not sim.instruction:
             fail(cls, f"env.instruction must be the task text, got {sim.instruction!r}")
@@ -78,15 +106,14 @@ def check_simulator_observations(cls, env):
                 fail(cls, f"step(): success and done must be bool, got {type(success).__name__}, "
                           f"{type(done).__name__}")
             _check_observation(cls, obs, "step()")
-    finally:
-        sim.close()
+            if done:
+                break
 
 
 def check_simulator_deterministic(cls, env):
     """An episode is a function of its seed: two resets with one seed, then the same actions, give
     the same observations, byte for byte (the harness reuses envs and compares results on resume)."""
-    sim = _env(cls)
-    try:
+    with _env(cls, env) as sim:
         runs = []
         for _ in range(2):
             trace = [_digest(dict(sim.reset(11, 1)))]
@@ -97,14 +124,11 @@ def check_simulator_deterministic(cls, env):
             bad = [k for k in a if a[k] != b.get(k)]
             if bad or set(a) != set(b):
                 fail(cls, f"two episodes with seed 11 differ at step {t} in {bad or sorted(set(a) ^ set(b))}")
-    finally:
-        sim.close()
 
 
 def check_simulator_step_budget(cls, env):
     """``make(..., max_steps=n)``: an episode is done after at most ``n`` steps."""
-    sim = _env(cls, max_steps=_STEPS)
-    try:
+    with _env(cls, env) as sim:
         sim.reset(0, 0)
         done = False
         for t, a in enumerate(_actions(cls, _STEPS)):
@@ -113,29 +137,33 @@ def check_simulator_step_budget(cls, env):
                 break
         if not (done or success):
             fail(cls, f"max_steps={_STEPS}: the episode is not done after {_STEPS} steps")
-    finally:
-        sim.close()
 
 
 def check_simulator_expert(cls, env):
     """A scripted expert, where there is one, follows the policy protocol and acts in ``action_dim``."""
     _available(cls)
     try:
-        expert = cls.expert(cls.default_tasks[0])
-    except ValueError:
-        return  # no scripted expert: allowed
+        try:
+            expert = cls.expert(cls.default_tasks[0])
+        except ValueError:
+            return  # no scripted expert: allowed
+        _check_expert(cls, env, expert)
+    finally:  # the last check of a simulator: its shared env goes now, before the renderer's exit hooks
+        sim = env.results.pop(("simulator-env", cls), None)
+        if sim is not None:
+            _close_quietly(sim)
+
+
+def _check_expert(cls, env, expert) -> None:
     for attr in ("name", "cameras", "image_size", "replan_ms"):
         if not hasattr(expert, attr):
             fail(cls, f"expert() gives {type(expert).__name__} without `{attr}` (the policy protocol)")
-    sim = _env(cls)
-    try:
+    with _env(cls, env) as sim:
         obs = sim.reset(0, 0)
         expert.reset()
         a = np.asarray(expert.act(obs))
         if a.dtype != np.float32 or a.shape != (cls.action_dim,):
             fail(cls, f"expert().act() gave {a.dtype} {list(a.shape)}, expected float32 [{cls.action_dim}]")
-    finally:
-        sim.close()
 
 
 SIMULATOR_CHECKS = [check_simulator_observations, check_simulator_deterministic, check_simulator_step_budget,

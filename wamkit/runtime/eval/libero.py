@@ -53,6 +53,7 @@ raise :class:`LiberoUnavailable` saying what to install and where assets are loo
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 from pathlib import Path
@@ -60,6 +61,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from wamkit.core.observation import FrameClock
 from wamkit.core.simulators import SimEnv
 from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the LIBERO API in one place)
     ACTION_DIM,
@@ -184,8 +186,11 @@ def asset_locations(assets_dir: str | os.PathLike[str] | None = None) -> list[Pa
 
 
 def find_assets(assets_dir: str | os.PathLike[str] | None = None) -> Path:
-    """The first asset folder that has all of :data:`ASSET_SUBDIRS`, else :class:`LiberoUnavailable`."""
+    """The first asset folder that has all of :data:`ASSET_SUBDIRS`, else :class:`LiberoUnavailable`.
+    A folder the caller names (``assets_dir``, else ``$WAMKIT_LIBERO_ASSETS``) is the only one tried."""
     locs = asset_locations(assets_dir)
+    if assets_dir is not None or os.environ.get("WAMKIT_LIBERO_ASSETS"):
+        locs = locs[:1]
     for loc in locs:
         if all((loc / s).is_dir() for s in ASSET_SUBDIRS):
             return loc
@@ -215,7 +220,8 @@ class LiberoEnv(SimEnv):
 
     def __init__(self, task: LiberoTask, sim: Any, init_states: np.ndarray | None,
                  max_steps: int, cameras: Mapping[str, str] | None = None,
-                 settle_steps: int = SETTLE_STEPS) -> None:
+                 settle_steps: int = SETTLE_STEPS, lazy: bool = False,
+                 image_size: Sequence[int] | None = None) -> None:
         self.task = task
         self.sim = sim
         self.init_states = init_states
@@ -223,12 +229,69 @@ class LiberoEnv(SimEnv):
         self.cameras = dict(CAMERAS if cameras is None else cameras)
         self.settle_steps = int(settle_steps)
         self.instruction = task.instruction
+        self.lazy = bool(lazy)
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.clock = FrameClock(self.lazy)
+        self._scenes: dict[str, Any] = {}
+        if self.lazy:
+            if self.image_size is None:
+                raise ValueError("a lazy LiberoEnv needs image_size (the cameras' height and width)")
+            self._defer_camera_renders()
         self._t = 0
 
+    def _defer_camera_renders(self) -> None:
+        """Replace each camera observable's sensor by one that records the scene (``mjv_updateScene``,
+        ~1 ms) where robosuite would render it (its observables sample at the first physics substep
+        of a control step); :meth:`_render` rasterises the recorded scene when the image is read —
+        the same two MuJoCo calls robosuite makes, so the same pixels."""
+        import mujoco
+        from robosuite.utils.observables import sensor
+
+        env = self.sim.env
+        model, data = env.sim.model._model, env.sim.data._data
+        ctx = env.sim._render_context_offscreen
+        vopt, pert = ctx.vopt, ctx.pert  # (the closures hold no env or GL context: no cycle outlives close)
+        for src in self.cameras:
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = env.sim.model.camera_name2id(src[: -len("_image")])
+            scene = mujoco.MjvScene(model, maxgeom=ctx.scn.maxgeom)
+            self._scenes[src] = scene
+
+            @sensor(modality="image")
+            def record(obs_cache, cam=cam, scene=scene):
+                mujoco.mjv_updateScene(model, data, vopt, pert, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
+                return np.zeros(1, dtype=np.uint8)
+
+            env.modify_observable(src, "sensor", record)
+
+    def _render(self, src: str) -> np.ndarray:
+        """Camera ``src`` (e.g. ``agentview_image``) as recorded at the observation's sampling time,
+        rasterised now, rotated as :func:`map_observation`."""
+        import mujoco
+        from robosuite.utils.binding_utils import _MjSim_render_lock
+
+        h, w = self.image_size
+        ctx = self.sim.env.sim._render_context_offscreen
+        with _MjSim_render_lock:
+            if w > ctx.con.offWidth or h > ctx.con.offHeight:
+                ctx.update_offscreen_size(max(w, ctx.con.offWidth), max(h, ctx.con.offHeight))
+            mujoco.mjr_render(viewport=mujoco.MjrRect(0, 0, w, h), scn=self._scenes[src], con=ctx.con)
+            img = ctx.read_pixels(w, h)
+        return np.ascontiguousarray(img[::-1, ::-1])
+
     def _observation(self, raw: Mapping[str, Any]) -> dict[str, Any]:
-        return map_observation(raw, self.instruction, self.cameras)
+        if not self.lazy:
+            return map_observation(raw, self.instruction, self.cameras)
+        ready = {"observation.state": libero_state(raw), "task": str(self.instruction)}
+        loaders = {f"observation.images.{dst}": functools.partial(self._render, src) for src, dst in self.cameras.items()}
+        return self.clock.observe(ready, loaders)
+
+    def renders(self) -> int:
+        return self.clock.renders
 
     def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
+        self.clock.advance()
         self.sim.seed(int(seed))
         raw = self.sim.reset()
         if self.init_states is not None:
@@ -236,11 +299,15 @@ class LiberoEnv(SimEnv):
             raw = self.sim.set_init_state(self.init_states[i])
         for _ in range(self.settle_steps):
             raw, _, _, _ = self.sim.step(NOOP_ACTION.copy())
+        if not self.lazy:  # robosuite rendered every camera at each of these calls
+            self.clock.renders += len(self.cameras) * (1 + (self.init_states is not None) + self.settle_steps)
         self._t = 0
         return self._observation(raw)
 
     def step(self, action: Any) -> tuple[dict[str, Any], bool, bool]:
+        self.clock.advance()
         raw, _reward, done, _info = self.sim.step(map_action(action))
+        self.clock.renders += 0 if self.lazy else len(self.cameras)
         self._t += 1
         success = bool(self.sim.check_success())
         return self._observation(raw), success, bool(done) or success or self._t >= self.max_steps
@@ -248,6 +315,7 @@ class LiberoEnv(SimEnv):
     def close(self) -> None:
         if self.sim is not None:
             try:
+                self.clock.close()  # the last observation stays readable
                 self.sim.close()
             finally:
                 self.sim = None
@@ -258,16 +326,24 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
                     assets_dir: str | os.PathLike[str] | None = None,
                     init_states: bool = True, max_steps: int | None = None,
                     cameras: Mapping[str, str] | None = None, control_freq: int = 20,
-                    **sim_kwargs: Any) -> LiberoEnv:
+                    lazy: bool = False, hard_reset: bool = False, **sim_kwargs: Any) -> LiberoEnv:
     """Build a :class:`LiberoEnv` for ``suite``'s task ``task_id`` (official order).
 
     ``image_size``: (H, W) of both cameras (lerobot's LIBERO datasets: 256 x 256).
     ``root``: a folder with the task files (default: the installed package's).
     ``assets_dir``: LIBERO's scene assets (see :func:`find_assets`). ``init_states=False``
     starts from LIBERO's own random placement instead of the official init states. Extra
-    keyword arguments go to ``libero.libero.envs.OffScreenRenderEnv``.
+    keyword arguments go to ``libero.libero.envs.OffScreenRenderEnv``. ``lazy``: a camera renders
+    when its image is read (:class:`~wamkit.core.observation.LazyObservation`; the same pixels),
+    not in every step and every settling step. ``hard_reset``: robosuite rebuilds the simulation
+    from its XML at every reset (LIBERO's default; seconds per episode). Off by default: every
+    episode starts from an official init state, which sets the whole MuJoCo state, so the episodes
+    are the same (observations compared byte for byte by ``tests/test_libero.py``).
     """
     _check_suite(suite)
+    if lazy and hard_reset:
+        raise ValueError("a lazy LIBERO env needs hard_reset=False (a hard reset rebuilds the simulation "
+                         "and its camera observables); use lazy=False to compare with LIBERO's hard resets")
     ll = _import_libero()
     assets = find_assets(assets_dir)
     task = get_task(suite, task_id, root)
@@ -280,15 +356,15 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
 
     h, w = (int(image_size[0]), int(image_size[1]))
     sim = OffScreenRenderEnv(bddl_file_name=str(task.bddl_path), camera_heights=h, camera_widths=w,
-                             control_freq=control_freq, **sim_kwargs)
+                             control_freq=control_freq, hard_reset=hard_reset, **sim_kwargs)
     if states is not None:
         dim = int(sim.get_sim_state().shape[0])
         if states.shape[1] != dim:
             sim.close()
             raise LiberoError(f"{task.init_states_path}: init states have shape {states.shape}, "
                               f"expected [N, {dim}] (this scene's MuJoCo state)")
-    return LiberoEnv(task, sim, states,
-                     MAX_STEPS.get(suite, 500) if max_steps is None else max_steps, cameras)
+    return LiberoEnv(task, sim, states, MAX_STEPS.get(suite, 500) if max_steps is None else max_steps, cameras,
+                     lazy=lazy, image_size=(h, w))
 
 
 __all__ = [

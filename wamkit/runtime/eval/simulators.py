@@ -118,7 +118,7 @@ class Libero(Simulator):
 
         cls.check_tasks([task])
         suite, _, tid = task.partition("/")
-        return make_libero_env(suite, int(tid), image_size, max_steps=max_steps)
+        return make_libero_env(suite, int(tid), image_size, max_steps=max_steps, lazy=lazy)
 
 
 @hookimpl
