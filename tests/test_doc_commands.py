@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", "docs/architecture.md", "docs/evaluation.md", "docs/plugin-guide.md", "docs/hooks.md",
-        "docs/results.md", "docs/lerobot.md", "docs/lerobot-env.md", "plugins/wamkit-depth/README.md",
+        "docs/results.md", "docs/lerobot.md", "docs/lerobot-env.md", "docs/libero.md", "plugins/wamkit-depth/README.md",
         "benchmarks/README.md"]
 QUICK = {"presets", "check", "masks", "tokens", "plugins", "info"}  # tokens: the guide's example verb (test plugin)
 LONG = {"train", "eval", "imagine", "codec", "data", "export"}

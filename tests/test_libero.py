@@ -332,6 +332,8 @@ def test_map_action():
 class _FakeSim:
     """Stands in for libero.libero.envs.OffScreenRenderEnv (same calls, same return shapes)."""
 
+    obj_of_interest: list[str] = []
+
     def __init__(self, success_at: int = 3):
         self.calls: list[tuple] = []
         self.success_at = success_at
@@ -489,3 +491,28 @@ def test_a_real_libero_scene_renders_lazily_the_pixels_robosuite_renders_every_s
         assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a), t
     with pytest.raises(ValueError, match="needs hard_reset=False"):
         L.make_libero_env("libero_object", 0, (64, 64), lazy=True, hard_reset=True)
+
+
+def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path):
+    """``wamkit eval --env libero`` from a plain shell (no GL variable exported): the privileged-state
+    expert solves LIBERO-Object task 0 from init state 0; the episode record is in the results."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("libero.libero")
+    try:
+        L.find_assets()
+    except L.LiberoUnavailable as exc:
+        pytest.skip(str(exc))
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = tmp_path / "eval"
+    r = subprocess.run([str(Path(sys.executable).with_name("wamkit")), "eval", "--env", "libero", "--tasks",
+                        "libero_object/0", "--episodes", "1", "--checkpoint", "expert", "--workers", "0",
+                        "--videos", "0", "--out", str(out)], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| clean | 100 % | 100 % | 1 |" in r.stdout
+    rec = json.loads((out / "episodes" / "clean" / "libero_object" / "0" / "000.json").read_text())
+    assert rec["success"] and rec["steps"] < 280 and rec["renders"] == 0  # the expert reads no image
+    assert rec["instruction"] == "pick up the alphabet soup and place it in the basket"

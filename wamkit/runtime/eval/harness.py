@@ -371,7 +371,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     def save(job, rec, frames):
         nonlocal done
         if frames:
-            name = f"{job['cell']}__{job['task']}__{job['episode']:03d}.mp4"
+            name = f"{job['cell']}__{job['task'].replace('/', '-')}__{job['episode']:03d}.mp4"  # libero_object/0
             write_video(out / "videos" / name, frames)
         write_text_atomic(episode_path(out, job["cell"], job["task"], job["episode"]), json.dumps(rec, indent=1))
         done += 1

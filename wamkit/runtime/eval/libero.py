@@ -282,13 +282,25 @@ class LiberoEnv(SimEnv):
 
     def _observation(self, raw: Mapping[str, Any]) -> dict[str, Any]:
         if not self.lazy:
-            return map_observation(raw, self.instruction, self.cameras)
-        ready = {"observation.state": libero_state(raw), "task": str(self.instruction)}
+            return {**map_observation(raw, self.instruction, self.cameras),
+                    "observation.environment_state": self.environment_state()}
+        ready = {"observation.state": libero_state(raw), "task": str(self.instruction),
+                 "observation.environment_state": self.environment_state()}
         loaders = {f"observation.images.{dst}": functools.partial(self._render, src) for src, dst in self.cameras.items()}
         return self.clock.observe(ready, loaders)
 
     def renders(self) -> int:
         return self.clock.renders
+
+    def environment_state(self) -> np.ndarray:
+        """float32 ``[3·K]``: world positions of the task's objects of interest (LIBERO's
+        ``obj_of_interest``: for pick-and-place, the object then its container) — privileged state
+        for scripted experts, not a policy input."""
+        names = list(self.sim.obj_of_interest)
+        if not names:
+            return np.zeros(0, np.float32)
+        env = self.sim.env
+        return np.concatenate([env.sim.data.body_xpos[env.obj_body_id[n]] for n in names]).astype(np.float32)
 
     def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.clock.advance()

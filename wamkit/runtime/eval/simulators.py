@@ -120,6 +120,17 @@ class Libero(Simulator):
         suite, _, tid = task.partition("/")
         return make_libero_env(suite, int(tid), image_size, max_steps=max_steps, lazy=lazy)
 
+    @classmethod
+    def expert(cls, task: str) -> Any:
+        """The privileged-state pick-and-place expert (:mod:`wamkit.runtime.eval.libero_expert`), for
+        the suites whose tasks are all "pick up the X and place it in/on the Y"."""
+        from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert
+
+        suite = task.partition("/")[0]
+        if suite not in EXPERT_SUITES:
+            raise ValueError(f"no scripted LIBERO expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
+        return PickPlaceExpert()
+
 
 @hookimpl
 def register_simulators(register):

@@ -15,7 +15,8 @@ from wamkit.runtime.eval.spec import EvalSpec
 
 
 def load_episodes(out: Path) -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted((Path(out) / "episodes").glob("*/*/*.json"))]
+    root = Path(out) / "episodes"  # <cell>/<task>/<k>.json; a task may be a path (LIBERO's <suite>/<id>)
+    return [json.loads(p.read_text()) for p in sorted(root.glob("*/**/*.json"))]
 
 
 def _rate(rows: list[dict]) -> float | None:
