@@ -266,3 +266,23 @@ def test_expected_failed_checks_in_a_pytest_run(pytester):
     result = pytester.runpytest("-q", "-p", "no:cacheprovider")
     result.assert_outcomes(passed=5 + 9, failed=3, xfailed=2)
     result.stdout.fnmatch_lines(["*test_mask*mask_policy:leaky-check_mask_boolean_nonempty*"])
+
+
+def test_a_disabled_plugin_is_a_failing_contract_case():
+    """A plugin that breaks at load is disabled in the registry; the contract suite over that registry
+    reports it instead of silently running no test for it."""
+
+    class BreaksOnLoad:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_targets(register):
+            raise RuntimeError("cannot build")
+
+    from wamkit.testing import parametrize_with_contracts
+
+    reg = load_registry(extra=(BreaksOnLoad,), entry_points=False, isolate=True)
+    mark = parametrize_with_contracts(registry=reg)
+    cases = {p.id: p.values for p in mark.args[1]}
+    plugin, check = cases["plugin:BreaksOnLoad-check_plugin_loads"]
+    with pytest.raises(ContractError, match="plugin 'BreaksOnLoad' is disabled.*raised in register_targets"):
+        check(plugin)

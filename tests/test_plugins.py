@@ -186,7 +186,8 @@ def test_a_plugin_that_fails_to_import_is_listed_and_the_rest_keeps_working(tmp_
                               timeout=300)
 
     listed = wamkit_cli("plugins")
-    assert listed.returncode == 0, listed.stderr
+    assert listed.returncode == 1 and "wamkit plugins: disabled: brokenplug" in listed.stderr
+    assert wamkit_cli("plugins", "--allow-disabled", "--json").returncode == 0
     assert "brokenplug 0.1  (wamkit_brokenplug, DISABLED)" in listed.stdout
     assert "failed to import: ImportError('needs a library that is not installed')" in listed.stdout
     assert "wamkit.components.masks" in listed.stdout and "testplugin" in listed.stdout

@@ -48,6 +48,9 @@ def _plugins_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--all", action="store_true",
                    help="also list entry-point plugins that WAMKIT_LOAD_PLUGINS kept from loading")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--allow-disabled", action="store_true",
+                   help="exit 0 even when a plugin is disabled (by default a disabled plugin exits 1, so a "
+                        "script or CI that lists the plugins notices)")
 
 
 def plugin_table(include_unloaded: bool = False) -> list[dict]:
@@ -72,9 +75,11 @@ def plugin_table(include_unloaded: bool = False) -> list[dict]:
 
 def _plugins_run(args: argparse.Namespace) -> int:
     rows = plugin_table(args.all)
+    disabled = [r["name"] for r in rows if r["error"]]
+    status = EXIT_FAIL if disabled and not args.allow_disabled else EXIT_OK
     if args.json:
         print(json.dumps(rows, indent=2))
-        return EXIT_OK
+        return status
     for r in rows:
         tag = "built-in" if r["builtin"] else ("not loaded" if not r["loaded"] else r["module"])
         if r["error"]:
@@ -84,7 +89,10 @@ def _plugins_run(args: argparse.Namespace) -> int:
             print(f"    error: {r['error']}")
         for kind, names in r["components"].items():
             print(f"    {kind}: {', '.join(names)}")
-    return EXIT_OK
+    if status != EXIT_OK:
+        print(f"wamkit plugins: disabled: {', '.join(disabled)} (see the error lines above; "
+              f"--allow-disabled to exit 0)", file=sys.stderr)
+    return status
 
 
 # --------------------------------------------------------------------------- check

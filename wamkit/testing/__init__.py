@@ -9,7 +9,9 @@ plugins included)::
     def test_contracts(component, check):
         check(component)
 
-Limit to a kind or to your own components, and declare known failures explicitly::
+Over a whole registry, a plugin that failed to load (``wamkit plugins`` shows it disabled) is a
+failing case ``plugin:<name>-check_plugin_loads``. Limit to a kind or to your own components, and
+declare known failures explicitly::
 
     @parametrize_with_contracts(kind="target", components=[MyTarget],
                                 expected_failed_checks={"check_target_gradients": "head is frozen"})
@@ -64,4 +66,13 @@ def parametrize_with_contracts(kind: str | None = None, components: Iterable[typ
         expected = expected_failed_checks(cls) if callable(expected_failed_checks) else (expected_failed_checks or {})
         marks = [pytest.mark.xfail(reason=expected[name], strict=True, raises=Exception)] if name in expected else []
         params.append(pytest.param(cls, check, id=f"{cls.kind}:{cls.name}-{name}", marks=marks))
+    if components is None:  # over a whole registry: a plugin that did not load is a failure, not a silent gap
+        from wamkit.core.registry import registry as live
+
+        for plugin, error in (registry or live()).broken().items():
+            params.append(pytest.param(plugin, partial(_disabled, error), id=f"plugin:{plugin}-check_plugin_loads"))
     return pytest.mark.parametrize("component, check", params)
+
+
+def _disabled(error: str, plugin: str) -> None:
+    raise ContractError(f"plugin {plugin!r} is disabled, so none of its components was checked: {error}")
