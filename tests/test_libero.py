@@ -516,3 +516,38 @@ def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path
     rec = json.loads((out / "episodes" / "clean" / "libero_object" / "0" / "000.json").read_text())
     assert rec["success"] and rec["steps"] < 280 and rec["renders"] == 0  # the expert reads no image
     assert rec["instruction"] == "pick up the alphabet soup and place it in the basket"
+
+
+def test_wamkit_data_libero_records_expert_episodes_in_lerobots_libero_layout(tmp_path):
+    """One LIBERO-Object episode recorded by the expert through lerobot's API: lerobot reads it back
+    with lerobot's LIBERO feature names, and `wamkit data inspect` writes an overlay `check` accepts."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("libero.libero")
+    try:
+        L.find_assets()
+    except L.LiberoUnavailable as exc:
+        pytest.skip(str(exc))
+    exe = str(Path(sys.executable).with_name("wamkit"))
+    out = tmp_path / "libero-set"
+    r = subprocess.run([exe, "data", "libero", "--out", str(out), "--tasks", "0", "--episodes", "1", "--image-size",
+                        "64", "64"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "1 of 1 rollouts succeeded" in r.stdout
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("wamkit/libero-scripted", root=out)
+    assert ds.meta.fps == 20 and ds.num_episodes == 1 and 80 < ds.num_frames < 280
+    assert set(ds.meta.camera_keys) == {"observation.images.image", "observation.images.image2"}
+    item = ds[5]
+    assert tuple(item["observation.images.image"].shape) == (3, 64, 64)
+    assert item["observation.state"].shape == (8,) and item["action"].shape == (7,)
+    assert item["task"] == "pick up the alphabet soup and place it in the basket"
+    overlay = tmp_path / "overlay.yaml"
+    r = subprocess.run([exe, "data", "inspect", str(out), "--write", str(overlay)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([exe, "check", "--preset", "fast-wam", "--config", str(overlay)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.startswith("ok: fast-wam"), r.stderr

@@ -45,6 +45,19 @@ def _data_args(p: argparse.ArgumentParser) -> None:
                        help="rendered height and width (default: 96 96)")
     pusht.add_argument("--max-steps", type=int, default=300, help="steps before a rollout counts as failed")
     pusht.add_argument("--force", action="store_true", help="replace an earlier Push-T build at --out")
+    libero = sub.add_parser(
+        "libero", help="record a LIBERO dataset (the scripted expert) through lerobot's API, in lerobot's LIBERO layout",
+        description="Roll out the scripted LIBERO expert (episode k of a task from its official init state k) and "
+                    "write the successful episodes as a LeRobot v3.0 dataset in lerobot's LIBERO layout "
+                    "(observation.images.image / image2, 8-d state, 7-d action, 20 fps).")
+    libero.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder to create")
+    libero.add_argument("--suite", default="libero_object", help="LIBERO suite (default: libero_object)")
+    libero.add_argument("--tasks", type=int, nargs="+", default=None, metavar="ID",
+                        help="task ids of the suite (default: all)")
+    libero.add_argument("--episodes", type=int, default=5, help="rollouts per task, init states 0.. (default: 5)")
+    libero.add_argument("--image-size", type=int, nargs=2, default=[128, 128], metavar=("H", "W"),
+                        help="rendered height and width of both cameras (default: 128 128)")
+    libero.add_argument("--force", action="store_true", help="replace an earlier LIBERO build at --out")
     inspect = sub.add_parser(
         "inspect", help="a LeRobot dataset's features and the config overlay that trains on it",
         description="Read a LeRobot dataset's metadata (meta/info.json; no video is decoded), print its cameras, "
@@ -141,11 +154,36 @@ def _pusht_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _libero_run(args: argparse.Namespace) -> int:
+    from wamkit.runtime.data.libero import build_libero_dataset, read_marker
+    from wamkit.runtime.eval.libero_tasks import LiberoError
+
+    if args.episodes <= 0 or min(args.image_size) <= 0 or max(args.image_size) > 1024:
+        print("wamkit data libero: --episodes must be positive, --image-size H W within 1..1024", file=sys.stderr)
+        return EXIT_USAGE
+
+    def progress(task: str, k: int, ok: bool, frames: int) -> None:
+        print(f"    {task} init state {k}: {'success' if ok else 'fail'} in {frames} steps", file=sys.stderr, flush=True)
+
+    try:
+        out = build_libero_dataset(args.out, suite=args.suite, tasks=args.tasks, episodes=args.episodes,
+                                   image_size=tuple(args.image_size), overwrite=args.force, on_episode=progress)
+    except (FileExistsError, RuntimeError, ValueError, LiberoError) as exc:
+        print(f"wamkit data libero: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    rec = read_marker(out) or {}
+    print(f"{out}\n    {rec.get('repo_id')}: {rec.get('episodes')} of {rec.get('attempts')} rollouts succeeded, "
+          f"{rec.get('frames')} frames, {rec.get('fps')} fps, {rec.get('build_seconds')} s")
+    return EXIT_OK
+
+
 def _data_run(args: argparse.Namespace) -> int:
     if args.action == "inspect":
         return _inspect_run(args)
     if args.action == "pusht":
         return _pusht_run(args)
+    if args.action == "libero":
+        return _libero_run(args)
     from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
 
     try:
@@ -170,4 +208,5 @@ def _data_run(args: argparse.Namespace) -> int:
 
 @hookimpl
 def register_commands(register):
-    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data pusht`, `wamkit data inspect ROOT`)", _data_args, _data_run))
+    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data pusht`, `wamkit data libero`, "
+                             "`wamkit data inspect ROOT`)", _data_args, _data_run))

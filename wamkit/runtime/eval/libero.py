@@ -293,14 +293,27 @@ class LiberoEnv(SimEnv):
         return self.clock.renders
 
     def environment_state(self) -> np.ndarray:
-        """float32 ``[3·K]``: world positions of the task's objects of interest (LIBERO's
-        ``obj_of_interest``: for pick-and-place, the object then its container) — privileged state
-        for scripted experts, not a policy input."""
+        """float32 ``[6·K]``: for each of the task's objects of interest (LIBERO's ``obj_of_interest``:
+        for pick-and-place, the object then its container) the centre (3) and half extents (3) of the
+        world-aligned box around its colliding box geoms (its body position and zeros without any) —
+        privileged state for scripted experts, not a policy input."""
         names = list(self.sim.obj_of_interest)
         if not names:
             return np.zeros(0, np.float32)
         env = self.sim.env
-        return np.concatenate([env.sim.data.body_xpos[env.obj_body_id[n]] for n in names]).astype(np.float32)
+        model, data = env.sim.model._model, env.sim.data._data
+        out = []
+        for n in names:
+            body = env.obj_body_id[n]
+            boxes = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == body
+                     and model.geom_type[g] == 6 and model.geom_contype[g]]  # mjGEOM_BOX, colliding
+            lo, hi = data.xpos[body].copy(), data.xpos[body].copy()
+            for i, g in enumerate(boxes):
+                half = np.abs(data.geom_xmat[g].reshape(3, 3)) @ model.geom_size[g]
+                glo, ghi = data.geom_xpos[g] - half, data.geom_xpos[g] + half
+                lo, hi = (glo, ghi) if i == 0 else (np.minimum(lo, glo), np.maximum(hi, ghi))
+            out += [(lo + hi) / 2, (hi - lo) / 2]
+        return np.concatenate(out).astype(np.float32)
 
     def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.clock.advance()
