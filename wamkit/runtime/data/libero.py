@@ -77,13 +77,13 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
     task (a failed one is not replaced, it is recorded in the marker). ``on_episode(task, k, success,
     frames)`` after each rollout. An existing ``out`` is refused unless ``overwrite`` and it is an
     earlier LIBERO build (its marker) or empty."""
-    from wamkit.runtime.eval.libero import MAX_STEPS, list_tasks, make_libero_env
-    from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert
+    from wamkit.runtime.eval.libero import list_tasks, make_libero_env, suite_budget
+    from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert, covers
 
-    if suite not in EXPERT_SUITES:
+    if not covers(suite):
         raise ValueError(f"libero dataset: no scripted expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
     ids = list(range(len(list_tasks(suite)))) if tasks is None else [int(t) for t in tasks]
-    limit = int(max_steps or MAX_STEPS[suite])
+    limit = int(max_steps or suite_budget(suite))
     out = Path(out).expanduser().absolute()
     if out.exists():
         if not overwrite:

@@ -73,6 +73,7 @@ from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the 
     SETTLE_STEPS,
     STATE_DIM,
     SUITES,
+    suite_budget,
     BDDLProblem,
     LiberoError,
     LiberoFiles,
@@ -295,8 +296,11 @@ class LiberoEnv(SimEnv):
     def environment_state(self) -> np.ndarray:
         """float32 ``[6·K]``: for each of the task's objects of interest (LIBERO's ``obj_of_interest``:
         for pick-and-place, the object then its container) the centre (3) and half extents (3) of the
-        world-aligned box around its colliding box geoms (its body position and zeros without any) —
-        privileged state for scripted experts, not a policy input."""
+        world-aligned box around its colliding box geoms (its body position and zeros without any; a
+        region of interest, e.g. a drawer's, is a site: its position and zeros) — privileged state for
+        scripted experts, not a policy input."""
+        import mujoco
+
         names = list(self.sim.obj_of_interest)
         if not names:
             return np.zeros(0, np.float32)
@@ -304,6 +308,10 @@ class LiberoEnv(SimEnv):
         model, data = env.sim.model._model, env.sim.data._data
         out = []
         for n in names:
+            if n not in env.obj_body_id:
+                site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
+                out += [data.site_xpos[site] if site >= 0 else np.zeros(3), np.zeros(3)]
+                continue
             body = env.obj_body_id[n]
             boxes = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == body
                      and model.geom_type[g] == 6 and model.geom_contype[g]]  # mjGEOM_BOX, colliding
@@ -380,22 +388,26 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
     from libero.libero.envs import OffScreenRenderEnv
 
     h, w = (int(image_size[0]), int(image_size[1]))
-    sim = OffScreenRenderEnv(bddl_file_name=str(task.bddl_path), camera_heights=h, camera_widths=w,
-                             control_freq=control_freq, hard_reset=hard_reset, **sim_kwargs)
+    try:
+        sim = OffScreenRenderEnv(bddl_file_name=str(task.bddl_path), camera_heights=h, camera_widths=w,
+                                 control_freq=control_freq, hard_reset=hard_reset, **sim_kwargs)
+    except FileNotFoundError as exc:  # a variant's object (LIBERO-PRO's custom_objects) the assets lack
+        raise LiberoUnavailable(f"{suite}/{task_id}: the scene needs {exc.filename}, which the installed LIBERO "
+                                f"assets ({assets}) do not have") from None
     if states is not None:
         dim = int(sim.get_sim_state().shape[0])
         if states.shape[1] != dim:
             sim.close()
             raise LiberoError(f"{task.init_states_path}: init states have shape {states.shape}, "
                               f"expected [N, {dim}] (this scene's MuJoCo state)")
-    return LiberoEnv(task, sim, states, MAX_STEPS.get(suite, 500) if max_steps is None else max_steps, cameras,
+    return LiberoEnv(task, sim, states, suite_budget(suite) if max_steps is None else max_steps, cameras,
                      lazy=lazy, image_size=(h, w))
 
 
 __all__ = [
     "ACTION_DIM", "ASSET_SUBDIRS", "BDDLProblem", "CAMERAS", "LiberoEnv", "LiberoError",
     "LiberoFiles", "LiberoTask", "LiberoUnavailable", "MAX_STEPS", "NOOP_ACTION", "STATE_DIM",
-    "SUITES", "asset_locations", "find_assets", "get_task", "instruction_from_name",
+    "SUITES", "suite_budget", "asset_locations", "find_assets", "get_task", "instruction_from_name",
     "libero_files", "libero_state", "list_suites", "list_tasks", "load_init_states",
     "make_libero_env", "map_action", "map_observation", "parse_bddl", "quat2axisangle",
     "read_bddl",

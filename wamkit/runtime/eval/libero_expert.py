@@ -19,7 +19,13 @@ from typing import Any
 import numpy as np
 
 EXPERT_SUITES = ("libero_object",)
-"""Suites whose every task is a pick-and-place of ``obj_of_interest[0]`` into ``obj_of_interest[1]``."""
+"""Suites whose every task is a pick-and-place of ``obj_of_interest[0]`` into ``obj_of_interest[1]``; their
+LIBERO-PRO variants (``libero_object_swap``, ``_lan``, ``_with_mug``...) too (:func:`covers`)."""
+
+
+def covers(suite: str) -> bool:
+    """Whether the expert handles ``suite``: one of :data:`EXPERT_SUITES` or a variant of one."""
+    return any(suite == s or suite.startswith(s + "_") for s in EXPERT_SUITES)
 
 STEP, TURN = 0.05, 0.5
 """Metres / radians per unit of a position / rotation action (robosuite's OSC_POSE ``output_max``)."""

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 SUITES: tuple[str, ...] = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
-"""The five LIBERO suites (LIBERO-100 = ``libero_10`` + ``libero_90``)."""
+"""The five LIBERO suites (LIBERO-100 = ``libero_10`` + ``libero_90``). A package may ship more — LIBERO-PRO's
+variants (``libero_object_swap``, ``libero_goal_lan``, ``libero_spatial_with_mug``...): :func:`list_suites`."""
 
 MAX_STEPS: dict[str, int] = {
     "libero_spatial": 280,
@@ -264,37 +265,56 @@ class LiberoTask:
         return load_init_states(self.init_states_path, **kw)
 
 
-def _check_suite(suite: str) -> None:
-    if suite not in SUITES:
-        raise LiberoError(f"unknown LIBERO suite {suite!r}; expected one of {', '.join(SUITES)}")
+def _check_suite(suite: str, root: str | os.PathLike[str] | None = None) -> None:
+    if suite in SUITES:
+        return
+    try:
+        known = list_suites(root)
+    except LiberoError:
+        known = list(SUITES)
+    if suite not in known:
+        extra = f" and {len(known) - len(SUITES)} variant suites of the installed package" if len(known) > len(SUITES) else ""
+        raise LiberoError(f"unknown LIBERO suite {suite!r}; expected one of {', '.join(SUITES)}{extra} "
+                          f"(`python -c \"from wamkit.runtime.eval.libero import list_suites; print(*list_suites())\"`)")
 
 
-def _official_order(files: LiberoFiles, suite: str) -> list[str] | None:
+def suite_budget(suite: str) -> int:
+    """The step budget of ``suite``: its own, or for a variant (``libero_object_swap``) its base suite's."""
+    base = max((s for s in MAX_STEPS if suite == s or suite.startswith(s + "_")), key=len, default=None)
+    return MAX_STEPS[base] if base is not None else 500
+
+
+def _task_map(files: LiberoFiles) -> dict[str, list[str]]:
     if files.task_map is None:
-        return None
+        return {}
     try:
         module = ast.parse(files.task_map.read_text(encoding="utf-8"))
         for node in module.body:
             if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "libero_task_map"
                                                     for t in node.targets):
-                mapping = ast.literal_eval(node.value)
-                names = mapping.get(suite)
-                return [str(n) for n in names] if names is not None else None
+                return {str(k): [str(n) for n in v] for k, v in ast.literal_eval(node.value).items()}
     except (SyntaxError, ValueError, OSError):
-        return None
-    return None
+        return {}
+    return {}
+
+
+def _official_order(files: LiberoFiles, suite: str) -> list[str] | None:
+    return _task_map(files).get(suite)
 
 
 def list_suites(root: str | os.PathLike[str] | None = None) -> list[str]:
-    """The suites present under the task files (subset of :data:`SUITES`, in that order)."""
+    """The suites present under the task files: those of :data:`SUITES` in that order, then the
+    package's other suites with an official task order and a task folder (LIBERO-PRO's variants), sorted."""
     files = libero_files(root)
-    return [s for s in SUITES if (files.bddl_dir / s).is_dir()]
+    base = [s for s in SUITES if (files.bddl_dir / s).is_dir()]
+    extra = sorted(s for s in _task_map(files) if s not in SUITES and (files.bddl_dir / s).is_dir())
+    return base + extra
 
 
 def list_tasks(suite: str, root: str | os.PathLike[str] | None = None) -> list[LiberoTask]:
     """A suite's tasks, ``task_id`` in the official order (``libero_suite_task_map``; a folder
     without it falls back to sorted BDDL file names, which is *not* the official order)."""
-    _check_suite(suite)
+    _check_suite(suite, root)
     files = libero_files(root)
     folder = files.bddl_dir / suite
     if not folder.is_dir():

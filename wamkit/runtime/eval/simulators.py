@@ -104,12 +104,24 @@ class Libero(Simulator):
 
     @classmethod
     def check_tasks(cls, tasks: Sequence[str]) -> None:
-        from wamkit.runtime.eval.libero_tasks import SUITES
+        from wamkit.runtime.eval.libero_tasks import SUITES, LiberoError, get_task, list_suites
 
-        bad = [t for t in tasks if t.partition("/")[0] not in SUITES or not t.partition("/")[2].isdigit()]
+        try:
+            suites = list_suites()
+        except LiberoError:  # no package: the suite names alone
+            suites = list(SUITES)
+        bad = [t for t in tasks if t.partition("/")[0] not in suites or not t.partition("/")[2].isdigit()]
         if bad:
+            more = f", and {len(suites) - len(SUITES)} variant suites" if len(suites) > len(SUITES) else ""
             raise ValueError(f"LIBERO task(s) {', '.join(map(repr, bad))}: give <suite>/<task id>, e.g. "
-                             f"libero_spatial/0 (suites: {', '.join(SUITES)})")
+                             f"libero_spatial/0 (suites: {', '.join(SUITES)}{more})")
+        if len(suites) > len(SUITES):  # the package is there: the task ids must exist too
+            for t in tasks:
+                suite, _, tid = t.partition("/")
+                try:
+                    get_task(suite, int(tid))
+                except LiberoError as exc:
+                    raise ValueError(f"LIBERO task {t!r}: {exc}") from None
 
     @classmethod
     def make(cls, task: str, *, image_size: Sequence[int], cameras: Sequence[str], max_steps: int,
@@ -124,10 +136,10 @@ class Libero(Simulator):
     def expert(cls, task: str) -> Any:
         """The privileged-state pick-and-place expert (:mod:`wamkit.runtime.eval.libero_expert`), for
         the suites whose tasks are all "pick up the X and place it in/on the Y"."""
-        from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert
+        from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert, covers
 
         suite = task.partition("/")[0]
-        if suite not in EXPERT_SUITES:
+        if not covers(suite):
             raise ValueError(f"no scripted LIBERO expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
         return PickPlaceExpert()
 
