@@ -4,6 +4,7 @@ import time
 from typing import Literal
 
 import pytest
+import torch
 from pydantic import Field
 
 import wamkit
@@ -286,3 +287,36 @@ def test_a_disabled_plugin_is_a_failing_contract_case():
     plugin, check = cases["plugin:BreaksOnLoad-check_plugin_loads"]
     with pytest.raises(ContractError, match="plugin 'BreaksOnLoad' is disabled.*raised in register_targets"):
         check(plugin)
+
+
+@pytest.mark.parametrize("produced, message", [
+    ({"proprio.future": torch.float64}, "field 'proprio.future' is torch.float64, declared torch.float32"),
+    ({"proprio.future": torch.int64}, "field 'proprio.future' is torch.int64, declared torch.float32"),
+    ({"proprio.future_valid": torch.float32}, "field 'proprio.future_valid' is torch.float32, declared torch.bool"),
+])
+def test_a_field_producer_of_the_wrong_dtype_is_caught_by_the_contract_and_the_loader(produced, message):
+    """Each dtype lie a field producer can tell (float64 / int64 values, a float mask) is caught by the
+    contract suite, and by the data loader's check naming ``data.fields.<name>``."""
+    from wamkit.runtime.data.windows import DatasetError, check_produced
+
+    class WrongDtype(FutureState):
+        """Future state of the wrong dtype."""
+
+        name = "wrong-dtype"
+
+        class Config(FutureState.Config):
+            type: Literal["wrong-dtype"] = Field(default="wrong-dtype", description="broken on purpose")
+
+        def produce(self, window, normalize):
+            out = super().produce(window, normalize)
+            return {k: v.to(produced[k]) if k in produced else v for k, v in out.items()}
+
+    env = ContractEnv(registry=load_registry(entry_points=False))
+    for cls, name, check in contract_cases(components=[WrongDtype], env=env):
+        if name == "check_field_producer_fields":
+            with pytest.raises(ContractError, match=message.replace("(", r"\(").replace(")", r"\)")):
+                check(cls)
+    p = WrongDtype.build(WrongDtype.Config(), env.ctx)
+    out = p.produce(p.example_window(torch.Generator().manual_seed(0)), lambda key, x: x)
+    with pytest.raises(DatasetError, match=r"data.fields.future \(wrong-dtype\): produced .* as torch\."):
+        check_produced("future", p, out)

@@ -187,9 +187,16 @@ class FieldProducer(Component):
     def fields(self) -> dict[str, tuple[int, ...]]:
         """Batch keys it produces and their per-sample shapes (without B)."""
 
+    def dtypes(self) -> dict[str, torch.dtype]:
+        """The dtype of each field of :meth:`fields`: ``torch.bool`` for a validity mask (a key ending
+        ``_valid``), ``torch.float32`` for the rest; override for others. The data loader and the
+        contract suite refuse a produced field of another dtype (a float64 or int64 value would train
+        silently on a converted or truncated copy)."""
+        return {k: torch.bool if k.endswith("_valid") else torch.float32 for k in self.fields()}
+
     @abstractmethod
     def produce(self, window: Mapping[str, torch.Tensor], normalize) -> dict[str, torch.Tensor]:
-        """The fields of one window (see the class docstring); exactly ``fields()``."""
+        """The fields of one window (see the class docstring); exactly ``fields()``, of ``dtypes()``."""
 
     def example_window(self, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """Random columns: ``[len(offsets), proprio_dim]`` per key (override for other widths)."""

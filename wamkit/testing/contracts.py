@@ -435,8 +435,8 @@ def check_target_produces(cls, env):
 
 
 def check_field_producer_fields(cls, env):
-    """produce(example_window) returns exactly the declared ``fields()`` with their shapes, and
-    reads only declared ``columns()``."""
+    """produce(example_window) returns exactly the declared ``fields()`` with their shapes and
+    ``dtypes()``, and reads only declared ``columns()``."""
     p = cls.build(env.config(cls), env.ctx)
     window = p.example_window(torch.Generator().manual_seed(env.seed))
     if set(k for k in window if not k.endswith("_is_pad")) != set(p.columns()):
@@ -448,6 +448,12 @@ def check_field_producer_fields(cls, env):
     for k, shape in want.items():
         if tuple(out[k].shape) != tuple(shape):
             _fail(cls, f"field {k!r} shape {tuple(out[k].shape)} != declared {tuple(shape)}")
+    dtypes = p.dtypes()
+    if set(dtypes) != set(want):
+        _fail(cls, f"dtypes() keys {sorted(dtypes)} != fields() {sorted(want)}")
+    for k, dtype in dtypes.items():
+        if out[k].dtype != dtype:
+            _fail(cls, f"field {k!r} is {out[k].dtype}, declared {dtype} (dtypes())")
 
 
 _COMMON: list[Check] = [check_unique_name, check_config_roundtrip, check_builds_tiny, check_signatures]

@@ -336,4 +336,9 @@ def check_produced(name: str, producer: Any, out: dict[str, torch.Tensor]) -> di
     if set(out) != set(want) or any(tuple(out[k].shape) != tuple(want[k]) for k in want):
         got = {k: tuple(v.shape) for k, v in out.items()}
         raise DatasetError(f"data.fields.{name} ({producer.name}): produced {got}, declared {dict(want)}")
+    dtypes = producer.dtypes()
+    bad = {k: (str(out[k].dtype), str(dtypes[k])) for k in want if out[k].dtype != dtypes[k]}
+    if bad:
+        raise DatasetError(f"data.fields.{name} ({producer.name}): produced " + ", ".join(
+            f"{k} as {got}, declared {d}" for k, (got, d) in bad.items()))
     return out
