@@ -37,6 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from wamkit.core.io import write_text_atomic
+from wamkit.core.registry import simulator
 from wamkit.runtime.eval.episode import run_episode, run_lockstep  # noqa: F401 (run_episode: API)
 from wamkit.runtime.eval.perturb import Perturbation
 from wamkit.runtime.eval.protocol import PolicyError
@@ -74,8 +75,6 @@ def build_policy(spec: PolicySpec, task: str | None = None, env: str = "metaworl
 
         return load_peer(spec.path, **spec.options)
     if spec.kind == "expert":
-        from wamkit.core.registry import simulator
-
         return simulator(env).expert(task)
     raise EvalError(f"unknown policy kind {spec.kind!r} (allowed: wamkit, lerobot, expert)")
 
@@ -107,8 +106,6 @@ RENDER_MODES = ("lazy", "every-step")
 
 def effective_batch(spec: PolicySpec, eval_spec: EvalSpec, batch: int) -> int:
     """Episodes run in lockstep: ``batch`` for a wamkit policy in a ``lockstep`` simulator, else 1."""
-    from wamkit.core.registry import simulator
-
     return max(1, batch) if spec.kind == "wamkit" and simulator(eval_spec.env).lockstep else 1
 
 
@@ -134,8 +131,6 @@ class _Runner:
     def env(self, task: str, cell: str, image_size, camera_keys):
         """An env of ``task`` (built when none is idle), set to ``cell``; :func:`evaluate` has
         checked that the simulator runs here and that only a ``perturbable`` one gets perturbation cells."""
-        from wamkit.core.registry import simulator
-
         sim = simulator(self.eval_spec.env)
         if self.idle.get(task):
             env = self.idle[task].pop()
@@ -147,12 +142,15 @@ class _Runner:
         return env
 
     def release(self, task: str, env) -> None:
-        """Take ``env`` back for the next episode of ``task``. Jobs come task after task within an
-        episode index, so a worker needs about one env per task plus its lockstep slots;
-        beyond ``batch`` + tasks idle envs, those of other tasks are closed (oldest first)."""
+        """Take ``env`` back for the next episode of ``task``. For a lockstep simulator jobs come task
+        after task within an episode index, so a worker needs about one env per task plus its lockstep
+        slots: beyond ``batch`` + tasks idle envs, those of other tasks are closed (oldest first). Other
+        simulators' jobs come task by task (:func:`job_order`) and their envs can be large (a LIBERO
+        scene holds ~1 GB): one idle env is kept."""
         self.idle.setdefault(task, []).append(env)
         others = [(t, e) for t, envs in self.idle.items() if t != task for e in envs]
-        extra = sum(map(len, self.idle.values())) - self.batch - len(self.eval_spec.tasks)
+        keep = self.batch + len(self.eval_spec.tasks) if simulator(self.eval_spec.env).lockstep else 1
+        extra = sum(map(len, self.idle.values())) - keep
         for t, e in others[:max(0, extra)]:
             self.idle[t].remove(e)
             e.close()
@@ -302,6 +300,16 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int 
     os.replace(tmp, path)
 
 
+def job_order(spec: EvalSpec, lockstep: bool) -> list[tuple[str, int, str]]:
+    """``(cell, episode, task)`` in the order jobs are queued. Lockstep simulators: task after task
+    within an episode index, so a worker's lockstep slots span the tasks and reuse one env each
+    (instead of building ``batch`` envs of one task). Others: episode after episode within a task,
+    so a worker reuses one env (a result does not depend on the order: each episode has its seed)."""
+    if lockstep:
+        return [(c, k, t) for c in spec.cells for k in range(spec.episodes) for t in spec.tasks]
+    return [(c, k, t) for c in spec.cells for t in spec.tasks for k in range(spec.episodes)]
+
+
 def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
              log: Callable[[str], None] | None = None, batch: int = 1, render: str = "lazy") -> dict[str, Any]:
     """Run every missing episode of ``spec`` for ``policy`` into ``out``; returns the summary.
@@ -318,7 +326,6 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     for c in spec.cells:
         Perturbation.parse(c)
     from wamkit.core.errors import UnknownComponent
-    from wamkit.core.registry import simulator
 
     try:
         sim = simulator(spec.env)
@@ -353,16 +360,12 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
 def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threads: int | None,
               log: Callable[[str], None], manifest: dict[str, Any], batch: int, render: str) -> dict[str, Any]:
     check_results_dir(out, manifest)
-    from wamkit.core.registry import simulator
-
     width = simulator(spec.env).action_dim
-    jobs = []  # task after task within an episode index: a worker's lockstep slots then span the
-    for cell in spec.cells:  # tasks and reuse one env each, instead of building `batch` envs of one task
-        for k in range(spec.episodes):
-            for task in spec.tasks:
-                if not _episode_done(episode_path(out, cell, task, k), log):
-                    jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
-                                 "record": k < spec.videos, "action_dim": width})
+    jobs = []
+    for cell, k, task in job_order(spec, simulator(spec.env).lockstep):
+        if not _episode_done(episode_path(out, cell, task, k), log):
+            jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
+                         "record": k < spec.videos, "action_dim": width})
     total = len(spec.cells) * len(spec.tasks) * spec.episodes
     log(f"eval: {len(jobs)} of {total} episodes to run ({total - len(jobs)} done) -> {out}")
     t0 = time.perf_counter()
