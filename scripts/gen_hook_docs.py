@@ -200,11 +200,16 @@ def contract_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+def _fill(path: Path, markers: re.Pattern, table: str, what: str) -> str:
+    """``path``'s text with ``table`` between its ``markers``."""
+    text = path.read_text()
+    if not markers.search(text):
+        raise SystemExit(f"{path.relative_to(ROOT)}: the {what} markers are missing")
+    return markers.sub(lambda m: m.group(1) + table + m.group(2), text)
+
+
 def render_guide() -> str:
-    text = GUIDE.read_text()
-    if not TABLE.search(text):
-        raise SystemExit(f"{GUIDE.relative_to(ROOT)}: the contract-table markers are missing")
-    return TABLE.sub(lambda m: m.group(1) + contract_table() + m.group(2), text)
+    return _fill(GUIDE, TABLE, contract_table(), "contract-table")
 
 
 ARCH = ROOT / "docs" / "architecture.md"
@@ -237,10 +242,7 @@ def kinds_table() -> str:
 
 
 def render_architecture() -> str:
-    text = ARCH.read_text()
-    if not KINDS_TABLE.search(text):
-        raise SystemExit(f"{ARCH.relative_to(ROOT)}: the kinds-table markers are missing")
-    return KINDS_TABLE.sub(lambda m: m.group(1) + kinds_table() + m.group(2), text)
+    return _fill(ARCH, KINDS_TABLE, kinds_table(), "kinds-table")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -125,15 +125,20 @@ class Registry:
         return {k: sorted(v) for k, v in out.items()}
 
 
-def check_component(kind: str, cls: Any, plugin: str) -> str:
-    """Validate a component class against its kind's interface; returns its name."""
-    iface = KINDS[kind]
+def _check_class(kind: str, cls: Any, iface: type, plugin: str) -> tuple[str, str]:
+    """``(where, name)`` of a class registered as ``kind``: a subclass of ``iface`` with a valid ``name``."""
     where = f"plugin {plugin!r}: {kind} {getattr(cls, '__name__', cls)!r}"
     if not (isinstance(cls, type) and issubclass(cls, iface)):
-        raise PluginError(f"{where} must be a subclass of wamkit.core.interfaces.{iface.__name__}")
+        raise PluginError(f"{where} must be a subclass of {iface.__module__}.{iface.__name__}")
     name = getattr(cls, "name", "")
     if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "").isalnum():
         raise PluginError(f"{where} needs a class attribute `name` (letters, digits, '-', '_')")
+    return where, name
+
+
+def check_component(kind: str, cls: Any, plugin: str) -> str:
+    """Validate a component class against its kind's interface; returns its name."""
+    where, name = _check_class(kind, cls, KINDS[kind], plugin)
     config = getattr(cls, "Config", None)
     if not (isinstance(config, type) and issubclass(config, ComponentConfig)):
         raise PluginError(f"{where} needs a `Config` subclass of wamkit.core.interfaces.ComponentConfig")
@@ -150,12 +155,7 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
 
 def check_simulator(cls: Any, plugin: str) -> str:
     """Validate a simulator class's declarations (see :class:`wamkit.core.simulators.Simulator`)."""
-    where = f"plugin {plugin!r}: simulator {getattr(cls, '__name__', cls)!r}"
-    if not (isinstance(cls, type) and issubclass(cls, Simulator)):
-        raise PluginError(f"{where} must be a subclass of wamkit.core.simulators.Simulator")
-    name = getattr(cls, "name", "")
-    if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "").isalnum():
-        raise PluginError(f"{where} needs a class attribute `name` (letters, digits, '-', '_')")
+    where, name = _check_class("simulator", cls, Simulator, plugin)
     if inspect.isabstract(cls):
         raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
     tasks = cls.default_tasks

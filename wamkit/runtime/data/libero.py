@@ -12,16 +12,14 @@ length) written last.
 
 from __future__ import annotations
 
-import contextlib
-import json
-import shutil
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from wamkit.runtime.data.demo import _quiet_encoders, _remove_stale_tmp, _tmp_dir, move_into_place
+from wamkit.runtime.data.recorded import build_into, lerobot_writer
+from wamkit.runtime.data.recorded import read_marker as _read_marker
 
 REPO_ID = "wamkit/libero-scripted"
 MARKER = "wamkit_libero.json"
@@ -62,10 +60,7 @@ def rollout(env: Any, expert: Any, seed: int, episode: int, max_steps: int) -> t
 
 
 def read_marker(root: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((Path(root) / MARKER).read_text())
-    except (OSError, ValueError):
-        return None
+    return _read_marker(root, MARKER)
 
 
 def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequence[int] | None = None,
@@ -84,23 +79,11 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
         raise ValueError(f"libero dataset: no scripted expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
     ids = list(range(len(list_tasks(suite)))) if tasks is None else [int(t) for t in tasks]
     limit = int(max_steps or suite_budget(suite))
-    out = Path(out).expanduser().absolute()
-    if out.exists():
-        if not overwrite:
-            raise FileExistsError(f"libero dataset: {out} already exists (pass --force to rebuild)")
-        if not out.is_dir() or (read_marker(out) is None and any(out.iterdir())):
-            raise FileExistsError(f"libero dataset: {out} exists and is not a LIBERO build; refusing to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale_tmp(out)
-    tmp = _tmp_dir(out)
     t0 = time.perf_counter()
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = None
-    log: list[dict[str, Any]] = []
-    try:
-        ds = LeRobotDataset.create(REPO_ID, FPS, features(image_size), root=tmp, use_videos=True, robot_type="panda")
-        with _quiet_encoders():
+    def record(tmp: Path) -> dict[str, Any]:
+        log: list[dict[str, Any]] = []
+        with lerobot_writer(tmp, REPO_ID, FPS, features(image_size), "panda") as ds:
             for tid in ids:
                 env = make_libero_env(suite, tid, image_size, lazy=True)
                 try:
@@ -117,21 +100,10 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
                     env.close()
             if not any(e["success"] for e in log):
                 raise RuntimeError(f"libero dataset: no successful episode in {len(log)} rollouts")
-            ds.finalize()
-            ds = None
-        with contextlib.suppress(OSError):
-            shutil.rmtree(tmp / "images")
         kept = [e for e in log if e["success"]]
-        record = {"repo_id": REPO_ID, "fps": FPS, "suite": suite, "episodes": len(kept), "attempts": len(log),
-                  "frames": sum(e["frames"] for e in kept), "params": {"tasks": ids, "episodes": episodes,
-                  "image_size": list(image_size), "max_steps": limit}, "rollouts": log,
-                  "build_seconds": round(time.perf_counter() - t0, 2)}
-        (tmp / MARKER).write_text(json.dumps(record, indent=2) + "\n")
-        move_into_place(tmp, out)
-        return out
-    except BaseException:
-        if ds is not None:
-            with contextlib.suppress(Exception):
-                ds.finalize()
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        return {"repo_id": REPO_ID, "fps": FPS, "suite": suite, "episodes": len(kept), "attempts": len(log),
+                "frames": sum(e["frames"] for e in kept), "params": {"tasks": ids, "episodes": episodes,
+                "image_size": list(image_size), "max_steps": limit}, "rollouts": log,
+                "build_seconds": round(time.perf_counter() - t0, 2)}
+
+    return build_into(out, "libero", "LIBERO", MARKER, overwrite, record)

@@ -13,16 +13,14 @@ and per-episode seeds) written last.
 
 from __future__ import annotations
 
-import contextlib
-import json
-import shutil
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from wamkit.runtime.data.demo import _quiet_encoders, _remove_stale_tmp, _tmp_dir, move_into_place
+from wamkit.runtime.data.recorded import build_into, lerobot_writer
+from wamkit.runtime.data.recorded import read_marker as _read_marker
 from wamkit.runtime.sim.pusht import CAMERA, FPS, IMAGE_SIZE, MAX_STEPS, PushTSim, ScriptedPusher
 
 REPO_ID = "wamkit/pusht-scripted"
@@ -64,10 +62,7 @@ def rollout(sim: PushTSim, seed: int, max_steps: int = MAX_STEPS) -> tuple[list[
 
 
 def read_marker(root: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((Path(root) / MARKER).read_text())
-    except (OSError, ValueError):
-        return None
+    return _read_marker(root, MARKER)
 
 
 def build_pusht_dataset(out: Path, episodes: int = 20, seed: int = 0, image_size: Sequence[int] = IMAGE_SIZE,
@@ -79,56 +74,33 @@ def build_pusht_dataset(out: Path, episodes: int = 20, seed: int = 0, image_size
     + 5) are tried and a shortfall is recorded in the marker. ``on_episode(index, attempts,
     frames)`` after each saved episode. An existing ``out`` is refused unless ``overwrite`` and it
     is an earlier Push-T build (its marker) or empty."""
-    out = Path(out).expanduser().absolute()
-    if out.exists():
-        if not overwrite:
-            raise FileExistsError(f"pusht dataset: {out} already exists (pass --force to rebuild)")
-        if not out.is_dir() or (read_marker(out) is None and any(out.iterdir())):
-            raise FileExistsError(f"pusht dataset: {out} exists and is not a Push-T build; refusing to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale_tmp(out)
-    tmp = _tmp_dir(out)
     max_attempts = max_attempts or 5 * episodes + 5
     t0 = time.perf_counter()
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = sim = None
-    try:
-        ds = LeRobotDataset.create(REPO_ID, FPS, features(image_size), root=tmp, use_videos=True, robot_type="pusher")
+    def record(tmp: Path) -> dict[str, Any]:
         sim = PushTSim(image_size, max_steps)
         kept, attempts, log = 0, 0, []
-        with _quiet_encoders():
-            while kept < episodes and attempts < max_attempts:
-                frames, ok = rollout(sim, seed + attempts, max_steps)
-                attempts += 1
-                if not ok:
-                    continue
-                for f in frames:
-                    ds.add_frame(f)
-                ds.save_episode(parallel_encoding=False)
-                log.append({"seed": seed + attempts - 1, "frames": len(frames)})
-                if on_episode is not None:
-                    on_episode(kept, attempts, len(frames))
-                kept += 1
-            if kept == 0:
-                raise RuntimeError(f"pusht dataset: no successful episode in {attempts} rollouts")
-            ds.finalize()
-            ds = None
-        with contextlib.suppress(OSError):
-            shutil.rmtree(tmp / "images")
-        record = {"repo_id": REPO_ID, "fps": FPS, "episodes": kept, "attempts": attempts,
-                  "frames": sum(e["frames"] for e in log), "params": {"episodes": episodes, "seed": seed,
-                  "image_size": list(image_size), "max_steps": max_steps}, "episode_seeds": log,
-                  "build_seconds": round(time.perf_counter() - t0, 2)}
-        (tmp / MARKER).write_text(json.dumps(record, indent=2) + "\n")
-        move_into_place(tmp, out)
-        return out
-    except BaseException:
-        if ds is not None:
-            with contextlib.suppress(Exception):
-                ds.finalize()
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        if sim is not None:
+        try:
+            with lerobot_writer(tmp, REPO_ID, FPS, features(image_size), "pusher") as ds:
+                while kept < episodes and attempts < max_attempts:
+                    frames, ok = rollout(sim, seed + attempts, max_steps)
+                    attempts += 1
+                    if not ok:
+                        continue
+                    for f in frames:
+                        ds.add_frame(f)
+                    ds.save_episode(parallel_encoding=False)
+                    log.append({"seed": seed + attempts - 1, "frames": len(frames)})
+                    if on_episode is not None:
+                        on_episode(kept, attempts, len(frames))
+                    kept += 1
+                if kept == 0:
+                    raise RuntimeError(f"pusht dataset: no successful episode in {attempts} rollouts")
+        finally:
             sim.close()
+        return {"repo_id": REPO_ID, "fps": FPS, "episodes": kept, "attempts": attempts,
+                "frames": sum(e["frames"] for e in log), "params": {"episodes": episodes, "seed": seed,
+                "image_size": list(image_size), "max_steps": max_steps}, "episode_seeds": log,
+                "build_seconds": round(time.perf_counter() - t0, 2)}
+
+    return build_into(out, "pusht", "Push-T", MARKER, overwrite, record)

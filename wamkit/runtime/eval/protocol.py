@@ -1,15 +1,9 @@
 """The policy protocol the evaluation harness drives.
 
-An **observation** is a plain dict in the layout of the training data (the LeRobot keys
-of the demo dataset), one environment step, no batch dimension:
-
-=================================  ===============  =========================================
-key                                value            content
-=================================  ===============  =========================================
-``observation.images.<camera>``    uint8 [H, W, 3]  RGB render, the right way up (as recorded)
-``observation.state``              float32 [S]      proprioception, same units as the dataset
-``task``                           str              the instruction
-=================================  ===============  =========================================
+An **observation** is a plain dict in the layout of the training data (the LeRobot keys of the
+demo dataset), one environment step, no batch dimension: the table of
+:mod:`wamkit.core.simulators` (images uint8 ``[H, W, 3]``, ``observation.state`` float32 ``[S]``,
+``task``), which every simulator's env gives.
 
 ``act`` returns one action ``float32 [A]`` in the dataset's (unnormalised) action units.
 Chunking, re-planning and ensembling happen inside the policy; the harness only times
