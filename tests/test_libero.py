@@ -576,3 +576,14 @@ def test_the_packages_variant_suites_list_build_and_say_which_assets_they_lack()
         L.make_libero_env("libero_object_with_red_box", 0, (32, 32), lazy=True)
     with pytest.raises(L.LiberoError, match="unknown LIBERO suite 'libero_200'.* variant suites"):
         L.list_tasks("libero_200")
+
+
+def test_each_libero_task_runs_to_its_suites_budget_unless_one_is_given():
+    """`wamkit eval --env libero` without --max-steps gives each task its suite's budget (a variant its
+    base suite's); a given --max-steps holds for all; Meta-World keeps one budget."""
+    from wamkit.runtime.eval.harness import EvalSpec, budget
+
+    spec = EvalSpec(env="libero", tasks=("libero_10/0", "libero_object_swap/1"), max_steps=None)
+    assert [budget(spec, t) for t in spec.tasks] == [520, 280]
+    assert budget(EvalSpec(env="libero", max_steps=99), "libero_10/0") == 99
+    assert budget(EvalSpec(env="metaworld", max_steps=None), "push-v3") == 200

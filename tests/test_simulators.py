@@ -38,7 +38,8 @@ def _broken(**attrs):
 
 @pytest.mark.parametrize("attrs, message", [
     ({"action_dim": 0}, "action_dim must be a positive int"),
-    ({"default_tasks": ["a"]}, "default_tasks must be a tuple"),
+    ({"default_tasks": ["a"]}, "default_tasks must be a non-empty tuple"),
+    ({"default_tasks": ()}, "default_tasks must be a non-empty tuple"),
     ({"image_size": (32,)}, r"image_size must be \(H, W\)"),
     ({"make": classmethod(Simulator.make)}, "does not implement make"),
 ])
@@ -170,3 +171,52 @@ def test_an_action_of_the_wrong_width_stops_the_evaluation_naming_the_episode(tm
         with pytest.raises(PolicyError, match=r"shape \[3\] at step 1 of point-near episode 0; this simulator takes \[2\]"):
             evaluate(PolicySpec("expert"), EvalSpec(env="wide-reach", tasks=("point-near",), episodes=1, max_steps=5),
                      tmp_path / "wide", log=lambda m: None)
+
+
+def test_a_simulator_without_lockstep_runs_task_by_task_and_closes_other_envs_before_building(tmp_path):
+    """For a simulator that does not run in lockstep (LIBERO: ~1 GB per scene, and a renderer torn down
+    after another scene was built corrupts that scene's frames) the harness queues episodes task by task
+    and closes every other idle env before it builds the next one: at most one env is alive."""
+    from wamkit_testplugin.sim import PointReach, PointReachEnv
+
+    from wamkit.core.registry import using_registry
+    from wamkit.runtime.eval.harness import EvalSpec, PolicySpec, evaluate
+
+    events = []
+
+    class Tracked(PointReachEnv):
+        alive = 0
+
+        def __init__(self, task, *a):
+            super().__init__(task, *a)
+            Tracked.alive += 1
+            events.append(("make", task, Tracked.alive))
+
+        def close(self):
+            Tracked.alive -= 1
+            events.append(("close", self.instruction.split()[-2], Tracked.alive))
+            super().close()
+
+    class Solo(PointReach):
+        """Point-reach without lockstep."""
+
+        name = "solo-reach"
+        lockstep = False
+
+        @classmethod
+        def make(cls, task, *, image_size, cameras, max_steps, lazy=True):
+            return Tracked(task, image_size, max_steps, lazy)
+
+    class Plugin:
+        @staticmethod
+        @wamkit.hookimpl
+        def register_simulators(register):
+            register(Solo)
+
+    with using_registry(load_registry(extra=(Plugin,), entry_points=False)):
+        evaluate(PolicySpec("expert"), EvalSpec(env="solo-reach", tasks=("point-near", "point-far"), episodes=3,
+                                                max_steps=None, videos=0), tmp_path / "solo", log=lambda m: None)
+        rows = [json.loads(p.read_text()) for p in sorted((tmp_path / "solo" / "episodes").rglob("*.json"))]
+    assert [e[:2] for e in events if e[0] == "make"] == [("make", "point-near"), ("make", "point-far")]
+    assert max(n for _, _, n in events) == 1  # never two envs at once
+    assert len(rows) == 6 and all(r["steps"] <= Solo.max_steps for r in rows)  # max_steps None: the simulator's

@@ -295,7 +295,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="wamkit checkpoints: episodes each worker runs in lockstep, re-planned in one batched "
                         "call (default: 8; 1: one episode at a time)")
     p.add_argument("--max-steps", type=count(1), default=None,
-                   help="step limit per episode (default: the simulator's; 200 on metaworld, 300 on pusht)")
+                   help="step limit per episode (default: the simulator's for each task; 200 on metaworld, 300 on "
+                        "pusht, the suite's on libero: 280 / 280 / 300 / 520 / 400)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
     p.add_argument("--videos", type=count(0), default=1, help="episodes per task and cell saved as MP4 (default: 1)")
     p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
@@ -325,14 +326,12 @@ def _eval_run(args: argparse.Namespace) -> int:
     sim = simulator(args.env)
     if args.tasks is None:
         args.tasks = list(sim.default_tasks)
-    if args.max_steps is None:
-        args.max_steps = sim.max_steps
+    if args.max_steps is None and all(sim.task_max_steps(t) == sim.max_steps for t in args.tasks):
+        args.max_steps = sim.max_steps  # one budget for all (recorded as a number); else each task's own
     try:
         kind = detect_kind(args.checkpoint)
-        if args.episodes <= 0 or args.max_steps <= 0:
+        if args.episodes <= 0 or (args.max_steps is not None and args.max_steps <= 0):
             raise EvalError("--episodes and --max-steps must be positive")
-        if not args.tasks:
-            raise EvalError(f"--env {args.env}: the simulator names no default tasks; give --tasks")
         options: dict = {}
         if kind == "wamkit":
             options = {"device": args.device, "replan": args.replan, "ensemble": args.ensemble,

@@ -159,8 +159,8 @@ def check_simulator(cls: Any, plugin: str) -> str:
     if inspect.isabstract(cls):
         raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
     tasks = cls.default_tasks
-    if not (isinstance(tasks, tuple) and all(isinstance(t, str) and t for t in tasks)):
-        raise PluginError(f"{where}: default_tasks must be a tuple of task names, got {tasks!r}")
+    if not (isinstance(tasks, tuple) and tasks and all(isinstance(t, str) and t for t in tasks)):
+        raise PluginError(f"{where}: default_tasks must be a non-empty tuple of task names, got {tasks!r}")
     if not (isinstance(cls.action_dim, int) and cls.action_dim > 0):
         raise PluginError(f"{where}: action_dim must be a positive int (the width of one action), "
                           f"got {cls.action_dim!r}")

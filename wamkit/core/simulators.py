@@ -60,7 +60,8 @@ class Simulator(ABC):
     """A simulated benchmark: availability, tasks and a factory of :class:`SimEnv`.
 
     Class attributes declare what the harness needs before building anything: ``name`` (the
-    ``--env`` value), ``default_tasks``, ``action_dim``, ``max_steps`` (its episode limit), ``lockstep`` (several
+    ``--env`` value), ``default_tasks`` (at least one; what ``wamkit eval`` runs without
+    ``--tasks``), ``action_dim``, ``max_steps`` (its episode limit), ``lockstep`` (several
     envs may run interleaved in one process: their randomness is their own, seeded at each reset)
     and ``perturbable`` (it accepts wamkit's robustness cells: camera, lighting, robot init...).
     """
@@ -74,7 +75,7 @@ class Simulator(ABC):
     lockstep: ClassVar[bool] = True
     perturbable: ClassVar[bool] = False
     image_size: ClassVar[tuple[int, int]] = (64, 64)
-    """(H, W) rendered when the policy does not say (the scripted expert, a contract check)."""
+    """(H, W) the contract checks render at (an evaluation renders at its policy's ``image_size``)."""
 
     @classmethod
     def check(cls) -> None:
@@ -97,9 +98,16 @@ class Simulator(ABC):
         image is first read (the same episodes, fewer renders), where the simulator can."""
 
     @classmethod
+    def task_max_steps(cls, task: str) -> int:
+        """The episode limit of ``task`` when the user gives none (default: ``max_steps``; LIBERO's
+        differs per suite)."""
+        return cls.max_steps
+
+    @classmethod
     def expert(cls, task: str) -> Any:
-        """A scripted policy for ``task`` (the policy protocol: ``reset()``, ``act(obs)``), an
-        oracle for ``--checkpoint expert``; raise ``ValueError`` when there is none."""
+        """A scripted policy for ``task``, an oracle for ``--checkpoint expert``, following the policy
+        protocol (``wamkit.runtime.eval.protocol.Policy``: ``name``, ``cameras``, ``image_size``,
+        ``replan_ms``, ``reset()``, ``act(obs)``); raise ``ValueError`` when there is none."""
         raise ValueError(f"simulator {cls.name!r} has no scripted expert")
 
     @classmethod

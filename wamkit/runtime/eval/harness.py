@@ -135,8 +135,10 @@ class _Runner:
         if self.idle.get(task):
             env = self.idle[task].pop()
         else:
+            if not sim.lockstep:  # other tasks' idle envs go first: a LIBERO scene's renderer torn down
+                self._close_idle()  # after another scene was built corrupts that scene's frames
             env = sim.make(task, image_size=image_size, cameras=tuple(camera_keys),
-                           max_steps=self.eval_spec.max_steps, lazy=self.lazy)
+                           max_steps=budget(self.eval_spec, task), lazy=self.lazy)
         if sim.perturbable:
             env.perturbation = Perturbation.parse(cell)
         return env
@@ -155,6 +157,11 @@ class _Runner:
             self.idle[t].remove(e)
             e.close()
 
+    def _close_idle(self) -> None:
+        for envs in self.idle.values():
+            while envs:
+                envs.pop().close()
+
     def _env_for(self, job: dict[str, Any]):
         policy = self.policy(job["task"])
         return self.env(job["task"], job["cell"], tuple(policy.image_size), list(policy.cameras))
@@ -165,7 +172,7 @@ class _Runner:
         episode; ``check()`` between episodes and, in lockstep, every step (it may raise to stop)."""
         if self.batch > 1:
             return run_lockstep(self.policy(""), next_job, self._env_for, lambda j, e: self.release(j["task"], e),
-                                self.slots, self.eval_spec.max_steps, done, self.current, check, pad_to=self.batch)
+                                self.slots, budget(self.eval_spec, None), done, self.current, check, pad_to=self.batch)
         while (job := next_job()) is not None:
             if check is not None:
                 check()
@@ -173,7 +180,8 @@ class _Runner:
             env = self._env_for(job)
             try:
                 rec, frames = run_episode(self.policy(job["task"]), env, job["task"], job["cell"], job["episode"],
-                                          job["seed"], self.eval_spec.max_steps, job["record"], job.get("action_dim"))
+                                          job["seed"], budget(self.eval_spec, job["task"]), job["record"],
+                                          job.get("action_dim"))
             finally:
                 self.release(job["task"], env)
             done(job, rec, frames)
@@ -298,6 +306,15 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int 
         writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
     writer.release()
     os.replace(tmp, path)
+
+
+def budget(spec: EvalSpec, task: str | None) -> int:
+    """Step limit of ``task``'s episodes: ``spec.max_steps``, or when unset the simulator's for the task
+    (LIBERO: the suite's; a lockstep run, ``task`` None, takes the simulator's default)."""
+    if spec.max_steps is not None:
+        return int(spec.max_steps)
+    sim = simulator(spec.env)
+    return sim.task_max_steps(task) if task is not None else sim.max_steps
 
 
 def job_order(spec: EvalSpec, lockstep: bool) -> list[tuple[str, int, str]]:

@@ -103,6 +103,13 @@ class Libero(Simulator):
             raise ValueError(str(exc)) from None
 
     @classmethod
+    def task_max_steps(cls, task: str) -> int:
+        """The suite's budget (lerobot's: 280 / 280 / 300 / 520 / 400; a variant suite its base suite's)."""
+        from wamkit.runtime.eval.libero_tasks import suite_budget
+
+        return suite_budget(task.partition("/")[0])
+
+    @classmethod
     def check_tasks(cls, tasks: Sequence[str]) -> None:
         from wamkit.runtime.eval.libero_tasks import SUITES, LiberoError, get_task, list_suites
 
@@ -126,21 +133,29 @@ class Libero(Simulator):
     @classmethod
     def make(cls, task: str, *, image_size: Sequence[int], cameras: Sequence[str], max_steps: int,
              lazy: bool = True) -> SimEnv:
-        from wamkit.runtime.eval.libero import make_libero_env
+        from wamkit.runtime.eval.libero import LiberoError, make_libero_env
 
         cls.check_tasks([task])
         suite, _, tid = task.partition("/")
-        return make_libero_env(suite, int(tid), image_size, max_steps=max_steps, lazy=lazy)
+        try:
+            return make_libero_env(suite, int(tid), image_size, max_steps=max_steps, lazy=lazy)
+        except LiberoError as exc:  # e.g. a variant whose objects the assets lack: one line, not a traceback
+            raise ValueError(str(exc)) from None
 
     @classmethod
     def expert(cls, task: str) -> Any:
         """The privileged-state pick-and-place expert (:mod:`wamkit.runtime.eval.libero_expert`), for
         the suites whose tasks are all "pick up the X and place it in/on the Y"."""
         from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert, covers
+        from wamkit.runtime.eval.libero_tasks import get_task
 
-        suite = task.partition("/")[0]
+        suite, _, tid = task.partition("/")
         if not covers(suite):
             raise ValueError(f"no scripted LIBERO expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
+        found = get_task(suite, int(tid)).bddl().obj_of_interest
+        if len(found) != 2:
+            raise ValueError(f"no scripted LIBERO expert for {task}: it picks an object and places it in a container "
+                             f"(2 objects of interest), the task names {len(found)} ({', '.join(found) or 'none'})")
         return PickPlaceExpert()
 
 

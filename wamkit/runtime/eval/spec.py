@@ -33,7 +33,8 @@ class EvalSpec:
     tasks: tuple[str, ...] = DEFAULT_TASKS
     episodes: int = 10
     seed: int = 0
-    max_steps: int = 200
+    max_steps: int | None = 200
+    """Step limit of every episode; None: each task's own (``Simulator.task_max_steps``)."""
     cells: tuple[str, ...] = ("clean",)
     videos: int = 1
     """Episodes recorded as MP4 per (cell, task): the first ``videos`` episodes."""
