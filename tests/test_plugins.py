@@ -308,3 +308,28 @@ def test_an_error_in_plugin_code_inside_a_loader_worker_names_the_plugin_too(tmp
     assert ("wamkit train: plugin 'boomfieldplug' failed in field_producer 'boom-field' (BoomField.produce) at "
             "data.fields.bad: RuntimeError: kaboom in a worker (in a data-loader worker)") in r.stderr, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
+
+
+def test_a_flow_target_or_fitted_codec_whose_config_lacks_the_protocols_fields_is_refused():
+    """The core reads a flow target's ``shift`` / ``predict`` / ``sigma_min`` and a fitted codec's
+    ``weights`` / ``fit``: their Config must derive from the protocol's config, checked at registration."""
+    from wamkit.components.codecs.conv_vae import ConvVAE
+    from wamkit.components.targets import ActionFlowTarget
+
+    class PlainFlow(ActionFlowTarget):
+        name = "plain-flow"
+
+        class Config(ComponentConfig):
+            type: Literal["plain-flow"] = Field(default="plain-flow", description="x")
+
+    class PlainCodec(ConvVAE):
+        name = "plain-codec"
+
+        class Config(ComponentConfig):
+            type: Literal["plain-codec"] = Field(default="plain-codec", description="x")
+
+    for cls, hook, base in ((PlainFlow, "register_targets", "FlowConfig"),
+                            (PlainCodec, "register_latent_codecs", "FittedCodecConfig")):
+        plugin = type("P", (), {hook: staticmethod(wamkit.hookimpl(lambda register, c=cls: register(c)))})
+        with pytest.raises(PluginError, match=f"plugin 'P'.*Config must derive from wamkit.api.{base}"):
+            load_registry(extra=(plugin,), entry_points=False)

@@ -24,7 +24,8 @@ import pluggy
 
 from wamkit.core import hookspecs
 from wamkit.core.errors import PluginError, UnknownComponent
-from wamkit.core.interfaces import KINDS, Component, ComponentConfig
+from wamkit.core.interfaces import (KINDS, Component, ComponentConfig, FittedCodec, FittedCodecConfig, FlowConfig,
+                                    FlowTarget)
 from wamkit.core.io import load_yaml
 from wamkit.core.runs import RUN_NAME
 from wamkit.core.simulators import Simulator
@@ -150,6 +151,10 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
     undocumented = [f for f, info in config.model_fields.items() if not info.description]
     if undocumented:
         raise PluginError(f"{where}: Config fields without a description: {', '.join(undocumented)}")
+    for protocol, base in ((FlowTarget, FlowConfig), (FittedCodec, FittedCodecConfig)):
+        if issubclass(cls, protocol) and not issubclass(config, base):  # the core reads its fields
+            raise PluginError(f"{where} is a {protocol.__name__}, so its Config must derive from "
+                              f"wamkit.api.{base.__name__}")
     return name
 
 
