@@ -241,8 +241,46 @@ def kinds_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+CLI_TABLE = re.compile(r"(<!-- cli-table:[^\n]*-->\n).*?(<!-- end cli-table -->)", re.S)
+
+
+def cli_table() -> str:
+    """``| verb | what it does | options |`` of the built-in verbs (their parsers), then the exit statuses."""
+    import argparse
+
+    from wamkit.cli import EXIT_MEANINGS, build_parser
+    from wamkit.core.registry import load_registry
+
+    reg = load_registry(entry_points=False)
+    parser = build_parser([e.obj for e in reg.entries("command")])
+    verbs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+    def flags(p: argparse.ArgumentParser) -> str:
+        out = [max(a.option_strings, key=len) for a in p._actions if a.option_strings and a.dest != "help"]
+        pos = [a.metavar or a.dest.upper() for a in p._actions if not a.option_strings
+               and not isinstance(a, argparse._SubParsersAction)]
+        return " ".join(f"`{x}`" for x in pos + out)
+
+    rows = ["| verb | what it does | arguments |", "|---|---|---|"]
+    helps = {a.dest: a.help for a in verbs._choices_actions}
+    for name, p in verbs.choices.items():
+        nested = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if nested is None:
+            rows.append(f"| `wamkit {name}` | {helps.get(name, '')} | {flags(p)} |")
+            continue
+        inner = {a.dest: a.help for a in nested._choices_actions}
+        for action, q in nested.choices.items():
+            rows.append(f"| `wamkit {name} {action}` | {inner.get(action, '')} | {flags(q)} |")
+    rows += ["", "| exit status | meaning |", "|---|---|"]
+    rows += [f"| {code} | {meaning} |" for code, meaning in EXIT_MEANINGS.items()]
+    return "\n".join(rows) + "\n"
+
+
 def render_architecture() -> str:
-    return _fill(ARCH, KINDS_TABLE, kinds_table(), "kinds-table")
+    text = _fill(ARCH, KINDS_TABLE, kinds_table(), "kinds-table")
+    if not CLI_TABLE.search(text):
+        raise SystemExit(f"{ARCH.relative_to(ROOT)}: the cli-table markers are missing")
+    return CLI_TABLE.sub(lambda m: m.group(1) + cli_table() + m.group(2), text)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,8 @@
 """The ``wamkit`` command: one console script, verbs contributed by plugins.
 
 Built-in verbs live in :mod:`wamkit.cli.commands` and register through the same
-``register_commands`` hook as any plugin's. Exit codes: 0 ok, 1 failure, 2 invalid
-config or usage, 3 broken plugin.
+``register_commands`` hook as any plugin's. Exit codes (:data:`EXIT_MEANINGS`): 0 ok, 1 failure, 2 invalid
+config or usage, 3 broken plugin, 4 stopped after a checkpoint.
 """
 
 from __future__ import annotations
@@ -15,6 +15,18 @@ from typing import Any, Callable, Sequence
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_PLUGIN, EXIT_STOPPED = 0, 1, 2, 3, 4
 """Exit statuses: success; a run that failed; bad input (config, arguments, a folder in use);
 a plugin's fault; stopped by SIGTERM/SIGINT after writing a checkpoint (``--resume`` continues)."""
+
+EXIT_MEANINGS: dict[int, str] = {
+    EXIT_OK: "ok",
+    EXIT_FAIL: "failure (e.g. `train --resume`, which needs the training loop; `plugins` with a disabled plugin), or "
+               "a file or folder the system refuses (disk full, not a folder, no permission): one line naming it; a "
+               "checkpoint that cannot be written leaves the last good one in place",
+    EXIT_USAGE: "invalid config or usage (config errors, mask rule errors, argparse errors, no verb), or a run / "
+                "results folder that another live process writes",
+    EXIT_PLUGIN: "broken plugin (`wamkit: plugin error: ...`) or an error raised inside a plugin's component",
+    EXIT_STOPPED: "`train` stopped by SIGTERM or SIGINT after writing a checkpoint (`--resume` continues exactly)",
+}
+"""What each exit status means (docs/architecture.md's table is generated from it)."""
 
 
 @dataclass
