@@ -1,6 +1,5 @@
 # The two commands of the README. Both set everything up first (scripts/setup.sh).
 PY := .venv/bin/python
-export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE := 1
 
 .PHONY: setup demo test lock

@@ -54,7 +54,7 @@ def check(preset: str) -> dict:
     torch.cuda.reset_peak_memory_stats()
     with torch.no_grad():
         out["replan_ms"] = timed(lambda: model.sample_actions(ref, text, proprio, steps=10))
-        if out["mode"] == "cached":
+        if model.inference_mode().cached_sampler:
             ctx = model.context(text, proprio)
             out["prefill_ms"] = timed(lambda: model.prefill(ref, ctx))
             out["layer_ms"] = out["prefill_ms"] / cfg.model.dims.num_layers

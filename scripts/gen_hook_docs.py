@@ -109,7 +109,7 @@ def _methods(cls, stop: tuple[type, ...]) -> list[str]:
         if klass in stop or klass.__module__.split(".")[0] != "wamkit":
             continue
         for name, member in vars(klass).items():
-            if name.startswith("_") or name in seen:
+            if (name.startswith("_") and name != "__call__") or name in seen:
                 continue
             func = member.__func__ if isinstance(member, (classmethod, staticmethod)) else member
             if not (callable(func) or isinstance(member, property)) or isinstance(member, type):
@@ -132,7 +132,7 @@ def render() -> str:
     from wamkit.core.component import Component
     from wamkit.core.config.schema import POOLS, SLOTS
     from wamkit.core.interfaces import KINDS
-    from wamkit.core.registry import DEFAULT_PLUGINS, HOOK_KIND, load_registry
+    from wamkit.core.registry import DEFAULT_PLUGINS, EXTENSIONS, HOOK_KIND, load_registry
     from wamkit.testing.contracts import CHECKS
 
     reg = load_registry(entry_points=False)
@@ -163,12 +163,20 @@ def render() -> str:
                           f"What the harness calls on a `{iface.__name__}`:", ""]
                 lines += _methods(iface, ())
             lines += ["", "Contract checks: " + ", ".join(f"`{c.__name__}`" for c in CHECKS[kind]) + "."]
+        elif kind in EXTENSIONS:
+            iface = EXTENSIONS[kind]
+            lines.append(f"* **Kind** `{kind}`; chosen {EXTENSION_WHERE[kind]}; interface "
+                         f"`wamkit.api.{iface.__name__}` (`{iface.__module__}`).")
+            lines += ["", f"`{iface.__name__}`: {_rst(inspect.getdoc(iface) or '')}", "",
+                      "What the core calls:", ""]
+            lines += _methods(iface, ())
+            lines += ["", "Contract checks: " + ", ".join(f"`{c.__name__}`" for c in CHECKS[kind]) + "."]
         builtins = [e for e in reg.entries(kind) if e.plugin in DEFAULT_PLUGINS]
         if builtins:
             lines += ["", "Built-in:", ""]
             for e in sorted(builtins, key=lambda e: e.name):
                 obj = e.obj
-                if kind in KINDS or kind == "simulator":
+                if kind in KINDS or kind == "simulator" or kind in EXTENSIONS:
                     what = f"`{obj.__module__}.{obj.__qualname__}`: {_first_paragraph(obj)}"
                 elif kind == "preset":
                     what = _preset_description(e.name, reg)
@@ -177,6 +185,12 @@ def render() -> str:
                 lines.append(f"* `{e.name}` — {what}")
         parts.append("\n".join(lines))
     return "\n\n".join(parts).rstrip() + "\n"
+
+
+EXTENSION_WHERE = {"mask_pattern": "by a mask rule's `: <pattern>`",
+                   "inference_mode": "by a mask policy's `inference()`",
+                   "attention_backend": "at `model.attention` (default `sdpa`)"}
+"""Where a config names each extension kind (``EXTENSIONS`` of the registry)."""
 
 
 GUIDE = ROOT / "docs" / "plugin-guide.md"
@@ -220,7 +234,7 @@ def kinds_table() -> str:
     """``| kind | hook | interface | where it is chosen |`` from ``HOOK_KIND``, ``KINDS`` and the schema."""
     from wamkit.core.config.schema import POOLS, SLOTS
     from wamkit.core.interfaces import KINDS
-    from wamkit.core.registry import HOOK_KIND
+    from wamkit.core.registry import EXTENSIONS, HOOK_KIND
 
     rows = ["| kind | hook | interface | where it is chosen |", "|---|---|---|---|"]
     for hook, kind in HOOK_KIND.items():
@@ -233,6 +247,8 @@ def kinds_table() -> str:
                 where = f"`{POOLS[kind]}.<name>`"
         elif kind == "simulator":
             iface, where = "`Simulator` (envs: `SimEnv`)", "`wamkit eval --env <name>`"
+        elif kind in EXTENSIONS:
+            iface, where = f"`{EXTENSIONS[kind].__name__}`", EXTENSION_WHERE[kind]
         elif kind == "preset":
             iface, where = "a YAML file or mapping", "`--preset <name>`"
         else:

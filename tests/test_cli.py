@@ -36,7 +36,7 @@ def test_check_wrong_type_exits_2(tmp_path):
     cfg.write_text("model:\n  mask_policy:\n    type: sideways\n")
     r = run("check", "--preset", "mt-wam", "--config", str(cfg))
     assert r.returncode == 2
-    assert r.stderr.strip() == "model.mask_policy.type: unknown mask_policy 'sideways' (allowed: idm, joint, mt-wam, uncond)"
+    assert r.stderr.strip() == "model.mask_policy.type: unknown mask_policy 'sideways' (allowed: idm, joint, mt-wam, uncond, uncond-midpoint)"
 
 
 def test_presets_list_and_show():
@@ -57,8 +57,9 @@ def test_plugins_json_lists_builtins_and_entry_points():
     assert rows["wamkit.components.masks"]["builtin"] is True
     assert rows["wamkit.components.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "uncond"]
     assert rows["testplugin"]["components"]["target"] == ["future-proprio"]
-    assert rows["testplugin"]["hooks"] == ["register_commands", "register_presets", "register_simulators",
-                                           "register_targets"]
+    assert rows["testplugin"]["hooks"] == ["register_attention_backends", "register_commands", "register_inference_modes",
+                                           "register_mask_patterns", "register_mask_policies", "register_presets",
+                                           "register_simulators", "register_targets"]
 
 
 def test_plugins_all_shows_plugins_kept_out_by_allowlist():

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, check_mask, groups_seen_by, render_text
+from wamkit.core.masks import MaskRule, MaskRuleError, check_mask, groups_seen_by, render_text
+from wamkit.core.plan import build_mask
 from wamkit.core.registry import registry
 from wamkit.core.tokens import TokenGroup, TokenLayout
 from wamkit.testing import tiny_context
@@ -18,7 +19,7 @@ def _table(name, extra_target_rules=(), extra_groups=(), **cfg):
     """{query group: set of key groups it sees}, and each block is all-or-nothing."""
     p = _policy(name, **cfg)
     layout = TokenLayout.of([*p.trunk_groups(tiny_context().geometry), *extra_groups])
-    mask = p.mask(layout, tuple(extra_target_rules))
+    mask = build_mask(p.all_rules(tuple(extra_target_rules)), layout)
     check_mask(mask, layout)
     for q in layout:
         for k in layout:
@@ -118,9 +119,10 @@ def test_rule_parsing_and_errors():
     assert MaskRule.parse("x->y") == [MaskRule("x", "y", "full")]
     with pytest.raises(MaskRuleError, match="cannot parse"):
         MaskRule.parse("x y z")
-    with pytest.raises(MaskRuleError, match="unknown mask pattern 'zig'.*allowed: full"):
-        MaskRule.parse("x -> y: zig")
     layout = TokenLayout.of([_g("a", 2)])
+    with pytest.raises(MaskRuleError, match=r"unknown mask pattern 'zig' in rule 'a -> a: zig' \(allowed: diagonal, "
+                                            r"frame_causal, .*full, none, same_frame\)"):
+        build_mask(["a -> a: zig"], layout)
     with pytest.raises(MaskRuleError, match="names group 'b', which is not in the layout"):
         build_mask(["a -> b"], layout)
     with pytest.raises(MaskRuleError, match="pattern 'diagonal' needs groups of equal length"):

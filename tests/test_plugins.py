@@ -26,7 +26,9 @@ def test_entry_point_plugin_is_discovered():
     assert not info.builtin and info.version == "0.0.1"
     assert reg.entry("target", "future-proprio").plugin == "testplugin"
     assert reg.contributed_by("testplugin") == {"target": ["future-proprio"], "preset": ["mt-wam-proprio"],
-                                                "command": ["tokens"], "simulator": ["point-reach"]}
+                                                "command": ["tokens"], "simulator": ["point-reach"],
+                                                "mask_policy": ["uncond-midpoint"], "mask_pattern": ["frame_window"],
+                                                "inference_mode": ["cached-midpoint"], "attention_backend": ["chunked"]}
 
 
 class _DuplicateUncond(UncondMask):

@@ -4,9 +4,16 @@ Public surface: :func:`load_policy` for users, :mod:`wamkit.api` for plugin auth
 interfaces, the hook markers, the helpers a plugin needs).
 """
 
-from wamkit import _moved
-from wamkit.core import __version__
-from wamkit.core.hookspecs import hookimpl, hookspec
+import os
+
+# MuJoCo picks its GL platform when it is first imported (by any simulator: Meta-World, LIBERO's
+# robosuite, lerobot's env plugins), so headless EGL is the default from the first wamkit import
+# on; set MUJOCO_GL yourself (osmesa, glfw) to choose another.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from wamkit import _moved  # noqa: E402
+from wamkit.core import __version__  # noqa: E402
+from wamkit.core.hookspecs import hookimpl, hookspec  # noqa: E402
 
 _moved.install()  # `import wamkit.config` (a pre-0.1 path) names wamkit.api instead of failing bare
 

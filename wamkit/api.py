@@ -22,6 +22,11 @@ What is here keeps its name and meaning across releases; everything else in the 
   :class:`TokenLayout`, :class:`MaskRule`, :func:`parse_rules`, :func:`build_mask`);
 * **errors**: :class:`ConfigError` (one ``path: message`` line per problem),
   :class:`PluginError`, :class:`CheckpointError`, :class:`MaskRuleError`;
+* **extension kinds** (registered classes without a config): :class:`MaskPattern` with
+  :func:`frame_ids` (``register_mask_patterns``: what a rule's ``: pattern`` means),
+  :class:`InferenceMode` (``register_inference_modes``: how actions are sampled; a mask policy
+  names one), :class:`AttentionBackend` (``register_attention_backends``: the kernel
+  ``model.attention`` picks);
 * **simulators** (``register_simulators``, ``wamkit eval --env``): :class:`Simulator`,
   :class:`SimEnv`, and :class:`FrameClock` (observations whose images render when read);
 * **commands** (``register_commands``): :class:`Command`, :func:`add_config_args`,
@@ -37,6 +42,7 @@ from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_USAGE, Command, add_config_args,
 from wamkit.components.masks import IdmMask, JointMask, MtWamMask, RulesConfig, UncondMask, action_group, video_group
 from wamkit.components.mtwam.heads import MaskTokenHead, per_pair_mean
 from wamkit.components.mtwam.streams import StreamConfig, StreamTarget
+from wamkit.core.attention import AttentionBackend
 from wamkit.core.config.dims import ModelDims
 from wamkit.core.errors import CheckpointError, ConfigError, PluginError
 from wamkit.core.hookspecs import hookimpl, hookspec
@@ -44,8 +50,9 @@ from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext
                                     ComponentConfig, ExpertState, FieldProducer, FitRecipe, FittedCodec,
                                     FittedCodecConfig, FlowConfig, FlowTarget, Geometry, LatentCodec, MaskPolicy,
                                     PredictionTarget, TargetOutput, Teacher, TextEncoder)
-from wamkit.core.masks import MaskRule, MaskRuleError, build_mask, parse_rules
-from wamkit.core.plan import Plan, plan
+from wamkit.core.inference import InferenceMode
+from wamkit.core.masks import MaskPattern, MaskRule, MaskRuleError, frame_ids, parse_rules
+from wamkit.core.plan import Plan, build_mask, plan
 from wamkit.core.registry import load_registry, registry
 from wamkit.core.simulators import SimEnv, Simulator
 from wamkit.core.tokens import TokenGroup, TokenLayout
@@ -59,5 +66,5 @@ __all__ = [
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
     "registry", "video_group", "Simulator", "SimEnv", "FrameClock", "ExpertState", "FlowTarget", "FlowConfig",
-    "FittedCodec", "FittedCodecConfig", "FitRecipe",
-]
+    "FittedCodec", "FittedCodecConfig", "FitRecipe", "MaskPattern", "frame_ids", "InferenceMode", "AttentionBackend",
+    ]

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator
+import torch
+from pydantic import Field, ValidationInfo, field_validator
 
 from wamkit.core.hookspecs import hookimpl
 from wamkit.core.interfaces import ComponentConfig, Geometry, MaskPolicy
-from wamkit.core.masks import parse_rules
+from wamkit.core.masks import MaskPattern, MaskRuleError, frame_ids, parse_rules
+from wamkit.core.registry import registry
 from wamkit.core.tokens import TokenGroup
 
 
@@ -29,8 +31,14 @@ class RulesConfig(ComponentConfig):
 
     @field_validator("extra_rules")
     @classmethod
-    def _parse(cls, rules: list[str]) -> list[str]:
-        parse_rules(rules)  # raises MaskRuleError (a ValueError) with the offending rule
+    def _parse(cls, rules: list[str], info: ValidationInfo) -> list[str]:
+        parsed = parse_rules(rules)  # raises MaskRuleError (a ValueError) with the offending rule
+        reg = (info.context or {}).get("registry") or registry()
+        allowed = reg.names("mask_pattern")
+        for rule in parsed:
+            if rule.pattern not in allowed:
+                raise MaskRuleError(f"unknown mask pattern {rule.pattern!r} in rule {rule} "
+                                    f"(allowed: {', '.join(allowed)})")
         return rules
 
 
@@ -152,6 +160,67 @@ class MtWamMask(MaskPolicy):
             video_group(geom, "video", geom.future_frames, 2 * f, "future", noisy=True, inference=False),
             action_group(geom),
         ]
+
+
+# --------------------------------------------------------------------------- patterns
+
+
+def _filled(q: TokenGroup, k: TokenGroup, value: bool) -> torch.Tensor:
+    return torch.full((q.length, k.length), value, dtype=torch.bool, device="cpu")
+
+
+class FullPattern(MaskPattern):
+    """Every query token sees every key token."""
+
+    name = "full"
+
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        return _filled(query, key, True)
+
+
+class NonePattern(MaskPattern):
+    """Nothing (overrides an inherited cell)."""
+
+    name = "none"
+
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        return _filled(query, key, False)
+
+
+class FrameCausalPattern(MaskPattern):
+    """A query token sees key tokens of its own and earlier frames."""
+
+    name = "frame_causal"
+
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        return frame_ids(query)[:, None] >= frame_ids(key)[None, :]
+
+
+class SameFramePattern(MaskPattern):
+    """A query token sees the key tokens of its own frame."""
+
+    name = "same_frame"
+
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        return frame_ids(query)[:, None] == frame_ids(key)[None, :]
+
+
+class DiagonalPattern(MaskPattern):
+    """Token i sees token i only (groups of equal length)."""
+
+    name = "diagonal"
+
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        if query.length != key.length:
+            raise MaskRuleError(f"pattern 'diagonal' needs groups of equal length: {query.name} has "
+                                f"{query.length}, {key.name} has {key.length}")
+        return torch.eye(query.length, dtype=torch.bool, device="cpu")
+
+
+@hookimpl
+def register_mask_patterns(register):
+    for cls in (FullPattern, NonePattern, FrameCausalPattern, SameFramePattern, DiagonalPattern):
+        register(cls)
 
 
 @hookimpl

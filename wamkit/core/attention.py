@@ -2,43 +2,75 @@
 
 ``attention(q, k, v, mask)`` takes ``q`` ``[B, Lq, H, Dh]``, ``k``/``v`` ``[B, Lk, H, Dh]``
 and a boolean ``mask`` ``[Lq, Lk]`` (or ``[B, 1|H, Lq, Lk]``; True = may attend) and
-returns ``[B, Lq, H*Dh]``. The backend is chosen with :func:`set_backend` or the
-``WAMKIT_ATTENTION`` environment variable: ``sdpa`` (default,
-``torch.nn.functional.scaled_dot_product_attention``) or ``math`` (explicit softmax, a
-reference for tests).
+returns ``[B, Lq, H*Dh]``.
+
+The kernel is a registered :class:`AttentionBackend` (hook ``register_attention_backends``),
+chosen by a config's ``model.attention`` (``plan()`` checks the name) and set process-wide when a
+model is built (:func:`set_backend`; the last model built picks it). Built-ins (defined here,
+registered by :mod:`wamkit.components.attention` like any plugin's): ``sdpa`` (default,
+``torch.nn.functional.scaled_dot_product_attention``) and ``math`` (explicit softmax, a
+reference for tests). The contract suite compares every backend with ``math``.
 """
 
 from __future__ import annotations
 
-import os
-from typing import Callable
+from abc import ABC, abstractmethod
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 
-Backend = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
+
+class AttentionBackend(ABC):
+    """A masked attention kernel over ``[B, H, L, Dh]`` tensors."""
+
+    kind: ClassVar[str] = "attention_backend"
+    name: ClassVar[str] = ""
+
+    @abstractmethod
+    def __call__(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
+                 mask: torch.Tensor | None) -> torch.Tensor:
+        """``q`` ``[B, H, Lq, Dh]``, ``k``/``v`` ``[B, H, Lk, Dh]``, ``mask`` boolean and broadcastable
+        to ``[B, H, Lq, Lk]`` (True: may attend) or None → ``[B, H, Lq, Dh]``, scaled by
+        ``Dh ** -0.5``. A query row the mask leaves empty is never passed."""
 
 
-def _sdpa(q, k, v, mask):
-    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+class SdpaBackend(AttentionBackend):
+    """``torch.nn.functional.scaled_dot_product_attention`` (flash / memory-efficient kernels where
+    the device and the mask allow)."""
+
+    name = "sdpa"
+
+    def __call__(self, q, k, v, mask):
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
 
-def _math(q, k, v, mask):
-    scores = (q @ k.transpose(-1, -2)) / q.shape[-1] ** 0.5
-    if mask is not None:
-        scores = scores.masked_fill(~mask, float("-inf"))
-    return scores.softmax(dim=-1) @ v
+class MathBackend(AttentionBackend):
+    """Explicit ``softmax(q kᵀ / √Dh) v``: the reference the contract suite compares against."""
+
+    name = "math"
+
+    def __call__(self, q, k, v, mask):
+        scores = (q @ k.transpose(-1, -2)) / q.shape[-1] ** 0.5
+        if mask is not None:
+            scores = scores.masked_fill(~mask, float("-inf"))
+        return torch.softmax(scores, dim=-1) @ v
 
 
-BACKENDS: dict[str, Backend] = {"sdpa": _sdpa, "math": _math}
-_backend = os.environ.get("WAMKIT_ATTENTION", "sdpa")
+_current: AttentionBackend = SdpaBackend()
 
 
-def set_backend(name: str) -> None:
-    global _backend
-    if name not in BACKENDS:
-        raise ValueError(f"unknown attention backend {name!r} (allowed: {', '.join(BACKENDS)})")
-    _backend = name
+def set_backend(backend: AttentionBackend) -> None:
+    """Make ``backend`` (an instance of a registered class) the one :func:`attention` uses in this process."""
+    global _current
+    if not isinstance(backend, AttentionBackend):
+        raise TypeError(f"set_backend() takes an AttentionBackend instance, got {type(backend).__name__}")
+    _current = backend
+
+
+def current_backend() -> AttentionBackend:
+    """The backend :func:`attention` uses now (``sdpa`` until a model or :func:`set_backend` sets one)."""
+    return _current
 
 
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None,
@@ -50,5 +82,5 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
         q, k, v = q.float(), k.float(), v.float()
     if mask is not None:
         mask = mask.to(q.device)
-    out = BACKENDS[_backend](q, k, v, mask)
+    out = _current(q, k, v, mask)
     return out.transpose(1, 2).flatten(2).to(dtype)

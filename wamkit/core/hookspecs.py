@@ -161,6 +161,41 @@ def register_simulators(register: Register) -> None:
 
 
 @hookspec
+def register_mask_patterns(register: Register) -> None:
+    """Register mask patterns: what a mask rule's ``: pattern`` means (``full``, ``none``,
+    ``frame_causal``, ``same_frame``, ``diagonal`` are built in).
+
+    ``block(query, key)`` returns the boolean ``[Lq, Lk]`` block of two token groups (True: may
+    attend); the core checks its dtype and shape wherever a mask is built, and the contract suite
+    tries it on groups of several lengths and frame sizes.
+
+    :param register: call ``register(cls)`` with a subclass of
+        :class:`wamkit.core.masks.MaskPattern` that has a unique ``name``.
+    """
+
+
+@hookspec
+def register_inference_modes(register: Register) -> None:
+    """Register inference modes: how actions are sampled (``cached``, ``joint``, ``two_stage`` are
+    built in). A mask policy names its mode in ``inference()``; ``plan()`` refuses a name that is not
+    registered, and a ``closed`` mode's mask must keep inference tokens off training-only tokens.
+
+    :param register: call ``register(cls)`` with a subclass of
+        :class:`wamkit.core.inference.InferenceMode` that has a unique ``name``.
+    """
+
+
+@hookspec
+def register_attention_backends(register: Register) -> None:
+    """Register attention kernels, chosen by ``model.attention`` (``sdpa``, ``math`` are built in).
+    The contract suite compares each with the ``math`` reference under masks of every form.
+
+    :param register: call ``register(cls)`` with a subclass of
+        :class:`wamkit.core.attention.AttentionBackend` that has a unique ``name``.
+    """
+
+
+@hookspec
 def register_presets(register: Register) -> None:
     """Register presets: named configurations, validated when they are used.
 

@@ -58,21 +58,16 @@ class MaskPolicy(Component):
         """Policy rules, then target rules, then the config's ``extra_rules``."""
         return [*self.rules, *target_rules, *getattr(self.config, "extra_rules", ())]
 
-    def mask(self, layout: TokenLayout, target_rules: tuple[str, ...] = ()) -> torch.Tensor:
-        """Boolean ``[S, S]`` mask for ``layout`` (rows: queries, True: may attend)."""
-        from wamkit.core.masks import build_mask
-
-        return build_mask(self.all_rules(target_rules), layout)
-
     def cond_noise_prob(self) -> float:
         """Probability per sample that a clean conditioning copy of the future video
         (source ``"future"``, not noisy) is noised at its own flow time in training."""
         return 0.0
 
     def inference(self) -> str:
-        """How actions are generated under this policy: ``"cached"`` (one-pass KV cache
-        of the video), ``"joint"`` (video and actions denoised together) or ``"two_stage"``
-        (video first, then actions from its cache)."""
+        """The registered inference mode (:class:`wamkit.core.inference.InferenceMode`) that
+        samples actions under this policy; built in: ``"cached"`` (one-pass KV cache of the
+        video), ``"joint"`` (video and actions denoised together) or ``"two_stage"`` (video
+        first, then actions from its cache)."""
         return "cached"
 
 

@@ -7,7 +7,9 @@ so a preset or a target can override a policy's default cell. The resulting mask
 boolean ``[S, S]``: rows are queries, columns are keys, ``True`` means "may attend"
 (the convention of ``torch.nn.functional.scaled_dot_product_attention``).
 
-Patterns (block-level functions of the two groups' frame ids):
+Patterns are registered classes (hook ``register_mask_patterns``; :class:`MaskPattern`): a
+pattern maps the two groups' tokens to a boolean block. The built-ins
+(:mod:`wamkit.components.masks`) are block-level functions of the groups' frame ids:
 
 ==============  =========================================================
 ``full``        every query token sees every key token
@@ -21,36 +23,40 @@ Patterns (block-level functions of the two groups' frame ids):
 from __future__ import annotations
 
 import re
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
+from typing import ClassVar, Iterable, Mapping, Sequence
 
 import torch
 
 from wamkit.core.tokens import TokenGroup, TokenLayout
 
-PatternFn = Callable[[TokenGroup, TokenGroup], torch.Tensor]
+class MaskPattern(ABC):
+    """A mask pattern: which tokens of a query group may attend to which tokens of a key group."""
+
+    kind: ClassVar[str] = "mask_pattern"
+    name: ClassVar[str] = ""
+
+    @abstractmethod
+    def block(self, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+        """Boolean ``[query.length, key.length]`` on the CPU (True: may attend); a pair of groups
+        the pattern cannot relate raises :class:`MaskRuleError` naming both."""
 
 
-def _frames(g: TokenGroup) -> torch.Tensor:
-    return torch.tensor(g.frame_ids(), dtype=torch.long, device="cpu")
+def frame_ids(group: TokenGroup) -> torch.Tensor:
+    """``[L]`` long: the frame of each token of ``group`` (what frame-wise patterns compare)."""
+    return torch.tensor(group.frame_ids(), dtype=torch.long, device="cpu")
 
 
-def _diagonal(q: TokenGroup, k: TokenGroup) -> torch.Tensor:
-    if q.length != k.length:
-        raise MaskRuleError(
-            f"pattern 'diagonal' needs groups of equal length: {q.name} has {q.length}, "
-            f"{k.name} has {k.length}"
-        )
-    return torch.eye(q.length, dtype=torch.bool, device="cpu")
-
-
-PATTERNS: dict[str, PatternFn] = {
-    "full": lambda q, k: torch.ones(q.length, k.length, dtype=torch.bool, device="cpu"),
-    "none": lambda q, k: torch.zeros(q.length, k.length, dtype=torch.bool, device="cpu"),
-    "frame_causal": lambda q, k: _frames(q)[:, None] >= _frames(k)[None, :],
-    "same_frame": lambda q, k: _frames(q)[:, None] == _frames(k)[None, :],
-    "diagonal": _diagonal,
-}
+def checked_block(pattern: "MaskPattern", where: str, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
+    """``pattern.block(query, key)`` if it is boolean ``[Lq, Lk]``, else a :class:`MaskRuleError`
+    starting with ``where``."""
+    block = pattern.block(query, key)
+    want = (query.length, key.length)
+    if not isinstance(block, torch.Tensor) or block.dtype != torch.bool or tuple(block.shape) != want:
+        got = f"{block.dtype} {tuple(block.shape)}" if isinstance(block, torch.Tensor) else type(block).__name__
+        raise MaskRuleError(f"{where} gave {got} for {query.name} -> {key.name}; expected torch.bool {want}")
+    return block.cpu()
 
 
 class MaskRuleError(ValueError):
@@ -69,11 +75,8 @@ class MaskRule:
     pattern: str = "full"
 
     def __post_init__(self) -> None:
-        if self.pattern not in PATTERNS:
-            raise MaskRuleError(
-                f"unknown mask pattern {self.pattern!r} in rule {self} "
-                f"(allowed: {', '.join(PATTERNS)})"
-            )
+        if not (isinstance(self.pattern, str) and self.pattern.isidentifier()):
+            raise MaskRuleError(f"mask pattern {self.pattern!r} in rule {self} is not a name")
 
     def __str__(self) -> str:
         return f"{self.query} -> {self.key}: {self.pattern}"
@@ -112,13 +115,20 @@ def resolve_rules(rules: Iterable[str | MaskRule], layout: TokenLayout) -> dict[
     return cells
 
 
-def build_mask(rules: Iterable[str | MaskRule], layout: TokenLayout) -> torch.Tensor:
-    """Boolean ``[S, S]`` mask of ``layout`` under ``rules`` (default deny)."""
+def build_mask(rules: Iterable[str | MaskRule], layout: TokenLayout,
+               patterns: Mapping[str, tuple["MaskPattern", str]]) -> torch.Tensor:
+    """Boolean ``[S, S]`` mask of ``layout`` under ``rules`` (default deny). ``patterns``: pattern
+    name → (instance, plugin) — what ``Registry.mask_patterns()`` gives; ``wamkit.api.build_mask``
+    takes the live registry's."""
     cells = resolve_rules(rules, layout)
     mask = torch.zeros(layout.total, layout.total, dtype=torch.bool, device="cpu")  # masks live on the CPU until used
     for (qn, kn), pattern in cells.items():
-        block = PATTERNS[pattern](layout[qn], layout[kn])
-        mask[layout.span(qn), layout.span(kn)] = block
+        if pattern not in patterns:
+            raise MaskRuleError(f"unknown mask pattern {pattern!r} in rule '{qn} -> {kn}: {pattern}' "
+                                f"(allowed: {', '.join(sorted(patterns))})")
+        impl, plugin = patterns[pattern]
+        where = f"mask pattern {pattern!r} (plugin {plugin!r})"
+        mask[layout.span(qn), layout.span(kn)] = checked_block(impl, where, layout[qn], layout[kn])
     return mask
 
 

@@ -13,8 +13,8 @@ declarations.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Iterable
 
 import torch
 
@@ -22,6 +22,8 @@ from wamkit.core.config.dims import ModelDims
 from wamkit.core.config.presets import ConfigError
 from wamkit.core.interfaces import (BuildContext, CodecGeometry, FieldProducer, FlowConfig, FlowTarget, Geometry, MaskPolicy,
                                     PredictionTarget)
+from wamkit.core.inference import InferenceMode
+from wamkit.core import masks
 from wamkit.core.masks import MaskRuleError, check_inference_closed, check_mask
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
@@ -261,9 +263,19 @@ class Plan:
     """Batch field → who produces it (``the data pipeline``, ``the model``, a config path)."""
     encoders_checked: bool = False
     """Whether :func:`check_encoders` passed for this plan (``plan(..., encoders=True)``)."""
+    registry: Registry | None = field(default=None, repr=False, compare=False)
+    """The registry the plan was made with (its mask patterns build the mask); None: the live one."""
 
     def mask(self, layout: TokenLayout | None = None) -> torch.Tensor:
-        return self.policy.mask(layout or self.layout, self.target_rules)
+        """Boolean ``[S, S]`` mask of ``layout`` (default: the plan's) under the policy's, the
+        targets' and the config's rules (rows: queries, True: may attend)."""
+        return build_mask(self.policy.all_rules(self.target_rules), layout or self.layout, self.registry)
+
+
+def build_mask(rules: Iterable[str], layout: TokenLayout, reg: Registry | None = None) -> torch.Tensor:
+    """Boolean ``[S, S]`` mask of ``layout`` under ``rules``, with the mask patterns of ``reg``
+    (default: the live registry)."""
+    return masks.build_mask(rules, layout, (reg or live_registry()).mask_patterns())
 
 
 def plan(config: Any, reg: Registry | None = None, *, encoders: bool = True, datasets: bool = False) -> Plan:
@@ -357,15 +369,27 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
     if problems:
         raise ConfigError(problems)
     layout = TokenLayout.of(groups)
-    out = Plan(geom, dims, codec_geometry(config, reg), policy, targets, producers, layout, tuple(rules), fields)
+    out = Plan(geom, dims, codec_geometry(config, reg), policy, targets, producers, layout, tuple(rules), fields,
+               registry=reg)
     try:  # the mask needs every group in place: the problems above were raised first
         mask = out.mask()
         check_mask(mask, layout, where=f"mask policy {policy.name!r}")
-        if policy.inference() != "joint":
+        if inference_mode(policy, reg).closed:
             check_inference_closed(mask, layout)
     except MaskRuleError as exc:
         raise ConfigError([f"model.mask_policy: {exc}"]) from None
     return out
+
+
+def inference_mode(policy: MaskPolicy, reg: Registry) -> type[InferenceMode]:
+    """The registered inference mode ``policy.inference()`` names (a ConfigError naming the
+    policy and the registered modes otherwise)."""
+    name = policy.inference()
+    names = reg.names("inference_mode")
+    if not isinstance(name, str) or name not in names:
+        raise ConfigError([f"model.mask_policy: mask policy {policy.name!r} names inference mode {name!r}, "
+                           f"which is not registered (registered: {', '.join(names) or 'none'})"])
+    return reg.get("inference_mode", name)
 
 
 def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: Registry) -> list[str]:

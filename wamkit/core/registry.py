@@ -23,10 +23,13 @@ from typing import Any, Iterator, Mapping
 import pluggy
 
 from wamkit.core import hookspecs
+from wamkit.core.attention import AttentionBackend
 from wamkit.core.errors import PluginError, UnknownComponent
 from wamkit.core.interfaces import (KINDS, Component, ComponentConfig, FittedCodec, FittedCodecConfig, FlowConfig,
                                     FlowTarget)
+from wamkit.core.inference import InferenceMode
 from wamkit.core.io import load_yaml
+from wamkit.core.masks import MaskPattern
 from wamkit.core.runs import RUN_NAME
 from wamkit.core.simulators import Simulator
 
@@ -37,10 +40,12 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.components.encoders",
     "wamkit.components.teachers",
     "wamkit.components.masks",
+    "wamkit.components.attention",
     "wamkit.components.targets",
     "wamkit.components.mtwam.streams",
     "wamkit.components.fields",
     "wamkit.components.presets",
+    "wamkit.runtime.inference",
     "wamkit.runtime.eval.simulators",
     "wamkit.cli.commands",
     "wamkit.cli.data",
@@ -59,10 +64,18 @@ HOOK_KIND: dict[str, str] = {
     "register_teachers": "teacher",
     "register_field_producers": "field_producer",
     "register_simulators": "simulator",
+    "register_mask_patterns": "mask_pattern",
+    "register_inference_modes": "inference_mode",
+    "register_attention_backends": "attention_backend",
     "register_presets": "preset",
     "register_commands": "command",
 }
-"""Hook name → registry kind (every component kind of ``KINDS`` plus simulators, presets and commands)."""
+"""Hook name → registry kind (every component kind of ``KINDS`` plus simulators, the extension kinds of
+:data:`EXTENSIONS`, presets and commands)."""
+
+EXTENSIONS: dict[str, type] = {"mask_pattern": MaskPattern, "inference_mode": InferenceMode,
+                               "attention_backend": AttentionBackend}
+"""Registered classes with a name and methods but no config: kind → interface."""
 
 
 @dataclass
@@ -116,6 +129,10 @@ class Registry:
 
     def get(self, kind: str, name: str) -> Any:
         return self.entry(kind, name).obj
+
+    def mask_patterns(self) -> dict[str, tuple[Any, str]]:
+        """Mask pattern name → (an instance, its plugin): what :func:`wamkit.core.masks.build_mask` reads."""
+        return {e.name: (e.obj(), e.plugin) for e in self.entries("mask_pattern")}
 
     def contributed_by(self, plugin: str) -> dict[str, list[str]]:
         out: dict[str, list[str]] = {}
@@ -174,6 +191,21 @@ def check_simulator(cls: Any, plugin: str) -> str:
     size = cls.image_size
     if not (isinstance(size, tuple) and len(size) == 2 and all(isinstance(x, int) and x > 0 for x in size)):
         raise PluginError(f"{where}: image_size must be (H, W) positive ints, got {size!r}")
+    return name
+
+
+def check_extension(kind: str, cls: Any, plugin: str) -> str:
+    """Validate a mask pattern, inference mode or attention backend class: a concrete subclass of
+    its interface with a valid ``name``."""
+    where, name = _check_class(kind, cls, EXTENSIONS[kind], plugin)
+    if inspect.isabstract(cls):
+        raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    try:
+        cls()
+    except Exception as exc:
+        raise PluginError(f"{where} cannot be built without arguments (the core calls {cls.__name__}()): {exc!r}")
+    if kind == "inference_mode" and not (isinstance(cls.closed, bool) and isinstance(cls.cached_sampler, bool)):
+        raise PluginError(f"{where}: `closed` and `cached_sampler` must be bools")
     return name
 
 
@@ -314,6 +346,8 @@ def _registered_name(kind: str, obj: Any, name: str | None, plugin: str) -> str:
         return check_component(kind, obj, plugin)
     if kind == "simulator":
         return check_simulator(obj, plugin)
+    if kind in EXTENSIONS:
+        return check_extension(kind, obj, plugin)
     if kind == "preset":
         return preset_name(obj, name, plugin)
     if kind == "command":

@@ -7,9 +7,10 @@ Notable features:
 * training: independent flow times for video and actions, per-group inputs by
   ``source`` (clean reference copies at t = 0, noisy futures, IDM conditioning copies),
   one joint pass, then every target's loss on its carrier group; total = Σ λ·L;
-* inference by the policy's mode — ``cached``: the video (and any branch stream) runs
-  once and fills a per-layer KV cache, then only the action expert runs per Euler step;
-  ``joint``: video and actions denoised together; ``two_stage``: video first, then
+* inference by the policy's mode, a registered :class:`~wamkit.core.inference.InferenceMode`
+  (built-ins in :mod:`wamkit.runtime.inference`) — ``cached``: the video (and any branch
+  stream) runs once and fills a per-layer KV cache, then only the action expert runs per Euler
+  step; ``joint``: video and actions denoised together; ``two_stage``: video first, then
   actions from the cache of the denoised video.
 
 Batch (training), shapes per sample:
@@ -27,6 +28,8 @@ import torch
 from torch import nn
 
 from wamkit.core.flow import FlowMatching, SampleNoise
+from wamkit.core.attention import set_backend
+from wamkit.core.inference import InferenceMode
 from wamkit.core.interfaces import BuildContext, ExpertState, FlowTarget, TargetOutput
 from wamkit.core.masks import groups_seen_by, restrict
 from wamkit.core.mot import KVCache, MixtureOfTransformers
@@ -92,6 +95,8 @@ class WorldActionModel(nn.Module):
         self._blocks: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}  # layout key -> (mask, block) (_block)
         self.video_flow = self._flow("video")
         self.action_flow = self._flow("action")
+        self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
+        set_backend(reg.get("attention_backend", m.attention)())  # process-wide: the last model built picks it
 
     def _init_from_declarations(self) -> None:
         """Pretrained video expert (``Backbone.load_pretrained``), then the action expert from it
@@ -304,7 +309,7 @@ class WorldActionModel(nn.Module):
         states = self.mot.forward_cached(states, cache, inf, self._block(inf))
         return self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t)
 
-    def _cached_fns(self):
+    def cached_sampler(self):
         """``(prefill, step)`` of cached sampling: the methods, or their compiled forms once
         :func:`wamkit.runtime.compiled.compile_sampler` set them and one eager replan filled the
         per-geometry memos (a compiled graph only reads them)."""
@@ -328,34 +333,30 @@ class WorldActionModel(nn.Module):
             video = self.as_velocity("video", self.backbone.predict(states["video"], noisy[0]), future, t_video, ref)
         return video, self.as_velocity("action", self.action_expert.predict(states["action"]), actions, t_action)
 
+    def inference_mode(self) -> InferenceMode:
+        """The registered :class:`~wamkit.core.inference.InferenceMode` the mask policy names
+        (``plan()`` checked the name)."""
+        return self._inference_mode
+
+    @staticmethod
+    def noise(shape: tuple[int, ...], generator: torch.Generator | SampleNoise | None) -> torch.Tensor:
+        """``[B, ...]`` standard normal; a :class:`SampleNoise` draws each sample from its own stream
+        (so a sample's draw does not depend on what else is in the batch)."""
+        return _normal(shape, generator)
+
     @torch.no_grad()
     def sample_actions(self, ref: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor, steps: int = 10,
                        generator: torch.Generator | SampleNoise | None = None,
                        noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]``;
-        with a :class:`SampleNoise` each sample's noise comes from its own stream, so a sample's
-        chunk does not depend on what else is in the batch."""
+        """Denoise an action chunk ``[B, Ha, A]`` from the reference latents ``[B, C, Tr, h, w]`` in
+        the policy's inference mode (:meth:`inference_mode`); with a :class:`SampleNoise` each
+        sample's noise comes from its own stream, so a sample's chunk does not depend on what else
+        is in the batch."""
         geom = self.asm.geometry
-        b = ref.shape[0]
         ctx = self.context(text, proprio)
-        shape = (b, geom.action_horizon, geom.action_dim)
+        shape = (ref.shape[0], geom.action_horizon, geom.action_dim)
         x = noise if noise is not None else _normal(shape, generator).to(ref.device, ref.dtype)
-        mode = self.asm.policy.inference()
-        if mode == "cached":
-            prefill, step = self._cached_fns()
-            cache, text_cache = prefill(ref, ctx), self.action_expert.context_cache(ctx)
-            return self.action_flow.sample(lambda a, t: step(a, t, ctx, cache, text_cache), x, steps)
-        fshape = (b, ref.shape[1], geom.future_frames, *ref.shape[3:])
-        video = _normal(fshape, generator).to(ref.device, ref.dtype)
-        if mode == "joint":
-            return self._sample_joint(ref, video, x, ctx, steps)[1]
-        if mode == "two_stage":
-            stage1 = self.world_layout()
-            video = self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, stage1), video, steps)
-            cache, text_cache = self.prefill(ref, ctx, future=video), {}
-            return self.action_flow.sample(
-                lambda a, t: self.action_velocity_cached(a, t, ctx, cache, text_cache), x, steps)
-        raise ValueError(f"unknown inference mode {mode!r} of mask policy {self.asm.policy.name!r}")
+        return self.inference_mode().sample(self, ref, ctx, x, steps, generator)
 
     def world_layout(self) -> TokenLayout:
         """The noisy future-video group and the groups it reads under the mask: what imagines
@@ -390,19 +391,21 @@ class WorldActionModel(nn.Module):
         video = video.to(ref.device, ref.dtype)
         if mode == "world":
             layout = self.world_layout()
-            return self.video_flow.sample(lambda v, t: self._video_only(ref, v, t, ctx, layout), video, steps), None
+            return self.video_flow.sample(lambda v, t: self.video_velocity(ref, v, t, ctx, layout), video, steps), None
         if mode == "joint":
             x = torch.randn((b, geom.action_horizon, geom.action_dim), generator=generator).to(ref.device, ref.dtype)
-            return self._sample_joint(ref, video, x, ctx, steps)
+            return self.sample_joint(ref, video, x, ctx, steps)
         raise ValueError(f"unknown imagination mode {mode!r} (allowed: world, joint)")
 
-    def _video_only(self, ref, video, t, ctx, layout):
+    def video_velocity(self, ref, video, t, ctx, layout):
+        """Velocity ``[B, C, Tf, h, w]`` of the noisy future video over ``layout`` (no action tokens)."""
         states = {"video": self.backbone.embed(self._video_inputs(layout, ref, video, t), ctx)}
         states, _ = self.mot.forward(states, layout, self._block(layout))
         raw = self.backbone.predict(states["video"], [g.name for g in layout if g.noisy][0])
         return self.as_velocity("video", raw, video, t, ref)
 
-    def _sample_joint(self, ref, video, actions, ctx, steps):
+    def sample_joint(self, ref, video, actions, ctx, steps):
+        """Video ``[B, C, Tf, h, w]`` and actions ``[B, Ha, A]`` denoised together on the action flow's grid."""
         grid = self.action_flow.sigmas(steps).tolist()
         for i in range(steps):
             t = torch.full((ref.shape[0],), grid[i] * self.action_flow.T, device=ref.device)

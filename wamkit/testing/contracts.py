@@ -24,10 +24,13 @@ from torch import nn
 from wamkit.core.config.dims import SIZES, ModelDims
 from wamkit.core.interfaces import BuildContext, Component, Geometry
 from wamkit.core.masks import check_inference_closed, check_mask
+from wamkit.core.plan import build_mask
 from wamkit.core.registry import Registry
 from wamkit.core.tokens import TokenLayout
 from wamkit.testing.failures import ContractError, fail as _fail  # noqa: F401  (ContractError: re-exported)
 from wamkit.testing.in_model import check_in_model, check_signatures
+from wamkit.testing.extension_contracts import (ATTENTION_BACKEND_CHECKS, INFERENCE_MODE_CHECKS,
+                                                MASK_PATTERN_CHECKS)
 from wamkit.testing.sim_contracts import SIMULATOR_CHECKS
 
 
@@ -153,7 +156,7 @@ def check_mask_boolean_nonempty(cls, env):
     """The mask is boolean [S, S] and every query row sees at least one key."""
     policy, layout = _policy_layout(cls, env)
     try:
-        check_mask(policy.mask(layout), layout, where=f"mask policy {cls.name!r}")
+        check_mask(build_mask(policy.all_rules(), layout, env.registry), layout, where=f"mask policy {cls.name!r}")
     except ValueError as exc:
         _fail(cls, str(exc))
 
@@ -170,15 +173,17 @@ def check_mask_trunk_groups(cls, env):
 
 
 def check_mask_inference_closed(cls, env):
-    """Cached and two-stage inference: tokens present at inference never attend to
-    tokens that exist only in training (else the cache would differ from the joint pass)."""
+    """The policy names a registered inference mode; under a ``closed`` one (cached, two-stage),
+    tokens present at inference never attend to tokens that exist only in training (else the
+    cache would differ from the joint pass)."""
     policy, layout = _policy_layout(cls, env)
     mode = policy.inference()
-    if mode not in ("cached", "joint", "two_stage"):
-        _fail(cls, f"inference() returned {mode!r} (allowed: cached, joint, two_stage)")
-    if mode != "joint":
+    modes = env.registry.names("inference_mode")
+    if mode not in modes:
+        _fail(cls, f"inference() returned {mode!r} (registered inference modes: {', '.join(modes)})")
+    if env.registry.get("inference_mode", mode).closed:
         try:
-            check_inference_closed(policy.mask(layout), layout)
+            check_inference_closed(build_mask(policy.all_rules(), layout, env.registry), layout)
         except ValueError as exc:
             _fail(cls, str(exc))
 
@@ -474,5 +479,8 @@ CHECKS: dict[str, list[Check]] = {
     "teacher": _COMMON + _MODULE + [check_frozen, check_teacher_outputs, check_teacher_declares_outputs] + _RUN,
     "field_producer": _COMMON + [check_field_producer_fields] + _RUN,
     "simulator": [check_unique_name, *SIMULATOR_CHECKS],
+    "mask_pattern": [check_unique_name, *MASK_PATTERN_CHECKS],
+    "inference_mode": [check_unique_name, *INFERENCE_MODE_CHECKS],
+    "attention_backend": [check_unique_name, *ATTENTION_BACKEND_CHECKS],
 }
 """Checks per component kind."""

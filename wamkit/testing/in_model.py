@@ -16,7 +16,8 @@ the result):
 3. ``losses()`` → ``backward()``: finite, every trainable parameter gets a non-zero gradient;
 4. ``sample_actions()`` in the policy's inference mode: right shape, finite, the same under
    one seed; ``sample_video()`` (``world``, or ``joint`` for joint policies);
-5. for cached and two-stage policies, the cached action velocity equals the full masked pass.
+5. for cached and two-stage modes (and their subclasses), the cached action velocity equals the
+   full masked pass.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from wamkit.core.component import Component
 from wamkit.core.config.presets import compose, validate
 from wamkit.core.config.schema import POOLS, SLOTS
 from wamkit.core.errors import ConfigError
+from wamkit.runtime.inference import CachedMode, TwoStageMode
 from wamkit.testing.failures import fail as _fail
 
 TINY_SETS = ("model.size=tiny", "model.backbone.init=random", "model.action_expert.init=random",
@@ -93,6 +95,9 @@ def check_signatures(cls, env):
 def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
     """``(label, raw config mapping)`` of every composition ``cls`` is run in."""
     reg = env.registry
+    if cls.kind == "attention_backend":  # no config of its own: the model's kernel
+        return [("fast-wam with it as model.attention",
+                 compose("fast-wam", sets=(*TINY_SETS, f"model.attention={cls.name}"), reg=reg))]
     comp = env.config(cls).model_dump(mode="json")
     out = []
     for base in BASES.get(cls.kind, ()):
@@ -257,16 +262,17 @@ def _exercise(config: Any, p: Any, env) -> str:
 
     a1, a2 = sample(), sample()
     mode = p.policy.inference()
+    impl = model.inference_mode()
     if a1.shape != (env.batch_size, g.action_horizon, g.action_dim) or not torch.isfinite(a1).all():
         raise AssertionError(f"sample_actions() ({mode}): shape {tuple(a1.shape)} or non-finite")
     if not torch.equal(a1, a2):
         raise AssertionError(f"sample_actions() ({mode}): differs under one seed")
     video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=2,
                                   generator=torch.Generator().manual_seed(7),
-                                  mode="joint" if mode == "joint" else "world")
+                                  mode="world" if impl.closed else "joint")
     if video.shape != fut.shape or not torch.isfinite(video).all():
         raise AssertionError(f"sample_video(): shape {tuple(video.shape)} != future latents {tuple(fut.shape)}")
-    if mode in ("cached", "two_stage"):
+    if isinstance(impl, (CachedMode, TwoStageMode)):  # and their subclasses: the cache is exact
         gap = _cached_gap(model, ref, fut, batch)
         if gap > 1e-5:
             raise AssertionError(f"the cached action velocity differs from the full masked pass by {gap:.2e} ({mode})")
@@ -281,7 +287,7 @@ def _cached_gap(model, ref, fut, batch) -> float:
     acts = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(3))
     b = ref.shape[0]
     t_a = torch.linspace(100.0, 900.0, b)
-    if model.asm.policy.inference() == "two_stage":
+    if isinstance(model.inference_mode(), TwoStageMode):
         cached = model.action_velocity_cached(acts, t_a, ctx, model.prefill(ref, ctx, future=fut))
         full = model.velocities_full(ref, fut, torch.zeros(b), acts, t_a, ctx, layout=model.inference_layout())[1]
     else:

@@ -110,9 +110,10 @@ def resolve(preset: str | None = None, configs: Iterable[str | Path] = (), sets:
 def validate(data: Mapping[str, Any], reg: Registry | None = None) -> BaseModel:
     from wamkit.core.config.schema import build_schema
 
+    reg = reg or live_registry()
     schema = build_schema(reg)
-    try:
-        return schema.model_validate(dict(data))
+    try:  # validators that read the registry (mask pattern names) get the one validating
+        return schema.model_validate(dict(data), context={"registry": reg})
     except ValidationError as exc:
         raise ConfigError(format_errors(exc, schema, data)) from None
 

@@ -114,6 +114,10 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
             "this model (e.g. a `video-pretrain` run), or a Fast-WAM checkpoint (.safetensors file or shard folder, "
             "official or lerobot `fastwam` key layout: both experts and the proprio encoder; its flow targets "
             "must predict velocity); loaded strictly by `wamkit train`, not on resume."))),
+        attention=(Literal[tuple(reg.names("attention_backend"))] if reg.names("attention_backend") else str, Field(
+            default="sdpa", description=(
+                "The attention kernel, a registered attention backend (registered: "
+                + (", ".join(reg.names("attention_backend")) or "none") + "); set process-wide when the model is built."))),
         **slots,
     )
 

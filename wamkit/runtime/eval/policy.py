@@ -70,7 +70,7 @@ class WamPolicy:
 
             if why := compiled.compiler_problem(self.device.type):
                 raise PolicyError(f"compile=True, but {why}")
-            if self.model.asm.policy.inference() == "cached":
+            if self.model.inference_mode().cached_sampler:
                 compiled.compile_sampler(self.model, self.device.type)
             else:  # joint / two-stage sampling: the transformer blocks
                 compiled.compile_regions(self.model, self.device.type)

@@ -1,5 +1,7 @@
-"""A third-party-style plugin: a `future-proprio` target, a preset that uses it, a CLI verb and a
-simulator (`point-reach`, :mod:`wamkit_testplugin.sim`).
+"""A third-party-style plugin: a `future-proprio` target, a preset that uses it, a CLI verb, a
+simulator (`point-reach`, :mod:`wamkit_testplugin.sim`) and one of each extension kind — a mask
+pattern, an inference mode with a mask policy that names it, an attention backend
+(:mod:`wamkit_testplugin.kernels`).
 
 Written only against wamkit's public plugin API (:mod:`wamkit.api`); wamkit's tests install it and expect it to show up in
 ``wamkit plugins``, validate in a preset and pass the contract suite.
@@ -59,6 +61,10 @@ class FutureProprio(PredictionTarget):
 @hookimpl
 def register_targets(register):
     register(FutureProprio)
+
+
+from wamkit_testplugin.kernels import (register_attention_backends, register_inference_modes,  # noqa: E402,F401
+                                       register_mask_patterns, register_mask_policies)
 
 
 @hookimpl
