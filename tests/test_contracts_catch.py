@@ -16,7 +16,7 @@ from wamkit.components.mtwam.branch import DualStreamBranch
 from wamkit.components.mtwam.streams import MotionTarget
 from wamkit.components.targets import ActionFlowTarget
 from wamkit.components.teachers.classic import LKTracker
-from wamkit.core.interfaces import ComponentConfig, LatentCodec
+from wamkit.core.interfaces import ComponentConfig, LatentCodec, MaskPolicyConfig
 from wamkit.core.registry import load_registry
 from wamkit.testing import ContractEnv, ContractError, contract_cases
 
@@ -26,9 +26,8 @@ class LeakyMask(UncondMask):
 
     name = "leaky"
 
-    class Config(ComponentConfig):
+    class Config(MaskPolicyConfig):
         type: Literal["leaky"] = Field(default="leaky", description="broken on purpose")
-        extra_rules: list[str] = Field(default_factory=list, description="unused")
 
     rules = ("ref -> ref, video", "video -> ref, video")
 

@@ -281,7 +281,7 @@ def test_trainer_compiles_every_block_and_the_policy_compiles_its_sampler_withou
     if compiled.compiler_problem("cpu"):
         pytest.skip(compiled.compiler_problem("cpu"))
     policy, eager = WamPolicy(run, compile=True), WamPolicy(run)
-    assert hasattr(policy.model, "_compiled_sampler") and not hasattr(eager.model, "_compiled_sampler")
+    assert policy.model._compiled_sampler is not None and eager.model._compiled_sampler is None
     obs = _first(21)
     gen = lambda: [torch.Generator().manual_seed(3)]  # noqa: E731
     want = eager.plan_many([obs], gen())[0]

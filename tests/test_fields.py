@@ -11,7 +11,7 @@ import torch
 from model_helpers import run_overlay
 from pydantic import Field
 
-from wamkit.api import ComponentConfig, ConfigError, PredictionTarget, TargetOutput, hookimpl
+from wamkit.api import ComponentConfig, ConfigError, PredictionTarget, TargetConfig, TargetOutput, hookimpl
 from wamkit.core.config.presets import resolve
 from wamkit.core.plan import DATA_FIELDS, MODEL_FIELDS, geometry, plan
 from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
@@ -74,7 +74,7 @@ def test_declared_core_fields_are_what_a_batch_holds(tmp_path, dataset, temp_plu
         name = "spy"
         carrier = "action"
 
-        class Config(ComponentConfig):
+        class Config(TargetConfig):
             type: Literal["spy"] = Field(default="spy", description="spy")
 
         def head(self):

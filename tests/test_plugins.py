@@ -203,7 +203,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from wamkit.api import ComponentConfig, PredictionTarget, TargetOutput, hookimpl
+from wamkit.api import ComponentConfig, PredictionTarget, TargetConfig, TargetOutput, hookimpl
 
 
 class Boom(PredictionTarget):
@@ -212,7 +212,7 @@ class Boom(PredictionTarget):
     name = "boom"
     carrier = "action"
 
-    class Config(ComponentConfig):
+    class Config(TargetConfig):
         type: Literal["boom"] = Field(default="boom", description="fails")
 
     def head(self):

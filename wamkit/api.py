@@ -10,7 +10,9 @@ What is here keeps its name and meaning across releases; everything else in the 
   :class:`ActionExpert`, :class:`Branch`, :class:`PredictionTarget`, :class:`MaskPolicy`,
   :class:`LatentCodec`, :class:`TextEncoder`, :class:`Teacher`, :class:`FieldProducer`, with :class:`ComponentConfig`,
   :class:`BuildContext`, :class:`Geometry`, :class:`CodecGeometry`, :class:`TargetOutput`,
-  :class:`ExpertState` (what an expert's ``embed`` returns), :class:`ModelDims`; the protocols
+  :class:`ExpertState` (what an expert's ``embed`` returns), :class:`ModelDims`; the config bases
+  the registry requires: :class:`TargetConfig` (``weight``) / :class:`TaughtTargetConfig` (``+
+  teacher``) for targets, :class:`MaskPolicyConfig` (``extra_rules``) for mask policies; the protocols
   the core runs a component by: :class:`FlowTarget` / :class:`FlowConfig` (a flow-matching
   target), :class:`FittedCodec` / :class:`FittedCodecConfig` / :class:`FitRecipe` (a codec
   trained on the data first);
@@ -49,7 +51,8 @@ from wamkit.core.hookspecs import hookimpl, hookspec
 from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, Component,
                                     ComponentConfig, ExpertState, FieldProducer, FitRecipe, FittedCodec,
                                     FittedCodecConfig, FlowConfig, FlowTarget, Geometry, LatentCodec, MaskPolicy,
-                                    PredictionTarget, TargetOutput, Teacher, TextEncoder)
+                                    MaskPolicyConfig, PredictionTarget, TargetConfig, TargetOutput, TaughtTargetConfig,
+                                    Teacher, TextEncoder)
 from wamkit.core.inference import InferenceMode
 from wamkit.core.masks import MaskPattern, MaskRule, MaskRuleError, frame_ids, parse_rules
 from wamkit.core.plan import Plan, build_mask, plan
@@ -66,5 +69,5 @@ __all__ = [
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
     "registry", "video_group", "Simulator", "SimEnv", "FrameClock", "ExpertState", "FlowTarget", "FlowConfig",
-    "FittedCodec", "FittedCodecConfig", "FitRecipe", "MaskPattern", "frame_ids", "InferenceMode", "AttentionBackend",
+    "FittedCodec", "FittedCodecConfig", "FitRecipe", "MaskPattern", "frame_ids", "TargetConfig", "TaughtTargetConfig", "MaskPolicyConfig", "InferenceMode", "AttentionBackend",
     ]

@@ -15,19 +15,15 @@ import torch
 from pydantic import Field, ValidationInfo, field_validator
 
 from wamkit.core.hookspecs import hookimpl
-from wamkit.core.interfaces import ComponentConfig, Geometry, MaskPolicy
+from wamkit.core.interfaces import Geometry, MaskPolicy, MaskPolicyConfig
 from wamkit.core.masks import MaskPattern, MaskRuleError, frame_ids, parse_rules
 from wamkit.core.registry import registry
 from wamkit.core.tokens import TokenGroup
 
 
-class RulesConfig(ComponentConfig):
-    """The config base of a mask policy: ``extra_rules`` applied after the policy's and the targets'."""
-
-    extra_rules: list[str] = Field(
-        default_factory=list,
-        description="Rules applied after the policy's and the targets' own, e.g. 'action -> feature: full'.",
-    )
+class RulesConfig(MaskPolicyConfig):
+    """The config base of a mask policy: ``extra_rules`` applied after the policy's and the targets',
+    parsed and their pattern names checked against the registry that validates the config."""
 
     @field_validator("extra_rules")
     @classmethod

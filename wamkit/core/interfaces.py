@@ -32,6 +32,16 @@ from wamkit.core.tokens import TokenGroup, TokenLayout
 # --------------------------------------------------------------------------- masks
 
 
+class MaskPolicyConfig(ComponentConfig):
+    """The config base of every mask policy (the registry refuses another): rules applied after the
+    policy's and the targets' own (``wamkit.api.RulesConfig`` also checks their pattern names)."""
+
+    extra_rules: list[str] = Field(
+        default_factory=list,
+        description="Rules applied after the policy's and the targets' own, e.g. 'action -> feature: full'.",
+    )
+
+
 class MaskPolicy(Component):
     """Who may attend to whom, as block rules over named token groups.
 
@@ -56,7 +66,7 @@ class MaskPolicy(Component):
 
     def all_rules(self, target_rules: tuple[str, ...] = ()) -> list[str]:
         """Policy rules, then target rules, then the config's ``extra_rules``."""
-        return [*self.rules, *target_rules, *getattr(self.config, "extra_rules", ())]
+        return [*self.rules, *target_rules, *self.config.extra_rules]
 
     def cond_noise_prob(self) -> float:
         """Probability per sample that a clean conditioning copy of the future video
@@ -138,9 +148,10 @@ class Backbone(Expert, Component):
 
     @classmethod
     def patch_of(cls, config: ComponentConfig) -> tuple[int, int, int]:
-        """Patch size (frames, rows, cols) under ``config``: one token per patch. Geometry
-        is computed from this, before any weights exist."""
-        return tuple(getattr(config, "patch", cls.patch))
+        """Patch size (frames, rows, cols) under ``config``: one token per patch (default: the
+        class's ``patch``; a backbone whose config sets it overrides this). Geometry is computed
+        from this, before any weights exist."""
+        return tuple(cls.patch)
 
     @classmethod
     def pretrained_prediction(cls, config: ComponentConfig) -> str | None:
@@ -251,6 +262,18 @@ class TargetOutput:
     metrics: Mapping[str, float] = field(default_factory=dict)
 
 
+class TargetConfig(ComponentConfig):
+    """The config base of every prediction target (the registry refuses another): its loss weight."""
+
+    weight: float = Field(default=1.0, ge=0, description="λ of this loss in the total loss.")
+
+
+class TaughtTargetConfig(TargetConfig):
+    """The config base of a target fed by a teacher (its :meth:`PredictionTarget.from_teacher`)."""
+
+    teacher: str = Field(description="Key of the teacher under `model.teachers` that produces the targets.")
+
+
 class PredictionTarget(Component):
     """One training objective: what is predicted, from which tokens, against what.
 
@@ -265,8 +288,9 @@ class PredictionTarget(Component):
       config where nothing produces one of them (the model, the data pipeline, a target's
       ``produces``, or a field producer under ``data.fields``).
     * ``produces``: batch keys it makes itself from its teacher's outputs (:meth:`from_teacher`).
-    * ``config.weight``: λ in the total loss.
-    * ``config.teacher`` (optional): a teacher config that produces its targets.
+    * ``config``: a :class:`TargetConfig` (``weight``: λ in the total loss); a
+      :class:`TaughtTargetConfig` adds ``teacher``, the key of the teacher that produces its
+      targets (:attr:`teacher_key`).
 
     Contract: :meth:`loss` is a finite scalar, deterministic for fixed inputs, with
     gradients to the prediction.
@@ -283,8 +307,14 @@ class PredictionTarget(Component):
 
     @property
     def weight(self) -> float:
-        """λ of this target's loss in the total loss (``config.weight``, 1 without one)."""
-        return float(getattr(self.config, "weight", 1.0))
+        """λ of this target's loss in the total loss (``config.weight``)."""
+        return float(self.config.weight)
+
+    @property
+    def teacher_key(self) -> str | None:
+        """The ``model.teachers`` key that feeds this target (a :class:`TaughtTargetConfig`'s
+        ``teacher``), None for a target without a teacher."""
+        return self.config.teacher if isinstance(self.config, TaughtTargetConfig) else None
 
     def groups(self, geom: Geometry, dims: ModelDims) -> list[TokenGroup]:
         """Token groups this target adds (default: none)."""
@@ -322,7 +352,7 @@ class PredictionTarget(Component):
         :meth:`expected` (checked before training starts)."""
         from wamkit.core.errors import ConfigError
 
-        teacher = getattr(self.config, "teacher", None)
+        teacher = self.teacher_key
         for key, want in self.expected().items():
             got = tuple(outputs.get(key, ()))
             if got != want:
@@ -339,10 +369,8 @@ class PredictionTarget(Component):
         raise NotImplementedError(f"target {self.name!r} names a teacher but does not implement from_teacher()")
 
 
-class FlowConfig(ComponentConfig):
+class FlowConfig(TargetConfig):
     """What every flow target's config holds (a subclass adds ``type`` and may narrow ``predict``)."""
-
-    weight: float = Field(default=1.0, ge=0, description="λ of this loss in the total loss.")
     predict: Literal["velocity", "x0", "residual"] = Field(default="velocity", description=(
         "What the carrier's head outputs: `velocity` ε − x0, `x0` the clean sample, or `residual` the clean "
         "sample minus the reference (video); converted to a velocity for the loss and the sampler."))

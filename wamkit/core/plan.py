@@ -233,7 +233,7 @@ def check_fields(config: Any, targets: dict[str, PredictionTarget], producers: d
                 problems.append(f"data.fields.{name}: produces {f!r}, which {made[f]} already produces")
             made.setdefault(f, f"data.fields.{name}")
     for name, t in targets.items():
-        if getattr(t.config, "teacher", None):
+        if t.teacher_key:
             for f in t.produces:
                 made.setdefault(f, f"model.targets.{name}")
     for name, t in targets.items():
@@ -352,8 +352,8 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
                                g.inference, span)
             groups.append(g)
         rules += t.rules()
-    for name, tcfg in config.model.targets.items():
-        teacher = getattr(tcfg, "teacher", None)
+    for name in config.model.targets:
+        teacher = targets[name].teacher_key
         if isinstance(teacher, str) and teacher not in config.model.teachers:
             problems.append(f"model.targets.{name}.teacher: {teacher!r} is not a key of model.teachers "
                             f"(have: {', '.join(config.model.teachers) or 'none'})")

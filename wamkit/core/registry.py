@@ -26,7 +26,7 @@ from wamkit.core import hookspecs
 from wamkit.core.attention import AttentionBackend
 from wamkit.core.errors import PluginError, UnknownComponent
 from wamkit.core.interfaces import (KINDS, Component, ComponentConfig, FittedCodec, FittedCodecConfig, FlowConfig,
-                                    FlowTarget)
+                                    FlowTarget, MaskPolicyConfig, TargetConfig)
 from wamkit.core.inference import InferenceMode
 from wamkit.core.io import load_yaml
 from wamkit.core.masks import MaskPattern
@@ -171,6 +171,10 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
     for protocol, base in ((FlowTarget, FlowConfig), (FittedCodec, FittedCodecConfig)):
         if issubclass(cls, protocol) and not issubclass(config, base):  # the core reads its fields
             raise PluginError(f"{where} is a {protocol.__name__}, so its Config must derive from "
+                              f"wamkit.api.{base.__name__}")
+    for k, base in (("target", TargetConfig), ("mask_policy", MaskPolicyConfig)):
+        if kind == k and not issubclass(config, base):  # the core reads its fields
+            raise PluginError(f"{where}: a {kind.replace('_', ' ')}'s Config must derive from "
                               f"wamkit.api.{base.__name__}")
     return name
 

@@ -96,5 +96,4 @@ def uncompile(model: nn.Module) -> None:
     """Back to eager for every region of ``model``."""
     for m in regions(model):
         m._compiled_call_impl = None
-    if hasattr(model, "_compiled_sampler"):
-        del model._compiled_sampler
+    model._compiled_sampler = None

@@ -95,6 +95,8 @@ class WorldActionModel(nn.Module):
         self._blocks: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}  # layout key -> (mask, block) (_block)
         self.video_flow = self._flow("video")
         self.action_flow = self._flow("action")
+        self._compiled_sampler = None  # (prefill, step) compiled by wamkit.runtime.compiled.compile_sampler
+        self._sampler_warm = False  # one eager replan has filled the per-geometry memos
         self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
         set_backend(reg.get("attention_backend", m.attention)())  # process-wide: the last model built picks it
 
@@ -313,8 +315,8 @@ class WorldActionModel(nn.Module):
         """``(prefill, step)`` of cached sampling: the methods, or their compiled forms once
         :func:`wamkit.runtime.compiled.compile_sampler` set them and one eager replan filled the
         per-geometry memos (a compiled graph only reads them)."""
-        fns = getattr(self, "_compiled_sampler", None)
-        if fns is None or not getattr(self, "_sampler_warm", False):
+        fns = self._compiled_sampler
+        if fns is None or not self._sampler_warm:
             self._sampler_warm = True  # after this eager replan, the memos hold this geometry
             return self.prefill, self.action_velocity_cached
         return fns

@@ -88,6 +88,10 @@ class WanVideoDiT(Backbone):
     def pretrained_prediction(cls, config: Config) -> str | None:
         return "velocity" if config.checkpoint else None
 
+    @classmethod
+    def patch_of(cls, config: Config) -> tuple[int, int, int]:
+        return tuple(config.patch)
+
     def tail_blocks(self, start: int) -> list[nn.Module]:
         return [copy.deepcopy(self.blocks[i]) for i in range(start, self.num_layers)]
 

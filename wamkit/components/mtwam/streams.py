@@ -25,16 +25,15 @@ from wamkit.components.mtwam.branch import DualStreamBranch
 from wamkit.components.mtwam.heads import MaskTokenHead, per_pair_mean
 from wamkit.core.config.dims import ModelDims
 from wamkit.core.hookspecs import hookimpl
-from wamkit.core.interfaces import BuildContext, ComponentConfig, Geometry, PredictionTarget, TargetOutput
+from wamkit.core.interfaces import BuildContext, ComponentConfig, Geometry, PredictionTarget, TargetOutput, TaughtTargetConfig
 from wamkit.core.tokens import TokenGroup
 
 
-class StreamConfig(ComponentConfig):
+class StreamConfig(TaughtTargetConfig):
     """Fields every stream target has: λ, its teacher, the target grid, whether actions read the
     stream, and the mask-token head's size."""
 
     weight: float = Field(default=0.5, ge=0, description="λ of this loss in the total loss.")
-    teacher: str = Field(description="Name of the teacher under `model.teachers` that produces the targets.")
     grid: tuple[int, int] = Field(default=(8, 8), description="Target grid (gh, gw) per camera; must match the teacher's.")
     action_reads: bool = Field(default=False, description="Action queries attend to this stream (then it is cached "
                                                           "at inference).")

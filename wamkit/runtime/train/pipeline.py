@@ -127,7 +127,7 @@ class FrozenEncoders:
         ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         if m.latent_codec is None or m.text_encoder is None:
             raise ValueError("model.latent_codec and model.text_encoder are needed to encode observations and prompts")
-        if not getattr(plan, "encoders_checked", False):
+        if not plan.encoders_checked:
             check_encoders(config, reg)
         self.codec = reg.get("latent_codec", m.latent_codec.type).build(m.latent_codec, ctx).freeze().to(device)
         built = (self.codec.channels, self.codec.spatial_factor, self.codec.temporal_factor)
@@ -186,7 +186,7 @@ class BatchEncoder(FrozenEncoders):
         self._view_keys: dict[Any, dict[str, str]] = {}
 
         for name, target in plan.targets.items():
-            teacher = getattr(target.config, "teacher", None)
+            teacher = target.teacher_key
             if teacher is not None:
                 target.check_teacher(name, self.teachers[teacher].outputs)
                 self.targets[name] = (target, teacher)

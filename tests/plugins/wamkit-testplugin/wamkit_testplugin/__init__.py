@@ -16,8 +16,8 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from wamkit.api import (EXIT_OK, BuildContext, Command, ComponentConfig, PredictionTarget, TargetOutput, add_config_args,
-                        config_from_args, hookimpl)
+from wamkit.api import (EXIT_OK, BuildContext, Command, ComponentConfig, PredictionTarget, TargetConfig, TargetOutput,
+                        add_config_args, config_from_args, hookimpl)
 
 
 class FutureProprio(PredictionTarget):
@@ -27,7 +27,7 @@ class FutureProprio(PredictionTarget):
     carrier = "action"
     requires = ("proprio.future", "proprio.future_valid")
 
-    class Config(ComponentConfig):
+    class Config(TargetConfig):
         type: Literal["future-proprio"] = Field(default="future-proprio", description="Future proprio state target.")
         weight: float = Field(default=0.1, ge=0, description="λ of this loss in the total loss.")
 
