@@ -15,6 +15,7 @@ from wamkit.components.models.action_dit import ActionDiT
 from wamkit.components.mtwam.branch import DualStreamBranch
 from wamkit.components.mtwam.streams import MotionTarget
 from wamkit.components.targets import ActionFlowTarget
+from wamkit_testplugin import FutureProprio
 from wamkit.components.teachers.classic import LKTracker
 from wamkit.core.interfaces import ComponentConfig, LatentCodec, MaskPolicyConfig
 from wamkit.core.registry import load_registry
@@ -43,6 +44,35 @@ class NoisyLoss(ActionFlowTarget):
     def loss(self, prediction, batch):
         out = super().loss(prediction.detach(), batch)
         return type(out)(out.loss + (time.perf_counter_ns() % 997 + 1) * 1e-3, out.metrics)
+
+
+class KeepdimProprio(FutureProprio):
+    """Predicts ``[B, 1, P]`` (a keepdim mean), which its loss silently broadcasts against the
+    ``[B, P]`` target into ``[B, B, P]``: it trains, on the wrong comparisons."""
+
+    name = "keepdim-proprio"
+
+    class Config(FutureProprio.Config.__base__):
+        type: Literal["keepdim-proprio"] = Field(default="keepdim-proprio", description="broken on purpose")
+        weight: float = Field(default=0.1, ge=0, description="λ")
+
+    def predict(self, carrier_out):
+        return self._head(carrier_out.mean(dim=1, keepdim=True))
+
+
+class CountingLoss(ActionFlowTarget):
+    """Its loss drifts with the number of calls (hidden state), the same on every fresh instance."""
+
+    name = "counting-loss"
+    calls = 0
+
+    class Config(ActionFlowTarget.Config.__base__):
+        type: Literal["counting-loss"] = Field(default="counting-loss", description="broken on purpose")
+
+    def loss(self, prediction, batch):
+        self.calls += 1
+        out = super().loss(prediction, batch)
+        return type(out)(out.loss * (1 + 1e-3 * self.calls), out.metrics)
 
 
 class UndeclaredCodec(SpaceToDepth):
@@ -162,6 +192,8 @@ class BrokenPlugin:
     def register_targets(register):
         register(NoisyLoss)
         register(OverpromisingMotion)
+        register(KeepdimProprio)
+        register(CountingLoss)
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +226,15 @@ def test_broken_target_is_caught(broken_registry):
     failed = _failures(broken_registry, NoisyLoss)
     assert "differs between two runs" in failed["check_target_loss_deterministic"]
     assert "loss does not require grad" in failed["check_target_gradients"]
+
+
+def test_a_prediction_that_broadcasts_and_a_loss_with_hidden_state_are_caught(broken_registry):
+    failed = _failures(broken_registry, KeepdimProprio)
+    assert "loss(): sub((2, 1, 4) and (2, 4)) stretches the prediction to (2, 2, 4); predict() gave (2, 1, 4)" in \
+        failed["check_target_no_broadcast"]
+    failed = _failures(broken_registry, CountingLoss)
+    assert set(failed) == {"check_target_loss_deterministic"}
+    assert "differs between two calls with the same inputs" in failed["check_target_loss_deterministic"]
 
 
 def test_codec_whose_declaration_lies_is_caught(broken_registry):
@@ -264,7 +305,7 @@ def test_expected_failed_checks_in_a_pytest_run(pytester):
     ''')
     pytester.syspathinsert(str(__import__("pathlib").Path(__file__).parent))
     result = pytester.runpytest("-q", "-p", "no:cacheprovider")
-    result.assert_outcomes(passed=5 + 9, failed=3, xfailed=2)
+    result.assert_outcomes(passed=5 + 10, failed=3, xfailed=2)
     result.stdout.fnmatch_lines(["*test_mask*mask_policy:leaky-check_mask_boolean_nonempty*"])
 
 

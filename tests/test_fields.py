@@ -42,6 +42,36 @@ def test_a_target_whose_fields_nothing_produces_fails_at_check(tmp_path, dataset
         "producer under data.fields; registered: future-state)"]
 
 
+def test_a_producer_of_another_shape_than_the_target_needs_fails_at_check(tmp_path, dataset, temp_plugin):
+    """The producer declares the state at 8 points per window, the target reads one state of
+    proprio_dim: ``plan()`` (so ``wamkit check``) names both paths before anything trains."""
+    from wamkit.components.fields import FutureState
+
+    class EightPoints(FutureState):
+        name = "eight-points"
+
+        class Config(FutureState.Config):
+            type: Literal["eight-points"] = Field(default="eight-points", description="8 states per window")
+
+        def fields(self):
+            return {**super().fields(), self.config.field: (8, self.ctx.geometry.proprio_dim)}
+
+    class Plugin:
+        @staticmethod
+        @hookimpl
+        def register_field_producers(register):
+            register(EightPoints)
+
+    temp_plugin(Plugin)
+    overlay = run_overlay(tmp_path, dataset, PROPRIO, steps=2, batch_size=2)
+    cfg = resolve("fast-wam", [overlay], ["data.fields.proprio.type=eight-points"])
+    with pytest.raises(ConfigError) as err:
+        plan(cfg, encoders=False)
+    d = cfg.data.proprio_dim
+    assert err.value.lines == [f"model.targets.proprio: needs 'proprio.future' of shape ({d},) per sample, "
+                               f"data.fields.proprio produces (8, {d})"]
+
+
 def test_future_state_reads_the_state_after_the_chunk(tmp_path, dataset):
     cfg = _cfg(tmp_path, dataset)
     ds, _ = open_dataset(cfg, log=lambda m: None, producers=plan(cfg).producers)

@@ -316,6 +316,13 @@ class PredictionTarget(Component):
         ``teacher``), None for a target without a teacher."""
         return self.config.teacher if isinstance(self.config, TaughtTargetConfig) else None
 
+    def field_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-sample shapes (without B) of the ``requires`` fields this target reads; ``wamkit check``
+        refuses a field producer under ``data.fields`` that declares another shape. Default: the
+        shapes of :meth:`example`'s batch."""
+        _, batch = self.example(1, torch.Generator().manual_seed(0))
+        return {k: tuple(batch[k].shape[1:]) for k in self.requires if k in batch}
+
     def groups(self, geom: Geometry, dims: ModelDims) -> list[TokenGroup]:
         """Token groups this target adds (default: none)."""
         return []

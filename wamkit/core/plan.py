@@ -236,12 +236,17 @@ def check_fields(config: Any, targets: dict[str, PredictionTarget], producers: d
         if t.teacher_key:
             for f in t.produces:
                 made.setdefault(f, f"model.targets.{name}")
+    shapes = {f: (f"data.fields.{name}", tuple(shape)) for name, p in producers.items() for f, shape in p.fields().items()}
     for name, t in targets.items():
+        needs = t.field_shapes() if any(f in shapes for f in t.requires) else {}
         for f in t.requires:
             if f not in made:
                 names = ", ".join((reg or live_registry()).names("field_producer"))
                 problems.append(f"model.targets.{name}: needs batch field {f!r}, which nothing produces (add a field "
                                 f"producer under data.fields; registered: {names})")
+            elif f in shapes and f in needs and tuple(needs[f]) != shapes[f][1]:
+                problems.append(f"model.targets.{name}: needs {f!r} of shape {tuple(needs[f])} per sample, "
+                                f"{shapes[f][0]} produces {shapes[f][1]}")
     if problems:
         raise ConfigError(problems)
     return made

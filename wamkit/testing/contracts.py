@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 import torch
+from torch.overrides import TorchFunctionMode
 import yaml
 from torch import nn
 
@@ -219,11 +220,62 @@ def check_target_loss_scalar(cls, env):
 
 
 def check_target_loss_deterministic(cls, env):
-    """Same seed, same inputs → bit-identical loss."""
-    a = _target_loss(cls, env, env.seed)[4].loss
+    """Same seed, same inputs → bit-identical loss, on a fresh instance and again on the same one
+    (no hidden state or unseeded noise between calls)."""
+    t, _, batch, pred, first = _target_loss(cls, env, env.seed)
+    a = first.loss
     b = _target_loss(cls, env, env.seed)[4].loss
     if not torch.equal(a.detach(), b.detach()):
         _fail(cls, f"loss differs between two runs with the same seed: {float(a.detach())} vs {float(b.detach())}")
+    again = t.loss(pred, batch).loss
+    if not torch.equal(a.detach(), again.detach()):
+        _fail(cls, f"loss differs between two calls with the same inputs: {float(a.detach())} vs "
+                   f"{float(again.detach())}")
+
+
+_ELEMENTWISE = {"add", "sub", "mul", "div", "rsub", "true_divide", "__add__", "__radd__", "__sub__", "__rsub__",
+                "__mul__", "__rmul__", "__truediv__", "__rtruediv__", "pow", "__pow__", "mse_loss", "l1_loss",
+                "smooth_l1_loss", "huber_loss", "binary_cross_entropy", "binary_cross_entropy_with_logits",
+                "where", "lerp", "maximum", "minimum"}
+
+
+class _Broadcasts(TorchFunctionMode):
+    """Records the first elementwise op that stretches a tensor derived from the prediction to more
+    elements than it has (a ``[B, 1, D]`` prediction silently compared with a ``[B, H, D]`` target)."""
+
+    def __init__(self, prediction: torch.Tensor) -> None:
+        super().__init__()
+        self.numel = {id(prediction): prediction.numel()}
+        self.keep = [prediction]  # ids stay unique while the tensors live
+        self.found: str | None = None
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        inputs = [a for a in (*args, *kwargs.values()) if isinstance(a, torch.Tensor)]
+        derived = [a for a in inputs if id(a) in self.numel]
+        if derived and isinstance(out, torch.Tensor):
+            n = max(self.numel[id(a)] for a in derived)
+            name = getattr(func, "__name__", str(func))
+            if self.found is None and name in _ELEMENTWISE and out.numel() > n:
+                shapes = " and ".join(str(tuple(a.shape)) for a in inputs)
+                self.found = f"{name}({shapes}) stretches the prediction to {tuple(out.shape)}"
+            self.numel[id(out)] = max(n, out.numel()) if name in _ELEMENTWISE else out.numel()
+            self.keep.append(out)
+        return out
+
+
+def check_target_no_broadcast(cls, env):
+    """The loss never broadcasts the prediction up to a larger shape (a prediction of the wrong shape
+    must fail, not be compared with every row of its target)."""
+    t = cls.build(env.config(cls), env.ctx)
+    torch.manual_seed(env.seed)
+    x, batch = t.example(env.batch_size, torch.Generator().manual_seed(env.seed))
+    pred = t.predict(x)
+    with _Broadcasts(pred) as mode:
+        t.loss(pred, batch)
+    if mode.found:
+        _fail(cls, f"loss(): {mode.found}; predict() gave {tuple(pred.shape)}")
 
 
 def check_target_gradients(cls, env):
@@ -469,7 +521,8 @@ CHECKS: dict[str, list[Check]] = {
     "mask_policy": _COMMON + [check_mask_boolean_nonempty, check_mask_trunk_groups, check_mask_inference_closed]
     + _RUN,
     "target": _COMMON + [check_target_requires, check_target_groups, check_target_loss_scalar,
-                         check_target_loss_deterministic, check_target_gradients, check_target_produces] + _RUN,
+                         check_target_loss_deterministic, check_target_no_broadcast, check_target_gradients,
+                         check_target_produces] + _RUN,
     "backbone": _COMMON + _MODULE + [check_backbone_shapes] + _RUN,
     "action_expert": _COMMON + _MODULE + [check_action_expert_shapes] + _RUN,
     "branch": _COMMON + _MODULE + _RUN,
