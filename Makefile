@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup demo test lock
+.PHONY: setup demo test test-fast durations lock
 
 setup:
 	@bash scripts/setup.sh
@@ -16,6 +16,12 @@ TEST_WORKERS ?= 2
 
 test: setup
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
+test-fast: setup  ## the inner loop: tests not marked slow (see tests/conftest.py), about 2 minutes
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
+
+durations: setup  ## the whole suite, recording each test's time into tests/durations.json (what marks the slow ones)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --record-durations
 
 lock:  ## re-resolve the pinned versions into requirements.lock
 	rm -rf /tmp/wamkit-lock && python3.12 -m venv /tmp/wamkit-lock

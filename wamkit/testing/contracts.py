@@ -9,7 +9,6 @@ own components through :func:`wamkit.testing.parametrize_with_contracts`.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import tempfile
 import weakref
@@ -18,7 +17,6 @@ from pathlib import Path
 from typing import Callable
 
 import torch
-from torch.overrides import TorchFunctionMode
 import yaml
 from torch import nn
 
@@ -33,6 +31,9 @@ from wamkit.testing.in_model import check_in_model, check_signatures
 from wamkit.testing.extension_contracts import (ATTENTION_BACKEND_CHECKS, INFERENCE_MODE_CHECKS,
                                                 MASK_PATTERN_CHECKS)
 from wamkit.testing.sim_contracts import SIMULATOR_CHECKS
+from wamkit.testing.target_contracts import (check_target_gradients, check_target_groups,  # noqa: F401
+                                             check_target_loss_deterministic, check_target_loss_scalar,
+                                             check_target_no_broadcast, check_target_requires)
 
 
 @dataclass
@@ -187,123 +188,6 @@ def check_mask_inference_closed(cls, env):
             check_inference_closed(build_mask(policy.all_rules(), layout, env.registry), layout)
         except ValueError as exc:
             _fail(cls, str(exc))
-
-
-# --------------------------------------------------------------------------- targets
-
-
-def _target_loss(cls, env, seed):
-    t = cls.build(env.config(cls), env.ctx)
-    torch.manual_seed(seed)
-    g = torch.Generator().manual_seed(seed)
-    x, batch = t.example(env.batch_size, g)
-    pred = t.predict(x)
-    return t, x, batch, pred, t.loss(pred, batch)
-
-
-def check_target_requires(cls, env):
-    """The example batch holds every key the target declares in ``requires``."""
-    _, _, batch, _, _ = _target_loss(cls, env, env.seed)
-    missing = [k for k in cls.requires if k not in batch]
-    if missing:
-        _fail(cls, f"declares requires={cls.requires} but its example batch lacks {missing}")
-
-
-def check_target_loss_scalar(cls, env):
-    """The loss is a finite float scalar."""
-    _, _, _, _, out = _target_loss(cls, env, env.seed)
-    if not isinstance(out.loss, torch.Tensor) or out.loss.ndim != 0:
-        _fail(cls, f"loss must be a 0-d tensor, got {getattr(out.loss, 'shape', type(out.loss))}")
-    value = float(out.loss.detach())
-    if not math.isfinite(value):
-        _fail(cls, f"loss is not finite: {value}")
-
-
-def check_target_loss_deterministic(cls, env):
-    """Same seed, same inputs → bit-identical loss, on a fresh instance and again on the same one
-    (no hidden state or unseeded noise between calls)."""
-    t, _, batch, pred, first = _target_loss(cls, env, env.seed)
-    a = first.loss
-    b = _target_loss(cls, env, env.seed)[4].loss
-    if not torch.equal(a.detach(), b.detach()):
-        _fail(cls, f"loss differs between two runs with the same seed: {float(a.detach())} vs {float(b.detach())}")
-    again = t.loss(pred, batch).loss
-    if not torch.equal(a.detach(), again.detach()):
-        _fail(cls, f"loss differs between two calls with the same inputs: {float(a.detach())} vs "
-                   f"{float(again.detach())}")
-
-
-_ELEMENTWISE = {"add", "sub", "mul", "div", "rsub", "true_divide", "__add__", "__radd__", "__sub__", "__rsub__",
-                "__mul__", "__rmul__", "__truediv__", "__rtruediv__", "pow", "__pow__", "mse_loss", "l1_loss",
-                "smooth_l1_loss", "huber_loss", "binary_cross_entropy", "binary_cross_entropy_with_logits",
-                "where", "lerp", "maximum", "minimum"}
-
-
-class _Broadcasts(TorchFunctionMode):
-    """Records the first elementwise op that stretches a tensor derived from the prediction to more
-    elements than it has (a ``[B, 1, D]`` prediction silently compared with a ``[B, H, D]`` target)."""
-
-    def __init__(self, prediction: torch.Tensor) -> None:
-        super().__init__()
-        self.numel = {id(prediction): prediction.numel()}
-        self.keep = [prediction]  # ids stay unique while the tensors live
-        self.found: str | None = None
-
-    def __torch_function__(self, func, types, args=(), kwargs=None):
-        kwargs = kwargs or {}
-        out = func(*args, **kwargs)
-        inputs = [a for a in (*args, *kwargs.values()) if isinstance(a, torch.Tensor)]
-        derived = [a for a in inputs if id(a) in self.numel]
-        if derived and isinstance(out, torch.Tensor):
-            n = max(self.numel[id(a)] for a in derived)
-            name = getattr(func, "__name__", str(func))
-            if self.found is None and name in _ELEMENTWISE and out.numel() > n:
-                shapes = " and ".join(str(tuple(a.shape)) for a in inputs)
-                self.found = f"{name}({shapes}) stretches the prediction to {tuple(out.shape)}"
-            self.numel[id(out)] = max(n, out.numel()) if name in _ELEMENTWISE else out.numel()
-            self.keep.append(out)
-        return out
-
-
-def check_target_no_broadcast(cls, env):
-    """The loss never broadcasts the prediction up to a larger shape (a prediction of the wrong shape
-    must fail, not be compared with every row of its target)."""
-    t = cls.build(env.config(cls), env.ctx)
-    torch.manual_seed(env.seed)
-    x, batch = t.example(env.batch_size, torch.Generator().manual_seed(env.seed))
-    pred = t.predict(x)
-    with _Broadcasts(pred) as mode:
-        t.loss(pred, batch)
-    if mode.found:
-        _fail(cls, f"loss(): {mode.found}; predict() gave {tuple(pred.shape)}")
-
-
-def check_target_gradients(cls, env):
-    """The loss has non-zero gradients to its input and to every head parameter."""
-    t, x, _, _, out = _target_loss(cls, env, env.seed)
-    if not out.loss.requires_grad:
-        _fail(cls, "loss does not require grad (detached from the prediction?)")
-    head = t.head()
-    params = list(head.parameters()) if head is not None else []
-    leaves = ([x] if x.requires_grad else []) + params
-    grads = torch.autograd.grad(out.loss, leaves, allow_unused=True)
-    for name, g in zip(["input"] + [f"head param {i}" for i in range(len(params))], grads):
-        if g is None or not bool(g.abs().sum() > 0):
-            _fail(cls, f"no gradient reaches the {name}")
-
-
-def check_target_groups(cls, env):
-    """Groups a target adds are carried by its ``carrier`` stream and its rules name them."""
-    t = cls.build(env.config(cls), env.ctx)
-    groups = t.groups(env.ctx.geometry, env.ctx.dims)
-    names = {g.name for g in groups}
-    if groups and cls.carrier not in names:
-        _fail(cls, f"adds groups {sorted(names)} but its carrier {cls.carrier!r} is not among them")
-    from wamkit.core.masks import parse_rules
-
-    for rule in parse_rules(t.rules()):
-        if rule.query not in names and rule.key not in names:
-            _fail(cls, f"rule '{rule}' does not involve any group the target adds ({sorted(names)})")
 
 
 # --------------------------------------------------------------------------- experts
