@@ -20,9 +20,10 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
 import sys
 from pathlib import Path
+
+from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -38,14 +39,11 @@ def _rate(rows) -> str:
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate k/n."""
+    """95 % Wilson score interval of a success rate k/n (scipy's ``binomtest(...).proportion_ci``)."""
     if n == 0:
         return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=2 * stats.norm.cdf(z) - 1, method="wilson")
+    return (max(0.0, float(ci.low)), min(1.0, float(ci.high)))
 
 
 def _rate_ci(rows) -> str:
@@ -57,19 +55,19 @@ def _rate_ci(rows) -> str:
 
 
 def mcnemar_p(b: int, c: int) -> float:
-    """Two-sided exact McNemar test: discordant pairs b (A only) vs c (B only)."""
-    n = b + c
-    if n == 0:
+    """Two-sided exact McNemar test: discordant pairs b (A only) vs c (B only), i.e. a two-sided
+    binomial test of b out of b + c at ½ (``scipy.stats.binomtest``)."""
+    if b + c == 0:
         return 1.0
-    tail = sum(math.comb(n, i) for i in range(0, min(b, c) + 1)) / 2 ** n
-    return min(1.0, 2 * tail)
+    return float(stats.binomtest(b, b + c, 0.5).pvalue)
 
 
 def permutation_p(xa: list[float], xb: list[float]) -> float:
     """Two-sided exact permutation test of mean(xa) − mean(xb), runs (training seeds) as the unit:
-    the share of all splits of the pooled runs into groups of len(xa) and len(xb) whose mean
-    difference is at least the observed one. With 3 runs against 3 there are 20 splits, so the
-    smallest p it can give is 0.1."""
+    the share of all splits of the pooled runs into groups of len(xa) and len(xb) whose absolute
+    mean difference is at least the observed one. With 3 runs against 3 there are 20 splits, so the
+    smallest p it can give is 0.1. (Enumerated here: ``scipy.stats.permutation_test`` refuses a
+    group of one run.)"""
     pooled, k = xa + xb, len(xa)
     obs = abs(sum(xa) / k - sum(xb) / len(xb))
     splits = list(itertools.combinations(range(len(pooled)), k))
