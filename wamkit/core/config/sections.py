@@ -32,6 +32,23 @@ class DemoConfig(_Section):
     depth: bool = Field(default=False, description="Also render a depth image per camera (for depth targets).")
 
 
+class AugmentConfig(_Section):
+    """Training-time image augmentation (torchvision v2): one draw per clip and camera, so the
+    future frames stay consistent with the reference. Evaluation never augments."""
+
+    shift: int = Field(default=0, ge=0, description=(
+        "Random shift in pixels: pad each camera's frames by `shift` (edge pixels) and crop back to the "
+        "image size at a random place (DrQ's shift; 0: off)."))
+    brightness: float = Field(default=0.0, ge=0, description="Colour jitter: brightness factor drawn from [1 − b, 1 + b].")
+    contrast: float = Field(default=0.0, ge=0, description="Colour jitter: contrast factor drawn from [1 − c, 1 + c].")
+    saturation: float = Field(default=0.0, ge=0, description="Colour jitter: saturation factor drawn from [1 − s, 1 + s].")
+    hue: float = Field(default=0.0, ge=0, le=0.5, description="Colour jitter: hue shift drawn from [−h, h] (at most 0.5).")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.shift or self.brightness or self.contrast or self.saturation or self.hue)
+
+
 class DataConfig(_Section):
     """Where training windows come from and how they are cut."""
 
@@ -67,6 +84,9 @@ class DataConfig(_Section):
         "Decode each camera video once into a uint8 file in the cache and read windows from it (bit-identical "
         "to LeRobot's own reads, ~10x faster; not with depth). auto: when a dataset's frames take at most 4 GiB; "
         "always: whatever their size; never: every window through LeRobotDataset."))
+    augment: AugmentConfig = Field(default_factory=AugmentConfig, description=(
+        "Training-time image augmentation of the windows' frames (random shift, colour jitter); the teachers "
+        "see the frames unaugmented, and latents are then not cached (each step sees another view)."))
     normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
     prompt_template: str = Field(
         default="A video recorded from a robot's point of view executing the following instruction: {task}",
@@ -83,6 +103,18 @@ class DataConfig(_Section):
         except ValueError as exc:
             raise ValueError(f"{v!r} is not a format string ({exc}; allowed placeholder: {{task}})") from None
         return v
+
+    @model_validator(mode="after")
+    def _augment(self) -> "DataConfig":
+        a = self.augment
+        if a.active and self.cache_latents:
+            raise ValueError("cache_latents: true keeps one encoding of each window, but augment draws another view "
+                             "every step; set cache_latents to false or leave it unset (then augmented runs do not "
+                             "cache latents)")
+        if a.shift and 2 * a.shift >= min(self.image_size):
+            raise ValueError(f"augment.shift: {a.shift} px must be less than half the image size "
+                             f"{tuple(self.image_size)}")
+        return self
 
     @model_validator(mode="after")
     def _window(self) -> "DataConfig":

@@ -21,6 +21,7 @@ from wamkit.core.cache import TensorCache, cache_root, fingerprint  # noqa: F401
 from wamkit.core.flow import SampleNoise
 from wamkit.core.interfaces import FittedCodecConfig
 from wamkit.core.registry import registry
+from wamkit.runtime.data.augment import ClipAugment
 from wamkit.runtime.data.fingerprint import dataset_fingerprint, file_stamps
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.data.windows import Source, WindowDataset, resize_key
@@ -70,6 +71,10 @@ class MicroBatches(Sampler[list[int]]):
         return self.total - self.start
 
 
+AUGMENT_SALT = 0x5EED_A06
+"""Added to the run's seed for the augmentation streams (distinct from the flow-noise streams)."""
+
+
 def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size: int) -> SampleNoise:
     """One noise stream per sample, keyed by its place in the global micro-batch."""
     base = (seed * 1_000_003 + micro * global_batch) % (2**62)
@@ -98,7 +103,10 @@ def codec_producer(lc: Any) -> str:
 
 
 def caches_latents(config: Any, reg: Any = None) -> bool:
-    """``data.cache_latents``, or when unset, the codec's own choice (``LatentCodec.cache_latents``)."""
+    """``data.cache_latents``, or when unset, the codec's own choice (``LatentCodec.cache_latents``);
+    never with ``data.augment`` (each step encodes another view)."""
+    if config.data.augment.active:
+        return False
     if config.data.cache_latents is not None:
         return bool(config.data.cache_latents)
     return bool((reg or registry()).get("latent_codec", config.model.latent_codec.type).cache_latents)
@@ -157,8 +165,9 @@ class FrozenEncoders:
 class BatchEncoder(FrozenEncoders):
     """Raw windows → the model's training batch, with the frozen encoders.
 
-    ``latents`` from the codec (cached per window when ``cache_latents``), ``text`` from the
-    text encoder (each prompt encoded once, cached on disk), validity masks from the pads.
+    ``latents`` from the codec (cached per window when ``cache_latents``; from the augmented
+    frames under ``data.augment``), ``text`` from the text encoder (each prompt encoded once, cached
+    on disk), validity masks from the pads.
     """
 
     def __init__(self, config: Any, device: torch.device, plan: Any, reg: Any = None) -> None:
@@ -176,6 +185,8 @@ class BatchEncoder(FrozenEncoders):
                              if caches_latents(config) else None)
         self.data_cfg = config.data
         self.cameras = len(config.data.cameras)
+        self.augment = (ClipAugment(config.data.augment, config.data.image_size)
+                        if config.data.augment.active else None)
         self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
                          for n, t in m.teachers.items()}
         self.teacher_caches = {n: TensorCache(cache_root() / "teachers", producer_identity(t))
@@ -228,6 +239,11 @@ class BatchEncoder(FrozenEncoders):
             out.append(self.latent_cache.get_or_compute(
                 key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
         return torch.stack(out).to(self.device)
+
+    def _augmented(self, batch: dict[str, Any], augment: SampleNoise | None) -> dict[str, Any]:
+        if self.augment is None or augment is None:
+            return batch
+        return {**batch, "video": self.augment(batch["video"], augment.gens)}
 
     def teacher_frames(self, batch: dict[str, Any], kind: str = "rgb") -> list[torch.Tensor]:
         """Per camera ``[B, 1+P, ch, H, W]``: the current frame and the last frame of each
@@ -282,7 +298,10 @@ class BatchEncoder(FrozenEncoders):
         cache.misses += len(missing)
         return {k: torch.stack([r[k] for r in rows]).to(self.device) for k in rows[0]}
 
-    def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None) -> dict[str, torch.Tensor]:
+    def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None,
+                 augment: SampleNoise | None = None) -> dict[str, torch.Tensor]:
+        """The model's batch of a raw window batch. ``augment`` (one stream per sample): the
+        ``data.augment`` draws; the teachers read the frames before augmentation."""
         b = batch["video"].shape[0]
         pad = batch["video_is_pad"][:, 1:]
         future_valid = ~pad.reshape(b, -1, self.tf).all(dim=2)  # a latent frame is padded if all its frames are
@@ -290,7 +309,7 @@ class BatchEncoder(FrozenEncoders):
         return {
             **self.teacher_targets(batch, sources),
             **{k: batch[k].to(dev) for k in self.field_keys},
-            "latents": self.latents(batch, sources),
+            "latents": self.latents(self._augmented(batch, augment), sources),
             "latents_valid": future_valid.to(dev),
             "actions": batch["actions"].to(dev), "actions_valid": (~batch["actions_is_pad"]).to(dev),
             "proprio": batch["proprio"].to(dev),
