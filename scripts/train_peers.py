@@ -5,6 +5,9 @@
     .venv/bin/python scripts/train_peers.py --policy diffusion --nice 10   # -> runs/peers/diffusion
     .venv/bin/python scripts/train_peers.py --policy act --dry-run   # print the command only
     .venv/bin/python scripts/train_peers.py check runs/peers/act     # open-loop action MAE on the data
+    .venv/bin/python scripts/train_peers.py --policy act -- --dataset.image_transforms.enable=true
+        # flags after `--` go to lerobot-train as they are: here lerobot's own colour / sharpness /
+        # affine augmentation, the peers' counterpart of a wamkit run's data.augment
 
 Each run is one ``lerobot-train`` (lerobot 0.6.1) on the demo dataset (``wamkit data demo``:
 repo_id ``wamkit/metaworld-demo``, 5 Meta-World tasks, 50 episodes, 3641 frames, 20 fps,
