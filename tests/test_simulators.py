@@ -220,3 +220,22 @@ def test_a_simulator_without_lockstep_runs_task_by_task_and_closes_other_envs_be
     assert [e[:2] for e in events if e[0] == "make"] == [("make", "point-near"), ("make", "point-far")]
     assert max(n for _, _, n in events) == 1  # never two envs at once
     assert len(rows) == 6 and all(r["steps"] <= Solo.max_steps for r in rows)  # max_steps None: the simulator's
+
+
+def test_first_episode_runs_later_episode_indices_with_the_same_seeds(tmp_path):
+    """``--first-episode 3 --episodes 2`` runs episodes 3 and 4 exactly as a run of 5 from 0 runs them
+    (a simulator with fixed start states then starts from states 3 and 4: held-out init states)."""
+    from wamkit.runtime.eval.harness import evaluate
+    from wamkit.runtime.eval.spec import EvalSpec, PolicySpec
+    from wamkit.runtime.eval.summary import load_episodes
+
+    def run(out, **kw):
+        spec = EvalSpec(env="point-reach", tasks=("point-far",), max_steps=None, videos=0, **kw)
+        return evaluate(PolicySpec("expert"), spec, out, log=lambda m: None), load_episodes(out)
+
+    summary, late = run(tmp_path / "late", episodes=2, first_episode=3)
+    _, full = run(tmp_path / "full", episodes=5)
+    assert sorted(r["episode"] for r in late) == [3, 4]
+    assert summary["cells"]["clean"]["episodes"] == 2
+    pick = {r["episode"]: (r["seed"], r["steps"], r["success"]) for r in full}
+    assert {r["episode"]: (r["seed"], r["steps"], r["success"]) for r in late} == {3: pick[3], 4: pick[4]}

@@ -276,10 +276,13 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     sims = registry().entries("simulator")
     p.add_argument("--env", default="metaworld", choices=[e.name for e in sims], metavar="SIMULATOR",
                    help="simulator, from the registered ones (`wamkit plugins` lists them): " +
-                        "; ".join(f"{e.name}: {e.obj.summary()}" for e in sims) + " (default: metaworld)")
+                        "; ".join(f"{e.name}: {e.obj.summary().rstrip('.;')}" for e in sims) + " (default: metaworld)")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help=f"tasks to run (default: the simulator's own; on metaworld {' '.join(DEFAULT_TASKS)})")
     p.add_argument("--episodes", type=count(1), default=10, help="episodes per task and cell (default: 10)")
+    p.add_argument("--first-episode", type=count(0), default=0, metavar="K",
+                   help="index of the first episode (default: 0); on LIBERO episode k starts from init state k, "
+                        "so this holds out the init states a dataset was recorded from")
     p.add_argument("--suite", default="standard", choices=["standard", "robustness"],
                    help="standard: the clean scene; robustness: clean + every perturbation axis and level")
     p.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES), metavar="AXIS",
@@ -339,7 +342,8 @@ def _eval_run(args: argparse.Namespace) -> int:
         elif kind == "lerobot":
             options = {"device": args.device, **({"n_action_steps": args.replan} if args.replan else {})}
         policy = PolicySpec(kind, "" if kind == "expert" else str(Path(args.checkpoint).absolute()), options)
-        spec = EvalSpec(env=args.env, tasks=tuple(args.tasks), episodes=args.episodes, seed=args.seed,
+        spec = EvalSpec(env=args.env, tasks=tuple(args.tasks), episodes=args.episodes,
+                        first_episode=args.first_episode, seed=args.seed,
                         max_steps=args.max_steps, cells=suite_cells(args.suite, tuple(args.axes), tuple(args.levels)),
                         videos=args.videos)
         if args.out:

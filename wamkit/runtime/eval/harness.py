@@ -323,8 +323,8 @@ def job_order(spec: EvalSpec, lockstep: bool) -> list[tuple[str, int, str]]:
     (instead of building ``batch`` envs of one task). Others: episode after episode within a task,
     so a worker reuses one env (a result does not depend on the order: each episode has its seed)."""
     if lockstep:
-        return [(c, k, t) for c in spec.cells for k in range(spec.episodes) for t in spec.tasks]
-    return [(c, k, t) for c in spec.cells for t in spec.tasks for k in range(spec.episodes)]
+        return [(c, k, t) for c in spec.cells for k in spec.indices for t in spec.tasks]
+    return [(c, k, t) for c in spec.cells for t in spec.tasks for k in spec.indices]
 
 
 def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, threads: int | None = None,
@@ -382,7 +382,7 @@ def _evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int, threa
     for cell, k, task in job_order(spec, simulator(spec.env).lockstep):
         if not _episode_done(episode_path(out, cell, task, k), log):
             jobs.append({"cell": cell, "task": task, "episode": k, "seed": episode_seed(spec.seed, task, k),
-                         "record": k < spec.videos, "action_dim": width})
+                         "record": k - spec.first_episode < spec.videos, "action_dim": width})
     total = len(spec.cells) * len(spec.tasks) * spec.episodes
     log(f"eval: {len(jobs)} of {total} episodes to run ({total - len(jobs)} done) -> {out}")
     t0 = time.perf_counter()

@@ -32,12 +32,21 @@ class EvalSpec:
     env: str = "metaworld"
     tasks: tuple[str, ...] = DEFAULT_TASKS
     episodes: int = 10
+    first_episode: int = 0
+    """Index of the first episode: episodes ``first_episode .. first_episode + episodes − 1`` (a
+    simulator with fixed start states starts episode k from state k, so this holds out the states a
+    dataset was recorded from)."""
     seed: int = 0
     max_steps: int | None = 200
     """Step limit of every episode; None: each task's own (``Simulator.task_max_steps``)."""
     cells: tuple[str, ...] = ("clean",)
     videos: int = 1
     """Episodes recorded as MP4 per (cell, task): the first ``videos`` episodes."""
+
+    @property
+    def indices(self) -> range:
+        """The episode indices this spec runs."""
+        return range(self.first_episode, self.first_episode + self.episodes)
 
     def key(self) -> dict[str, Any]:
         """What each episode's result depends on (compared on resume). Tasks, cells and the

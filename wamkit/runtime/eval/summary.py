@@ -25,7 +25,7 @@ def _rate(rows: list[dict]) -> float | None:
 
 def summarize(out: Path, spec: EvalSpec) -> dict[str, Any]:
     rows = [r for r in load_episodes(out) if r["cell"] in spec.cells and r["task"] in spec.tasks
-            and r["episode"] < spec.episodes]
+            and r["episode"] in spec.indices]
     cells: dict[str, Any] = {}
     for cell in spec.cells:
         sel = [r for r in rows if r["cell"] == cell]
