@@ -173,6 +173,26 @@ class Pipeline:
     def train_peers(self) -> list[str]:
         return [str(BIN / "python"), str(ROOT / "scripts" / "train_peers.py")]
 
+    # ------------------------------------------------------------------ what a benchmark changes
+    def train_data(self) -> list[str]:
+        """``wamkit train`` arguments that pick the data (the demo dataset: none)."""
+        return []
+
+    def peer_data(self) -> list[str]:
+        """``train_peers.py`` arguments that pick the data (the demo dataset: none)."""
+        return []
+
+    def check_data(self) -> list[str]:
+        """``train_peers.py check`` arguments beside ``--dataset-root`` (the demo's repo id: none)."""
+        return []
+
+    def eval_commands(self, ckpt: Path, ev: Path) -> list[list[str]]:
+        """The ``wamkit eval`` commands of a unit: clean (5 tasks × 10) and robustness (levels 1, 3 × 3)."""
+        args = eval_args()
+        return [[WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *args, "--out", str(ev)],
+                [WAMKIT, "eval", "--checkpoint", str(ckpt), "--suite", "robustness", "--levels", "1", "3", "--episodes",
+                 "3", *args, "--out", str(ev)]]
+
     # ------------------------------------------------------------------ units
     def unit_done(self, name: str) -> bool:
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
@@ -190,7 +210,7 @@ class Pipeline:
         if not (run_dir / "checkpoints" / f"{steps:07d}").exists():
             shutil.rmtree(run_dir, ignore_errors=True)
             shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
-            wall = run([WAMKIT, "train", "--preset", preset, "--set", f"train.run_dir={self.runs}", "--set",
+            wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), "--set", f"train.run_dir={self.runs}", "--set",
                         f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
         tail = metrics[-50:]
@@ -212,10 +232,11 @@ class Pipeline:
         if not (pdir / "peer_summary.json").exists():
             shutil.rmtree(pdir, ignore_errors=True)
             shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
-            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", str(steps), "--seed",
+            run(self.train_peers + ["--policy", policy, *self.peer_data(), "--output-dir", str(pdir), "--steps", str(steps), "--seed",
                                     str(1000 + seed), "--threads", "0", "--quiet", "--", *extra], self.logs / f"{name}.log")
         ps = json.loads((pdir / "peer_summary.json").read_text())
-        out = subprocess.run(self.train_peers + ["check", str(pdir), "--dataset-root", self.heldout, "--threads", "2"],
+        out = subprocess.run(self.train_peers + ["check", str(pdir), "--dataset-root", self.heldout, *self.check_data(),
+                                                 "--threads", "2"],
                              capture_output=True, text=True, check=True, cwd=ROOT).stdout
         check = json.loads(out[out.index("{"):])
         summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "batch_size": ps["batch_size"],
@@ -233,10 +254,8 @@ class Pipeline:
         ev = self.runs / "eval" / name
         logf = self.logs / f"eval-{name}.log"
         t0 = time.perf_counter()
-        args = eval_args()
-        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--episodes", "10", *args, "--out", str(ev)], logf)
-        run([WAMKIT, "eval", "--checkpoint", str(ckpt), "--suite", "robustness", "--levels", "1", "3", "--episodes",
-             "3", *args, "--out", str(ev)], logf)
+        for cmd in self.eval_commands(ckpt, ev):
+            run(cmd, logf)
         dst = RESULTS / name
         dst.mkdir(parents=True, exist_ok=True)
         rows = [json.loads(p.read_text()) for p in sorted((ev / "episodes").glob("*/*/*.json"))]

@@ -1,0 +1,119 @@
+#!/usr/bin/env python
+"""The LIBERO-Object results: the units of ``results_runs.py`` on the scripted LIBERO set, resumable.
+
+    .venv/bin/wamkit data libero --out ~/.cache/wamkit/datasets/libero-object-scripted-128 --episodes 10
+    .venv/bin/python benchmarks/libero_runs.py --dataset ~/.cache/wamkit/datasets/libero-object-scripted-128 \\
+        [--only expert fast-wam-s0 ...] [--episodes 5] [--first-episode 10]
+
+The same units as the Meta-World page (``benchmarks/results_runs.py``: train, check, evaluate, copy
+``episodes.jsonl`` and ``train.json``), written to ``benchmarks/results-libero/<unit>/``:
+
+* **data**: the scripted expert's successful LIBERO-Object episodes (``wamkit data libero``: init
+  states 0–9 of each of the 10 tasks, 128×128, lerobot's LIBERO layout), trained at the CPU default
+  size through the overlay ``wamkit data inspect`` writes (both cameras at 64×64, 7-d actions,
+  8-d state, 20 fps).
+* **budget**: the Meta-World page's equal wall-clock steps (its rate files: mt-wam 800 steps ×
+  16, the others the steps that take as long on the Meta-World data). The LIBERO geometry (two
+  64×64 cameras, 16 actions) is the same token count, so the ratios carry over; a unit records its
+  own steps/s.
+* **eval**: ``wamkit eval --env libero`` on the 10 LIBERO-Object tasks, ``--episodes`` each from
+  held-out init states (``--first-episode``, default 10: the states after the recorded ones), the
+  suite's 280-step budget, 2 workers × 1 thread. LIBERO's perturbations come with the LIBERO-PRO /
+  LIBERO-Plus variants (not yet run here).
+* **peers**: ``scripts/train_peers.py`` on the same dataset; their open-loop check runs on the
+  training set (there are no held-out LIBERO demonstrations).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import results_runs as rr  # noqa: E402
+
+ROOT = rr.ROOT
+RESULTS = ROOT / "benchmarks" / "results-libero"
+REPO_ID = "wamkit/libero-scripted"  # what wamkit data libero writes
+TASKS = [f"libero_object/{i}" for i in range(10)]
+
+
+class LiberoPipeline(rr.Pipeline):
+    def __init__(self, runs: Path, seeds: list[int], dataset: Path, episodes: int, first: int) -> None:
+        self.runs, self.seeds = runs, seeds
+        self.logs = runs / "logs"
+        self.session = runs / "session.json"
+        self.probes = json.loads(self.session.read_text()) if self.session.exists() else {}
+        self.dataset, self.episodes, self.first = dataset, episodes, first
+        self.heldout = str(dataset)  # no held-out LIBERO demonstrations: the peers' check runs on the training set
+        self.overlay = runs / "libero-data.yaml"
+        if not self.overlay.is_file():
+            rr.run([rr.WAMKIT, "data", "inspect", str(dataset), "--repo-id", REPO_ID, "--write", str(self.overlay)],
+                   self.logs / "data.log")
+
+    def budget(self, name: str, probed) -> int:
+        """The Meta-World page's equal wall-clock steps (see the module docstring)."""
+        if name == "mt-wam" or name in rr.ABLATIONS:
+            return rr.MT_STEPS
+        for f in rr.RATE_FILES:
+            path = ROOT / "benchmarks" / "results" / f
+            table = json.loads(path.read_text())["presets"] if path.is_file() else {}
+            if name in table:
+                return int(table[name]["equal_wall_steps"])
+        return probed()
+
+    def train_data(self) -> list[str]:
+        return ["--config", str(self.overlay)]
+
+    def peer_data(self) -> list[str]:
+        return ["--dataset-root", str(self.dataset), "--repo-id", REPO_ID]
+
+    def check_data(self) -> list[str]:
+        return ["--repo-id", REPO_ID]
+
+    def eval_commands(self, ckpt: Path, ev: Path) -> list[list[str]]:
+        return [[rr.WAMKIT, "eval", "--env", "libero", "--checkpoint", str(ckpt), "--tasks", *TASKS,
+                 "--episodes", str(self.episodes), "--first-episode", str(self.first), "--workers", "2",
+                 "--threads", "1", "--videos", "0", "--out", str(ev)]]
+
+    def expert(self) -> None:
+        if not self.unit_done("expert"):
+            self.evaluate("expert", Path("expert"), {"policy": "LIBERO-Object scripted pick-and-place expert (oracle)"})
+
+    def unit(self, name: str) -> None:
+        if name == "expert":
+            return self.expert()
+        policy, _, seed = name.rpartition("-s")
+        if policy in ("fast-wam", "mt-wam") and seed.isdigit():
+            return self.wam(policy, int(seed))
+        if name == "act":
+            return self.peer("act", "act", [])
+        if name in rr.DIFFUSION_VARIANTS:
+            return self.peer(name, "diffusion", rr.DIFFUSION_VARIANTS[name])
+        raise SystemExit(f"libero_runs: unknown unit {name!r} (expert, fast-wam-s<k>, mt-wam-s<k>, act, "
+                         f"{', '.join(rr.DIFFUSION_VARIANTS)})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", type=Path, required=True, help="the scripted LIBERO-Object set (wamkit data libero)")
+    ap.add_argument("--only", nargs="+", default=["expert", "fast-wam-s0", "mt-wam-s0", "act", "diffusion-sample"],
+                    help="units to run, in order")
+    ap.add_argument("--episodes", type=int, default=5, help="evaluation episodes per task")
+    ap.add_argument("--first-episode", type=int, default=10, help="first held-out init state")
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "results-libero", help="checkpoints and logs")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="per-unit results (committed)")
+    a = ap.parse_args(argv)
+    rr.RESULTS = a.results.resolve()
+    a.runs.mkdir(parents=True, exist_ok=True)
+    pipe = LiberoPipeline(a.runs.resolve(), [0], a.dataset.expanduser().resolve(), a.episodes, a.first_episode)
+    for name in a.only:
+        pipe.unit(name)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
