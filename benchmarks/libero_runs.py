@@ -50,9 +50,6 @@ class LiberoPipeline(rr.Pipeline):
         self.dataset, self.episodes, self.first = dataset, episodes, first
         self.heldout = str(dataset)  # no held-out LIBERO demonstrations: the peers' check runs on the training set
         self.overlay = runs / "libero-data.yaml"
-        if not self.overlay.is_file():
-            rr.run([rr.WAMKIT, "data", "inspect", str(dataset), "--repo-id", REPO_ID, "--write", str(self.overlay)],
-                   self.logs / "data.log")
 
     def budget(self, name: str, probed) -> int:
         """The Meta-World page's equal wall-clock steps (see the module docstring)."""
@@ -66,6 +63,9 @@ class LiberoPipeline(rr.Pipeline):
         return probed()
 
     def train_data(self) -> list[str]:
+        if not self.overlay.is_file():  # the data overlay, from the dataset's metadata
+            rr.run([rr.WAMKIT, "data", "inspect", str(self.dataset), "--repo-id", REPO_ID, "--write",
+                    str(self.overlay)], self.logs / "data.log")
         return ["--config", str(self.overlay)]
 
     def peer_data(self) -> list[str]:
