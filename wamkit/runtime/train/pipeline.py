@@ -81,6 +81,11 @@ def sample_noise(seed: int, micro: int, global_batch: int, rank: int, batch_size
     return SampleNoise([base + rank * batch_size + i for i in range(batch_size)])
 
 
+def augment_streams(seed: int, micro: int, global_batch: int, rank: int, batch_size: int) -> SampleNoise:
+    """The ``data.augment`` draws: per-sample streams like :func:`sample_noise`'s, apart from them."""
+    return sample_noise(seed + AUGMENT_SALT, micro, global_batch, rank, batch_size)
+
+
 def producer_identity(cfg: Any) -> str:
     """Cache identity of a frozen component: its config, and the size and mtime of every local
     file it names (new weights at the same path must not serve old entries)."""

@@ -38,8 +38,7 @@ from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
-from wamkit.runtime.train.pipeline import (AUGMENT_SALT, BatchEncoder, loader_workers, make_loader, open_dataset,
-                                           sample_noise)
+from wamkit.runtime.train.pipeline import BatchEncoder, augment_streams, loader_workers, make_loader, open_dataset, sample_noise
 from wamkit.runtime.wam import WorldActionModel
 
 
@@ -344,7 +343,7 @@ class Trainer:
     def _micro(self, raw: dict, micro: int) -> tuple[torch.Tensor, dict]:
         t = self.cfg.train
         n, gb = len(raw["prompt"]), t.batch_size * self.world
-        batch = self.encoder(raw, self.sources, augment=sample_noise(t.seed + AUGMENT_SALT, micro, gb, self.rank, n))
+        batch = self.encoder(raw, self.sources, augment=augment_streams(t.seed, micro, gb, self.rank, n))
         noise = sample_noise(t.seed, micro, gb, self.rank, n)
         with _autocast(t, self.device):  # forward() is losses(); DDP syncs gradients through it
             return (self.ddp or self.model)(batch, noise)
