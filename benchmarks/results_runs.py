@@ -258,7 +258,9 @@ class Pipeline:
             run(cmd, logf)
         dst = RESULTS / name
         dst.mkdir(parents=True, exist_ok=True)
-        rows = [json.loads(p.read_text()) for p in sorted((ev / "episodes").glob("*/*/*.json"))]
+        from wamkit.runtime.eval.summary import load_episodes
+
+        rows = load_episodes(ev)  # every episode, whatever the task names (LIBERO's hold a slash)
         tmp = dst / "episodes.jsonl.tmp"
         tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
         (dst / "train.json").write_text(json.dumps({**summary, "eval_s": round(time.perf_counter() - t0, 1),
