@@ -37,6 +37,7 @@ from torch import nn
 
 from wamkit.core.interfaces import BuildContext, CodecGeometry, FitRecipe, FittedCodec, FittedCodecConfig
 from wamkit.core.progress import Progress
+from wamkit.core.schedule import warmup_cosine
 from wamkit.core.weights import save_atomic
 
 
@@ -247,13 +248,6 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
     return float("inf") if mse == 0 else 10 * math.log10(4.0 / mse)
 
 
-def _lr(step: int, total: int, warmup: int = 50) -> float:
-    if step < warmup:
-        return (step + 1) / warmup
-    p = (step - warmup) / max(1, total - warmup)
-    return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * p))
-
-
 def fit_conv_vae(config: Any, video: torch.Tensor, log: Callable[[str], None] = print,
                  holdout: torch.Tensor | None = None, progress: Progress | None = None) -> tuple[Any, dict[str, float]]:
     """Train a ``conv-vae`` on windows ``video`` ``[N, 3, T, H, W]`` in [-1, 1].
@@ -276,7 +270,7 @@ def fit_conv_vae(config: Any, video: torch.Tensor, log: Callable[[str], None] = 
         raise ValueError(f"conv-vae: fit.crop {fit.crop} must be a multiple of the spatial factor {s}")
     params = list(codec.encoder.parameters()) + list(codec.decoder.parameters())
     opt = torch.optim.AdamW(params, lr=fit.lr, weight_decay=0.0, betas=(0.9, 0.99))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: _lr(i, fit.steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_cosine(fit.steps, 50, 0.01))  # 50 warmup steps, to 1 %
     codec.encoder.train()
     codec.decoder.train()
     t0, ema = time.perf_counter(), None

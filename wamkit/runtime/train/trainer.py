@@ -18,7 +18,6 @@ Notable features:
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import sys
@@ -38,6 +37,7 @@ from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
+from wamkit.core.schedule import warmup_cosine
 from wamkit.runtime.train.pipeline import BatchEncoder, augment_streams, loader_workers, make_loader, open_dataset, sample_noise
 from wamkit.runtime.wam import WorldActionModel
 
@@ -51,15 +51,8 @@ class RunRefused(TrainingError):
 
 
 def lr_lambda(total: int, warmup_frac: float, min_frac: float):
-    warmup = max(1, int(round(total * warmup_frac))) if warmup_frac > 0 else 0
-
-    def f(step: int) -> float:
-        if warmup and step < warmup:
-            return (step + 1) / warmup
-        progress = (step - warmup) / max(1, total - warmup)
-        return min_frac + (1 - min_frac) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
-
-    return f
+    """The run's lr factor: :func:`wamkit.core.schedule.warmup_cosine` with ``warmup_frac`` of ``total`` steps of warmup."""
+    return warmup_cosine(total, max(1, int(round(total * warmup_frac))) if warmup_frac > 0 else 0, min_frac)
 
 
 def _device(cfg) -> torch.device:
