@@ -22,19 +22,16 @@ import threading
 import time
 from types import FrameType
 
+import psutil
+
 
 def alive(pid: int) -> bool:
-    """Whether process ``pid`` exists (and is not a zombie)."""
+    """Whether process ``pid`` exists and is not a zombie (a killed child nobody reaped yet)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    except PermissionError:
-        return True
-    try:  # a killed child that nobody reaped yet still answers kill(0)
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
+    except psutil.AccessDenied:  # another user's process: it exists
         return True
 
 
