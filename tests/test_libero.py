@@ -520,7 +520,8 @@ def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path
 
 def test_wamkit_data_libero_records_expert_episodes_in_lerobots_libero_layout(tmp_path):
     """One LIBERO-Object episode recorded by the expert through lerobot's API: lerobot reads it back
-    with lerobot's LIBERO feature names, and `wamkit data inspect` writes an overlay `check` accepts."""
+    with lerobot's LIBERO feature names, `wamkit data inspect` writes an overlay `check` accepts, and a
+    policy trained on it runs in lerobot's LIBERO env and in wamkit's."""
     import subprocess
     import sys
 
@@ -551,6 +552,41 @@ def test_wamkit_data_libero_records_expert_episodes_in_lerobots_libero_layout(tm
     r = subprocess.run([exe, "check", "--preset", "fast-wam", "--config", str(overlay)], capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0 and r.stdout.startswith("ok: fast-wam"), r.stderr
+    _trains_exports_and_runs_in_lerobots_libero_env(tmp_path, exe, overlay)
+
+
+def _trains_exports_and_runs_in_lerobots_libero_env(tmp_path, exe, overlay):
+    """Two tiny training steps on the recorded set, `wamkit export`, then the export in lerobot's own
+    LIBERO env (`lerobot-eval --env.type=libero`, init states from `wamkit data libero-lerobot`) and
+    in `wamkit eval --env libero`, 8 steps each."""
+    import json
+    import os
+    import subprocess
+
+    def ok(cmd, **kw):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, **kw)
+        assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+        return r
+
+    ok([exe, "train", "--preset", "fast-wam", "--config", str(overlay), "--set", "model.size=tiny", "--set",
+        "train.steps=2", "--set", "train.batch_size=2", "--set", f"train.run_dir={tmp_path / 'runs'}", "--set",
+        "train.name=libero"])
+    ok([exe, "export", "--checkpoint", str(tmp_path / "runs" / "libero"), "--out", str(tmp_path / "export"),
+        "--camera-size", "128", "128"])
+    r = ok([exe, "data", "libero-lerobot", "--out", str(tmp_path / "lerobot-libero")])
+    assert "init-state files in lerobot's format" in r.stdout
+    env = {**os.environ, "LIBERO_CONFIG_PATH": str(tmp_path / "lerobot-libero"), "HF_HUB_OFFLINE": "1",
+           "OMP_NUM_THREADS": "1"}
+    ok([str(Path(exe).with_name("lerobot-eval")), f"--policy.path={tmp_path / 'export'}", "--env.type=libero",
+        "--env.task=libero_object", "--env.task_ids=[0]", "--env.episode_length=8", "--env.observation_height=128",
+        "--env.observation_width=128", "--eval.n_episodes=1", "--eval.batch_size=1", "--seed=0",
+        f"--output_dir={tmp_path / 'lerobot-eval'}"], env=env)
+    info = json.loads((tmp_path / "lerobot-eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+    ok([exe, "eval", "--env", "libero", "--checkpoint", str(tmp_path / "export"), "--tasks", "libero_object/0",
+        "--episodes", "1", "--max-steps", "8", "--workers", "0", "--videos", "0", "--out", str(tmp_path / "ev")])
+    (record,) = [json.loads(p.read_text()) for p in (tmp_path / "ev" / "episodes").rglob("*.json")]
+    assert record["steps"] == 8
 
 
 def test_the_packages_variant_suites_list_build_and_say_which_assets_they_lack():

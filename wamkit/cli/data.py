@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from wamkit.cli import EXIT_OK, EXIT_USAGE, Command
+from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_USAGE, Command
 from wamkit.core.config.presets import ConfigError
 from wamkit.core.hookspecs import hookimpl
 
@@ -58,6 +58,14 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     libero.add_argument("--image-size", type=int, nargs=2, default=[128, 128], metavar=("H", "W"),
                         help="rendered height and width of both cameras (default: 128 128)")
     libero.add_argument("--force", action="store_true", help="replace an earlier LIBERO build at --out")
+    lerobot_cfg = sub.add_parser(
+        "libero-lerobot", help="LIBERO's init states in the format lerobot's LIBERO env loads (for lerobot-eval)",
+        description="Write every LIBERO suite's official init states as the .pruned_init files lerobot's LIBERO env "
+                    "loads (the package ships them as .npz) and a LIBERO path config pointing at them; then "
+                    "`LIBERO_CONFIG_PATH=DIR lerobot-eval --env.type=libero ...` runs the episodes "
+                    "`wamkit eval --env libero` runs.")
+    lerobot_cfg.add_argument("--out", type=Path, default=None, metavar="DIR",
+                             help="folder to write (default: ~/.cache/wamkit/libero-lerobot; replaced if there)")
     inspect = sub.add_parser(
         "inspect", help="a LeRobot dataset's features and the config overlay that trains on it",
         description="Read a LeRobot dataset's metadata (meta/info.json; no video is decoded), print its cameras, "
@@ -177,6 +185,20 @@ def _libero_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _libero_lerobot_run(args: argparse.Namespace) -> int:
+    from wamkit.runtime.eval.libero_lerobot import write_lerobot_config
+    from wamkit.runtime.eval.libero_tasks import LiberoUnavailable
+
+    try:
+        out, n = write_lerobot_config(args.out)
+    except LiberoUnavailable as exc:
+        print(f"wamkit data libero-lerobot: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    print(f"{out}: {n} init-state files in lerobot's format\n"
+          f"    LIBERO_CONFIG_PATH={out} lerobot-eval --env.type=libero --env.task=libero_object ...")
+    return EXIT_OK
+
+
 def _data_run(args: argparse.Namespace) -> int:
     if args.action == "inspect":
         return _inspect_run(args)
@@ -184,6 +206,8 @@ def _data_run(args: argparse.Namespace) -> int:
         return _pusht_run(args)
     if args.action == "libero":
         return _libero_run(args)
+    if args.action == "libero-lerobot":
+        return _libero_lerobot_run(args)
     from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
 
     try:
@@ -208,5 +232,5 @@ def _data_run(args: argparse.Namespace) -> int:
 
 @hookimpl
 def register_commands(register):
-    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data pusht`, `wamkit data libero`, "
+    register(Command("data", "build and inspect datasets (`wamkit data demo`, `wamkit data pusht`, `wamkit data libero`, `wamkit data libero-lerobot`, "
                              "`wamkit data inspect ROOT`)", _data_args, _data_run))
