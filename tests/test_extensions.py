@@ -17,7 +17,7 @@ from wamkit.core.masks import MaskRuleError
 from wamkit.core.plan import build_mask
 from wamkit.core.registry import load_registry, registry, using_registry
 from wamkit.core.tokens import TokenGroup, TokenLayout
-from wamkit.testing import ContractError, contract_cases
+from wamkit.testing import contract_results
 
 
 def test_the_registry_holds_builtin_and_plugin_extensions():
@@ -136,15 +136,7 @@ def test_an_unknown_attention_backend_names_the_field_and_the_registered_ones():
 
 
 def _failures(cls, extra_plugin) -> dict[str, str]:
-    reg = load_registry(extra=(extra_plugin,), entry_points=False)
-    out = {}
-    for _, name, check in contract_cases(components=[cls], registry=reg):
-        try:
-            check(cls)
-            out[name] = "ok"
-        except ContractError as exc:
-            out[name] = str(exc)
-    return out
+    return contract_results(cls, load_registry(extra=(extra_plugin,), entry_points=False))
 
 
 def test_the_contract_suite_catches_broken_extensions():

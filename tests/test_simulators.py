@@ -14,7 +14,7 @@ import pytest
 import wamkit
 from wamkit.core.registry import PluginError, load_registry, registry
 from wamkit.core.simulators import Simulator
-from wamkit.testing import ContractError, contract_cases
+from wamkit.testing import contract_results
 
 WAMKIT = shutil.which("wamkit") or str(Path(sys.executable).with_name("wamkit"))
 PLAIN_ENV = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
@@ -58,17 +58,7 @@ def test_a_simulator_that_breaks_its_declarations_is_refused_naming_the_plugin(a
 
 def _run_checks(cls) -> dict[str, str]:
     """Contract check name -> 'ok' or the failure."""
-    out = {}
-    reg = load_registry(entry_points=False)
-    for _, name, check in contract_cases(components=[cls], registry=reg):
-        if name == "check_unique_name":
-            continue
-        try:
-            check(cls)
-            out[name] = "ok"
-        except ContractError as exc:
-            out[name] = str(exc)
-    return out
+    return contract_results(cls, load_registry(entry_points=False), skip=("check_unique_name",))
 
 
 def test_the_contract_suite_catches_broken_simulators():

@@ -26,7 +26,7 @@ from typing import Callable, Iterable, Mapping
 
 from wamkit.testing.contracts import CHECKS, ContractEnv, ContractError, tiny_context, tiny_geometry
 
-__all__ = ["CHECKS", "ContractEnv", "ContractError", "contract_cases", "parametrize_with_contracts",
+__all__ = ["CHECKS", "ContractEnv", "ContractError", "contract_cases", "contract_results", "parametrize_with_contracts",
            "tiny_context", "tiny_geometry"]
 
 
@@ -48,6 +48,21 @@ def contract_cases(kind: str | None = None, components: Iterable[type] | None = 
 
 def _run(check, env, cls):
     check(cls, env)
+
+
+def contract_results(cls: type, registry=None, skip: Iterable[str] = ()) -> dict[str, str]:
+    """Check name → ``"ok"`` or the :class:`ContractError` message, for every contract check of
+    ``cls`` (against ``registry``, default the live one) except those named in ``skip``."""
+    out = {}
+    for _, name, check in contract_cases(components=[cls], registry=registry):
+        if name in skip:
+            continue
+        try:
+            check(cls)
+            out[name] = "ok"
+        except ContractError as exc:
+            out[name] = str(exc)
+    return out
 
 
 def parametrize_with_contracts(kind: str | None = None, components: Iterable[type] | None = None,
