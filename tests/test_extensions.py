@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import wamkit
+import wamkit.api
 from model_helpers import tiny_batch, tiny_model
 from test_simulators import PLAIN_ENV, WAMKIT
 from wamkit.core.config.presets import resolve
