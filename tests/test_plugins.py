@@ -335,3 +335,31 @@ def test_a_flow_target_or_fitted_codec_whose_config_lacks_the_protocols_fields_i
         plugin = type("P", (), {hook: staticmethod(wamkit.hookimpl(lambda register, c=cls: register(c)))})
         with pytest.raises(PluginError, match=f"plugin 'P'.*Config must derive from wamkit.api.{base}"):
             load_registry(extra=(plugin,), entry_points=False)
+
+
+def test_size_defaults_are_the_components_own_and_checked_where_declared():
+    """The paper-size head of every stream target — the depth plugin's too — comes from
+    ``StreamTarget.size_defaults``, not from a list in the core; a declaration that names an unknown
+    size or field is refused at registration."""
+    from wamkit.components.mtwam.streams import MotionTarget
+    from wamkit.core.config.presets import resolve
+
+    paper = ["model.size=paper", "model.latent_codec.path=/x", "model.text_encoder.path=/y"]
+    cfg = resolve("mt-wam-depth", sets=paper + ["model.targets.motion.head_depth=3"])
+    assert (cfg.model.targets["depth"].head_dim, cfg.model.targets["features"].head_heads) == (512, 16)
+    assert cfg.model.targets["motion"].head_depth == 3  # explicit values win
+    assert resolve("mt-wam-depth").model.targets["depth"].head_dim == 64
+
+    for bad, message in [({"huge": {"head_dim": 1}}, r"size_defaults\['huge'\] names no size"),
+                         ({"paper": {"head_width": 1}}, r"size_defaults\['paper'\] sets fields its Config does not "
+                                                        r"have: head_width")]:
+        cls = type("Sized", (MotionTarget,), {"name": "motion", "size_defaults": bad})  # its Config's type
+
+        class P:
+            @staticmethod
+            @wamkit.hookimpl
+            def register_targets(register, cls=cls):
+                register(cls)
+
+        with pytest.raises(PluginError, match=message):
+            load_registry(extra=(P,), entry_points=False)

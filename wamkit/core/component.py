@@ -76,6 +76,10 @@ class Component(ABC):
     kind: ClassVar[str] = ""
     name: ClassVar[str] = ""
     Config: ClassVar[type[ComponentConfig]]
+    size_defaults: ClassVar[dict[str, dict[str, Any]]] = {}
+    """Per size profile (``model.size``), defaults of ``Config`` fields at that size; a config's
+    explicit values win (e.g. a stream head of 512 × 2 blocks at ``paper``). The registry checks
+    the sizes and field names."""
 
     @classmethod
     def build(cls, config: ComponentConfig, ctx: BuildContext) -> "Component":

@@ -24,6 +24,7 @@ import pluggy
 
 from wamkit.core import hookspecs
 from wamkit.core.attention import AttentionBackend
+from wamkit.core.config.dims import SIZES
 from wamkit.core.errors import PluginError, UnknownComponent
 from wamkit.core.interfaces import (KINDS, Component, ComponentConfig, FittedCodec, FittedCodecConfig, FlowConfig,
                                     FlowTarget, MaskPolicyConfig, TargetConfig)
@@ -168,6 +169,12 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
     undocumented = [f for f, info in config.model_fields.items() if not info.description]
     if undocumented:
         raise PluginError(f"{where}: Config fields without a description: {', '.join(undocumented)}")
+    for size, fields in cls.size_defaults.items():
+        unknown = sorted(set(fields) - set(config.model_fields))
+        if size not in SIZES or unknown:
+            raise PluginError(f"{where}: size_defaults[{size!r}] " + (
+                f"names no size (sizes: {', '.join(SIZES)})" if size not in SIZES else
+                f"sets fields its Config does not have: {', '.join(unknown)}"))
     for protocol, base in ((FlowTarget, FlowConfig), (FittedCodec, FittedCodecConfig)):
         if issubclass(cls, protocol) and not issubclass(config, base):  # the core reads its fields
             raise PluginError(f"{where} is a {protocol.__name__}, so its Config must derive from "

@@ -49,11 +49,14 @@ class StreamTarget(PredictionTarget):
     A subclass sets ``name``, ``carrier`` (its TokenGroup's name in the layout, and the
     ``stream``), ``requires`` (batch fields), ``out_dim_default`` (values per point, or
     overrides :meth:`out_dim`), its ``Config`` (a :class:`StreamConfig`), and implements
-    ``loss``, ``example``, ``from_teacher`` and ``expected``. The base gives the head
+    ``loss``, ``example``, ``from_teacher`` and ``expected``. At the ``paper`` size its head is
+    512 wide, 2 blocks, 16 heads (:attr:`size_defaults`). The base gives the head
     (``[B, C, P, G, out_dim]`` from the stream's hidden states), the stream's token group (the
     branch reference copy's length; kept at inference only when ``action_reads``) and its mask
     rules (the stream reads ``ref_branch`` and itself; the actions read it when ``action_reads``).
     """
+
+    size_defaults = {"paper": {"head_dim": 512, "head_depth": 2, "head_heads": 16}}
 
     stream: str = ""
     out_dim_default: int = 2

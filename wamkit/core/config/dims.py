@@ -37,23 +37,25 @@ PROFILE_COMPONENTS: dict[str, dict[str, Any]] = {
     # the CPU default: the data-fitted conv VAE (64 values per token for a 128-wide model) and MiniLM
     "cpu": {"slots": {"latent_codec": {"type": "conv-vae"}, "text_encoder": {"type": "minilm"}}, "types": {}},
     # the paper: Wan2.2-TI2V-5B's VAE (48 channels, x16 / x4) and umT5-XXL (4096), heads of 512 x 2 blocks, 16 heads
-    "paper": {"slots": {"latent_codec": {"type": "wan22-vae"}, "text_encoder": {"type": "umt5"}},
-              "types": {t: {"head_dim": 512, "head_depth": 2, "head_heads": 16}
-                        for t in ("motion", "visual-features", "future-depth")}},
+    "paper": {"slots": {"latent_codec": {"type": "wan22-vae"}, "text_encoder": {"type": "umt5"}}},
 }
-"""Per size: ``slots`` (component of each open slot) and ``types`` (field defaults by component type)."""
+"""Per size: ``slots`` (the component of each open slot). Per-component field defaults at a size are
+the components' own (``Component.size_defaults``)."""
 
 
-def _fill_component(profile: dict[str, Any], value: Any) -> Any:
-    """Profile defaults by type under a component config dict (explicit fields win)."""
-    if isinstance(value, dict) and value.get("type") in profile["types"]:
-        return {**profile["types"][value["type"]], **value}
+def _fill_component(size: str, by_type: dict[str, dict[str, dict[str, Any]]], value: Any) -> Any:
+    """The component's defaults at ``size`` under a component config dict (explicit fields win)."""
+    if isinstance(value, dict) and size in by_type.get(value.get("type"), {}):
+        return {**by_type[value["type"]][size], **value}
     return value
 
 
-def apply_profile(size: str, data: dict[str, Any], registered: dict[str, list[str]] | None = None) -> dict[str, Any]:
-    """``data`` (a raw ``model`` dict) with the profile's components and per-type defaults;
-    a slot's component is filled only where ``registered`` (kind -> names) has it."""
+def apply_profile(size: str, data: dict[str, Any], registered: dict[str, list[str]] | None = None,
+                  size_defaults: dict[str, dict[str, dict[str, dict[str, Any]]]] | None = None) -> dict[str, Any]:
+    """``data`` (a raw ``model`` dict) with the profile's components and each component's defaults
+    at ``size`` (``size_defaults``: kind -> type -> size -> fields); a slot's component is filled
+    only where ``registered`` (kind -> names) has it."""
+    by_kind = size_defaults or {}
     profile = PROFILE_COMPONENTS.get(size)
     if profile is None:
         return data
@@ -66,12 +68,12 @@ def apply_profile(size: str, data: dict[str, Any], registered: dict[str, list[st
             data[slot] = dict(comp)
         elif isinstance(given, dict) and given.get("type", comp["type"]) == comp["type"]:
             data[slot] = {**comp, **given}
-    for key in ("targets", "teachers"):
+    for key, kind in (("targets", "target"), ("teachers", "teacher")):
         if isinstance(data.get(key), dict):
-            data[key] = {n: _fill_component(profile, v) for n, v in data[key].items()}
-    for slot in ("branch", "backbone", "action_expert", "mask_policy"):
+            data[key] = {n: _fill_component(size, by_kind.get(kind, {}), v) for n, v in data[key].items()}
+    for slot in ("branch", "backbone", "action_expert", "mask_policy", "latent_codec", "text_encoder"):
         if slot in data:
-            data[slot] = _fill_component(profile, data[slot])
+            data[slot] = _fill_component(size, by_kind.get(slot, {}), data[slot])
     return data
 
 
@@ -108,6 +110,8 @@ class SizedDims(BaseModel):
 
     registered_components: ClassVar[dict[str, list[str]] | None] = None
     """Kind -> registered names of the schema's registry (set by the schema builder)."""
+    size_defaults: ClassVar[dict[str, dict[str, dict[str, dict[str, Any]]]] | None] = None
+    """Kind -> component type -> size -> field defaults, from the registry's ``Component.size_defaults``."""
 
     @model_validator(mode="before")
     @classmethod
@@ -117,5 +121,6 @@ class SizedDims(BaseModel):
             # an unknown size is reported by the `size` field itself; fill from "cpu" so
             # that it is the only error
             size = size if size in SIZES else "cpu"
-            data = {**apply_profile(size, data, cls.registered_components), "dims": resolve_dims(size, data.get("dims"))}
+            data = {**apply_profile(size, data, cls.registered_components, cls.size_defaults),
+                    "dims": resolve_dims(size, data.get("dims"))}
         return data

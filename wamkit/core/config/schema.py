@@ -15,6 +15,7 @@ from pydantic_core import PydanticCustomError
 
 from wamkit.core.config.dims import SIZES, ModelDims, SizedDims
 from wamkit.core.config.sections import DataConfig, TrainConfig
+from wamkit.core.interfaces import KINDS
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
 
@@ -130,6 +131,8 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
         __validators__={"_targets": field_validator("targets", "teachers")(_drop_nulls)},
     )
     ModelConfig.registered_components = {kind: reg.names(kind) for kind in SLOTS}
+    ModelConfig.size_defaults = {kind: {e.name: e.obj.size_defaults for e in reg.entries(kind) if e.obj.size_defaults}
+                                 for kind in KINDS}
 
     field_union = component_union(reg, "field_producer")
     field_type = dict[str, Optional[field_union]] if field_union is not None else dict[str, None]
