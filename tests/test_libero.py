@@ -518,12 +518,26 @@ def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path
     assert rec["instruction"] == "pick up the alphabet soup and place it in the basket"
 
 
-def test_wamkit_data_libero_records_expert_episodes_in_lerobots_libero_layout(tmp_path):
-    """One LIBERO-Object episode recorded by the expert through lerobot's API: lerobot reads it back
-    with lerobot's LIBERO feature names, `wamkit data inspect` writes an overlay `check` accepts, and a
-    policy trained on it runs in lerobot's LIBERO env and in wamkit's."""
+SHORT = {"libero": ["--tasks", "0", "--episodes", "1", "--image-size", "64", "64"],
+         "train": ["--set", "model.size=tiny", "--set", "train.steps=2", "--set", "train.batch_size=2"],
+         "eval": ["--tasks", "libero_object/0", "--episodes", "1", "--max-steps", "8", "--workers", "0",
+                  "--videos", "0"]}
+"""What shortens each command of docs/libero.md's worked example to a test's size (later flags win)."""
+
+
+def test_the_documented_libero_path_records_trains_evaluates_and_runs_in_lerobots_env(tmp_path):
+    """docs/libero.md's worked example, in order, on one recorded episode: the expert's episode
+    recorded through lerobot's API (lerobot reads it back with its LIBERO feature names), the
+    overlay `wamkit data inspect` writes, two training steps, `wamkit eval` from a held-out init
+    state, `wamkit export`, and the export in lerobot's own LIBERO env (`lerobot-eval
+    --env.type=libero`, init states from `wamkit data libero-lerobot`), 8 steps each."""
+    import json
+    import os
+    import shlex
     import subprocess
     import sys
+
+    from test_doc_commands import worked_example
 
     pytest.importorskip("libero.libero")
     try:
@@ -531,62 +545,40 @@ def test_wamkit_data_libero_records_expert_episodes_in_lerobots_libero_layout(tm
     except L.LiberoUnavailable as exc:
         pytest.skip(str(exc))
     exe = str(Path(sys.executable).with_name("wamkit"))
-    out = tmp_path / "libero-set"
-    r = subprocess.run([exe, "data", "libero", "--out", str(out), "--tasks", "0", "--episodes", "1", "--image-size",
-                        "64", "64"], capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "1 of 1 rollouts succeeded" in r.stdout
+    commands = worked_example("docs/libero.md", 0)
+    verbs = [shlex.split(c)[1] if c.startswith("wamkit") else "lerobot-eval" for c in commands]
+    assert verbs == ["data", "data", "train", "eval", "export", "data", "lerobot-eval"]
+    outputs = []
+    for cmd in commands:
+        argv = shlex.split(cmd.replace("path/to/", f"{tmp_path}/"))
+        env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+        while "=" in argv[0]:  # VAR=value prefixes
+            key, value = argv.pop(0).split("=", 1)
+            env[key] = value
+        if argv[0] == "wamkit":
+            argv = [exe, *argv[1:], *SHORT.get(argv[2] if argv[1] == "data" else argv[1], [])]
+        else:
+            argv = [str(Path(exe).with_name(argv[0])), *argv[1:], "--env.episode_length=8", "--eval.n_episodes=1",
+                    "--eval.batch_size=1", "--seed=0", f"--output_dir={tmp_path / 'lerobot-eval'}"]
+        r = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, (cmd, (r.stdout + r.stderr)[-3000:])
+        outputs.append(r.stdout)
+    assert "1 of 1 rollouts succeeded" in outputs[0]
+    assert "init-state files in lerobot's format" in outputs[5]
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset("wamkit/libero-scripted", root=out)
+    ds = LeRobotDataset("wamkit/libero-scripted", root=tmp_path / "libero-set")
     assert ds.meta.fps == 20 and ds.num_episodes == 1 and 80 < ds.num_frames < 280
     assert set(ds.meta.camera_keys) == {"observation.images.image", "observation.images.image2"}
     item = ds[5]
     assert tuple(item["observation.images.image"].shape) == (3, 64, 64)
     assert item["observation.state"].shape == (8,) and item["action"].shape == (7,)
     assert item["task"] == "pick up the alphabet soup and place it in the basket"
-    overlay = tmp_path / "overlay.yaml"
-    r = subprocess.run([exe, "data", "inspect", str(out), "--write", str(overlay)], capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([exe, "check", "--preset", "fast-wam", "--config", str(overlay)], capture_output=True,
-                       text=True, timeout=300)
-    assert r.returncode == 0 and r.stdout.startswith("ok: fast-wam"), r.stderr
-    _trains_exports_and_runs_in_lerobots_libero_env(tmp_path, exe, overlay)
-
-
-def _trains_exports_and_runs_in_lerobots_libero_env(tmp_path, exe, overlay):
-    """Two tiny training steps on the recorded set, `wamkit export`, then the export in lerobot's own
-    LIBERO env (`lerobot-eval --env.type=libero`, init states from `wamkit data libero-lerobot`) and
-    in `wamkit eval --env libero`, 8 steps each."""
-    import json
-    import os
-    import subprocess
-
-    def ok(cmd, **kw):
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, **kw)
-        assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
-        return r
-
-    ok([exe, "train", "--preset", "fast-wam", "--config", str(overlay), "--set", "model.size=tiny", "--set",
-        "train.steps=2", "--set", "train.batch_size=2", "--set", f"train.run_dir={tmp_path / 'runs'}", "--set",
-        "train.name=libero"])
-    ok([exe, "export", "--checkpoint", str(tmp_path / "runs" / "libero"), "--out", str(tmp_path / "export"),
-        "--camera-size", "128", "128"])
-    r = ok([exe, "data", "libero-lerobot", "--out", str(tmp_path / "lerobot-libero")])
-    assert "init-state files in lerobot's format" in r.stdout
-    env = {**os.environ, "LIBERO_CONFIG_PATH": str(tmp_path / "lerobot-libero"), "HF_HUB_OFFLINE": "1",
-           "OMP_NUM_THREADS": "1"}
-    ok([str(Path(exe).with_name("lerobot-eval")), f"--policy.path={tmp_path / 'export'}", "--env.type=libero",
-        "--env.task=libero_object", "--env.task_ids=[0]", "--env.episode_length=8", "--env.observation_height=128",
-        "--env.observation_width=128", "--eval.n_episodes=1", "--eval.batch_size=1", "--seed=0",
-        f"--output_dir={tmp_path / 'lerobot-eval'}"], env=env)
+    (record,) = [json.loads(p.read_text()) for p in (tmp_path / "runs" / "libero" / "eval-standard" / "episodes")
+                 .rglob("*.json")]
+    assert record["steps"] == 8 and record["episode"] == 10  # the held-out init state
     info = json.loads((tmp_path / "lerobot-eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
-    ok([exe, "eval", "--env", "libero", "--checkpoint", str(tmp_path / "export"), "--tasks", "libero_object/0",
-        "--episodes", "1", "--max-steps", "8", "--workers", "0", "--videos", "0", "--out", str(tmp_path / "ev")])
-    (record,) = [json.loads(p.read_text()) for p in (tmp_path / "ev" / "episodes").rglob("*.json")]
-    assert record["steps"] == 8
 
 
 def test_the_packages_variant_suites_list_build_and_say_which_assets_they_lack():
