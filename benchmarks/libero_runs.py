@@ -12,10 +12,11 @@ The same units as the Meta-World page (``benchmarks/results_runs.py``: train, ch
   states 0–9 of each of the 10 tasks, 128×128, lerobot's LIBERO layout), trained at the CPU default
   size through the overlay ``wamkit data inspect`` writes (both cameras at 64×64, 7-d actions,
   8-d state, 20 fps).
-* **budget**: the Meta-World page's equal wall-clock steps (its rate files: mt-wam 800 steps ×
-  16, the others the steps that take as long on the Meta-World data). The LIBERO geometry (two
-  64×64 cameras, 16 actions) is the same token count, so the ratios carry over; a unit records its
-  own steps/s.
+* **budget**: the WAMs get the Meta-World page's equal wall-clock steps (mt-wam 800 × 16, Fast-WAM
+  1070: the LIBERO overlay's geometry, two 64×64 cameras and 16 actions, is the same token count);
+  the peers' steps are probed on this set against mt-wam's rate logged here (they read the 128 × 128
+  frames: ACT's lerobot step cost 3–5 s beside a test suite, several times its Meta-World step).
+  Probes want quiet cores; a unit records its own steps/s.
 * **eval**: ``wamkit eval --env libero`` on the 10 LIBERO-Object tasks, ``--episodes`` each from
   held-out init states (``--first-episode``, default 10: the states after the recorded ones), the
   suite's 280-step budget, 2 workers × 1 thread. LIBERO's perturbations come with the LIBERO-PRO /
@@ -52,14 +53,16 @@ class LiberoPipeline(rr.Pipeline):
         self.overlay = runs / "libero-data.yaml"
 
     def budget(self, name: str, probed) -> int:
-        """The Meta-World page's equal wall-clock steps (see the module docstring)."""
+        """WAM presets: the Meta-World page's equal wall-clock steps (the same 64 × 64 token
+        geometry). Peers: probed on this set (``probed()``: 50 lerobot-train steps against mt-wam's
+        logged rate here), since they train on the dataset's 128 × 128 frames, which costs them
+        several times their Meta-World step."""
         if name == "mt-wam" or name in rr.ABLATIONS:
             return rr.MT_STEPS
-        for f in rr.RATE_FILES:
-            path = ROOT / "benchmarks" / "results" / f
-            table = json.loads(path.read_text())["presets"] if path.is_file() else {}
-            if name in table:
-                return int(table[name]["equal_wall_steps"])
+        path = ROOT / "benchmarks" / "results" / "train_rates.json"
+        table = json.loads(path.read_text())["presets"] if path.is_file() else {}
+        if name in table:
+            return int(table[name]["equal_wall_steps"])
         return probed()
 
     def train_data(self) -> list[str]:
