@@ -612,3 +612,21 @@ def test_libero_env_without_the_package_is_a_clear_error(tmp_path):
         evaluate(PolicySpec("expert"), EvalSpec(env="metaworld", tasks=("push-v3",), episodes=1,
                                                 cells=("clean", "fog-1")), tmp_path / "x", log=lambda m: None)
     assert not (tmp_path / "x").exists()
+
+
+def test_episode_videos_are_h264_that_browsers_play(tmp_path):
+    """The harness's MP4s (and `wamkit imagine`'s, the same writer) are H.264 yuv420p, every frame
+    there, odd sizes padded to even, upscaled by nearest pixels."""
+    import av
+
+    from wamkit.runtime.eval.harness import write_video
+
+    frames = [np.full((7, 5, 3), 30 * i, np.uint8) for i in range(6)]
+    write_video(tmp_path / "v.mp4", frames, fps=20, scale=3)
+    with av.open(str(tmp_path / "v.mp4")) as box:
+        stream = box.streams.video[0]
+        assert stream.codec_context.name == "h264" and stream.codec_context.pix_fmt == "yuv420p"
+        decoded = [f.to_ndarray(format="rgb24") for f in box.decode(stream)]
+    assert len(decoded) == 6 and decoded[0].shape == (22, 16, 3)  # 21 x 15 padded to even
+    assert abs(int(decoded[4][10, 7, 0]) - 120) <= 3  # the colour survives the encoding
+    assert not list(tmp_path.glob(".*tmp*"))  # written atomically, no temp file left

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from wamkit.runtime.video import write_mp4
+
 HELDOUT_SEED, HELDOUT_EPISODES = 1000, 3
 
 
@@ -56,17 +58,8 @@ def _write_png(path: Path, rows: list[np.ndarray], scale: int) -> None:
 
 
 def _write_mp4(path: Path, now: np.ndarray, pred: np.ndarray, real: np.ndarray, scale: int, fps: float) -> None:
-    import cv2
-
-    frames = [np.concatenate([now, p, r], axis=1) for p, r in zip(pred, real)]
-    h, w = frames[0].shape[:2]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * scale, h * scale))
-    if not vw.isOpened():
-        raise OSError(f"could not open a video writer for {path}")
-    for f in frames:
-        f = cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-        vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-    vw.release()
+    """The clip as an H.264 MP4: current frame | predicted | real, side by side."""
+    write_mp4(path, [np.concatenate([now, p, r], axis=1) for p, r in zip(pred, real)], fps, scale)
 
 
 def full_windows(ds: Any, n: int) -> list[int]:

@@ -45,6 +45,7 @@ from wamkit.runtime.eval.spec import DEFAULT_TASKS, EvalError, EvalSpec, PolicyS
 from wamkit.runtime.eval.summary import plot_robustness, summarize, summary_markdown  # noqa: F401
 from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.procs import alive
+from wamkit.runtime.video import write_mp4
 
 # --------------------------------------------------------------------------- policies
 
@@ -292,20 +293,11 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 20, scale: int = 3) -> None:
-    """MP4 (mp4v) of RGB frames ``[H, W, 3]``, upscaled ``scale``× (nearest), written atomically."""
-    import cv2
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    h, w = frames[0].shape[:2]
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * scale, h * scale))
-    if not writer.isOpened():
-        raise EvalError(f"{path}: OpenCV cannot open an mp4v writer")
-    for f in frames:
-        big = cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
-        writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
-    writer.release()
-    os.replace(tmp, path)
+    """H.264 MP4 of RGB frames ``[H, W, 3]``, upscaled ``scale``× (nearest), written atomically."""
+    try:
+        write_mp4(path, frames, fps, scale)
+    except Exception as exc:
+        raise EvalError(f"{path}: cannot write the episode's video ({exc!r})") from None
 
 
 def budget(spec: EvalSpec, task: str | None) -> int:
