@@ -44,10 +44,7 @@ TASKS = [f"libero_object/{i}" for i in range(10)]
 
 class LiberoPipeline(rr.Pipeline):
     def __init__(self, runs: Path, seeds: list[int], dataset: Path, episodes: int, first: int) -> None:
-        self.runs, self.seeds = runs, seeds
-        self.logs = runs / "logs"
-        self.session = runs / "session.json"
-        self.probes = json.loads(self.session.read_text()) if self.session.exists() else {}
+        super().__init__(runs, seeds)
         self.dataset, self.episodes, self.first = dataset, episodes, first
         self.heldout = str(dataset)  # no held-out LIBERO demonstrations: the peers' check runs on the training set
         self.overlay = runs / "libero-data.yaml"

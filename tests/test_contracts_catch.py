@@ -19,7 +19,7 @@ from wamkit_testplugin import FutureProprio
 from wamkit.components.teachers.classic import LKTracker
 from wamkit.core.interfaces import ComponentConfig, LatentCodec, MaskPolicyConfig
 from wamkit.core.registry import load_registry
-from wamkit.testing import ContractEnv, ContractError, contract_cases
+from wamkit.testing import ContractEnv, ContractError, contract_cases, contract_results
 
 
 class LeakyMask(UncondMask):
@@ -206,13 +206,7 @@ _ENVS: dict[int, ContractEnv] = {}
 
 def _failures(reg, cls):
     env = _ENVS.setdefault(id(reg), ContractEnv(registry=reg))  # one env: shared in-model runs
-    failed = {}
-    for _, name, check in contract_cases(components=[cls], registry=reg, env=env):
-        try:
-            check(cls)
-        except ContractError as exc:
-            failed[name] = str(exc)
-    return failed
+    return {name: msg for name, msg in contract_results(cls, reg, env=env).items() if msg != "ok"}
 
 
 def test_broken_mask_policy_is_caught(broken_registry):

@@ -16,7 +16,7 @@ from pydantic import Field, ValidationInfo, field_validator
 
 from wamkit.core.hookspecs import hookimpl
 from wamkit.core.interfaces import Geometry, MaskPolicy, MaskPolicyConfig
-from wamkit.core.masks import MaskPattern, MaskRuleError, frame_ids, parse_rules
+from wamkit.core.masks import MaskPattern, MaskRuleError, check_pattern_names, frame_ids, parse_rules
 from wamkit.core.registry import registry
 from wamkit.core.tokens import TokenGroup
 
@@ -28,13 +28,9 @@ class RulesConfig(MaskPolicyConfig):
     @field_validator("extra_rules")
     @classmethod
     def _parse(cls, rules: list[str], info: ValidationInfo) -> list[str]:
-        parsed = parse_rules(rules)  # raises MaskRuleError (a ValueError) with the offending rule
         reg = (info.context or {}).get("registry") or registry()
-        allowed = reg.names("mask_pattern")
-        for rule in parsed:
-            if rule.pattern not in allowed:
-                raise MaskRuleError(f"unknown mask pattern {rule.pattern!r} in rule {rule} "
-                                    f"(allowed: {', '.join(allowed)})")
+        # parse errors and unknown patterns raise MaskRuleError (a ValueError) naming the rule
+        check_pattern_names(parse_rules(rules), reg.names("mask_pattern"))
         return rules
 
 

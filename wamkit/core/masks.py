@@ -48,6 +48,15 @@ def frame_ids(group: TokenGroup) -> torch.Tensor:
     return torch.tensor(group.frame_ids(), dtype=torch.long, device="cpu")
 
 
+def check_pattern_names(rules: Iterable["MaskRule"], allowed: Iterable[str]) -> None:
+    """Raise a :class:`MaskRuleError` for the first rule whose pattern is not in ``allowed`` (the
+    registered pattern names), listing them."""
+    allowed = sorted(allowed)
+    for rule in rules:
+        if rule.pattern not in allowed:
+            raise MaskRuleError(f"unknown mask pattern {rule.pattern!r} in rule '{rule}' (allowed: {', '.join(allowed)})")
+
+
 def checked_block(pattern: "MaskPattern", where: str, query: TokenGroup, key: TokenGroup) -> torch.Tensor:
     """``pattern.block(query, key)`` if it is boolean ``[Lq, Lk]``, else a :class:`MaskRuleError`
     starting with ``where``."""
@@ -122,10 +131,8 @@ def build_mask(rules: Iterable[str | MaskRule], layout: TokenLayout,
     takes the live registry's."""
     cells = resolve_rules(rules, layout)
     mask = torch.zeros(layout.total, layout.total, dtype=torch.bool, device="cpu")  # masks live on the CPU until used
+    check_pattern_names((MaskRule(q, k, p) for (q, k), p in cells.items()), patterns)
     for (qn, kn), pattern in cells.items():
-        if pattern not in patterns:
-            raise MaskRuleError(f"unknown mask pattern {pattern!r} in rule '{qn} -> {kn}: {pattern}' "
-                                f"(allowed: {', '.join(sorted(patterns))})")
         impl, plugin = patterns[pattern]
         where = f"mask pattern {pattern!r} (plugin {plugin!r})"
         mask[layout.span(qn), layout.span(kn)] = checked_block(impl, where, layout[qn], layout[kn])

@@ -144,14 +144,17 @@ class Registry:
         return {k: sorted(v) for k, v in out.items()}
 
 
-def _check_class(kind: str, cls: Any, iface: type, plugin: str) -> tuple[str, str]:
-    """``(where, name)`` of a class registered as ``kind``: a subclass of ``iface`` with a valid ``name``."""
+def _check_class(kind: str, cls: Any, iface: type, plugin: str, concrete: bool = False) -> tuple[str, str]:
+    """``(where, name)`` of a class registered as ``kind``: a subclass of ``iface`` with a valid ``name``
+    (and, ``concrete``, every abstract method implemented)."""
     where = f"plugin {plugin!r}: {kind} {getattr(cls, '__name__', cls)!r}"
     if not (isinstance(cls, type) and issubclass(cls, iface)):
         raise PluginError(f"{where} must be a subclass of {iface.__module__}.{iface.__name__}")
     name = getattr(cls, "name", "")
     if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "").isalnum():
         raise PluginError(f"{where} needs a class attribute `name` (letters, digits, '-', '_')")
+    if concrete and inspect.isabstract(cls):
+        raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
     return where, name
 
 
@@ -188,9 +191,7 @@ def check_component(kind: str, cls: Any, plugin: str) -> str:
 
 def check_simulator(cls: Any, plugin: str) -> str:
     """Validate a simulator class's declarations (see :class:`wamkit.core.simulators.Simulator`)."""
-    where, name = _check_class("simulator", cls, Simulator, plugin)
-    if inspect.isabstract(cls):
-        raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    where, name = _check_class("simulator", cls, Simulator, plugin, concrete=True)
     tasks = cls.default_tasks
     if not (isinstance(tasks, tuple) and tasks and all(isinstance(t, str) and t for t in tasks)):
         raise PluginError(f"{where}: default_tasks must be a non-empty tuple of task names, got {tasks!r}")
@@ -208,9 +209,7 @@ def check_simulator(cls: Any, plugin: str) -> str:
 def check_extension(kind: str, cls: Any, plugin: str) -> str:
     """Validate a mask pattern, inference mode or attention backend class: a concrete subclass of
     its interface with a valid ``name``."""
-    where, name = _check_class(kind, cls, EXTENSIONS[kind], plugin)
-    if inspect.isabstract(cls):
-        raise PluginError(f"{where} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    where, name = _check_class(kind, cls, EXTENSIONS[kind], plugin, concrete=True)
     try:
         cls()
     except Exception as exc:

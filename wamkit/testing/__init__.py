@@ -50,11 +50,12 @@ def _run(check, env, cls):
     check(cls, env)
 
 
-def contract_results(cls: type, registry=None, skip: Iterable[str] = ()) -> dict[str, str]:
+def contract_results(cls: type, registry=None, skip: Iterable[str] = (), env: ContractEnv | None = None) -> dict[str, str]:
     """Check name → ``"ok"`` or the :class:`ContractError` message, for every contract check of
-    ``cls`` (against ``registry``, default the live one) except those named in ``skip``."""
+    ``cls`` (against ``registry``, default the live one) except those named in ``skip``; ``env``: share
+    one environment, and so its in-model runs, across calls."""
     out = {}
-    for _, name, check in contract_cases(components=[cls], registry=registry):
+    for _, name, check in contract_cases(components=[cls], registry=registry, env=env):
         if name in skip:
             continue
         try:

@@ -23,7 +23,8 @@ from torch import nn
 from wamkit.core.config.dims import SIZES, ModelDims
 from wamkit.core.interfaces import BuildContext, Component, Geometry
 from wamkit.core.masks import check_inference_closed, check_mask
-from wamkit.core.plan import build_mask
+from wamkit.core.errors import ConfigError
+from wamkit.core.plan import build_mask, inference_mode
 from wamkit.core.registry import Registry
 from wamkit.core.tokens import TokenLayout
 from wamkit.testing.failures import ContractError, fail as _fail  # noqa: F401  (ContractError: re-exported)
@@ -179,11 +180,11 @@ def check_mask_inference_closed(cls, env):
     tokens present at inference never attend to tokens that exist only in training (else the
     cache would differ from the joint pass)."""
     policy, layout = _policy_layout(cls, env)
-    mode = policy.inference()
-    modes = env.registry.names("inference_mode")
-    if mode not in modes:
-        _fail(cls, f"inference() returned {mode!r} (registered inference modes: {', '.join(modes)})")
-    if env.registry.get("inference_mode", mode).closed:
+    try:
+        mode = inference_mode(policy, env.registry)
+    except ConfigError as exc:
+        _fail(cls, "; ".join(exc.lines))
+    if mode.closed:
         try:
             check_inference_closed(build_mask(policy.all_rules(), layout, env.registry), layout)
         except ValueError as exc:
