@@ -2,7 +2,7 @@
 """Every run behind docs/results.md at one training budget, one policy at a time, resumable across
 sessions and machines.
 
-    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--only NAME ...] [--runs runs/results]
+    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--runs runs/results]
 
 The work comes in **units**, each one policy: train it, check it, evaluate it, and copy what the
 table needs (per-episode results, the training summary) into ``benchmarks/results/<name>/``, which
@@ -11,7 +11,8 @@ checkpoints) goes on with the next unit, and ``benchmarks/results_table.py`` poo
 exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, the Diffusion Policy
 variants, the other seeds of both presets, ACT's other seeds, Diffusion Policy's other seeds, the
 MT-WAM ablations (``ABLATIONS``) at seed 0, then each ablation's other seeds, one ablation at a
-time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done).
+time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done), then
+the augmented presets (``AUGMENTED``), both at each seed in turn.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -54,11 +55,14 @@ WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
-RATE_FILES = ("train_rates.json", "peer_rates.json")
+RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json")
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
 # MT-WAM ablations, after both presets' seeds: seed 0 of each, then each one's other seeds in turn. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
 ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5", "mt-wam-branch-m20"]
+# Both presets with training-time image augmentation (issue 30), at equal wall-clock like the presets
+# themselves (augment_rates.json: latents are encoded every step), after the ablations, seed by seed.
+AUGMENTED = ["mt-wam-augment", "fast-wam-augment"]
 
 
 def eval_args() -> list[str]:
@@ -298,6 +302,9 @@ class Pipeline:
             self.wam(preset, first)
         for preset in ABLATIONS:
             for s in rest:
+                self.wam(preset, s)
+        for s in self.seeds:
+            for preset in AUGMENTED:
                 self.wam(preset, s)
 
 

@@ -1,0 +1,13 @@
+# mt-wam with training-time image augmentation (issue 30): a random shift of up to 4 px (DrQ's
+# pad-and-crop; Diffusion Policy's peer recipe crops 56 of 64 px) and colour jitter, one draw per
+# clip and camera so the future frames move with the reference. Latents are then encoded every step.
+name: mt-wam-augment
+description: MT-WAM with random shift (4 px) and colour jitter during training
+extends: mt-wam
+data:
+  augment:
+    shift: 4
+    brightness: 0.4
+    contrast: 0.4
+    saturation: 0.4
+    hue: 0.05
