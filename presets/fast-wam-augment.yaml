@@ -1,6 +1,8 @@
 # fast-wam with training-time image augmentation (issue 30): a random shift of up to 4 px (DrQ's
 # pad-and-crop; Diffusion Policy's peer recipe crops 56 of 64 px) and colour jitter, one draw per
 # clip and camera so the future frames move with the reference. Latents are then encoded every step.
+# No hue jitter: it is the one costly op (29 of 65 ms per 16-window batch, batched), and the
+# lighting shift the perturbation suite applies is mainly one of brightness.
 name: fast-wam-augment
 description: Fast-WAM with random shift (4 px) and colour jitter during training
 extends: fast-wam
@@ -10,4 +12,3 @@ data:
     brightness: 0.4
     contrast: 0.4
     saturation: 0.4
-    hue: 0.05

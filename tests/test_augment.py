@@ -52,6 +52,23 @@ def test_colour_jitter_is_one_draw_per_clip_and_cameras_draw_apart():
     assert not torch.allclose(left, right, atol=1e-3)  # the second camera drew its own
 
 
+def test_the_batched_colour_ops_are_torchvisions():
+    from torchvision.transforms.v2 import functional as TF
+
+    from wamkit.runtime.data import augment as A
+
+    g = torch.Generator().manual_seed(0)
+    clips = torch.rand(6, 3, 3, 16, 16, generator=g)  # [N, T, 3, H, W]
+    clips[0, :, :, :4] = clips[0, :, :1, :4]  # grey pixels (hue undefined), and ties between channels
+    clips[1, :, 1] = clips[1, :, 0]
+    f = torch.tensor([0.0, 0.6, 0.9, 1.0, 1.3, 1.4])
+    shifts = torch.tensor([-0.5, -0.2, -0.01, 0.0, 0.1, 0.5])
+    for ours, theirs, factors in [(A.brightness, TF.adjust_brightness, f), (A.contrast, TF.adjust_contrast, f),
+                                  (A.saturation, TF.adjust_saturation, f), (A.hue, TF.adjust_hue, shifts)]:
+        want = torch.stack([theirs(c, float(x)) for c, x in zip(clips, factors)])
+        assert torch.allclose(ours(clips, factors), want, atol=2e-6), theirs.__name__
+
+
 def test_a_sample_draws_from_its_own_stream():
     aug = ClipAugment(AugmentConfig(shift=4, brightness=0.3), (32, 32))
     video = torch.stack([_moving_clip(), _moving_clip()])

@@ -64,6 +64,26 @@ def test_features_that_disagree_with_the_data_files_are_named(tmp_path, capsys, 
                                          "which data/chunk-000/file-000.parquet lacks (its columns: ")
 
 
+@pytest.mark.parametrize("edit, says", [
+    (lambda i: i.update(fps=30), "meta/info.json declares fps 30, but videos/observation.images.corner/chunk-000/"
+                                 "file-000.mp4 plays at 20 fps"),
+    (lambda i: i["features"]["observation.images.corner"]["info"].update({"video.height": 64, "video.width": 64}),
+     "meta/info.json declares feature 'observation.images.corner' as 64x64 frames, but videos/"
+     "observation.images.corner/chunk-000/file-000.mp4 holds 32x32 frames"),
+    (lambda i: i["features"]["observation.state"].update(dtype="int64"),
+     "feature 'observation.state' is declared as int64 in meta/info.json, but data/chunk-000/file-000.parquet holds "
+     "float values"),
+    (lambda i: i.update(total_frames=3 * i["total_frames"]),
+     "meta/info.json declares total_frames 72, but the data/ parquet files hold 24 rows"),
+], ids=["fps", "frame-size", "dtype", "total-frames"])
+def test_metadata_that_disagrees_with_the_files_is_named(tmp_path, capsys, data, edit, says):
+    info = json.loads((data / "meta" / "info.json").read_text())
+    edit(info)
+    (data / "meta" / "info.json").write_text(json.dumps(info))
+    code, line = _train(capsys, tmp_path, data, "--set", "train.name=m")
+    assert code == 2 and line == _where(data) + says
+
+
 def test_a_missing_episode_video_and_an_old_format_are_named(tmp_path, capsys, data):
     shutil.rmtree(data / "videos" / "observation.images.gripper")
     code, line = _train(capsys, tmp_path, data, "--set", "train.name=c")
@@ -76,13 +96,15 @@ def test_a_missing_episode_video_and_an_old_format_are_named(tmp_path, capsys, d
                                          "(convert it: `python -m lerobot.scripts.convert_dataset_v21_to_v30")
 
 
-def test_a_corrupt_episode_video_names_the_episode_and_its_files(tmp_path, capsys, data):
+@pytest.mark.parametrize("frame_cache", ["auto", "never"])
+def test_a_corrupt_episode_video_names_the_episode_and_its_files(tmp_path, capsys, data, frame_cache):
     video = data / "videos" / "observation.images.corner" / "chunk-000" / "file-000.mp4"
     video.write_bytes(os.urandom(video.stat().st_size))
-    code, line = _train(capsys, tmp_path, data, "--set", "train.name=d")
+    code, line = _train(capsys, tmp_path, data, "--set", "train.name=d", "--set", f"data.frame_cache={frame_cache}")
     assert code == 2
     assert line.startswith(_where(data) + "episode ") and " cannot be read (" in line
     assert "videos/observation.images.corner/chunk-000/file-000.mp4" in line
+    assert "observation.images.gripper" not in line  # only the broken camera's video is named
     assert not (tmp_path / "runs" / "d" / "checkpoints").exists()
 
 
@@ -125,8 +147,8 @@ def test_a_truncated_optimizer_state_is_named_before_anything_is_built(stopped_r
     (ck / "optimizer.safetensors").write_bytes(data[: len(data) // 2])
     code = main(["train", "--resume", str(stopped_run)])
     err = capsys.readouterr().err.strip().splitlines()[-1:]  # after the run's own info lines
-    assert code == 2 and err == [f"wamkit train: {ck}/optimizer.safetensors: not a readable safetensors file "
-                                 f"(Error while deserializing header: incomplete metadata, file not fully covered); "
+    assert code == 2 and err == [f"wamkit train: {ck}/optimizer.safetensors: its content differs from the sha256 "
+                                 f"checksums.json recorded when it was written (damaged or replaced since); "
                                  f"the run has no earlier checkpoint"]
     assert (ck / "model.safetensors").is_file() and (stopped_run / "last").read_text().strip() == "0000003"
 

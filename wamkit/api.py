@@ -46,6 +46,7 @@ from wamkit.components.mtwam.heads import MaskTokenHead, per_pair_mean
 from wamkit.components.mtwam.streams import StreamConfig, StreamTarget
 from wamkit.core.attention import AttentionBackend
 from wamkit.core.config.dims import ModelDims
+from wamkit.core.config.paths import LocalPath
 from wamkit.core.errors import CheckpointError, ConfigError, PluginError
 from wamkit.core.hookspecs import hookimpl, hookspec
 from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, Component,
@@ -70,4 +71,5 @@ __all__ = [
     "build_mask", "config_from_args", "hookimpl", "hookspec", "load_registry", "parse_rules", "per_pair_mean",
     "registry", "video_group", "Simulator", "SimEnv", "FrameClock", "ExpertState", "FlowTarget", "FlowConfig",
     "FittedCodec", "FittedCodecConfig", "FitRecipe", "MaskPattern", "frame_ids", "TargetConfig", "TaughtTargetConfig", "MaskPolicyConfig", "InferenceMode", "AttentionBackend",
+    "LocalPath",
     ]

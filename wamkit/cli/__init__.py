@@ -48,8 +48,8 @@ def add_config_args(p: argparse.ArgumentParser, preset_required: bool = False) -
                    help="override one value, e.g. --set train.lr=3e-4 (repeatable, applied last)")
 
 
-def count(minimum: int = 1):
-    """An argparse ``type`` for a whole number ≥ ``minimum`` (a clear usage error otherwise)."""
+def count(minimum: int = 1, maximum: int | None = None):
+    """An argparse ``type`` for a whole number in [``minimum``, ``maximum``] (a clear usage error otherwise)."""
 
     def parse(text: str) -> int:
         try:
@@ -58,6 +58,23 @@ def count(minimum: int = 1):
             raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is below {minimum}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"{value} is above {maximum}")
+        return value
+
+    return parse
+
+
+def real(minimum: float, maximum: float):
+    """An argparse ``type`` for a finite number in [``minimum``, ``maximum``]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not minimum <= value <= maximum:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"{text} is not in [{minimum:g}, {maximum:g}]")
         return value
 
     return parse

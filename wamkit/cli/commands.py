@@ -9,7 +9,8 @@ import platform
 import sys
 from importlib import metadata
 
-from wamkit.cli import EXIT_FAIL, EXIT_OK, EXIT_STOPPED, EXIT_USAGE, Command, add_config_args, config_from_args, count
+from wamkit.cli import (EXIT_FAIL, EXIT_OK, EXIT_STOPPED, EXIT_USAGE, Command, add_config_args, config_from_args, count,
+                        real)
 from wamkit.core.hookspecs import hookimpl
 
 # --------------------------------------------------------------------------- presets
@@ -242,7 +243,7 @@ def _plot_run(args: argparse.Namespace) -> int:
 
     try:
         print(f"wrote {plot_run(args.run, args.out)}")
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         print(f"wamkit plot: {exc}", file=sys.stderr)
         return EXIT_USAGE
     return EXIT_OK
@@ -300,13 +301,13 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=count(1), default=None,
                    help="step limit per episode (default: the simulator's for each task; 200 on metaworld, 300 on "
                         "pusht, the suite's on libero: 280 / 280 / 300 / 520 / 400)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds derive from it)")
+    p.add_argument("--seed", type=count(0, 2**31 - 1), default=0, help="evaluation seed (episode seeds derive from it)")
     p.add_argument("--videos", type=count(0), default=1, help="episodes per task and cell saved as MP4 (default: 1)")
-    p.add_argument("--replan", type=int, help="actions executed per chunk before re-planning "
+    p.add_argument("--replan", type=count(1), help="actions executed per chunk before re-planning "
                                                 "(default: half the action horizon)")
-    p.add_argument("--ensemble", type=float, metavar="M",
+    p.add_argument("--ensemble", type=real(0.0, 100.0), metavar="M",
                    help="temporal ensembling of overlapping chunks with weights exp(-M*i) (use with --replan 1)")
-    p.add_argument("--denoise-steps", type=int, default=10, help="Euler steps of the action flow (default: 10)")
+    p.add_argument("--denoise-steps", type=count(1, 1000), default=10, help="Euler steps of the action flow (default: 10)")
     p.add_argument("--compile", action="store_true", help="wamkit checkpoints: torch.compile the cached sampling (the "
                                                           "prefill and one denoising step as whole graphs; a C++ "
                                                           "compiler on the CPU; tens of seconds per worker first, "

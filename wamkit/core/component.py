@@ -18,7 +18,7 @@ from wamkit.core.config.dims import ModelDims
 class ComponentConfig(BaseModel):
     """Base of every component config. Subclasses add ``type: Literal["<name>"]``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
+from wamkit.core.config.paths import LocalPath
 from wamkit.core.component import BuildContext, CodecGeometry, Component, ComponentConfig
 
 
@@ -79,7 +80,7 @@ class FitRecipe(BaseModel):
 class FittedCodecConfig(ComponentConfig):
     """Config of a :class:`FittedCodec`: its ``weights`` file, or null to fit with ``fit``."""
 
-    weights: Optional[str] = Field(default=None, description=(
+    weights: Optional[LocalPath] = Field(default=None, description=(
         "Local safetensors file of trained weights + latent statistics (`wamkit codec train` writes one); "
         "null: fitted on the training data on first use and cached by dataset content and this config."))
     fit: FitRecipe = Field(default_factory=FitRecipe, description="Training recipe used when `weights` is null.")

@@ -47,15 +47,42 @@ def missing_path(field: str, path: str | None, folder: bool = True) -> list[str]
     return [f"{field}: {str(p)!r} {what}"] if what else []
 
 
+class StrictLoader(yaml.SafeLoader):
+    """YAML's safe loader that refuses a key given twice in one mapping (PyYAML keeps the last
+    silently) — what every config file and ``--set`` value is read with. Tags other than YAML's
+    own (``!!python/...``) are refused by the safe loader already."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[Any, Any] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                first = seen.setdefault(key, key_node.start_mark)
+            except TypeError:  # an unhashable key: the base class names it
+                continue
+            if first is not key_node.start_mark:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} given twice (line {first.line + 1} and line "
+                    f"{key_node.start_mark.line + 1}); keep one", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
+def strict_yaml(text: str) -> Any:
+    """``text`` parsed by :class:`StrictLoader`."""
+    return yaml.load(text, Loader=StrictLoader)  # noqa: S506 — a SafeLoader subclass
+
+
 def load_yaml(path: Path) -> dict[str, Any]:
     try:
         text = Path(path).read_text()
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read ({exc.strerror})"]) from exc
     try:
-        data = yaml.safe_load(text)
+        data = strict_yaml(text)
     except yaml.YAMLError as exc:
-        raise ConfigError([f"{path}: invalid YAML: {exc}".replace("\n", " ")]) from exc
+        mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError([f"{path}: invalid YAML{at}: {problem or exc}".replace("\n", " ")]) from exc
     if data is None:
         return {}
     if not isinstance(data, dict):

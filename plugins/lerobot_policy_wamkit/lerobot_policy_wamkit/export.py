@@ -44,6 +44,7 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     from wamkit.interop import WamPolicy
 
     out = Path(out).absolute()
+    _clean_stale(out)
     replace = _check_out(out, overwrite)
     wam = WamPolicy(checkpoint, device=device, replan=n_action_steps, denoise_steps=denoise_steps)
     for held in (wam.run, wam.checkpoint):
@@ -89,6 +90,25 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     tmp.rename(out)
     shutil.rmtree(old, ignore_errors=True)
     return out
+
+
+def _clean_stale(out: Path) -> None:
+    """What an export killed before it finished left beside ``out``: its temp folder is removed, and
+    a previous export it had stepped aside is put back where no new one took its place."""
+    import re
+
+    import psutil
+
+    if not out.parent.is_dir():
+        return
+    for p in out.parent.iterdir():
+        m = re.fullmatch(rf"\.{re.escape(out.name)}\.(export|replaced)-(\d+)", p.name)
+        if not m or psutil.pid_exists(int(m.group(2))):
+            continue
+        if m.group(1) == "replaced" and not out.exists():
+            p.rename(out)
+        else:
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _is_export(folder: Path) -> bool:

@@ -229,3 +229,23 @@ def test_moving_the_policy_moves_its_encoders(folder):
     assert wam.device.type == "meta" and wam.encoders.device.type == "meta"
     for module in (wam.model, wam.codec, wam.encoders.text):
         assert {p.device.type for p in module.parameters()} <= {"meta"}
+
+
+def test_what_a_killed_export_left_is_cleaned_or_put_back(folder, run, tmp_path):
+    import shutil
+    import subprocess
+
+    from lerobot_policy_wamkit.export import export
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # a process id that no longer runs
+    (tmp_path / f".pol.export-{dead.pid}").mkdir()  # the half-written folder of an export killed mid-copy
+    shutil.copytree(folder, tmp_path / f".pol.replaced-{dead.pid}")  # the previous export it had stepped aside
+    from lerobot_policy_wamkit.export import _clean_stale
+
+    _clean_stale(tmp_path / "pol")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]  # temp removed, the previous export back
+    assert (tmp_path / "pol" / "model.safetensors").read_bytes() == (folder / "model.safetensors").read_bytes()
+    (tmp_path / f".pol.export-{dead.pid}").mkdir()
+    assert export(run, tmp_path / "pol", overwrite=True) == tmp_path / "pol"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]

@@ -18,6 +18,7 @@ from typing import Literal
 import torch
 from pydantic import Field
 
+from wamkit.core.config.paths import LocalPath
 from wamkit.core.interfaces import BuildContext, CodecGeometry, ComponentConfig, LatentCodec
 from wamkit.core.io import missing_path, model_folder_problem
 
@@ -141,7 +142,7 @@ class Wan22VAE(LatentCodec):
 
     class Config(ComponentConfig):
         type: Literal["wan22-vae"] = Field(default="wan22-vae", description="The Wan2.2 VAE (diffusers AutoencoderKLWan).")
-        path: str = Field(description=(
+        path: LocalPath = Field(description=(
             "Local folder of a diffusers AutoencoderKLWan (config.json + diffusion_pytorch_model.safetensors), "
             "e.g. the `vae/` folder of Wan2.2-TI2V-5B-Diffusers. Never downloaded."))
         dtype: Literal["float32", "bfloat16", "float16"] = Field(

@@ -27,6 +27,7 @@ import torch
 from pydantic import Field, field_validator
 from torch import nn
 
+from wamkit.core.config.paths import LocalPath
 from wamkit.components.models.layers import (LayerNorm32, RopeTables, WanBlock, embed_time, rope_3d, text_mlp,
                                              time_mlps, wan_init)
 from wamkit.core.interfaces import Backbone, BuildContext, ComponentConfig, ExpertState
@@ -62,7 +63,7 @@ class WanVideoDiT(Backbone):
         init: Literal["wan", "random"] = Field(
             default="wan", description="'wan': Xavier init of linears, N(0, 0.02) embeddings, zero output head; "
                                        "'random': PyTorch defaults (for tests).")
-        checkpoint: Optional[str] = Field(
+        checkpoint: Optional[LocalPath] = Field(
             default=None, description="Local path of a Wan2.2 DiT checkpoint (a .safetensors file or a folder of "
                                       "shards) in the original key layout, loaded strictly after init.")
         patch: tuple[Literal[1], int, int] = Field(default=(1, 2, 2), description=(

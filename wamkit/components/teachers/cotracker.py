@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field, field_validator, model_validator
 
+from wamkit.core.config.paths import LocalPath
 from wamkit.components.teachers.classic import _HORIZON, check_frames, grid_points
 from wamkit.components.teachers.cotracker_net import (CoTracker3Dims, CoTracker3Offline, checkpoint_problem,
                                                       load_cotracker3, points_on_grid)
@@ -50,7 +51,7 @@ class CoTracker3Teacher(Teacher):
 
     class Config(ComponentConfig):
         type: Literal["cotracker3"] = Field(default="cotracker3", description="CoTracker3 offline point tracker.")
-        checkpoint: str = Field(description=(
+        checkpoint: LocalPath = Field(description=(
             "Local CoTracker3 offline checkpoint: the official scaled_offline.pth (facebook/cotracker3; a torch "
             "state dict, also nested under 'model') or a .safetensors file with the same keys. Never downloaded."))
         horizon: int = Field(default=2, ge=1, le=64, description=_HORIZON)

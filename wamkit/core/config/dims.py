@@ -80,7 +80,7 @@ def apply_profile(size: str, data: dict[str, Any], registered: dict[str, list[st
 class ModelDims(BaseModel):
     """Dimensions of the video expert, the action expert and their shared attention."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     hidden_dim: int = Field(gt=0, description="Video expert hidden width D_v.")
     num_layers: int = Field(gt=0, description="Transformer depth N, shared by every expert.")

@@ -16,7 +16,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from wamkit.core.errors import ConfigError, UnknownComponent
-from wamkit.core.io import load_yaml
+from wamkit.core.io import load_yaml, strict_yaml
 from wamkit.core.registry import Registry
 from wamkit.core.registry import registry as live_registry
 
@@ -64,9 +64,11 @@ def parse_set(expr: str) -> tuple[list[str], Any]:
     if not keys:
         raise ConfigError([f"--set {expr}: empty path"])
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
+        value = strict_yaml(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        why = str(getattr(exc, "problem", None) or exc).splitlines()[0]
+        raise ConfigError([f"--set {expr}: the value is not YAML ({why}); quote a literal string, e.g. "
+                           f"--set '{path.strip()}=\"...\"'"]) from None
     if isinstance(value, dict) and any(v is None and ":" in str(k) for k, v in value.items()):
         raise ConfigError([f"--set {expr}: YAML needs a space after ':' in a mapping, e.g. {{type: idm}}"])
     return keys, value

@@ -14,6 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 from pydantic_core import PydanticCustomError
 
 from wamkit.core.config.dims import SIZES, ModelDims, SizedDims
+from wamkit.core.config.paths import LocalPath
 from wamkit.core.config.sections import DataConfig, TrainConfig
 from wamkit.core.interfaces import KINDS
 from wamkit.core.registry import Registry
@@ -83,7 +84,7 @@ def _slot_field(reg: Registry, kind: str, default: str | None) -> tuple[Any, Any
 
 
 class _Base(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 def build_schema(reg: Registry | None = None) -> type[BaseModel]:
@@ -110,7 +111,7 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
             "Set an entry to null to drop an inherited target."))),
         teachers=(teacher_type, Field(default_factory=dict, description=(
             "Frozen teachers by name (targets refer to them by this name); each picks its plugin with `type`."))),
-        init_from=(Optional[str], Field(default=None, description=(
+        init_from=(Optional[LocalPath], Field(default=None, description=(
             "A run folder (its last checkpoint) or checkpoint folder whose video expert and proprio encoder start "
             "this model (e.g. a `video-pretrain` run), or a Fast-WAM checkpoint (.safetensors file or shard folder, "
             "official or lerobot `fastwam` key layout: both experts and the proprio encoder; its flow targets "
@@ -149,8 +150,9 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
         "WamConfig",
         __base__=_Base,
         __doc__="A complete wamkit configuration (what a preset resolves to).",
-        name=(str, Field(default="custom", description="Preset or run name.")),
-        description=(str, Field(default="", description="One-line description shown by `wamkit presets list`.")),
+        name=(str, Field(default="custom", max_length=200, description="Preset or run name.")),
+        description=(str, Field(default="", max_length=1000, description=(
+            "One-line description shown by `wamkit presets list`."))),
         schema_version=(int, Field(default=SCHEMA_VERSION, description="Config schema version this file was written for.")),
         model=(ModelConfig, Field(default_factory=ModelConfig, description="Model geometry, components and targets.")),
         data=(DataCfg, Field(default_factory=DataCfg, description="Training data.")),

@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from wamkit.core.config.paths import LocalPath
 from wamkit.core.runs import RUN_NAME
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class DatasetSpec(_Section):
     """One LeRobot dataset (v3.0) on local disk."""
 
-    root: str = Field(description="Local folder of the dataset (holds meta/info.json).")
+    root: LocalPath = Field(description="Local folder of the dataset (holds meta/info.json; `~` and $VARS expanded).")
     repo_id: str = Field(default="local/dataset", description="The dataset's LeRobot repo id (a label when offline).")
 
 
@@ -89,7 +90,7 @@ class DataConfig(_Section):
         "see the frames unaugmented, and latents are then not cached (each step sees another view)."))
     normalization: Literal["minmax", "zscore"] = Field(default="minmax", description="Action/state normalisation: min/max to [-1, 1] or z-score.")
     prompt_template: str = Field(
-        default="A video recorded from a robot's point of view executing the following instruction: {task}",
+        max_length=2000, default="A video recorded from a robot's point of view executing the following instruction: {task}",
         description="Template that turns the task string into the text prompt.")
 
     @field_validator("prompt_template")
@@ -134,26 +135,27 @@ class DataConfig(_Section):
 class TrainConfig(_Section):
     """Optimiser, schedule and run bookkeeping."""
 
-    steps: int = Field(default=800, gt=0, description="Optimiser steps.")
-    batch_size: int = Field(default=16, gt=0, description="Samples per step per process (before accumulation).")
-    grad_accum: int = Field(default=1, gt=0, description="Micro-batches accumulated per optimiser step.")
-    lr: float = Field(default=1e-4, gt=0, description="Peak learning rate (AdamW).")
-    betas: tuple[float, float] = Field(default=(0.9, 0.95), description="AdamW betas.")
-    weight_decay: float = Field(default=0.01, ge=0, description="AdamW weight decay.")
+    steps: int = Field(default=800, gt=0, le=10**9, description="Optimiser steps.")
+    batch_size: int = Field(default=16, gt=0, le=1 << 16, description="Samples per step per process (before accumulation).")
+    grad_accum: int = Field(default=1, gt=0, le=1 << 12, description="Micro-batches accumulated per optimiser step.")
+    lr: float = Field(default=1e-4, gt=0, le=1, description="Peak learning rate (AdamW).")
+    betas: tuple[Annotated[float, Field(ge=0, lt=1)], Annotated[float, Field(ge=0, lt=1)]] = Field(
+        default=(0.9, 0.95), description="AdamW betas, each in [0, 1).")
+    weight_decay: float = Field(default=0.01, ge=0, le=1, description="AdamW weight decay.")
     warmup_frac: float = Field(default=0.05, ge=0, lt=1, description="Fraction of steps of linear warmup.")
     min_lr_frac: float = Field(default=0.01, ge=0, le=1, description="Cosine floor as a fraction of the peak lr.")
-    grad_clip: float = Field(default=1.0, gt=0, description="Gradient-norm clipping threshold.")
+    grad_clip: float = Field(default=1.0, gt=0, le=1e6, description="Gradient-norm clipping threshold.")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         default="auto", description="Autocast precision; auto: bf16 on a CUDA device that supports it, else fp32.")
     parallel: Literal["ddp", "fsdp"] = Field(
         default="ddp", description="Data-parallel strategy under torchrun: DDP (replicated), or FSDP (parameters, "
                                    "gradients and optimizer state sharded per transformer block; for the paper size).")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Training device; auto: CUDA when available.")
-    seed: int = Field(default=0, description="Seed for model init, data order and noise.")
-    log_every: int = Field(default=50, gt=0, description="Steps between log lines.")
-    save_every: int = Field(default=200, gt=0, description="Steps between checkpoints (and one at the end).")
-    keep_checkpoints: int = Field(default=3, gt=0, description="Checkpoints kept on disk (the newest ones).")
-    num_workers: Optional[int] = Field(default=None, ge=0, description=(
+    seed: int = Field(default=0, ge=0, lt=2**63, description="Seed for model init, data order and noise.")
+    log_every: int = Field(default=50, gt=0, le=10**9, description="Steps between log lines.")
+    save_every: int = Field(default=200, gt=0, le=10**9, description="Steps between checkpoints (and one at the end).")
+    keep_checkpoints: int = Field(default=3, gt=0, le=10**4, description="Checkpoints kept on disk (the newest ones).")
+    num_workers: Optional[int] = Field(default=None, ge=0, le=256, description=(
         "DataLoader worker processes. null: chosen from the cores the run gets and its length "
         "(none on 2 cores or for runs under 100 steps, where start-up and contention cost more than they "
         "save; else up to 4, or up to cores - 1 beside a GPU); the count in use is in every metrics row."))
@@ -164,11 +166,11 @@ class TrainConfig(_Section):
         "Compile the model's transformer blocks with torch.compile (inductor; a C++ compiler on the CPU, triton "
         "on CUDA). Costs 20-60 s before the first step at the CPU default and pays off on long runs; losses match "
         "eager within float tolerance."))
-    threads: int = Field(default=0, ge=0, description=(
+    threads: int = Field(default=0, ge=0, le=4096, description=(
         "Torch intra-op threads of the trainer. 0: adaptive — at most the cores this process may use (affinity, "
         "cgroup quota), halved while other processes keep its threads waiting for a CPU and restored when they "
         "stop (changes float summation order; set a number for bit-exact reruns)."))
-    run_dir: str = Field(default="runs", description="Parent folder of run directories.")
+    run_dir: LocalPath = Field(default="runs", description="Parent folder of run directories (`~` and $VARS expanded).")
     name: Optional[str] = Field(default=None, description=(
         "Run name (one folder under run_dir: letters, digits, '.', '_', '-'); default: the preset name."))
     tensorboard: bool = Field(default=False, description="Also log scalars to TensorBoard (needs the tensorboard package).")

@@ -2,8 +2,8 @@
 part is named (which file, which feature) instead of surfacing as lerobot's fallback to the Hub
 or as a generic table-generation error.
 
-Reads only metadata: ``meta/info.json``, the list of files, and the schema (footer) of one data
-parquet file; no table or video is decoded."""
+Reads only metadata: ``meta/info.json``, the list of files, the footers of the data parquet files
+(schema, row counts) and the stream header of one video per camera; no table or frame is decoded."""
 
 from __future__ import annotations
 
@@ -14,6 +14,9 @@ from typing import Any
 
 REQUIRED = ("meta/info.json", "meta/tasks.parquet")
 NOT_COLUMNS = ("video", "image")  # features stored as files, not parquet columns
+ARROW_TYPES = {"float32": ("float",), "float64": ("double",), "int64": ("int64",), "int32": ("int32",),
+               "bool": ("bool",), "string": ("string", "large_string")}
+"""A declared feature dtype → the arrow value types its column may hold."""
 
 
 def read_info(root: Path, where: str) -> dict[str, Any]:
@@ -45,9 +48,65 @@ def check_layout(root: Path, where: str) -> None:
     if not data:
         raise ValueError(f"{where}: data/ holds no parquet file")
     check_columns(info["features"], data[0], root, where)
+    check_row_count(info, data, root, where)
     for key, feat in info["features"].items():
-        if feat.get("dtype") == "video" and not any((root / "videos" / key).glob("**/*.mp4")):
+        if feat.get("dtype") != "video":
+            continue
+        videos = sorted((root / "videos" / key).glob("**/*.mp4"))
+        if not videos:
             raise ValueError(f"{where}: feature {key!r} is a video, but videos/{key}/ holds no .mp4 file")
+        check_video(info, key, feat, videos[0], root, where)
+
+
+def check_row_count(info: dict[str, Any], data: list[Path], root: Path, where: str) -> None:
+    """``total_frames`` of ``meta/info.json`` against the rows the data files hold (their footers)."""
+    import pyarrow.parquet as pq
+
+    declared = info.get("total_frames")
+    if not isinstance(declared, int):
+        return
+    rows = 0
+    for table in data:
+        try:
+            rows += pq.read_metadata(table).num_rows
+        except Exception as exc:  # noqa: BLE001 — truncated file, not parquet...
+            raise ValueError(f"{where}: {table.relative_to(root)} is unreadable ({type(exc).__name__}: {exc})") from None
+    if rows != declared:
+        raise ValueError(f"{where}: meta/info.json declares total_frames {declared}, but the data/ parquet files hold "
+                         f"{rows} rows")
+
+
+def _declared_size(feat: dict[str, Any]) -> tuple[int, int] | None:
+    """(height, width) a video feature declares: its ``info`` block, else its shape by ``names``."""
+    vi = feat.get("info") or {}
+    if isinstance(vi.get("video.height"), int) and isinstance(vi.get("video.width"), int):
+        return vi["video.height"], vi["video.width"]
+    shape, names = feat.get("shape") or [], feat.get("names") or []
+    if len(shape) == 3 and len(names) == 3 and "height" in names and "width" in names:
+        return shape[names.index("height")], shape[names.index("width")]
+    return None
+
+
+def check_video(info: dict[str, Any], key: str, feat: dict[str, Any], video: Path, root: Path, where: str) -> None:
+    """The frame rate and frame size ``meta/info.json`` declares against one video's stream header."""
+    import av
+
+    rel = video.relative_to(root)
+    try:
+        with av.open(str(video)) as container:
+            stream = container.streams.video[0]
+            rate = float(stream.average_rate or stream.guessed_rate or 0)
+            size = (stream.codec_context.height, stream.codec_context.width)
+    except Exception as exc:  # noqa: BLE001 — not a video: named with the episode when it is read
+        del exc
+        return
+    fps = info.get("fps")
+    if isinstance(fps, (int, float)) and rate and abs(rate - fps) > 1e-3 * fps:
+        raise ValueError(f"{where}: meta/info.json declares fps {fps:g}, but {rel} plays at {rate:g} fps")
+    declared = _declared_size(feat)
+    if declared is not None and tuple(declared) != size:
+        raise ValueError(f"{where}: meta/info.json declares feature {key!r} as {declared[0]}x{declared[1]} frames, "
+                         f"but {rel} holds {size[0]}x{size[1]} frames")
 
 
 def check_columns(features: dict[str, Any], table: Path, root: Path, where: str) -> None:
@@ -73,3 +132,8 @@ def check_columns(features: dict[str, Any], table: Path, root: Path, where: str)
         if got is not None and got != want:
             raise ValueError(f"{where}: feature {key!r} is declared with shape {tuple(feat.get('shape') or [])} "
                              f"in meta/info.json, but {rel} holds {got} value(s) per row")
+        value = kind.value_type if pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind) else kind
+        allowed = ARROW_TYPES.get(str(feat.get("dtype")))
+        if allowed is not None and str(value) not in allowed:
+            raise ValueError(f"{where}: feature {key!r} is declared as {feat['dtype']} in meta/info.json, but {rel} "
+                             f"holds {value} values")

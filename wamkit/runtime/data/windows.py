@@ -306,7 +306,7 @@ class WindowDataset(Dataset):
             try:
                 row = ds.hf_dataset[local]
                 ep, frame = int(row["episode_index"]), int(row["frame_index"])
-                files = ", ".join(str(ds.meta.get_video_file_path(ep, k)) for k in ds.meta.video_keys)
+                files = ", ".join(str(ds.meta.get_video_file_path(ep, k)) for k in _broken_videos(ds, row))
                 what = f"episode {ep} frame {frame} (videos {files})"
             except Exception:  # the table itself is what failed
                 what = f"row {local}"
@@ -342,3 +342,21 @@ def check_produced(name: str, producer: Any, out: dict[str, torch.Tensor]) -> di
         raise DatasetError(f"data.fields.{name} ({producer.name}): produced " + ", ".join(
             f"{k} as {got}, declared {d}" for k, (got, d) in bad.items()))
     return out
+
+
+def _broken_videos(ds: Any, row: dict[str, Any]) -> list[str]:
+    """The cameras whose video cannot be decoded at ``row``'s frame (each tried alone), or every
+    camera when none fails alone (the failure lies elsewhere)."""
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    from wamkit.runtime.data.frames import _backend
+
+    ep, keys, broken = int(row["episode_index"]), list(ds.meta.video_keys), []
+    for key in keys:
+        start = float(ds.meta.episodes[ep][f"videos/{key}/from_timestamp"])
+        try:
+            decode_video_frames(ds.root / ds.meta.get_video_file_path(ep, key), [start + float(row["timestamp"])],
+                                ds.tolerance_s, _backend(ds), return_uint8=True)
+        except Exception:  # noqa: BLE001 — what is probed is whether it fails
+            broken.append(key)
+    return broken or keys

@@ -278,6 +278,9 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
             raise EvalError(f"{path}: not an evaluation manifest; remove it or choose another --out")
         old["policy"] = {"batch": 1, **(old.get("policy") or {})}  # folders from before lockstep ran one at a time
         diffs = [k for k in ("policy", "spec") if old.get(k) != manifest[k]]
+        if diffs and not any((out / "episodes").glob("*/*/*.json")):
+            diffs = []  # no episode was written under the old manifest (its run failed first): it is replaced
+            write_text_atomic(path, json.dumps(manifest, indent=1) + "\n")
         if diffs:
             detail = []
             for k in diffs:

@@ -1,9 +1,10 @@
 """Run directories and checkpoints, written atomically, safetensors only (no pickle); the folder
 layout is :mod:`wamkit.core.runs`.
 
-A checkpoint is written into ``checkpoints/.tmp-<step>`` and renamed into place, then
-``last`` is replaced: a process killed mid-save leaves the previous checkpoint intact and
-``last`` pointing at it.
+A checkpoint is written into ``checkpoints/.tmp-<step>`` (its ``checksums.json`` last) and renamed
+into place, then ``last`` is replaced: a process killed mid-save leaves the previous checkpoint
+intact and ``last`` pointing at it. A resume starts from the newest checkpoint that verifies
+(:func:`resume_point`), saying so when that is not the one ``last`` names.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ import torch
 import yaml
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import CODEC_FILE, CONFIG_FILE, config_identity, config_section, latest, resolve  # noqa: F401
+from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, composition,  # noqa: F401
+                              config_identity, config_section, file_digest, latest, resolve, verify, write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
                                  safetensors_files, save_atomic)
 
@@ -119,9 +121,14 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     final = ckpts / f"{step:07d}"
     tmp = ckpts / f".tmp-{step:07d}"
     shutil.rmtree(tmp, ignore_errors=True)
+    section = (yaml.safe_load(config_text)["config"] if config_text is not None
+               else config_section(run / CONFIG_FILE) if (run / CONFIG_FILE).is_file() else None)
+    meta = {"step": str(step)}
+    if section is not None:
+        meta[COMPOSITION_KEY] = json.dumps(composition(section), sort_keys=True)
     try:
         tmp.mkdir(parents=True)
-        save_atomic(model_state, tmp / "model.safetensors", {"step": str(step)})
+        save_atomic(model_state, tmp / "model.safetensors", meta)
         tensors, meta = _split(optimizer_state)
         save_atomic(tensors, tmp / "optimizer.safetensors")
         state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
@@ -131,6 +138,7 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
         write_text_atomic(tmp / "trainer.json", json.dumps(state))
         write_text_atomic(tmp / "normalization.json", normalization_json)
         _self_contained(run, tmp, config_text)
+        write_checksums(tmp)
     except OSError:  # disk full, folder not writable: free what was written, keep the last checkpoint
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -138,7 +146,8 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
         shutil.rmtree(final)
     os.replace(tmp, final)
     write_text_atomic(run / "last", final.name)
-    for old in sorted(p for p in ckpts.iterdir() if p.is_dir() and not p.name.startswith("."))[:-keep]:
+    for old in sorted(p for p in ckpts.iterdir()  # a link in the folder is not this run's to delete
+                      if p.is_dir() and not p.is_symlink() and not p.name.startswith("."))[:-keep]:
         shutil.rmtree(old)
     return final
 
@@ -163,6 +172,51 @@ def read_trainer_state(ckpt: Path) -> dict[str, Any]:
         return json.loads((ckpt / "trainer.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{ckpt}: unreadable trainer state ({exc})") from None
+
+
+def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
+    """``(checkpoint, None)``: the checkpoint a resume starts from: the one ``last`` names when it
+    verifies (:func:`check_resumable`), else the newest earlier checkpoint that does, with a warning
+    line naming what was wrong; ``(None, why)`` when the run has no complete checkpoint.
+    ``CheckpointError`` listing every checkpoint's problem when none verifies."""
+    try:
+        named, why = latest(run), None
+        if named is None:
+            why = f"{run / 'last'} names no complete checkpoint" if (run / "last").is_file() else f"{run / 'last'} is missing"
+    except CheckpointError as exc:
+        named, why = None, str(exc)
+    folder = run / "checkpoints"
+    own = sorted((p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
+                  and (p / "trainer.json").is_file() and (p / "model.safetensors").is_file()),
+                 reverse=True) if folder.is_dir() else []
+    candidates = [named] + [p for p in own if p.name < named.name] if named else own
+    problems = []
+    for ckpt in candidates:
+        try:
+            check_resumable(run, ckpt)
+        except CheckpointError as exc:
+            problems.append(str(exc))
+            continue
+        if ckpt != named:
+            say(f"warning: {why or problems[0]}; resuming from {ckpt.name}, the newest checkpoint that verifies")
+        return ckpt, None
+    if not problems:
+        return None, why or "no complete checkpoint"
+    raise CheckpointError("; ".join(problems) + ("; no earlier checkpoint verifies" if len(problems) > 1 else
+                                                 "; the run has no earlier checkpoint"))
+
+
+def check_resumable(run: Path, ckpt: Path) -> None:
+    """Every file a resume reads from ``ckpt`` against its checksums (the optimizer's too), the
+    run's codec against the copy the checkpoint recorded, and the headers (older checkpoints)."""
+    verify(ckpt)
+    sums = ckpt / CHECKSUMS_FILE
+    if (run / CODEC_FILE).is_file() and sums.is_file():
+        recorded = json.loads(sums.read_text())["sha256"].get(CODEC_FILE)
+        if recorded is not None and file_digest(run / CODEC_FILE) != recorded:
+            raise CheckpointError(f"{run / CODEC_FILE}: differs from the codec checkpoint {ckpt.name} was trained "
+                                  f"with (its sha256 in {sums}); restore it from {ckpt / CODEC_FILE}")
+    check_readable(run, ckpt)
 
 
 def check_readable(run: Path, ckpt: Path) -> None:

@@ -10,10 +10,19 @@ def read_metrics(run: Path) -> list[dict]:
     path = Path(run) / "metrics.jsonl"
     if not path.is_file():
         raise FileNotFoundError(f"{run}: no metrics.jsonl (has this run trained a step?)")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    lines = path.read_text().splitlines()
     latest: dict[int, dict] = {}
-    for r in rows:  # a resumed run rewrites steps after its checkpoint: keep the last value
-        latest[r["step"]] = r
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            r = json.loads(line)
+            step = int(r["step"])
+        except (ValueError, KeyError, TypeError):
+            if n == len(lines):  # a process killed mid-write tears the last line: the rows before it stand
+                continue
+            raise ValueError(f"{path}: line {n} is not a metrics row (JSON with a 'step'): {line[:80]!r}") from None
+        latest[step] = r  # a resumed run rewrites steps after its checkpoint: keep the last value
     return [latest[s] for s in sorted(latest)]
 
 

@@ -29,7 +29,7 @@ import torch
 import torch.distributed as dist
 
 from wamkit.core.interfaces import FittedCodecConfig
-from wamkit.core.weights import CheckpointError
+from wamkit.core.weights import CheckpointError, read_shapes
 from wamkit.runtime import compiled
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
@@ -100,11 +100,11 @@ class Trainer:
         if t.compile and (why := compiled.compiler_problem(self.device.type)):
             raise RunRefused(f"train.compile: true, but {why}; set train.compile=false")
         torch.manual_seed(t.seed)
-        ckpt = ck.latest(self.run) if resume else None
-        if resume and ckpt is None:
-            raise TrainingError(f"{self.run}: nothing to resume (no complete checkpoint)")
+        ckpt = None
         if resume:
-            ck.check_readable(self.run, ckpt)
+            ckpt, why = ck.resume_point(self.run, self._say)  # the newest that verifies; a warning names the rest
+            if ckpt is None:
+                raise TrainingError(f"{self.run}: nothing to resume ({why})")
             try:  # the run's config.yaml must be what the checkpoint was trained with
                 ck.check_resume(self.run, ckpt, ("train.steps",) if steps is not None else ())
             except CheckpointError as exc:
@@ -227,6 +227,10 @@ class Trainer:
         src = Path(lc.weights)
         if not src.is_file():
             raise TrainingError(f"model.latent_codec.weights: {str(src)!r} does not exist")
+        try:  # named as the user gave it, before the run's copy exists
+            read_shapes([src])
+        except CheckpointError as exc:
+            raise TrainingError(f"model.latent_codec.weights: {exc}") from None
         dst = self.run / ck.CODEC_FILE
         if src.resolve() == dst.resolve():
             return resolved
