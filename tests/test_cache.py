@@ -99,3 +99,33 @@ def test_new_weights_at_the_same_path_change_a_frozen_components_cache_identity(
     before = producer_identity(cfg)
     weights.write_bytes(b"b" * 11)
     assert producer_identity(cfg) != before
+
+
+def test_cache_prune_removes_whole_old_entries_and_keeps_the_environment_and_datasets(tmp_path, monkeypatch, capsys):
+    import os
+    import time
+
+    from wamkit.cli import main
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path))
+    old = time.time() - 40 * 86400
+    files = {"frames/aa.json": old, "frames/aa.u8": old, "frames/bb.json": time.time(), "frames/bb.u8": old,
+             "latents/00/cc.safetensors": old, "latents/01/dd.safetensors": time.time(),
+             "deps-123/lib/x.py": old, "datasets/demo/meta/info.json": old}
+    for rel, t in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes(b"x" * 1000)
+        os.utime(tmp_path / rel, (t, t))
+    assert main(["cache", "prune", "--older-than", "30", "--dry-run"]) == 0
+    assert capsys.readouterr().out.startswith("would remove 2 entries (0.0 MiB) last used more than 30 days ago")
+    assert all((tmp_path / rel).exists() for rel in files)
+    assert main(["cache", "prune", "--older-than", "30"]) == 0
+    assert capsys.readouterr().out.startswith("removed 2 entries")
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
+    assert left == ["datasets/demo/meta/info.json", "deps-123/lib/x.py", "frames/bb.json", "frames/bb.u8",
+                    "latents/01/dd.safetensors"]  # bb was used recently through its .json: the pair stays
+    assert not (tmp_path / "latents" / "00").exists()
+    assert main(["cache", "info"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"{tmp_path}  ($WAMKIT_CACHE") and any("frames" in line and "1 entries" in line
+                                                                     for line in out)

@@ -508,17 +508,24 @@ def test_workers_give_the_same_episodes_and_a_changed_checkpoint_is_refused(run,
 
     from wamkit.runtime.train.checkpoint import latest
 
+    from wamkit.core.runs import CHECKSUMS_FILE, write_checksums
+
     weights = latest(run) / "model.safetensors"
-    original = weights.read_bytes()
+    sums = weights.parent / CHECKSUMS_FILE
+    original, original_sums = weights.read_bytes(), sums.read_bytes()
     try:
         sd = load_file(str(weights))
         name = next(iter(sd))
         sd[name] = sd[name] + 1
         save_file(sd, str(weights))
+        with pytest.raises(EvalError, match="model.safetensors: its content differs from the sha256"):
+            evaluate(pol, spec, tmp_path / "a", log=lambda m: None)  # weights edited in place: the checksum
+        write_checksums(weights.parent)  # other weights, written as a checkpoint is: the results folder's policy
         with pytest.raises(EvalError, match="policy.sha256"):
             evaluate(pol, spec, tmp_path / "a", log=lambda m: None)
     finally:
         weights.write_bytes(original)
+        sums.write_bytes(original_sums)
     with pytest.raises(EvalError, match="policy.options"):
         evaluate(PolicySpec("wamkit", str(run), {"replan": 2}), spec, tmp_path / "a", log=lambda m: None)
 

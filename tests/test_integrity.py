@@ -179,6 +179,10 @@ def test_typed_values_are_checked_not_coerced(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as exc:
         main(["eval", "--checkpoint", str(tmp_path), "--ensemble", "-5"])
     assert exc.value.code == 2 and "argument --ensemble: -5 is not in [0, 100]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse would keep the last silently
+        main(["eval", "--checkpoint", str(tmp_path), "--episodes", "3", "--episodes=5"])
+    assert exc.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1] == (
+        "wamkit eval: error: --episodes given twice (as --episodes and --episodes); give it once")
 
 
 def test_plot_names_a_damaged_metrics_line_and_skips_a_torn_last_one(tmp_path, capsys):

@@ -96,6 +96,24 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def _refuse_repeats(parser: argparse.ArgumentParser, command: str, argv: list[str]) -> None:
+    """A single-valued option given twice is a usage error (argparse keeps the last silently);
+    options meant to repeat (``--set``, appended) may."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    once = {opt: a for a in sub._actions if not isinstance(a, (argparse._AppendAction, argparse._HelpAction))
+            for opt in a.option_strings}
+    tokens = argv[:argv.index("--")] if "--" in argv else argv
+    seen: dict[str, str] = {}
+    for tok in tokens:
+        opt = tok.split("=", 1)[0]
+        action = once.get(opt)
+        if action is None:
+            continue
+        if action.dest in seen:
+            sub.error(f"{opt} given twice (as {seen[action.dest]} and {opt}); give it once")
+        seen[action.dest] = opt
+
+
 def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
     from wamkit import __version__
 
@@ -120,6 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_PLUGIN
     parser = build_parser([e.obj for e in reg.entries("command")])
     args = parser.parse_args(argv)
+    if getattr(args, "command", None):
+        _refuse_repeats(parser, args.command, list(sys.argv[1:] if argv is None else argv))
     if args.command != "plugins":
         for msg in reg.broken().values():
             print(f"wamkit: warning: disabled: {msg} (see `wamkit plugins`)", file=sys.stderr)

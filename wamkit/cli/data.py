@@ -72,7 +72,8 @@ def _data_args(p: argparse.ArgumentParser) -> None:
                     "vector features, fps, episodes and tasks, and the data overlay (YAML) that trains on it: "
                     "`wamkit data inspect ROOT --write overlay.yaml`, then `wamkit train --preset fast-wam "
                     "--config overlay.yaml`.")
-    inspect.add_argument("root", type=Path, help="the dataset folder (holds meta/info.json)")
+    inspect.add_argument("root", type=Path, help="the dataset folder (holds meta/info.json), or a repo id "
+                                                 "(org/name) found in lerobot's caches")
     inspect.add_argument("--repo-id", default="local/dataset", help="the dataset's repo id (a label offline)")
     inspect.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the overlay here")
     inspect.add_argument("--horizon-s", type=float, default=None, metavar="S",
@@ -94,9 +95,24 @@ def _inspect_run(args: argparse.Namespace) -> int:
 
     from wamkit.core.datasets import DatasetInfoError, read_info, suggest_overlay
 
+    from wamkit.core.hub_cache import cached_dataset
+
+    repo_id = args.repo_id
+    if not args.root.exists() and len(args.root.parts) == 2 and not str(args.root).startswith((".", "/", "~")):
+        found, looked = cached_dataset(str(args.root))  # a repo id: where lerobot keeps it
+        if found is None:
+            print(f"wamkit data inspect: no folder {args.root}, and no dataset {str(args.root)!r} in lerobot's "
+                  f"caches (looked in {', '.join(map(str, looked))})", file=sys.stderr)
+            return EXIT_USAGE
+        repo_id, args.root = (str(args.root) if repo_id == "local/dataset" else repo_id), found
+        by_id = True
+    else:
+        by_id = False
     try:
         info = read_info(args.root)
-        overlay = suggest_overlay(info, args.repo_id)
+        overlay = suggest_overlay(info, repo_id)
+        if by_id:  # the overlay names the dataset as lerobot does: found in the cache on any machine
+            overlay["data"]["datasets"] = [{"repo_id": repo_id}]
     except DatasetInfoError as exc:
         print(f"wamkit data inspect: {exc}", file=sys.stderr)
         return EXIT_USAGE

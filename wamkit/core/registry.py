@@ -50,6 +50,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.runtime.eval.simulators",
     "wamkit.cli.commands",
     "wamkit.cli.data",
+    "wamkit.cli.cache",
     "wamkit.cli.world",
     "wamkit.cli.lerobot",
 )

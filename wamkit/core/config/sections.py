@@ -15,10 +15,27 @@ class _Section(BaseModel):
 
 
 class DatasetSpec(_Section):
-    """One LeRobot dataset (v3.0) on local disk."""
+    """One LeRobot dataset (v3.0) on local disk: a folder, or a repo id found in lerobot's caches."""
 
-    root: LocalPath = Field(description="Local folder of the dataset (holds meta/info.json; `~` and $VARS expanded).")
-    repo_id: str = Field(default="local/dataset", description="The dataset's LeRobot repo id (a label when offline).")
+    root: Optional[LocalPath] = Field(default=None, description=(
+        "Local folder of the dataset (holds meta/info.json; `~` and $VARS expanded). null: the dataset `repo_id` "
+        "names, found where lerobot keeps it ($HF_LEROBOT_HOME/<repo_id>, lerobot's Hub cache, the HF hub "
+        "cache; never downloaded), and that folder is written into the run's config."))
+    repo_id: str = Field(default="local/dataset", description="The dataset's LeRobot repo id (a label when `root` is given).")
+
+    @model_validator(mode="after")
+    def _find(self) -> "DatasetSpec":
+        if self.root is None:
+            from wamkit.core.hub_cache import cached_dataset
+
+            found, looked = cached_dataset(self.repo_id)
+            if found is None:
+                raise ValueError(
+                    f"no root given, and {self.repo_id!r} is in none of lerobot's caches (looked in "
+                    f"{', '.join(map(str, looked))}); fetch it once where the Hub is reachable (`hf download "
+                    f"{self.repo_id} --repo-type dataset`) or set root to its folder")
+            self.root = str(found)
+        return self
 
 
 class DemoConfig(_Section):

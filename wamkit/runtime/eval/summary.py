@@ -79,8 +79,9 @@ def summary_markdown(s: dict[str, Any]) -> str:
     if rewards:
         lines.append("\nmean max reward per episode: " + ", ".join(f"{c} {r:.3f}" for c, r in rewards.items()))
     lat = s["latency_ms"]
-    lines.append(f"\n{s['episodes']} episodes; mean replan latency {lat['replan_mean']} ms, "
-                 f"mean per-step act {lat['act_mean']} ms")
+    shown = [f"mean {what} {lat[k]} ms" for k, what in (("replan_mean", "replan latency"), ("act_mean", "per-step act"))
+             if lat.get(k) is not None]  # a lerobot peer has no separate replan
+    lines.append(f"\n{s['episodes']} episodes" + (f"; {', '.join(shown)}" if shown else ""))
     return "\n".join(lines) + "\n"
 
 

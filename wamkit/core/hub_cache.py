@@ -1,0 +1,64 @@
+"""Where a LeRobot dataset named only by its repo id lives on this machine — lerobot's own
+places, looked up without a network call (wamkit never downloads at run time):
+
+1. ``$HF_LEROBOT_HOME/<repo_id>`` (default ``~/.cache/huggingface/lerobot/<repo_id>``): a local
+   copy, or one an older lerobot downloaded there;
+2. lerobot's revision-safe Hub cache ``$HF_LEROBOT_HOME/hub``, and the Hugging Face hub cache
+   ``$HF_HUB_CACHE`` (where ``hf download <repo_id> --repo-type dataset`` puts it): the snapshot a
+   ``v3.*`` ref names (the revision lerobot picks), else ``main``'s, else the newest snapshot.
+
+A snapshot counts only when it holds ``meta/info.json``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def lerobot_home() -> Path:
+    """``$HF_LEROBOT_HOME`` as lerobot computes it (``$HF_HOME/lerobot``)."""
+    from huggingface_hub import constants
+
+    hf_home = os.getenv("HF_HOME", constants.HF_HOME)
+    return Path(os.getenv("HF_LEROBOT_HOME", Path(hf_home) / "lerobot")).expanduser()
+
+
+def hub_caches() -> list[Path]:
+    """lerobot's Hub cache, then the Hugging Face hub cache."""
+    from huggingface_hub import constants
+
+    hf_home = os.getenv("HF_HOME")
+    hub = os.getenv("HF_HUB_CACHE") or (str(Path(hf_home) / "hub") if hf_home else constants.HF_HUB_CACHE)
+    return [lerobot_home() / "hub", Path(hub).expanduser()]
+
+
+def _snapshot(repo: Path) -> Path | None:
+    snaps = repo / "snapshots"
+    if not snaps.is_dir():
+        return None
+    refs = repo / "refs"
+    named = sorted((p for p in refs.iterdir() if p.is_file()), key=lambda p: p.name, reverse=True) if refs.is_dir() else []
+    order = [p for p in named if p.name.startswith("v3.")] + [p for p in named if p.name == "main"]
+    for ref in order:
+        snap = snaps / ref.read_text().strip()
+        if (snap / "meta" / "info.json").is_file():
+            return snap
+    found = [p for p in snaps.iterdir() if (p / "meta" / "info.json").is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime) if found else None
+
+
+def cached_dataset(repo_id: str) -> tuple[Path | None, list[Path]]:
+    """``(folder, None)`` of ``repo_id`` in lerobot's caches, or ``(None, places looked in)``."""
+    looked: list[Path] = []
+    local = lerobot_home() / repo_id
+    looked.append(local)
+    if (local / "meta" / "info.json").is_file():
+        return local, looked
+    for cache in hub_caches():
+        repo = cache / ("datasets--" + repo_id.replace("/", "--"))
+        looked.append(repo)
+        snap = _snapshot(repo)
+        if snap is not None:
+            return snap, looked
+    return None, looked
