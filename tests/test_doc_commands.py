@@ -50,6 +50,29 @@ def worked_example(doc: str, index: int = 0) -> list[str]:
     return _command_lines(found[index])
 
 
+def override(argv: list[str], extra: list[str], repeatable: tuple[str, ...] = ("--set", "--config")) -> list[str]:
+    """``argv`` with ``extra``'s options replacing the same options' values (the CLI refuses a
+    single-valued option given twice), ``repeatable`` ones appended."""
+    def options(tokens):  # option -> its values, in order
+        out, key = {}, None
+        for tok in tokens:
+            if tok.startswith("--"):
+                key = tok
+                out.setdefault(key, [])
+            elif key is not None:
+                out[key].append(tok)
+        return out
+
+    replace = [o for o in options(extra) if o not in repeatable]
+    kept, skip = [], False
+    for tok in argv:
+        if tok.startswith("--"):
+            skip = tok in replace
+        if not skip:
+            kept.append(tok)
+    return kept + extra
+
+
 def _transcripts(lines):
     """``(command, expected output lines)`` of each ``$ `` line in a block."""
     out, cmd, shown = [], None, []

@@ -522,7 +522,7 @@ SHORT = {"libero": ["--tasks", "0", "--episodes", "1", "--image-size", "64", "64
          "train": ["--set", "model.size=tiny", "--set", "train.steps=2", "--set", "train.batch_size=2"],
          "eval": ["--tasks", "libero_object/0", "--episodes", "1", "--max-steps", "8", "--workers", "0",
                   "--videos", "0"]}
-"""What shortens each command of docs/libero.md's worked example to a test's size (later flags win)."""
+"""What shortens each command of docs/libero.md's worked example to a test's size (replacing the doc's values)."""
 
 
 def test_the_documented_libero_path_records_trains_evaluates_and_runs_in_lerobots_env(tmp_path):
@@ -537,7 +537,7 @@ def test_the_documented_libero_path_records_trains_evaluates_and_runs_in_lerobot
     import subprocess
     import sys
 
-    from test_doc_commands import worked_example
+    from test_doc_commands import override, worked_example
 
     pytest.importorskip("libero.libero")
     try:
@@ -556,7 +556,7 @@ def test_the_documented_libero_path_records_trains_evaluates_and_runs_in_lerobot
             key, value = argv.pop(0).split("=", 1)
             env[key] = value
         if argv[0] == "wamkit":
-            argv = [exe, *argv[1:], *SHORT.get(argv[2] if argv[1] == "data" else argv[1], [])]
+            argv = [exe, *override(argv[1:], SHORT.get(argv[2] if argv[1] == "data" else argv[1], []))]
         else:
             argv = [str(Path(exe).with_name(argv[0])), *argv[1:], "--env.episode_length=8", "--eval.n_episodes=1",
                     "--eval.batch_size=1", "--seed=0", f"--output_dir={tmp_path / 'lerobot-eval'}"]

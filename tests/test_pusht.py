@@ -73,7 +73,7 @@ def test_lazy_pusht_observations_are_gym_pushts_own_frames():
 
 
 def test_the_documented_pusht_path_records_trains_and_evaluates_in_both_evaluators(tmp_path, capsys, monkeypatch):
-    from test_doc_commands import worked_example
+    from test_doc_commands import override, worked_example
 
     from wamkit.core.datasets import read_info
 
@@ -83,7 +83,7 @@ def test_the_documented_pusht_path_records_trains_and_evaluates_in_both_evaluato
     for cmd in commands:
         argv = shlex.split(cmd.replace("path/to/", f"{tmp_path}/"))
         if argv[0] == "wamkit":
-            assert main(argv[1:] + SHORT.get(argv[1], [])) == 0, cmd
+            assert main(override(argv[1:], SHORT.get(argv[1], []))) == 0, cmd
             continue
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
         shim = ROOT / ".venv" / "bin" / "lerobot-eval"  # the set-up's lerobot-eval, by the project's interpreter

@@ -62,7 +62,7 @@ def test_run_directory_layout(tmp_path, dataset):
     assert saved["config"]["model"]["teachers"]["tracker"]["horizon"] == geometry(cfg).future_frames
     assert ck.read_run_config(run) == filled
     last = ck.latest(run)
-    assert sorted(p.name for p in last.iterdir()) == ["config.yaml", "model.safetensors", "normalization.json",
+    assert sorted(p.name for p in last.iterdir()) == ["checksums.json", "config.yaml", "model.safetensors", "normalization.json",
                                                        "optimizer.safetensors", "trainer.json"]
     assert ck.resolve(last) == (last, last) and ck.read_run_config(last) == filled  # the folder loads on its own
     stats = json.loads((last / "normalization.json").read_text())
@@ -113,6 +113,9 @@ def test_resume_with_a_mismatching_checkpoint_is_refused(tmp_path, dataset):
     state = ck.read_trainer_state(run / "checkpoints" / "0000003")
     state["config_identity"] = ck.config_identity(data["config"])
     (run / "checkpoints" / "0000003" / "trainer.json").write_text(__import__("json").dumps(state))
+    with pytest.raises(CheckpointError, match="config.yaml: its content differs from the sha256"):
+        Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)  # edited after it was written
+    ck.write_checksums(run / "checkpoints" / "0000003")  # as if written so: the weights' shapes refuse it
     with pytest.raises(CheckpointError, match="does not match the model"):
         Trainer(ck.read_run_config(run), run, resume=True, log=lambda m: None)
     assert (run / "metrics.jsonl").read_text() == before

@@ -204,7 +204,7 @@ def test_training_fits_the_codec_once_caches_it_and_the_run_owns_a_copy(tmp_path
     alone = tmp_path / "alone"  # one checkpoint folder, copied out on its own: config, weights, codec
     shutil.copytree(moved / "checkpoints" / (moved / "last").read_text().strip(), alone)
     shutil.rmtree(moved)
-    assert sorted(p.name for p in alone.iterdir()) == ["codec.safetensors", "config.yaml", "model.safetensors",
+    assert sorted(p.name for p in alone.iterdir()) == ["checksums.json", "codec.safetensors", "config.yaml", "model.safetensors",
                                                        "normalization.json", "optimizer.safetensors", "trainer.json"]
     assert WamPolicy(alone).codec.channels == 4
     fp = dataset_fingerprint(dataset)

@@ -16,8 +16,8 @@ evaluation and ``wamkit imagine`` alike. Writing is :mod:`wamkit.runtime.train.c
                              each of those files, written with them
 
 Integrity: every consumer reaches a checkpoint through :func:`resolve` (evaluation, export,
-``imagine``, ``model.init_from``) or :func:`latest` (resume). Both follow no symbolic link out of
-the run (``last`` naming a link, a linked checkpoint folder or file), and :func:`verify` checks
+``imagine``, ``model.init_from``) or :func:`latest` (resume). Resolving a run's checkpoint follows
+no symbolic link (``last`` naming a link, a linked checkpoint folder or file), and :func:`verify` checks
 each file against ``checksums.json`` and the weights' recorded composition (:func:`composition`)
 against the config beside them, so a damaged file, or weights of another preset with the same
 keys, is named in one line instead of loaded.
@@ -53,13 +53,15 @@ def latest(run: Path) -> Path | None:
     if not name or name in (".", "..") or "/" in name or "\\" in name:
         raise CheckpointError(f"{pointer}: names {name!r}, not a checkpoint folder inside {Path(run) / 'checkpoints'}")
     ckpt = Path(run) / "checkpoints" / name
-    _no_link(ckpt, f"{pointer} names {name!r}")
+    no_links(ckpt, f"{pointer} names {name!r}")
     return ckpt if (ckpt / "trainer.json").is_file() and (ckpt / "model.safetensors").is_file() else None
 
 
-def _no_link(ckpt: Path, how: str) -> None:
-    """Refuse a checkpoint folder (or a file in it) that is a symbolic link: a run's checkpoints are
-    its own, and a link would bring another run's weights in under this run's name."""
+def no_links(ckpt: Path, how: str) -> None:
+    """Refuse a run's checkpoint folder (or a file in it) that is a symbolic link: a run's
+    checkpoints are its own, and a link would bring another run's weights in under this run's
+    name. (A folder named directly — an export, a Hub snapshot of links — is the caller's choice;
+    its checksums still hold.)"""
     for p in [ckpt, *(sorted(ckpt.iterdir()) if ckpt.is_dir() else [])]:
         if p.is_symlink():
             raise CheckpointError(f"{how}: {p} is a symbolic link (to {os.readlink(p)}); a run's checkpoints "
@@ -122,7 +124,6 @@ def verify(ckpt: Path, config_file: Path | None = None, skip: tuple[str, ...] = 
     against ``config_file`` (default: the checkpoint's own copy). ``CheckpointError`` naming the file."""
     import json
 
-    _no_link(ckpt, f"checkpoint {ckpt}")
     sums = ckpt / CHECKSUMS_FILE
     if sums.is_file():
         try:

@@ -23,7 +23,8 @@ import yaml
 
 from wamkit.core.io import write_text_atomic
 from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, composition,  # noqa: F401
-                              config_identity, config_section, file_digest, latest, resolve, verify, write_checksums)
+                              config_identity, config_section, file_digest, latest, no_links, resolve, verify,
+                              write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
                                  safetensors_files, save_atomic)
 
@@ -209,6 +210,7 @@ def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
 def check_resumable(run: Path, ckpt: Path) -> None:
     """Every file a resume reads from ``ckpt`` against its checksums (the optimizer's too), the
     run's codec against the copy the checkpoint recorded, and the headers (older checkpoints)."""
+    no_links(ckpt, f"checkpoint {ckpt.name} of {run}")
     verify(ckpt)
     sums = ckpt / CHECKSUMS_FILE
     if (run / CODEC_FILE).is_file() and sums.is_file():
