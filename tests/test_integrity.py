@@ -223,3 +223,11 @@ def test_codec_weights_that_are_not_safetensors_are_named_as_given(runs, tmp_pat
     assert code == 1 and line.startswith(f"wamkit train: model.latent_codec.weights: {bad}: not a readable "
                                          f"safetensors file"), line
     assert [p.name for p in (tmp_path / "runs" / "fast-wam").iterdir()] == [".lock"]  # nothing the retry trips on
+
+
+def test_init_from_a_damaged_run_is_named_by_check(run, capsys):
+    _flip(run / "checkpoints" / "0000006" / "model.safetensors")
+    code = main(["check", "--preset", "fast-wam", "--set", f"model.init_from={run}"])
+    assert code == 2 and _last_err(capsys) == (f"model.init_from: {run}/checkpoints/0000006/model.safetensors: its "
+                                                f"content differs from the sha256 checksums.json recorded when it "
+                                                f"was written (damaged or replaced since)")

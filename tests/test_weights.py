@@ -107,6 +107,59 @@ def test_fastwam_import_both_layouts(tmp_path, layout):
     assert torch.equal(model.backbone.head.modulation, video.head.modulation)
 
 
+def _lerobot_pretrained(folder, model):
+    """A lerobot ``pretrained_model`` folder of a Fast-WAM policy: ``model.safetensors`` in the
+    lerobot layout, and a normaliser processor's state beside it (its own .safetensors)."""
+    mot, _, action = _reference_mot(model)
+    folder.mkdir(parents=True, exist_ok=True)
+    sd = {f"model.mot.{k}": v for k, v in mot.state_dict().items()}
+    sd.update({"model.proprio_encoder.weight": torch.randn_like(model.proprio_encoder.weight),
+               "model.proprio_encoder.bias": torch.randn_like(model.proprio_encoder.bias)})
+    save_file({k: v.detach().contiguous() for k, v in sd.items()}, str(folder / "model.safetensors"))
+    save_file({"action.count": torch.ones(1), "action.max": torch.ones(4)},
+              str(folder / "policy_preprocessor_step_3_normalizer_processor.safetensors"))
+    (folder / "config.json").write_text(json.dumps({"type": "fastwam"}))
+    return action
+
+
+def test_init_from_takes_a_lerobot_pretrained_folder_and_a_cached_repo_id(tmp_path, monkeypatch):
+    from wamkit.core.config.presets import ConfigError
+    from wamkit.core.config.presets import resolve as resolve_config
+    from wamkit.core.plan import plan
+
+    model = tiny_model()
+    folder = tmp_path / "pretrained_model"
+    action = _lerobot_pretrained(folder, model)
+    import_fastwam(model, folder)  # the processor's state beside the weights is not read as a shard
+    assert torch.equal(model.action_expert.blocks[1].ffn[2].weight, action.blocks[1].ffn[2].weight)
+    # by repo id, from the HF hub cache the way `hf download` leaves a model repo
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    snap = tmp_path / "hub" / "models--someone--fastwam-tiny" / "snapshots" / "abc123"
+    snap.parent.parent.joinpath("refs").mkdir(parents=True)
+    (snap.parent.parent / "refs" / "main").write_text("abc123")
+    import shutil
+
+    shutil.copytree(folder, snap)
+    sets = ["model.size=tiny", "model.dims.text_dim=384", "model.targets.video.predict=velocity",
+            "model.init_from=someone/fastwam-tiny"]
+    cfg = resolve_config("fast-wam", sets=sets)
+    assert cfg.model.init_from == str(snap)
+    plan(cfg)  # what check runs: a Fast-WAM checkpoint in the lerobot layout
+    with pytest.raises(ConfigError, match=r"model.init_from: no such folder, and no model repo 'someone/other' in "
+                                          r"the HF hub cache \(looked in .*models--someone--other\)"):
+        resolve_config("fast-wam", sets=[*sets[:-1], "model.init_from=someone/other"])
+
+
+def test_a_checkpoint_of_another_size_says_which_profile_builds_it(tmp_path):
+    folder = tmp_path / "pretrained_model"
+    _lerobot_pretrained(folder, tiny_model())  # tiny experts
+    cpu = tiny_model("fast-wam", "model.size=cpu", "model.dims.text_dim=384", perturb=False)
+    with pytest.raises(CheckpointError) as exc:
+        import_fastwam(cpu, folder)
+    assert str(exc.value).splitlines()[-1] == ("  the checkpoint holds a video expert 32 wide x 4 blocks, action "
+                                                "expert 16 wide: set model.size=tiny")
+
+
 def test_fastwam_import_refuses_unknown_keys(tmp_path):
     model = tiny_model()
     save_file({"optimizer.state": torch.zeros(1)}, str(tmp_path / "x.safetensors"))

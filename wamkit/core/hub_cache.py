@@ -62,3 +62,30 @@ def cached_dataset(repo_id: str) -> tuple[Path | None, list[Path]]:
         if snap is not None:
             return snap, looked
     return None, looked
+
+
+def cached_model(repo_id: str) -> tuple[Path | None, list[Path]]:
+    """``(folder, looked)`` of a model repo (a lerobot ``pretrained_model`` on the Hub) in the HF
+    hub cache (``models--<org>--<name>``, the snapshot ``main`` names, else the newest)."""
+    looked: list[Path] = []
+    for cache in hub_caches()[1:]:
+        repo = cache / ("models--" + repo_id.replace("/", "--"))
+        looked.append(repo)
+        snaps = repo / "snapshots"
+        if not snaps.is_dir():
+            continue
+        ref = repo / "refs" / "main"
+        snap = snaps / ref.read_text().strip() if ref.is_file() else None
+        if snap is not None and snap.is_dir():
+            return snap, looked
+        found = [p for p in snaps.iterdir() if p.is_dir()]
+        if found:
+            return max(found, key=lambda p: p.stat().st_mtime), looked
+    return None, looked
+
+
+def looks_like_repo_id(text: str) -> bool:
+    """``org/name`` that is not a path on this machine."""
+    parts = text.split("/")
+    return (len(parts) == 2 and all(parts) and not text.startswith((".", "~", "/"))
+            and not Path(text).exists())

@@ -415,15 +415,20 @@ def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: 
 def _init_from_problems(config: Any) -> list[str]:
     """``model.init_from`` names a wamkit run or checkpoint folder, or a Fast-WAM checkpoint
     (official or lerobot key layout), whose weights predict velocity."""
-    from wamkit.core.runs import resolve
+    from wamkit.core.runs import CONFIG_FILE, INFERENCE_SKIP, resolve, verify
     from wamkit.core.weights import CheckpointError, fastwam_layout
 
     m = config.model
     try:
-        resolve(m.init_from)
-        return []
+        where, ckpt = resolve(m.init_from, verify_files=False)
     except CheckpointError as exc:
         not_a_run = str(exc)
+    else:  # a wamkit run or checkpoint: its files must be what was written
+        try:
+            verify(ckpt, where / CONFIG_FILE, skip=INFERENCE_SKIP)
+        except CheckpointError as exc:
+            return [f"model.init_from: {exc}"]
+        return []
     try:
         layout = fastwam_layout(m.init_from)
     except CheckpointError as exc:

@@ -44,9 +44,11 @@ def safetensors_files(path: str | os.PathLike) -> list[Path]:
     if index:
         shards = sorted(set(json.loads(index[0].read_text())["weight_map"].values()))
         return [p / s for s in shards]
-    files = sorted(p.glob("*.safetensors"))
+    if (p / "model.safetensors").is_file():  # a lerobot / transformers folder: its processors' states lie beside
+        return [p / "model.safetensors"]
+    files = sorted(f for f in p.glob("*.safetensors") if "processor" not in f.name)
     if not files:
-        raise CheckpointError(f"{p}: no .safetensors files")
+        raise CheckpointError(f"{p}: no .safetensors weight files")
     return files
 
 
@@ -110,7 +112,29 @@ def check_keys(expected: Mapping[str, torch.Tensor], found: Mapping[str, tuple[i
     for k in bad[:20]:
         problems.append(f"shape of {show(k)}: checkpoint {tuple(found[k])}, model {tuple(expected[k].shape)}")
     if problems:
-        raise CheckpointError(f"{where} does not match the model:\n  " + "\n  ".join(problems))
+        hint = size_hint(found) if bad or missing else ""
+        raise CheckpointError(f"{where} does not match the model:\n  " + "\n  ".join(problems) + hint)
+
+
+def size_hint(found: Mapping[str, tuple[int, ...]]) -> str:
+    """What the checkpoint's experts are (width, depth) and the size profile that builds them,
+    from the shapes of its attention projections; empty when it holds no backbone blocks."""
+    from wamkit.core.config.dims import SIZES
+
+    def expert(prefix: str) -> tuple[int, int] | None:
+        blocks = {int(k.split(".")[2]) for k in found if k.startswith(f"{prefix}.blocks.") and k.split(".")[2].isdigit()}
+        q = found.get(f"{prefix}.blocks.0.self_attn.q.weight")
+        return (int(q[1]), max(blocks) + 1) if q and blocks else None  # q: [heads·head_dim, width]
+
+    video, action = expert("backbone"), expert("action_expert")
+    if video is None:
+        return ""
+    said = f"video expert {video[0]} wide x {video[1]} blocks" + (f", action expert {action[0]} wide" if action else "")
+    match = [name for name, d in SIZES.items() if (d["hidden_dim"], d["num_layers"]) == video
+             and (action is None or d["action_hidden_dim"] == action[0])]
+    fix = (f"model.size={match[0]}" if match else f"model.dims.hidden_dim={video[0]}, model.dims.num_layers={video[1]}"
+           + (f", model.dims.action_hidden_dim={action[0]}" if action else ""))
+    return f"\n  the checkpoint holds a {said}: set {fix}"
 
 
 def load_strict(module: nn.Module, path: str | os.PathLike,

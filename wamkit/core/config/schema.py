@@ -113,9 +113,11 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
             "Frozen teachers by name (targets refer to them by this name); each picks its plugin with `type`."))),
         init_from=(Optional[LocalPath], Field(default=None, description=(
             "A run folder (its last checkpoint) or checkpoint folder whose video expert and proprio encoder start "
-            "this model (e.g. a `video-pretrain` run), or a Fast-WAM checkpoint (.safetensors file or shard folder, "
-            "official or lerobot `fastwam` key layout: both experts and the proprio encoder; its flow targets "
-            "must predict velocity); loaded strictly by `wamkit train`, not on resume."))),
+            "this model (e.g. a `video-pretrain` run), or a Fast-WAM checkpoint (.safetensors file, shard folder or "
+            "lerobot `pretrained_model` folder, official or lerobot `fastwam` key layout: both experts and the "
+            "proprio encoder; its flow targets must predict velocity), or the Hub repo id of one found in the HF "
+            "hub cache (never downloaded; the folder found is written into the run's config); loaded strictly by "
+            "`wamkit train`, not on resume."))),
         attention=(Literal[tuple(reg.names("attention_backend"))] if reg.names("attention_backend") else str, Field(
             default="sdpa", description=(
                 "The attention kernel, a registered attention backend (registered: "
@@ -126,10 +128,24 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
     def _drop_nulls(cls, v: dict) -> dict:
         return {k: t for k, t in v.items() if t is not None}
 
+    def _cached_init(cls, v: Optional[str]) -> Optional[str]:
+        """A repo id (``org/name``, no such path here) → its snapshot in the HF hub cache."""
+        from wamkit.core.hub_cache import cached_model, looks_like_repo_id
+
+        if v is None or not looks_like_repo_id(v):
+            return v
+        found, looked = cached_model(v)
+        if found is None:
+            raise ValueError(f"no such folder, and no model repo {v!r} in the HF hub cache (looked in "
+                             f"{', '.join(map(str, looked))}); fetch it once where the Hub is reachable (`hf download "
+                             f"{v}`) or give its folder")
+        return str(found)
+
     ModelConfig = create_model(
         "ModelConfig",
         __base__=ModelConfig,
-        __validators__={"_targets": field_validator("targets", "teachers")(_drop_nulls)},
+        __validators__={"_targets": field_validator("targets", "teachers")(_drop_nulls),
+                        "_init": field_validator("init_from")(_cached_init)},
     )
     ModelConfig.registered_components = {kind: reg.names(kind) for kind in SLOTS}
     ModelConfig.size_defaults = {kind: {e.name: e.obj.size_defaults for e in reg.entries(kind) if e.obj.size_defaults}
