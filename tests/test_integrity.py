@@ -80,8 +80,11 @@ def test_a_flipped_weight_bit_is_named_by_eval_and_resume_falls_back_saying_so(r
     said = [line for line in (out.out + out.err).splitlines() if line.startswith("warning:")]
     assert said == [f"warning: {ck6}/model.safetensors: its content differs from the sha256 checksums.json recorded "
                     f"when it was written (damaged or replaced since); resuming from 0000003, the newest checkpoint "
-                    f"that verifies"]
+                    f"that verifies (kept as checkpoints/.damaged-0000006)"]
     assert (run / "last").read_text().strip() == "0000007"
+    # set aside, the damaged folder no longer counts as the newest for the rotation (keep 3)
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [".damaged-0000006", "0000003", "0000006",
+                                                                       "0000007"]
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == list(range(1, 8))  # steps 4-6 trained again from step 3
 
@@ -225,9 +228,32 @@ def test_codec_weights_that_are_not_safetensors_are_named_as_given(runs, tmp_pat
     assert [p.name for p in (tmp_path / "runs" / "fast-wam").iterdir()] == [".lock"]  # nothing the retry trips on
 
 
-def test_init_from_a_damaged_run_is_named_by_check(run, capsys):
+def test_init_from_a_damaged_run_is_named_when_a_run_starts_from_it(run, runs, tmp_path, capsys):
     _flip(run / "checkpoints" / "0000006" / "model.safetensors")
-    code = main(["check", "--preset", "fast-wam", "--set", f"model.init_from={run}"])
-    assert code == 2 and _last_err(capsys) == (f"model.init_from: {run}/checkpoints/0000006/model.safetensors: its "
-                                                f"content differs from the sha256 checksums.json recorded when it "
-                                                f"was written (damaged or replaced since)")
+    overlay = run_overlay(tmp_path, runs.parent / "tiny", TINY_VAE)
+    code = main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", f"model.init_from={run}"])
+    assert code == 1 and _last_err(capsys) == (f"wamkit train: model.init_from: {run}/checkpoints/0000006/"
+                                                f"model.safetensors: its content differs from the sha256 checksums.json "
+                                                f"recorded when it was written (damaged or replaced since)")
+
+
+def test_yaml_merge_keys_still_work_and_nested_commands_refuse_repeats(tmp_path, capsys):
+    from wamkit.core.io import strict_yaml
+
+    assert strict_yaml("b: &b {x: 1, y: 2}\nc: {<<: *b, x: 3}\n")["c"] == {"x": 3, "y": 2}
+    with pytest.raises(SystemExit) as exc:
+        main(["cache", "prune", "--older-than", "3", "--older-than", "5"])
+    assert exc.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1] == (
+        "wamkit cache prune: error: --older-than given twice (as --older-than and --older-than); give it once")
+
+
+def test_a_libero_results_folder_with_episodes_is_not_taken_over(tmp_path):
+    from wamkit.runtime.eval.harness import EvalError, check_results_dir, episode_path
+
+    first = {"policy": {"sha256": "1", "batch": 1}, "spec": {}}
+    check_results_dir(tmp_path, first)
+    path = episode_path(tmp_path, "clean", "libero_object/0", 0)  # task names with a slash nest a folder
+    path.parent.mkdir(parents=True)
+    path.write_text("{}")
+    with pytest.raises(EvalError, match="holds results of another evaluation"):
+        check_results_dir(tmp_path, {"policy": {"sha256": "2", "batch": 1}, "spec": {}})

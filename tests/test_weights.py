@@ -147,7 +147,7 @@ def test_init_from_takes_a_lerobot_pretrained_folder_and_a_cached_repo_id(tmp_pa
     plan(cfg)  # what check runs: a Fast-WAM checkpoint in the lerobot layout
     with pytest.raises(ConfigError, match=r"model.init_from: no such folder, and no model repo 'someone/other' in "
                                           r"the HF hub cache \(looked in .*models--someone--other\)"):
-        resolve_config("fast-wam", sets=[*sets[:-1], "model.init_from=someone/other"])
+        plan(resolve_config("fast-wam", sets=[*sets[:-1], "model.init_from=someone/other"]))
 
 
 def test_a_checkpoint_of_another_size_says_which_profile_builds_it(tmp_path):

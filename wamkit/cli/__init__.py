@@ -96,12 +96,20 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def _refuse_repeats(parser: argparse.ArgumentParser, command: str, argv: list[str]) -> None:
+def _refuse_repeats(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str]) -> None:
     """A single-valued option given twice is a usage error (argparse keeps the last silently);
-    options meant to repeat (``--set``, appended) may."""
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
-    once = {opt: a for a in sub._actions if not isinstance(a, (argparse._AppendAction, argparse._HelpAction))
-            for opt in a.option_strings}
+    options meant to repeat (``--set``, ``--config``: appended) may. The options are those of the
+    command and of every sub-command chosen under it (``wamkit data inspect ...``)."""
+    chain, p = [], parser
+    while True:
+        subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        name = getattr(args, subs[0].dest, None) if subs else None
+        if name not in (subs[0].choices if subs else {}):
+            break
+        p = subs[0].choices[name]
+        chain.append(p)
+    once = {opt: a for sp in chain for a in sp._actions
+            if not isinstance(a, (argparse._AppendAction, argparse._HelpAction)) for opt in a.option_strings}
     tokens = argv[:argv.index("--")] if "--" in argv else argv
     seen: dict[str, str] = {}
     for tok in tokens:
@@ -110,7 +118,7 @@ def _refuse_repeats(parser: argparse.ArgumentParser, command: str, argv: list[st
         if action is None:
             continue
         if action.dest in seen:
-            sub.error(f"{opt} given twice (as {seen[action.dest]} and {opt}); give it once")
+            p.error(f"{opt} given twice (as {seen[action.dest]} and {opt}); give it once")
         seen[action.dest] = opt
 
 
@@ -138,8 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_PLUGIN
     parser = build_parser([e.obj for e in reg.entries("command")])
     args = parser.parse_args(argv)
-    if getattr(args, "command", None):
-        _refuse_repeats(parser, args.command, list(sys.argv[1:] if argv is None else argv))
+    _refuse_repeats(parser, args, list(sys.argv[1:] if argv is None else argv))
     if args.command != "plugins":
         for msg in reg.broken().values():
             print(f"wamkit: warning: disabled: {msg} (see `wamkit plugins`)", file=sys.stderr)

@@ -68,7 +68,7 @@ class LatentCodec(Frozen, Component):
 class FitRecipe(BaseModel):
     """What the core reads of a fitted codec's training recipe (a codec's recipe adds its own fields)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     steps: int = Field(default=2000, gt=0, description="Optimiser steps.")
     windows: int = Field(default=600, gt=0, description="Training windows read from the dataset (evenly spread).")

@@ -415,20 +415,20 @@ def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: 
 def _init_from_problems(config: Any) -> list[str]:
     """``model.init_from`` names a wamkit run or checkpoint folder, or a Fast-WAM checkpoint
     (official or lerobot key layout), whose weights predict velocity."""
-    from wamkit.core.runs import CONFIG_FILE, INFERENCE_SKIP, resolve, verify
+    from wamkit.core.hub_cache import cached_model, looks_like_repo_id
+    from wamkit.core.runs import resolve
     from wamkit.core.weights import CheckpointError, fastwam_layout
 
     m = config.model
-    try:
-        where, ckpt = resolve(m.init_from, verify_files=False)
+    try:  # its files are verified when a fresh run loads it (evaluation and resume never read it)
+        resolve(m.init_from, verify_files=False)
+        return []
     except CheckpointError as exc:
         not_a_run = str(exc)
-    else:  # a wamkit run or checkpoint: its files must be what was written
-        try:
-            verify(ckpt, where / CONFIG_FILE, skip=INFERENCE_SKIP)
-        except CheckpointError as exc:
-            return [f"model.init_from: {exc}"]
-        return []
+    if looks_like_repo_id(m.init_from):
+        looked = ", ".join(map(str, cached_model(m.init_from)[1]))
+        return [f"model.init_from: no such folder, and no model repo {m.init_from!r} in the HF hub cache (looked in "
+                f"{looked}); fetch it once where the Hub is reachable (`hf download {m.init_from}`) or give its folder"]
     try:
         layout = fastwam_layout(m.init_from)
     except CheckpointError as exc:

@@ -101,11 +101,14 @@ def _resolve(path: str | Path) -> tuple[Path, Path]:
 
 
 def file_digest(path: Path) -> str:
-    """sha256 of a file's bytes (hex)."""
+    """sha256 of a file's bytes (hex); ``CheckpointError`` naming it when it cannot be read."""
     import hashlib
 
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+    try:
+        with open(path, "rb") as f:
+            return hashlib.file_digest(f, "sha256").hexdigest()
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 def write_checksums(ckpt: Path) -> None:
@@ -177,7 +180,12 @@ def check_composition(weights: Path, section: dict, config_file: Path) -> None:
         return
     if COMPOSITION_KEY not in meta:
         return
-    theirs, ours = json.loads(meta[COMPOSITION_KEY]), composition(section)
+    try:
+        theirs = json.loads(meta[COMPOSITION_KEY])
+        assert isinstance(theirs, dict)
+    except (ValueError, AssertionError):
+        raise CheckpointError(f"{weights}: its {COMPOSITION_KEY} metadata is not a composition record") from None
+    ours = composition(section)
     diff = [k for k in ours if k != "preset" and theirs.get(k) != ours[k]]
     if diff:
         k, a, b = diff[0], theirs.get(diff[0]), ours[diff[0]]

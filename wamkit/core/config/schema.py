@@ -134,12 +134,8 @@ def build_schema(reg: Registry | None = None) -> type[BaseModel]:
 
         if v is None or not looks_like_repo_id(v):
             return v
-        found, looked = cached_model(v)
-        if found is None:
-            raise ValueError(f"no such folder, and no model repo {v!r} in the HF hub cache (looked in "
-                             f"{', '.join(map(str, looked))}); fetch it once where the Hub is reachable (`hf download "
-                             f"{v}`) or give its folder")
-        return str(found)
+        found, _ = cached_model(v)
+        return v if found is None else str(found)  # not cached: the plan names where it looked
 
     ModelConfig = create_model(
         "ModelConfig",

@@ -158,17 +158,18 @@ class TrainConfig(_Section):
     lr: float = Field(default=1e-4, gt=0, le=1, description="Peak learning rate (AdamW).")
     betas: tuple[Annotated[float, Field(ge=0, lt=1)], Annotated[float, Field(ge=0, lt=1)]] = Field(
         default=(0.9, 0.95), description="AdamW betas, each in [0, 1).")
-    weight_decay: float = Field(default=0.01, ge=0, le=1, description="AdamW weight decay.")
+    weight_decay: float = Field(default=0.01, ge=0, le=10, description="AdamW weight decay.")
     warmup_frac: float = Field(default=0.05, ge=0, lt=1, description="Fraction of steps of linear warmup.")
     min_lr_frac: float = Field(default=0.01, ge=0, le=1, description="Cosine floor as a fraction of the peak lr.")
-    grad_clip: float = Field(default=1.0, gt=0, le=1e6, description="Gradient-norm clipping threshold.")
+    grad_clip: float = Field(default=1.0, gt=0, le=1e12, description=(
+        "Gradient-norm clipping threshold (a large value such as 1e9 turns clipping off)."))
     precision: Literal["auto", "fp32", "bf16"] = Field(
         default="auto", description="Autocast precision; auto: bf16 on a CUDA device that supports it, else fp32.")
     parallel: Literal["ddp", "fsdp"] = Field(
         default="ddp", description="Data-parallel strategy under torchrun: DDP (replicated), or FSDP (parameters, "
                                    "gradients and optimizer state sharded per transformer block; for the paper size).")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Training device; auto: CUDA when available.")
-    seed: int = Field(default=0, ge=0, lt=2**63, description="Seed for model init, data order and noise.")
+    seed: int = Field(default=0, ge=-(2**63), lt=2**63, description="Seed for model init, data order and noise.")
     log_every: int = Field(default=50, gt=0, le=10**9, description="Steps between log lines.")
     save_every: int = Field(default=200, gt=0, le=10**9, description="Steps between checkpoints (and one at the end).")
     keep_checkpoints: int = Field(default=3, gt=0, le=10**4, description="Checkpoints kept on disk (the newest ones).")

@@ -16,7 +16,8 @@ REQUIRED = ("meta/info.json", "meta/tasks.parquet")
 NOT_COLUMNS = ("video", "image")  # features stored as files, not parquet columns
 ARROW_TYPES = {"float32": ("float",), "float64": ("double",), "int64": ("int64",), "int32": ("int32",),
                "bool": ("bool",), "string": ("string", "large_string")}
-"""A declared feature dtype → the arrow value types its column may hold."""
+"""A declared feature dtype → the arrow value types its column may hold (a float of another width
+passes: lerobot casts it on load)."""
 
 
 def read_info(root: Path, where: str) -> dict[str, Any]:
@@ -132,8 +133,11 @@ def check_columns(features: dict[str, Any], table: Path, root: Path, where: str)
         if got is not None and got != want:
             raise ValueError(f"{where}: feature {key!r} is declared with shape {tuple(feat.get('shape') or [])} "
                              f"in meta/info.json, but {rel} holds {got} value(s) per row")
-        value = kind.value_type if pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind) else kind
+        value = kind
+        while pa.types.is_list(value) or pa.types.is_fixed_size_list(value) or pa.types.is_large_list(value):
+            value = value.value_type  # a 2-d feature: lists of lists
         allowed = ARROW_TYPES.get(str(feat.get("dtype")))
-        if allowed is not None and str(value) not in allowed:
+        if allowed is not None and str(value) not in allowed and not (
+                pa.types.is_floating(value) and str(feat.get("dtype")).startswith("float")):  # lerobot casts widths
             raise ValueError(f"{where}: feature {key!r} is declared as {feat['dtype']} in meta/info.json, but {rel} "
                              f"holds {value} values")

@@ -70,7 +70,7 @@ def build_policy(spec: PolicySpec, task: str | None = None, env: str = "metaworl
     if spec.kind == "wamkit":
         from wamkit.runtime.eval.policy import WamPolicy
 
-        return WamPolicy(spec.path, **spec.options)
+        return WamPolicy(spec.path, verify=False, **spec.options)  # policy_identity verified it, once
     if spec.kind == "lerobot":
         from wamkit.runtime.eval.peers import load_peer
 
@@ -92,11 +92,15 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
                    else resolve_pretrained_path(spec.path)) / "model.safetensors"
     except PolicyError as exc:
         raise EvalError(str(exc)) from None
-    h = hashlib.sha256()
-    with open(weights, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return {"kind": spec.kind, "weights": str(weights.resolve()), "sha256": h.hexdigest(),
+    sums = weights.parent / "checksums.json"  # verified just now by resolve_checkpoint: no second read
+    recorded = json.loads(sums.read_text())["sha256"].get(weights.name) if spec.kind == "wamkit" and sums.is_file() else None
+    if recorded is None:
+        h = hashlib.sha256()
+        with open(weights, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        recorded = h.hexdigest()
+    return {"kind": spec.kind, "weights": str(weights.resolve()), "sha256": recorded,
             "options": dict(sorted(spec.options.items()))}
 
 
@@ -278,7 +282,7 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
             raise EvalError(f"{path}: not an evaluation manifest; remove it or choose another --out")
         old["policy"] = {"batch": 1, **(old.get("policy") or {})}  # folders from before lockstep ran one at a time
         diffs = [k for k in ("policy", "spec") if old.get(k) != manifest[k]]
-        if diffs and not any((out / "episodes").glob("*/*/*.json")):
+        if diffs and not any((out / "episodes").rglob("*.json")):  # LIBERO's task names nest a folder
             diffs = []  # no episode was written under the old manifest (its run failed first): it is replaced
             write_text_atomic(path, json.dumps(manifest, indent=1) + "\n")
         if diffs:

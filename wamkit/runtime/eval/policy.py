@@ -30,13 +30,14 @@ import torch
 from wamkit.runtime.eval.protocol import Observation, PolicyError
 
 
-def resolve_checkpoint(path: str | Path) -> tuple[Path, Path]:
-    """``(run dir, checkpoint dir)`` for a run directory or a checkpoint folder (``PolicyError`` otherwise)."""
+def resolve_checkpoint(path: str | Path, verify: bool = True) -> tuple[Path, Path]:
+    """``(run dir, checkpoint dir)`` for a run directory or a checkpoint folder (``PolicyError``
+    otherwise); ``verify``: its files checked against their checksums first."""
     from wamkit.core.weights import CheckpointError
     from wamkit.runtime.train.checkpoint import resolve
 
     try:
-        return resolve(path)
+        return resolve(path, verify_files=verify)
     except CheckpointError as exc:
         raise PolicyError(str(exc)) from None
 
@@ -45,7 +46,8 @@ class WamPolicy:
     """A wamkit checkpoint behind :class:`~wamkit.runtime.eval.protocol.Policy` (see module doc)."""
 
     def __init__(self, path: str | Path, device: str | torch.device = "cpu", replan: int | None = None,
-                 ensemble: float | None = None, denoise_steps: int = 10, compile: bool = False) -> None:
+                 ensemble: float | None = None, denoise_steps: int = 10, compile: bool = False,
+                 verify: bool = True) -> None:
         from wamkit.core.config.presets import ConfigError
         from wamkit.core.weights import CheckpointError, load_strict
         from wamkit.runtime.data.normalize import Normalizer, StatsError
@@ -53,7 +55,7 @@ class WamPolicy:
         from wamkit.runtime.train.pipeline import FrozenEncoders
         from wamkit.runtime.wam import WorldActionModel
 
-        self.run, self.checkpoint = resolve_checkpoint(path)
+        self.run, self.checkpoint = resolve_checkpoint(path, verify)  # verify=False: a caller checked it
         try:
             self.config = cfg = read_run_config(self.run)
         except ConfigError as exc:

@@ -22,7 +22,8 @@ import torch
 import yaml
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, composition,  # noqa: F401
+from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
+                              composition,
                               config_identity, config_section, file_digest, latest, no_links, resolve, verify,
                               write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
@@ -191,20 +192,35 @@ def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
                   and (p / "trainer.json").is_file() and (p / "model.safetensors").is_file()),
                  reverse=True) if folder.is_dir() else []
     candidates = [named] + [p for p in own if p.name < named.name] if named else own
-    problems = []
+    problems, failed = [], []
     for ckpt in candidates:
         try:
             check_resumable(run, ckpt)
         except CheckpointError as exc:
             problems.append(str(exc))
+            failed.append(ckpt)
             continue
         if ckpt != named:
-            say(f"warning: {why or problems[0]}; resuming from {ckpt.name}, the newest checkpoint that verifies")
+            kept = [_set_aside(p) for p in failed]  # else the rotation counts them newest and deletes new ones
+            aside = f" (kept as {', '.join(f'checkpoints/{p.name}' for p in kept)})" if kept else ""
+            say(f"warning: {why or problems[0]}; resuming from {ckpt.name}, the newest checkpoint that "
+                f"verifies{aside}")
         return ckpt, None
     if not problems:
         return None, why or "no complete checkpoint"
     raise CheckpointError("; ".join(problems) + ("; no earlier checkpoint verifies" if len(problems) > 1 else
                                                  "; the run has no earlier checkpoint"))
+
+
+def _set_aside(ckpt: Path) -> Path:
+    """Rename a checkpoint that failed verification to ``.damaged-<name>`` (hidden from ``latest``
+    and the rotation, kept for inspection)."""
+    dst = ckpt.with_name(f".damaged-{ckpt.name}")
+    n = 1
+    while dst.exists():
+        dst, n = ckpt.with_name(f".damaged-{ckpt.name}-{n}"), n + 1
+    os.replace(ckpt, dst)
+    return dst
 
 
 def check_resumable(run: Path, ckpt: Path) -> None:
@@ -230,8 +246,7 @@ def check_readable(run: Path, ckpt: Path) -> None:
     except CheckpointError as exc:
         earlier = sorted(p.name for p in (run / "checkpoints").iterdir()
                          if p.is_dir() and not p.name.startswith(".") and p.name < ckpt.name)
-        hint = (f"; earlier checkpoints: {', '.join(earlier)} (write one's name into {run / 'last'} to resume "
-                f"from it)" if earlier else "; the run has no earlier checkpoint")
+        hint = (f"; earlier checkpoints: {', '.join(earlier)}" if earlier else "; the run has no earlier checkpoint")
         raise CheckpointError(f"{exc}{hint}") from None
 
 
