@@ -1,7 +1,8 @@
 """Built-in CLI verb ``wamkit cache``: what wamkit's caches hold (``$WAMKIT_CACHE``, default
 ``~/.cache/wamkit``) and pruning the entries no run has used for a while.
 
-Every cache is content-addressed and checked on read (:mod:`wamkit.core.cache`), so a pruned
+An entry's last use is its access time, which every cache hit sets explicitly (so ``noatime``
+mounts do not hide use). Every cache is content-addressed and checked on read (:mod:`wamkit.core.cache`), so a pruned
 entry is simply computed again when a run needs it. ``prune`` never touches the set-up's
 virtual environment (``deps-*``) or the built datasets (``datasets/``: rebuilding LIBERO's takes
 an hour); it removes whole entries (a frame store's ``.u8`` with its ``.json``)."""

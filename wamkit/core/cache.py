@@ -35,6 +35,15 @@ def cache_root() -> Path:
     return Path(os.environ.get("WAMKIT_CACHE", Path.home() / ".cache" / "wamkit"))
 
 
+def touch(path: Path) -> None:
+    """Mark a cache entry used now (its access time, which ``wamkit cache prune`` reads; set
+    explicitly so that a ``noatime`` mount does not make a daily-read entry look unused)."""
+    try:
+        os.utime(path, (__import__("time").time(), path.stat().st_mtime))
+    except OSError:  # a read-only cache: pruning is not this reader's concern
+        pass
+
+
 def canonical(obj: Any) -> str:
     """Deterministic JSON of configs and input descriptions (pydantic models included)."""
     if hasattr(obj, "model_dump"):
@@ -110,6 +119,7 @@ class TensorCache:
                           f"(later bad entries of this cache are recomputed silently)")
             self.rejected += 1
             return None
+        touch(path)
         return tensors
 
     def write(self, inputs: Any, tensors: Mapping[str, torch.Tensor]) -> Path:

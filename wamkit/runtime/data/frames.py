@@ -92,6 +92,10 @@ class FrameStore:
         meta = _read_meta(meta_path)
         if meta is not None and path.is_file() and path.stat().st_size == int(np.prod(meta["shape"])):
             if _sha256(path) == meta["sha256"]:  # ~0.1 s per 100 MB, once per process that opens it
+                from wamkit.core.cache import touch
+
+                touch(path)
+                touch(meta_path)
                 return cls(path, tuple(meta["shape"]))
         need = decoded_bytes(ds, [key])
         root.mkdir(parents=True, exist_ok=True)

@@ -169,6 +169,17 @@ def _self_contained(run: Path, ckpt: Path, config_text: str | None = None) -> No
             shutil.copyfile(run / CODEC_FILE, ckpt / CODEC_FILE)
 
 
+def init_source(init_from: str) -> tuple[Path | None, Path]:
+    """``(run, checkpoint)`` of the wamkit run or checkpoint ``model.init_from`` names, its files
+    verified (a fresh run loads them now), or ``(None, file)`` for a Fast-WAM checkpoint."""
+    try:
+        found = resolve(init_from, verify_files=False)
+    except CheckpointError:
+        return None, Path(init_from).expanduser()
+    verify(found[1], found[0] / CONFIG_FILE, skip=INFERENCE_SKIP)
+    return found
+
+
 def read_trainer_state(ckpt: Path) -> dict[str, Any]:
     try:
         return json.loads((ckpt / "trainer.json").read_text())

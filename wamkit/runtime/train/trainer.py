@@ -204,14 +204,9 @@ class Trainer:
         if not config.model.init_from:
             return None
         try:
-            found = ck.resolve(config.model.init_from, verify_files=False)
-        except CheckpointError:
-            return None, Path(config.model.init_from).expanduser()
-        try:  # a wamkit run: loaded now, so its files must be what was written
-            ck.verify(found[1], found[0] / ck.CONFIG_FILE, skip=ck.INFERENCE_SKIP)
+            return ck.init_source(config.model.init_from)
         except CheckpointError as exc:
             raise TrainingError(f"model.init_from: {exc}") from None
-        return found
 
     def _fitted_codec(self, config: Any, init: tuple[Path, Path] | None) -> Any:
         """A codec fitted on the data (``conv-vae``): its weights (fitted now or taken from the
