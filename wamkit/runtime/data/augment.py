@@ -98,15 +98,16 @@ class ClipAugment:
             raise ValueError(f"{len(generators)} augmentation streams for a batch of {video.shape[0]}")
         bsz, _, t, h, cw = video.shape
         cams, w, a = cw // self.width, self.width, self.cfg
-        p = self.factors(generators, cams)
+        p = self.factors(generators, cams).to(video.device)  # drawn on the CPU: the same on every device
         clips = ((video + 1) / 2).clamp(0, 1).reshape(bsz, 3, t, h, cams, w).permute(0, 4, 2, 1, 3, 5)
         clips = clips.reshape(bsz * cams, t, 3, h, w)  # [N, T, 3, H, W], clip n = sample n // C, camera n % C
         if a.shift:
             s = a.shift
             pad = F.pad(clips.reshape(bsz * cams, t * 3, h, w), (s, s, s, s), mode="replicate")
-            rows = p[:, 0].long()[:, None] + torch.arange(h)  # [N, H]
-            cols = p[:, 1].long()[:, None] + torch.arange(w)  # [N, W]
-            n = torch.arange(bsz * cams)[:, None, None]
+            dev = video.device
+            rows = p[:, 0].long()[:, None] + torch.arange(h, device=dev)  # [N, H]
+            cols = p[:, 1].long()[:, None] + torch.arange(w, device=dev)  # [N, W]
+            n = torch.arange(bsz * cams, device=dev)[:, None, None]
             clips = pad.permute(0, 2, 3, 1)[n, rows[:, :, None], cols[:, None, :]]  # [N, H, W, T·3]
             clips = clips.permute(0, 3, 1, 2).reshape(bsz * cams, t, 3, h, w)
         for j, (amount, op) in enumerate([(a.brightness, brightness), (a.contrast, contrast),
