@@ -94,20 +94,17 @@ def _inspect_run(args: argparse.Namespace) -> int:
     import yaml
 
     from wamkit.core.datasets import DatasetInfoError, read_info, suggest_overlay
-
-    from wamkit.core.hub_cache import cached_dataset
+    from wamkit.core.hub_cache import cached_dataset, looks_like_repo_id
 
     repo_id = args.repo_id
-    if not args.root.exists() and len(args.root.parts) == 2 and not str(args.root).startswith((".", "/", "~")):
-        found, looked = cached_dataset(str(args.root))  # a repo id: where lerobot keeps it
+    by_id = looks_like_repo_id(str(args.root))
+    if by_id:  # a repo id: where lerobot keeps it
+        found, looked = cached_dataset(str(args.root))
         if found is None:
             print(f"wamkit data inspect: no folder {args.root}, and no dataset {str(args.root)!r} in lerobot's "
                   f"caches (looked in {', '.join(map(str, looked))})", file=sys.stderr)
             return EXIT_USAGE
         repo_id, args.root = (str(args.root) if repo_id == "local/dataset" else repo_id), found
-        by_id = True
-    else:
-        by_id = False
     try:
         info = read_info(args.root)
         overlay = suggest_overlay(info, repo_id)

@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -39,7 +40,7 @@ def touch(path: Path) -> None:
     """Mark a cache entry used now (its access time, which ``wamkit cache prune`` reads; set
     explicitly so that a ``noatime`` mount does not make a daily-read entry look unused)."""
     try:
-        os.utime(path, (__import__("time").time(), path.stat().st_mtime))
+        os.utime(path, (time.time(), path.stat().st_mtime))
     except OSError:  # a read-only cache: pruning is not this reader's concern
         pass
 

@@ -33,18 +33,23 @@ def hub_caches() -> list[Path]:
     return [lerobot_home() / "hub", Path(hub).expanduser()]
 
 
-def _snapshot(repo: Path) -> Path | None:
+def _snapshot(repo: Path, refs: tuple[str, ...], marker: str | None) -> Path | None:
+    """The snapshot of a cached repo that the first ref named in ``refs`` points at (a name ending
+    in ``*`` matches by prefix, newest name first), else the newest snapshot; only snapshot folders
+    holding ``marker`` (a relative path; None: any folder) count."""
     snaps = repo / "snapshots"
     if not snaps.is_dir():
         return None
-    refs = repo / "refs"
-    named = sorted((p for p in refs.iterdir() if p.is_file()), key=lambda p: p.name, reverse=True) if refs.is_dir() else []
-    order = [p for p in named if p.name.startswith("v3.")] + [p for p in named if p.name == "main"]
-    for ref in order:
-        snap = snaps / ref.read_text().strip()
-        if (snap / "meta" / "info.json").is_file():
-            return snap
-    found = [p for p in snaps.iterdir() if (p / "meta" / "info.json").is_file()]
+    ok = (lambda p: p.is_dir()) if marker is None else (lambda p: (p / marker).is_file())  # noqa: E731
+    named = sorted((p for p in (repo / "refs").iterdir() if p.is_file()), key=lambda p: p.name,
+                   reverse=True) if (repo / "refs").is_dir() else []
+    for want in refs:
+        for ref in named:
+            if ref.name == want or (want.endswith("*") and ref.name.startswith(want[:-1])):
+                snap = snaps / ref.read_text().strip()
+                if ok(snap):
+                    return snap
+    found = [p for p in snaps.iterdir() if ok(p)]
     return max(found, key=lambda p: p.stat().st_mtime) if found else None
 
 
@@ -58,7 +63,7 @@ def cached_dataset(repo_id: str) -> tuple[Path | None, list[Path]]:
     for cache in hub_caches():
         repo = cache / ("datasets--" + repo_id.replace("/", "--"))
         looked.append(repo)
-        snap = _snapshot(repo)
+        snap = _snapshot(repo, ("v3.*", "main"), "meta/info.json")
         if snap is not None:
             return snap, looked
     return None, looked
@@ -71,16 +76,9 @@ def cached_model(repo_id: str) -> tuple[Path | None, list[Path]]:
     for cache in hub_caches()[1:]:
         repo = cache / ("models--" + repo_id.replace("/", "--"))
         looked.append(repo)
-        snaps = repo / "snapshots"
-        if not snaps.is_dir():
-            continue
-        ref = repo / "refs" / "main"
-        snap = snaps / ref.read_text().strip() if ref.is_file() else None
-        if snap is not None and snap.is_dir():
+        snap = _snapshot(repo, ("main",), None)
+        if snap is not None:
             return snap, looked
-        found = [p for p in snaps.iterdir() if p.is_dir()]
-        if found:
-            return max(found, key=lambda p: p.stat().st_mtime), looked
     return None, looked
 
 

@@ -121,31 +121,42 @@ def write_checksums(ckpt: Path) -> None:
     write_text_atomic(ckpt / CHECKSUMS_FILE, json.dumps({"sha256": digests}, indent=1) + "\n")
 
 
-def verify(ckpt: Path, config_file: Path | None = None, skip: tuple[str, ...] = ()) -> None:
-    """Check ``ckpt`` against its ``checksums.json`` (every recorded file but ``skip``; a checkpoint
-    written before checksums has none and is taken as it is), and the composition its weights record
-    against ``config_file`` (default: the checkpoint's own copy). ``CheckpointError`` naming the file."""
+def checksums(ckpt: Path) -> dict[str, str]:
+    """File name → sha256 that ``ckpt``'s ``checksums.json`` records (empty for a checkpoint written
+    before checksums); ``CheckpointError`` when the file is unreadable."""
     import json
 
     sums = ckpt / CHECKSUMS_FILE
-    if sums.is_file():
-        try:
-            recorded = json.loads(sums.read_text())["sha256"]
-            assert isinstance(recorded, dict)
-        except (OSError, ValueError, KeyError, TypeError, AssertionError):
-            raise CheckpointError(f"{sums}: unreadable (expected {{\"sha256\": {{file: digest}}}})") from None
-        for name, digest in recorded.items():
-            if name in skip:
-                continue
-            f = ckpt / name
-            if not f.is_file():
-                raise CheckpointError(f"{f}: missing, although {sums} records it (the checkpoint is incomplete)")
-            if file_digest(f) != digest:
-                raise CheckpointError(f"{f}: its content differs from the sha256 {sums.name} recorded when it was "
-                                      f"written (damaged or replaced since)")
+    if not sums.is_file():
+        return {}
+    try:
+        recorded = json.loads(sums.read_text())["sha256"]
+        assert isinstance(recorded, dict)
+    except (OSError, ValueError, KeyError, TypeError, AssertionError):
+        raise CheckpointError(f"{sums}: unreadable (expected {{\"sha256\": {{file: digest}}}})") from None
+    return recorded
+
+
+def verify(ckpt: Path, config_file: Path | None = None, skip: tuple[str, ...] = ()) -> dict[str, str]:
+    """Check ``ckpt`` against its ``checksums.json`` (every recorded file but ``skip``; a checkpoint
+    written before checksums has none and is taken as it is), and the composition its weights record
+    against ``config_file`` (default: the checkpoint's own copy). ``CheckpointError`` naming the file.
+    Returns the recorded digests (:func:`checksums`)."""
+    recorded = checksums(ckpt)
+    for name, digest in recorded.items():
+        if name in skip:
+            continue
+        f = ckpt / name
+        if not f.is_file():
+            raise CheckpointError(f"{f}: missing, although {ckpt / CHECKSUMS_FILE} records it (the checkpoint is "
+                                  f"incomplete)")
+        if file_digest(f) != digest:
+            raise CheckpointError(f"{f}: its content differs from the sha256 {CHECKSUMS_FILE} recorded when it was "
+                                  f"written (damaged or replaced since)")
     config_file = config_file or ckpt / CONFIG_FILE
     if config_file.is_file():
         check_composition(ckpt / "model.safetensors", config_section(config_file), config_file)
+    return recorded
 
 
 COMPOSITION_KEY = "wamkit.composition"

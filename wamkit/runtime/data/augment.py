@@ -76,7 +76,7 @@ class ClipAugment:
 
     def __init__(self, cfg: Any, image_size: tuple[int, int]) -> None:
         self.cfg = cfg
-        self.height, self.width = int(image_size[0]), int(image_size[1])
+        self.width = int(image_size[1])  # a camera's width: the side-by-side video splits at it
 
     def factors(self, generators: list[torch.Generator], cams: int) -> torch.Tensor:
         """``[B·C, 6]`` per clip (sample-major): row and column offset of the crop, brightness,

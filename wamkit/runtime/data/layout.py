@@ -98,8 +98,7 @@ def check_video(info: dict[str, Any], key: str, feat: dict[str, Any], video: Pat
             stream = container.streams.video[0]
             rate = float(stream.average_rate or stream.guessed_rate or 0)
             size = (stream.codec_context.height, stream.codec_context.width)
-    except Exception as exc:  # noqa: BLE001 — not a video: named with the episode when it is read
-        del exc
+    except Exception:  # noqa: BLE001 — not a video: named with the episode when it is read
         return
     fps = info.get("fps")
     if isinstance(fps, (int, float)) and rate and abs(rate - fps) > 1e-3 * fps:

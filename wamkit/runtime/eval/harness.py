@@ -84,6 +84,7 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
     """What the results were produced by: kind, resolved weights file and its SHA-256."""
     if spec.kind == "expert":
         return {"kind": "expert"}
+    from wamkit.core.runs import checksums
     from wamkit.runtime.eval.peers import resolve_pretrained_path
     from wamkit.runtime.eval.policy import resolve_checkpoint
 
@@ -92,8 +93,8 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
                    else resolve_pretrained_path(spec.path)) / "model.safetensors"
     except PolicyError as exc:
         raise EvalError(str(exc)) from None
-    sums = weights.parent / "checksums.json"  # verified just now by resolve_checkpoint: no second read
-    recorded = json.loads(sums.read_text())["sha256"].get(weights.name) if spec.kind == "wamkit" and sums.is_file() else None
+    # a wamkit checkpoint was verified just now by resolve_checkpoint: its recorded digest, no second read
+    recorded = checksums(weights.parent).get(weights.name) if spec.kind == "wamkit" else None
     if recorded is None:
         h = hashlib.sha256()
         with open(weights, "rb") as f:

@@ -23,9 +23,8 @@ import yaml
 
 from wamkit.core.io import write_text_atomic
 from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
-                              composition,
-                              config_identity, config_section, file_digest, latest, no_links, resolve, verify,
-                              write_checksums)
+                              checksums, composition, config_identity, config_section, file_digest, latest,
+                              no_links, resolve, verify, write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
                                  safetensors_files, save_atomic)
 
@@ -125,12 +124,12 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     shutil.rmtree(tmp, ignore_errors=True)
     section = (yaml.safe_load(config_text)["config"] if config_text is not None
                else config_section(run / CONFIG_FILE) if (run / CONFIG_FILE).is_file() else None)
-    meta = {"step": str(step)}
+    model_meta = {"step": str(step)}
     if section is not None:
-        meta[COMPOSITION_KEY] = json.dumps(composition(section), sort_keys=True)
+        model_meta[COMPOSITION_KEY] = json.dumps(composition(section), sort_keys=True)
     try:
         tmp.mkdir(parents=True)
-        save_atomic(model_state, tmp / "model.safetensors", meta)
+        save_atomic(model_state, tmp / "model.safetensors", model_meta)
         tensors, meta = _split(optimizer_state)
         save_atomic(tensors, tmp / "optimizer.safetensors")
         state = {**trainer_state, "step": step, "optimizer": meta, "scheduler": scheduler.state_dict(),
@@ -238,27 +237,19 @@ def check_resumable(run: Path, ckpt: Path) -> None:
     """Every file a resume reads from ``ckpt`` against its checksums (the optimizer's too), the
     run's codec against the copy the checkpoint recorded, and the headers (older checkpoints)."""
     no_links(ckpt, f"checkpoint {ckpt.name} of {run}")
-    verify(ckpt)
-    sums = ckpt / CHECKSUMS_FILE
-    if (run / CODEC_FILE).is_file() and sums.is_file():
-        recorded = json.loads(sums.read_text())["sha256"].get(CODEC_FILE)
-        if recorded is not None and file_digest(run / CODEC_FILE) != recorded:
-            raise CheckpointError(f"{run / CODEC_FILE}: differs from the codec checkpoint {ckpt.name} was trained "
-                                  f"with (its sha256 in {sums}); restore it from {ckpt / CODEC_FILE}")
-    check_readable(run, ckpt)
+    codec = verify(ckpt).get(CODEC_FILE)
+    if codec is not None and (run / CODEC_FILE).is_file() and file_digest(run / CODEC_FILE) != codec:
+        raise CheckpointError(f"{run / CODEC_FILE}: differs from the codec checkpoint {ckpt.name} was trained "
+                              f"with (its sha256 in {ckpt / CHECKSUMS_FILE}); restore it from {ckpt / CODEC_FILE}")
+    check_readable(ckpt)
 
 
-def check_readable(run: Path, ckpt: Path) -> None:
+def check_readable(ckpt: Path) -> None:
     """Read the headers of everything resume loads from ``ckpt``, so a damaged file is named
-    before anything is built, with the run's earlier checkpoints to fall back on."""
-    try:
-        read_trainer_state(ckpt)
-        read_shapes([ckpt / "model.safetensors", ckpt / "optimizer.safetensors"])
-    except CheckpointError as exc:
-        earlier = sorted(p.name for p in (run / "checkpoints").iterdir()
-                         if p.is_dir() and not p.name.startswith(".") and p.name < ckpt.name)
-        hint = (f"; earlier checkpoints: {', '.join(earlier)}" if earlier else "; the run has no earlier checkpoint")
-        raise CheckpointError(f"{exc}{hint}") from None
+    before anything is built (a checkpoint without checksums; :func:`resume_point` says what it
+    falls back to)."""
+    read_trainer_state(ckpt)
+    read_shapes([ckpt / "model.safetensors", ckpt / "optimizer.safetensors"])
 
 
 def load_model_weights(ckpt: Path, model: torch.nn.Module, param_names: list[str]) -> dict[str, Any]:
