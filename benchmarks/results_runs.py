@@ -12,7 +12,10 @@ exist. Order: ``expert`` (the oracle), ``mt-wam-s0``, ``fast-wam-s0``, ``act``, 
 variants, the other seeds of both presets, ACT's other seeds, Diffusion Policy's other seeds, the
 MT-WAM ablations (``ABLATIONS``) at seed 0, then each ablation's other seeds, one ablation at a
 time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done), then
-the augmented presets (``AUGMENTED``), both at each seed in turn.
+the augmented presets (``AUGMENTED``), both at each seed in turn, their peer (Diffusion Policy with
+lerobot's image augmentation, ``PEER_AUGMENTED``) at each seed, then success against budget:
+``BUDGET_POLICIES`` at 2× and then 4× their steps (units ``<policy>-x<k>-s<seed>``; a peer's seed 0
+``<policy>-x<k>``), the first ``BUDGET_SEEDS`` seeds.
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -55,7 +58,7 @@ WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
-RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json")
+RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json", "peer_augment_rates.json")
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
 # MT-WAM ablations, after both presets' seeds: seed 0 of each, then each one's other seeds in turn. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
@@ -63,6 +66,11 @@ ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branc
 # Both presets with training-time image augmentation (issue 30), at equal wall-clock like the presets
 # themselves (augment_rates.json: latents are encoded every step), after the ablations, seed by seed.
 AUGMENTED = ["mt-wam-augment", "fast-wam-augment"]
+# Success against budget (issue 30): these policies at k × their unit's steps (same recipe, the schedule
+# stretched), the first BUDGET_SEEDS seeds, after the augmented units, one scale at a time.
+BUDGET_SCALES = [2, 4]
+BUDGET_POLICIES = ["mt-wam", "fast-wam", "diffusion-sample"]
+BUDGET_SEEDS = 2
 
 
 def eval_args() -> list[str]:
@@ -79,6 +87,17 @@ DIFFUSION_VARIANTS: dict[str, list[str]] = {
     "diffusion-eps": ["--policy.n_obs_steps=1", "--policy.drop_n_last_frames=8", "--policy.prediction_type=epsilon",
                       "--policy.optimizer_lr=5e-4"],
 }
+# The augmented presets' peer: Diffusion Policy with lerobot's own image augmentation on top of its random
+# crop (``ImageTransforms`` at lerobot's defaults: per frame up to 3 of brightness, contrast, saturation,
+# hue, sharpness and a small affine), at its own equal wall-clock (peer_augment_rates.json).
+PEER_AUGMENTED: dict[str, list[str]] = {
+    "diffusion-sample-augment": [*DIFFUSION_VARIANTS["diffusion-sample"], "--dataset.image_transforms.enable=true"]}
+PEER_RECIPES = {**DIFFUSION_VARIANTS, **PEER_AUGMENTED}
+
+
+def scaled(scale: int) -> str:
+    """A unit name's budget part: none at 1×, ``-x<scale>`` else."""
+    return "" if scale == 1 else f"-x{scale}"
 
 
 def log(msg: str) -> None:
@@ -201,9 +220,10 @@ class Pipeline:
     def unit_done(self, name: str) -> bool:
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
 
-    def wam(self, preset: str, seed: int) -> None:
-        name = f"{preset}-s{seed}"
-        steps = self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
+    def wam(self, preset: str, seed: int, scale: int = 1) -> None:
+        """Unit ``<preset>-s<seed>`` (``<preset>-x<scale>-s<seed>`` at ``scale`` × the budget)."""
+        name = f"{preset}{scaled(scale)}-s{seed}"
+        steps = scale * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
             self.check_budget(name, steps)
             return
@@ -218,16 +238,17 @@ class Pipeline:
                         f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
         tail = metrics[-50:]
-        summary = {"preset": preset, "seed": seed, "steps": steps, "batch_size": 16, "wall_s": wall,
+        summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale, "batch_size": 16, "wall_s": wall,
                    "steps_per_s": round(logged_steps_per_s(logf), 3),
                    "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
                                                  for k in tail[-1] if k.startswith("loss")}}
         self.evaluate(name, run_dir, summary)
 
-    def peer(self, base: str, policy: str, extra: list[str], seed: int = 0) -> None:
-        """Peer unit ``base`` (seed 0, lerobot seed 1000: the first unit's name) or ``base-s<seed>``."""
-        name = base if seed == 0 else f"{base}-s{seed}"
-        steps = self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, policy, extra)))
+    def peer(self, base: str, policy: str, extra: list[str], seed: int = 0, scale: int = 1) -> None:
+        """Peer unit ``base`` (seed 0, lerobot seed 1000: the first unit's name) or ``base-s<seed>``
+        (``base-x<scale>``… at ``scale`` × the budget)."""
+        name = base + scaled(scale) + ("" if seed == 0 else f"-s{seed}")
+        steps = scale * self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, policy, extra)))
         if self.unit_done(name):
             if (RESULTS / name / "train.json").is_file():
                 self.check_budget(name, steps)
@@ -243,7 +264,8 @@ class Pipeline:
                                                  "--threads", "2"],
                              capture_output=True, text=True, check=True, cwd=ROOT).stdout
         check = json.loads(out[out.index("{"):])
-        summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "batch_size": ps["batch_size"],
+        summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "budget_scale": scale,
+                   "batch_size": ps["batch_size"],
                    "wall_s": ps["wall_s"], "learnable_params": ps["learnable_params"], "final_loss": ps["final_loss"],
                    "heldout_open_loop": {k: check[k] for k in ("mae", "mae_mean_action", "mae_zero_action", "frames")}}
         if check["mae"] >= check["mae_mean_action"]:
@@ -306,6 +328,15 @@ class Pipeline:
         for s in self.seeds:
             for preset in AUGMENTED:
                 self.wam(preset, s)
+        for s in self.seeds:  # the augmented presets' peer, same seeds
+            self.peer("diffusion-sample-augment", "diffusion", PEER_AUGMENTED["diffusion-sample-augment"], seed=s)
+        for scale in BUDGET_SCALES:
+            for s in self.seeds[:BUDGET_SEEDS]:
+                for p in BUDGET_POLICIES:
+                    if p in PEER_RECIPES:
+                        self.peer(p, "diffusion", PEER_RECIPES[p], seed=s, scale=scale)
+                    else:
+                        self.wam(p, s, scale=scale)
 
 
 def main(argv: list[str] | None = None) -> int:

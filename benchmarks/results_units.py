@@ -21,16 +21,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_runs import ABLATIONS, AUGMENTED, DIFFUSION_VARIANTS  # noqa: E402
+from results_runs import ABLATIONS, AUGMENTED, BUDGET_POLICIES, BUDGET_SCALES, DIFFUSION_VARIANTS, PEER_AUGMENTED  # noqa: E402
 from results_table import _rate, episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 # table order (the pipeline's policies); a policy not named here comes after, alphabetically
-ORDER = ["expert", "mt-wam", "fast-wam", "act", *DIFFUSION_VARIANTS, *ABLATIONS, *AUGMENTED]
+ORDER = ["expert", "mt-wam", "fast-wam", "act", *DIFFUSION_VARIANTS, *ABLATIONS, *AUGMENTED, *PEER_AUGMENTED,
+         *(f"{p}-x{k}" for k in BUDGET_SCALES for p in BUDGET_POLICIES)]
 BY_AXIS = [("mt-wam", "fast-wam"), ("fast-wam", "act"), ("mt-wam", "act"), ("mt-wam", "diffusion-sample"),
            ("fast-wam", "diffusion-sample")] + [("mt-wam", a) for a in ABLATIONS] + [
     ("mt-wam-augment", "mt-wam"), ("fast-wam-augment", "fast-wam"), ("mt-wam-augment", "fast-wam-augment"),
-    ("mt-wam-augment", "diffusion-sample"), ("fast-wam-augment", "diffusion-sample")]
+    ("mt-wam-augment", "diffusion-sample"), ("fast-wam-augment", "diffusion-sample"),
+    ("diffusion-sample-augment", "diffusion-sample"), ("fast-wam-augment", "diffusion-sample-augment"),
+    ("mt-wam-augment", "diffusion-sample-augment")] + [
+    pair for k in BUDGET_SCALES for p in BUDGET_POLICIES for pair in [(f"{p}-x{k}", p)]] + [
+    (f"{a}-x{k}", f"{b}-x{k}") for k in BUDGET_SCALES for a, b in [("mt-wam", "fast-wam"), ("mt-wam", "diffusion-sample"),
+                                                                  ("fast-wam", "diffusion-sample")]]
 
 
 def policy_of(unit: str) -> str:

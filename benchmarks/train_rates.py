@@ -64,9 +64,9 @@ def measure(preset: str, steps: int, run_dir: Path, name: str) -> tuple[float, f
 def measure_peer(name: str, steps: int, run_dir: Path) -> tuple[float, float]:
     """Train the peer ``name`` (``results_runs``' recipe) ``steps`` steps; (steps/s, wall seconds)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from results_runs import DIFFUSION_VARIANTS
+    from results_runs import PEER_RECIPES
 
-    policy, extra = ("act", []) if name == "act" else ("diffusion", DIFFUSION_VARIANTS[name])
+    policy, extra = ("act", []) if name == "act" else ("diffusion", PEER_RECIPES[name])
     out = run_dir / name
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "train_peers.py"), "--policy", policy, "--output-dir",
@@ -86,7 +86,7 @@ def measure_peer(name: str, steps: int, run_dir: Path) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", default=PRESETS, help="the first is the reference")
-    ap.add_argument("--peers", nargs="*", default=[], help="lerobot peers: act, diffusion-sample, diffusion-eps")
+    ap.add_argument("--peers", nargs="*", default=[], help="lerobot peers: act, diffusion-sample, diffusion-eps, diffusion-sample-augment")
     ap.add_argument("--peer-steps", type=int, default=60)
     ap.add_argument("--steps", type=int, default=140)
     ap.add_argument("--rounds", type=int, default=2)
