@@ -89,7 +89,9 @@ DIFFUSION_VARIANTS: dict[str, list[str]] = {
 }
 # The augmented presets' peer: Diffusion Policy with lerobot's own image augmentation on top of its random
 # crop (``ImageTransforms`` at lerobot's defaults: per frame up to 3 of brightness, contrast, saturation,
-# hue, sharpness and a small affine), at its own equal wall-clock (peer_augment_rates.json).
+# hue, sharpness and a small affine), at its own equal wall-clock: its base recipe's steps × the speed ratio
+# of the two, measured side by side (peer_augment_rates.json), so a drift of the peers' speed against
+# mt-wam's between sessions leaves the pair's budgets consistent.
 PEER_AUGMENTED: dict[str, list[str]] = {
     "diffusion-sample-augment": [*DIFFUSION_VARIANTS["diffusion-sample"], "--dataset.image_transforms.enable=true"]}
 PEER_RECIPES = {**DIFFUSION_VARIANTS, **PEER_AUGMENTED}
@@ -163,6 +165,10 @@ class Pipeline:
         steps of the rate files, or ``probed()`` (this session's probes) for a policy they lack."""
         if name == "mt-wam" or name in ABLATIONS:
             return MT_STEPS
+        if name in PEER_AUGMENTED:  # its base recipe's steps × their speed ratio, measured side by side
+            table = json.loads((RESULTS / "peer_augment_rates.json").read_text())["presets"]
+            base = name.removesuffix("-augment")
+            return int(round(self.budget(base, probed) * table[name]["median"] / table[base]["median"], -1))
         for f in RATE_FILES:
             table = json.loads((RESULTS / f).read_text())["presets"] if (RESULTS / f).is_file() else {}
             if name in table:
