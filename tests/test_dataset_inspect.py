@@ -28,7 +28,7 @@ def test_the_documented_worked_example_inspects_checks_and_trains(other, tmp_pat
     from test_doc_commands import worked_example
 
     monkeypatch.chdir(tmp_path)
-    commands = worked_example("docs/lerobot.md")
+    commands = worked_example("docs/lerobot.md", "tests/test_dataset_inspect.py")
     assert [shlex.split(c)[1] for c in commands] == ["data", "check", "train"]
     short = ["--set", "train.steps=2", "--set", "model.size=tiny", "--set", "model.dims.text_dim=384",
              "--set", "train.batch_size=2", "--set", "train.num_workers=0", "--set", "train.save_every=2",

@@ -41,13 +41,19 @@ def _blocks(text: str):
             yield m.group(1).splitlines()
 
 
-def worked_example(doc: str, index: int = 0) -> list[str]:
-    """The command lines of the ``index``-th worked-example block of ``doc``."""
+def worked_example(doc: str, runner: int | str = 0) -> list[str]:
+    """The command lines of a worked-example block of ``doc``: the ``runner``-th, or the one whose
+    comment names ``runner`` (the test file that runs it)."""
     text = (ROOT / doc).read_text()
-    found = [m.group(1).splitlines() for m in re.finditer(r"^```[^\n]*\n(.*?)^```", text, re.S | re.M)
-             if text[:m.start()].rstrip().splitlines()[-1:] and
-             text[:m.start()].rstrip().splitlines()[-1].startswith(WORKED)]
-    return _command_lines(found[index])
+    found = []
+    for m in re.finditer(r"^```[^\n]*\n(.*?)^```", text, re.S | re.M):
+        comment = text[:m.start()].rstrip().splitlines()[-1:]
+        if comment and comment[0].startswith(WORKED):
+            found.append((comment[0], m.group(1).splitlines()))
+    if isinstance(runner, str):
+        (block,) = [lines for comment, lines in found if runner in comment]
+        return _command_lines(block)
+    return _command_lines(found[runner][1])
 
 
 def override(argv: list[str], extra: list[str], repeatable: tuple[str, ...] = ("--set", "--config")) -> list[str]:

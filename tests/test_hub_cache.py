@@ -97,7 +97,7 @@ def test_the_documented_hub_commands_run_offline(home, tmp_path, monkeypatch, ca
 
     from test_doc_commands import worked_example
 
-    commands = worked_example("docs/lerobot.md", 1)
+    commands = worked_example("docs/lerobot.md", "tests/test_hub_cache.py")
     assert [shlex.split(c)[:2] for c in commands] == [["hf", "download"], ["HF_HUB_OFFLINE=1", "wamkit"],
                                                        ["HF_HUB_OFFLINE=1", "wamkit"]]
     pusht_like = write_tiny_dataset(tmp_path / "src", episodes=2, frames=12, cameras=("top",), size=(96, 96),

@@ -78,7 +78,7 @@ def test_the_documented_pusht_path_records_trains_and_evaluates_in_both_evaluato
     from wamkit.core.datasets import read_info
 
     monkeypatch.chdir(tmp_path)
-    commands = worked_example("docs/lerobot.md", 2)
+    commands = worked_example("docs/lerobot.md", "tests/test_pusht.py")
     assert [shlex.split(c)[1] for c in commands] == ["data", "train", "eval", "export", "-m"]
     for cmd in commands:
         argv = shlex.split(cmd.replace("path/to/", f"{tmp_path}/"))

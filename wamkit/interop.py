@@ -14,6 +14,7 @@ from typing import Any
 
 _WHERE = {
     "WamPolicy": "wamkit.runtime.eval.policy",
+    "PolicyError": "wamkit.runtime.eval.protocol",
     "Normalizer": "wamkit.runtime.data.normalize",
     "native_camera_sizes": "wamkit.core.datasets",
     "Perturbation": "wamkit.runtime.eval.perturb",

@@ -26,6 +26,9 @@ def _export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="the size every camera delivers, declared as the policy's image features (default: the "
                         "training dataset's camera sizes); images are fitted to the run's size as in training")
+    p.add_argument("--rename", action="append", default=[], metavar="CAMERA=KEY",
+                   help="the batch key a camera arrives under in the target env, when it is not "
+                        "observation.images.CAMERA (e.g. top=observation.image for lerobot's pusht env); repeatable")
     p.add_argument("--overwrite", action="store_true", help="replace a previous export at --out")
 
 
@@ -38,10 +41,18 @@ def _export_run(args: argparse.Namespace) -> int:
         print(f"wamkit export: the lerobot policy plugin is not installed ({exc}); `bash scripts/setup.sh` installs "
               f"plugins/lerobot_policy_wamkit", file=sys.stderr)
         return EXIT_USAGE
+    rename: dict[str, str] = {}
+    for item in args.rename:
+        cam, sep, key = item.partition("=")
+        if not sep or not cam or not key or cam in rename:
+            why = f"{cam!r} renamed twice" if cam in rename else "expected CAMERA=KEY, e.g. top=observation.image"
+            print(f"wamkit export: --rename {item}: {why}", file=sys.stderr)
+            return EXIT_USAGE
+        rename[cam] = key
     try:
         cams = tuple(args.camera_size) if args.camera_size else None
         out = export(args.checkpoint, args.out, n_action_steps=args.n_action_steps, denoise_steps=args.denoise_steps,
-                     device=args.device, overwrite=args.overwrite, cameras=cams)
+                     device=args.device, overwrite=args.overwrite, cameras=cams, rename=rename)
     except (PolicyError, FileExistsError) as exc:
         print(f"wamkit export: {exc}", file=sys.stderr)
         return EXIT_USAGE

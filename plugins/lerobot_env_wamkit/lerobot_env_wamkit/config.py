@@ -73,6 +73,10 @@ class WamkitMetaWorldEnv(EnvConfig):
     episodes_dir: str | None = None
     """If set, one JSON per finished episode under ``<episodes_dir>/<cell>/<task>/<k>.json``
     (``wamkit eval``'s ``episodes/`` layout and fields)."""
+    seed_policy_noise: bool = True
+    """At ``--eval.batch_size=1``, seed torch's and numpy's global generators with each episode's seed
+    before its reset, as ``wamkit eval`` does: a sampling policy then gives ``wamkit eval --batch 1``'s
+    actions (:mod:`lerobot_env_wamkit.env`, noise rule). No effect with several sub-envs."""
     fps: int = 20
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -135,7 +139,7 @@ class WamkitMetaWorldEnv(EnvConfig):
         return {"axis": self.axis, "level": int(self.level), "wamkit_seed": int(self.wamkit_seed),
                 "episode_length": int(self.episode_length), "cameras": self.sim_cameras,
                 "image_size": (int(self.observation_height), int(self.observation_width)),
-                "episodes_dir": self.episodes_dir}
+                "episodes_dir": self.episodes_dir, "seed_noise": bool(self.seed_policy_noise)}
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
         from lerobot_env_wamkit.env import make_vector_envs

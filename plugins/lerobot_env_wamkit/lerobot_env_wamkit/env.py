@@ -8,6 +8,14 @@ resets the scene with the seed wamkit's harness gives episode ``k`` of the task,
 (:func:`wamkit.runtime.eval.spec.episode_seed`); the perturbation is then drawn from that seed
 exactly as in ``wamkit eval``. So ``lerobot-eval --seed=0 --eval.n_episodes=N`` runs the episodes
 ``0 .. N-1`` of ``wamkit eval --seed <env.wamkit_seed> --episodes N``, whatever the batch size.
+
+**Noise rule.** ``wamkit eval`` seeds torch's and numpy's global generators with an episode's seed
+before it starts (``run_episode``; lockstep gives each episode a generator in the same state). A
+single in-process sub-env (``--eval.batch_size=1``) does the same at each reset
+(``seed_noise``), before the scene resets, so a policy that samples (a WAM's flow noise,
+Diffusion Policy's) draws the noise it draws in ``wamkit eval --batch 1``: one seed, one rollout.
+With several sub-envs the batch's noise is drawn at once by the policy and the rollouts differ
+(the scenes do not).
 """
 
 from __future__ import annotations
@@ -65,7 +73,8 @@ class WamkitSuiteEnv(gym.Wrapper):
 
     def __init__(self, task: str, axis: str = "none", level: int = 0, *, wamkit_seed: int = 0,
                  episode_length: int = 200, cameras: Sequence[str] = ("corner", "gripperPOV"),
-                 image_size: Sequence[int] = (64, 64), episodes_dir: str | None = None) -> None:
+                 image_size: Sequence[int] = (64, 64), episodes_dir: str | None = None,
+                 seed_noise: bool = False) -> None:
         from wamkit.interop import MetaWorldGymEnv
         from wamkit.interop import Perturbation
 
@@ -75,6 +84,7 @@ class WamkitSuiteEnv(gym.Wrapper):
         self.task_name = task
         self.wamkit_seed = int(wamkit_seed)
         self.episodes_dir = Path(episodes_dir) if episodes_dir else None
+        self.seed_noise = bool(seed_noise)
         self._record: dict[str, Any] | None = None
         self._digest = hashlib.sha1()
 
@@ -85,6 +95,11 @@ class WamkitSuiteEnv(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         k = episode_index(seed)
         ep_seed = scene_seed(self.wamkit_seed, self.task_name, k)
+        if self.seed_noise:  # the noise rule of the module doc: as wamkit's run_episode, before the reset
+            import torch
+
+            torch.manual_seed(ep_seed)
+            np.random.seed(ep_seed % (2**32))
         obs, info = self.env.reset(seed=ep_seed, options=options)
         self._digest = hashlib.sha1()
         self._record = {"task": self.task_name, "cell": self.cell, "episode": k, "seed": ep_seed,
@@ -172,9 +187,11 @@ def make_vector_envs(tasks: Sequence[str], n_envs: int, use_async: bool,
     work and records nothing more). Async (``n_envs`` > 1): lerobot's lazy forkserver
     ``AsyncVectorEnv`` (worker processes start when the task's turn comes); otherwise a
     ``SyncVectorEnv`` in this process, the first task's built now (its spaces serve the others) and
-    the others' when their turn comes (:class:`LazySyncVectorEnv`)."""
+    the others' when their turn comes (:class:`LazySyncVectorEnv`). ``env_kwargs["seed_noise"]``
+    holds only for a single sub-env (the noise rule of the module doc)."""
     from lerobot.envs.utils import _LazyAsyncVectorEnv
 
+    env_kwargs = {**env_kwargs, "seed_noise": bool(env_kwargs.get("seed_noise")) and n_envs == 1}
     out: dict[str, dict[int, Any]] = {}
     spaces: tuple[Any, Any, Any] | None = None
     for task in tasks:

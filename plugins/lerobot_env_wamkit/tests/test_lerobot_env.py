@@ -74,7 +74,8 @@ def test_config_fields():
                                 "pixels/corner": "observation.images.corner",
                                 "pixels/gripper": "observation.images.gripper"}
     assert cfg.gym_kwargs == {"axis": AXIS, "level": LEVEL, "wamkit_seed": 0, "episode_length": 200,
-                              "cameras": ("corner", "gripperPOV"), "image_size": (64, 64), "episodes_dir": None}
+                              "cameras": ("corner", "gripperPOV"), "image_size": (64, 64), "episodes_dir": None,
+                              "seed_noise": True}
     from wamkit.runtime.eval.spec import DEFAULT_TASKS
 
     assert _config(task="demo").tasks == DEFAULT_TASKS
@@ -251,6 +252,7 @@ def test_vectorised_envs_get_the_same_episodes(both, tmp_path):
         assert later.single_observation_space == envs[TASK][0].single_observation_space
         later.close()
         vec = envs[TASK][0]
+        assert vec.get_attr("seed_noise") == (False, False)  # the noise rule holds for one sub-env only
         try:
             identity = PolicyProcessorPipeline(steps=[])
             out = rollout(vec, policy, identity, identity, pre, post, seeds=[0, 1])

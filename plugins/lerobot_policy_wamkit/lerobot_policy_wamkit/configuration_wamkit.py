@@ -7,7 +7,7 @@ lerobot tool reads or may override on the command line (``--policy.n_action_step
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import AdamWConfig
@@ -25,6 +25,8 @@ class WamkitConfig(PreTrainedConfig):
         denoise_steps: Euler steps of the action expert per chunk.
         compile: the compiled fast path (``torch.compile`` of the transformer blocks).
         run_name: the wamkit run's name (informational).
+        camera_keys: batch key of each camera that is not ``observation.images.<camera>`` (``wamkit
+            export --rename top=observation.image``: the key lerobot's env gives that camera).
     """
 
     chunk_size: int = 16
@@ -32,6 +34,7 @@ class WamkitConfig(PreTrainedConfig):
     denoise_steps: int = 10
     compile: bool = False
     run_name: str = ""
+    camera_keys: dict[str, str] = field(default_factory=dict)
     push_to_hub: bool = False
 
     def __post_init__(self) -> None:
@@ -41,6 +44,10 @@ class WamkitConfig(PreTrainedConfig):
                              f"policy.chunk_size={self.chunk_size}")
         if self.denoise_steps < 1:
             raise ValueError(f"policy.denoise_steps={self.denoise_steps}: must be at least 1")
+
+    def camera_key(self, camera: str) -> str:
+        """The batch key that carries ``camera``'s images."""
+        return self.camera_keys.get(camera, f"observation.images.{camera}")
 
     @property
     def observation_delta_indices(self) -> None:  # one observation frame per step

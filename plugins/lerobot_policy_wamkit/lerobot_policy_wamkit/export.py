@@ -31,7 +31,8 @@ SKIP = {"optimizer.safetensors"}
 
 def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | None = None, denoise_steps: int = 10,
            device: str = "cpu", overwrite: bool = False,
-           cameras: dict[str, tuple[int, int]] | tuple[int, int] | None = None) -> Path:
+           cameras: dict[str, tuple[int, int]] | tuple[int, int] | None = None,
+           rename: dict[str, str] | None = None) -> Path:
     """Write the lerobot pretrained folder of ``checkpoint`` (a run directory → its newest
     checkpoint, or one checkpoint folder) to ``out``; returns ``out``.
 
@@ -40,7 +41,9 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     lerobot loads it; ``cameras``: the ``(height, width)`` each camera delivers (one pair: every camera), declared as the
     policy's image features — lerobot's policy server resizes raw images to them, then the policy
     fits them to the run's size as training did (default:
-    :func:`wamkit.core.datasets.native_camera_sizes`)."""
+    :func:`wamkit.core.datasets.native_camera_sizes`); ``rename``: camera → the batch key it arrives
+    under when that is not ``observation.images.<camera>`` (lerobot's ``pusht`` env calls its one
+    camera ``observation.image``), so lerobot tools need no ``--rename_map``."""
     from wamkit.interop import WamPolicy
 
     out = Path(out).absolute()
@@ -57,10 +60,11 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
     if isinstance(cameras, tuple):
         cameras = {c: cameras for c in wam.cameras}
     sizes = {**native_camera_sizes(wam.config.data), **(cameras or {})}
-    inputs = {f"{OBS_IMAGES}.{c}": PolicyFeature(FeatureType.VISUAL, (3, *sizes[c])) for c in wam.cameras}
+    keys = camera_keys(wam.cameras, rename or {})
+    inputs = {keys.get(c, f"{OBS_IMAGES}.{c}"): PolicyFeature(FeatureType.VISUAL, (3, *sizes[c])) for c in wam.cameras}
     inputs[OBS_STATE] = PolicyFeature(FeatureType.STATE, (state_dim,))
     config = WamkitConfig(chunk_size=wam.horizon, n_action_steps=wam.replan, denoise_steps=denoise_steps,
-                          run_name=wam.name, device=device, input_features=inputs,
+                          run_name=wam.name, device=device, input_features=inputs, camera_keys=keys,
                           output_features={ACTION: PolicyFeature(FeatureType.ACTION, (action_dim,))})
     pre, post = make_wamkit_pre_post_processors(config, normalizer=wam.normalizer, state_key=data.state_key,
                                                 action_key=data.action_key)
@@ -89,6 +93,29 @@ def export(checkpoint: str | Path, out: str | Path, *, n_action_steps: int | Non
         out.rmdir()  # an empty folder
     tmp.rename(out)
     shutil.rmtree(old, ignore_errors=True)
+    return out
+
+
+def camera_keys(cameras: list[str], rename: dict[str, str]) -> dict[str, str]:
+    """``rename`` checked against the run's ``cameras``: each a camera of the run, each key a lerobot
+    image key (``observation.image`` or ``observation.images.<name>``) that no other camera has;
+    the renames that change a key (``PolicyError`` otherwise)."""
+    from wamkit.interop import PolicyError
+
+    out: dict[str, str] = {}
+    for cam, key in rename.items():
+        if cam not in cameras:
+            raise PolicyError(f"--rename {cam}={key}: the run has no camera {cam!r} (its cameras: {', '.join(cameras)})")
+        if not (key == "observation.image" or (key.startswith(f"{OBS_IMAGES}.") and len(key) > len(OBS_IMAGES) + 1)):
+            raise PolicyError(f"--rename {cam}={key}: not a lerobot image key (allowed: observation.image or "
+                              f"{OBS_IMAGES}.<name>)")
+        if key != f"{OBS_IMAGES}.{cam}":
+            out[cam] = key
+    final = {c: out.get(c, f"{OBS_IMAGES}.{c}") for c in cameras}
+    for key in dict.fromkeys(final.values()):
+        holders = [c for c, k in final.items() if k == key]
+        if len(holders) > 1:
+            raise PolicyError(f"--rename: key {key} would carry cameras {', '.join(holders)}; each needs its own key")
     return out
 
 

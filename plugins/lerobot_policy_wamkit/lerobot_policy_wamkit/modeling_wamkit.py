@@ -7,7 +7,8 @@ strict weight load, its codec and text encoder. Batches are lerobot's, after the
 
 =================================  ====================================================
 ``observation.images.<camera>``    float ``[B, 3, h, w]`` in [0, 1] (every camera the run reads, any
-                                   size: fitted to the run's image size as in training, ``data.resize``)
+                                   size: fitted to the run's image size as in training, ``data.resize``;
+                                   ``config.camera_keys`` names another key for a camera)
 ``observation.state``              ``[B, S]``, already normalised (``wamkit_normalize_state``)
 ``task``                           a string or one per sample
 =================================  ====================================================
@@ -29,6 +30,20 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import OBS_IMAGES, OBS_STATE
 
 from lerobot_policy_wamkit.configuration_wamkit import WamkitConfig
+
+
+REFUSAL = ("lerobot-train cannot train a wamkit policy: a World Action Model needs its latent codec fitted on the "
+           "dataset's frames before the first step and its teachers' targets per video window, phases lerobot's "
+           "trainer does not have; train with `wamkit train --preset fast-wam --set 'data.datasets=[{repo_id: "
+           "REPO_ID}]'` (or --preset mt-wam), then `wamkit export` the run for lerobot-eval and the policy server")
+
+
+class TrainingRefused(SystemExit):
+    """Raised where lerobot's trainer asks for the parameters to optimise: the process exits with the
+    one-line reason (exit status 1), not a traceback about an empty parameter list."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
 
 
 class WamkitPolicy(PreTrainedPolicy):
@@ -78,10 +93,16 @@ class WamkitPolicy(PreTrainedPolicy):
         if wam.horizon != cfg.chunk_size:
             raise ValueError(f"{folder}: policy.chunk_size={cfg.chunk_size}, but the wamkit run predicts "
                              f"{wam.horizon} actions per chunk")
-        want = sorted(f"{OBS_IMAGES}.{c}" for c in wam.cameras)
+        unknown = sorted(set(cfg.camera_keys) - set(wam.cameras))
+        if unknown:
+            raise ValueError(f"{folder}: policy.camera_keys renames camera(s) {unknown}; the wamkit run's cameras "
+                             f"are {wam.cameras}")
+        want = sorted(cfg.camera_key(c) for c in wam.cameras)
         if sorted(cfg.image_features) != want:
             raise ValueError(f"{folder}: policy.input_features lists cameras {sorted(cfg.image_features)}, the wamkit "
                              f"run reads {want}")
+        for c in wam.cameras:  # the sizes the export declared (lerobot's server resizes to them)
+            wam.image_sizes[c] = tuple(int(x) for x in cfg.image_features[cfg.camera_key(c)].shape[-2:])
         self.wam = wam
         self.model = wam.model  # a registered submodule: .to(), .eval(), parameters() as for any policy
 
@@ -102,14 +123,14 @@ class WamkitPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ lerobot interface
     def get_optim_params(self) -> dict:
-        return self.parameters()
+        """Only a trainer asks for these: ``lerobot-train`` is refused in one line (:class:`TrainingRefused`)."""
+        raise TrainingRefused(REFUSAL)
 
     def reset(self) -> None:
         self._queue.clear()
 
     def forward(self, batch: dict[str, torch.Tensor]):
-        raise NotImplementedError("wamkit models train with `wamkit train --preset ...` (the world model needs "
-                                  "its video targets and teachers); this policy serves a trained checkpoint")
+        raise NotImplementedError(REFUSAL)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
@@ -117,7 +138,7 @@ class WamkitPolicy(PreTrainedPolicy):
         wam = self._wam()
         images = {}
         for c in wam.cameras:
-            key = f"{OBS_IMAGES}.{c}"
+            key = self.config.camera_key(c)
             if key not in batch:
                 raise KeyError(f"batch has no {key!r} (have: {', '.join(sorted(batch))})")
             images[c] = batch[key]

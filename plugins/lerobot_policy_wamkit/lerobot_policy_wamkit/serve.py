@@ -47,6 +47,9 @@ def robot_features(folder: str | Path, state_names: Sequence[str] | None = None)
     hw: dict = {n: float for n in names}
     for key, ft in feats.items():
         if ft["type"] == "VISUAL":
+            if not key.startswith("observation.images."):
+                raise ValueError(f"{folder}: camera key {key} was renamed for a lerobot env (wamkit export --rename); "
+                                 f"robot clients send observation.images.<camera>: serve an export without --rename")
             c, h, w = ft["shape"]
             hw[key.removeprefix("observation.images.")] = (h, w, c)
     return hw_to_dataset_features(hw, "observation", use_video=False)
@@ -55,7 +58,8 @@ def robot_features(folder: str | Path, state_names: Sequence[str] | None = None)
 @contextmanager
 def local_server(log_dir: str | Path | None = None, **config) -> Iterator:
     """lerobot's ``PolicyServer`` on a free loopback port, in this process (tests, benchmarks):
-    yields a connected ``AsyncInferenceStub``. ``config``: ``PolicyServerConfig`` fields. The
+    yields a connected ``AsyncInferenceStub`` (its ``address``: ``host:port``, for a second
+    client). ``config``: ``PolicyServerConfig`` fields. The
     server writes its log file to ``<log_dir>/logs/`` (lerobot writes to ``./logs``); default: a
     temporary folder, removed again, so nothing lands in the working directory."""
     import contextlib
@@ -80,7 +84,9 @@ def local_server(log_dir: str | Path | None = None, **config) -> Iterator:
     grpc_server.start()
     channel = grpc.insecure_channel(f"127.0.0.1:{port}")
     try:
-        yield services_pb2_grpc.AsyncInferenceStub(channel)
+        stub = services_pb2_grpc.AsyncInferenceStub(channel)
+        stub.address = f"127.0.0.1:{port}"
+        yield stub
     finally:
         channel.close()
         policy_server.stop()

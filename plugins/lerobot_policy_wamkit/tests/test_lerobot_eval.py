@@ -1,9 +1,9 @@
 """The real ``lerobot-eval`` CLI (a subprocess) runs an exported wamkit checkpoint in wamkit's
 robustness-suite env (the ``lerobot_env_wamkit`` plugin): both plugins are discovered by
 lerobot itself, the episodes are the harness's (same scenes, instructions, step limit), and the
-run's numbers land in lerobot's ``eval_info.json``. (Executed actions equal wamkit's own under
-the same seed: ``test_lerobot_policy.py`` proves it through lerobot's rollout loop; lerobot-eval
-seeds torch once per run, wamkit's harness once per episode, so their noise differs.)"""
+run's numbers land in lerobot's ``eval_info.json``. One seed, one rollout: at ``--eval.batch_size=1``
+the env seeds the policy's noise with the episode's seed as wamkit's harness does, so the executed
+actions (their SHA-1) are the harness's at batch 1 — and a second episode's differ."""
 
 import json
 import os
@@ -14,7 +14,7 @@ import pytest
 
 pytestmark = pytest.mark.sim
 
-TASK, STEPS, CELL = "push-v3", 6, "lighting-2"
+TASK, STEPS, CELL = "push-v3", 6, "lighting-2"  # 6 steps cross the export's re-plan after 4 actions
 
 
 def test_lerobot_eval_runs_an_exported_wamkit_policy(folder, tmp_path):
@@ -31,7 +31,7 @@ def test_lerobot_eval_runs_an_exported_wamkit_policy(folder, tmp_path):
             "--eval.use_async_envs=false", "--seed=0", f"--output_dir={out}"]
     proc = subprocess.Popen(argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:  # the harness runs the same episodes meanwhile
-        evaluate(PolicySpec("wamkit", str(folder)),
+        evaluate(PolicySpec("wamkit", str(folder), {"replan": 4}),  # the export's n_action_steps
                  EvalSpec(tasks=(TASK,), episodes=2, seed=0, max_steps=STEPS, cells=(CELL,), videos=0),
                  tmp_path / "wamkit", workers=0, threads=1, log=lambda m: None)
         log, _ = proc.communicate(timeout=400)
@@ -44,9 +44,12 @@ def test_lerobot_eval_runs_an_exported_wamkit_policy(folder, tmp_path):
     assert "Imported third-party plugin: lerobot_env_wamkit" in log
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
+    sha = []
     for k in range(2):
         ours = json.loads((out / "episodes" / CELL / TASK / f"{k:03d}.json").read_text())
         theirs = json.loads(episode_path(tmp_path / "wamkit", CELL, TASK, k).read_text())
-        for f in ("task", "cell", "seed", "instruction", "steps"):
+        for f in ("task", "cell", "seed", "instruction", "steps", "actions_sha1"):
             assert ours[f] == theirs[f], (k, f, ours[f], theirs[f])
         assert ours["steps"] == STEPS
+        sha.append(ours["actions_sha1"])
+    assert sha[0] != sha[1]

@@ -220,6 +220,28 @@ def test_refusals_name_the_problem(folder, run, tmp_path, capsys):
         fresh.forward({})
 
 
+def test_lerobot_train_is_refused_in_one_line(tmp_path):
+    """The real ``lerobot-train --policy.type=wamkit`` on a LeRobot dataset: exit 1 with the reason
+    and the wamkit command as its last line, no traceback, nothing about an empty parameter list."""
+    import os
+    import subprocess
+    import sys
+
+    from wamkit.testing.datasets import write_tiny_dataset
+
+    data = write_tiny_dataset(tmp_path / "tiny", episodes=1, frames=20, size=(32, 32))
+    argv = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--dataset.repo_id=test/tiny",
+            f"--dataset.root={data}", "--policy.type=wamkit", "--policy.device=cpu", "--policy.push_to_hub=false",
+            f"--output_dir={tmp_path / 'out'}", "--steps=2", "--batch_size=2", "--num_workers=0",
+            "--wandb.enable=false", "--save_checkpoint=false"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 1, (proc.stdout + proc.stderr)[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("lerobot-train cannot train a wamkit policy") and "wamkit train --preset" in last, last
+    assert "Traceback" not in proc.stderr and "empty parameter list" not in proc.stderr
+
+
 def test_moving_the_policy_moves_its_encoders(folder):
     """lerobot's policy server moves a loaded policy to the client's device: the codec, the text
     encoder and where inputs go follow the transformer (the meta device stands in for a GPU)."""
@@ -249,3 +271,70 @@ def test_what_a_killed_export_left_is_cleaned_or_put_back(folder, run, tmp_path)
     (tmp_path / f".pol.export-{dead.pid}").mkdir()
     assert export(run, tmp_path / "pol", overwrite=True) == tmp_path / "pol"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]
+
+
+def test_export_rename_declares_a_camera_under_the_envs_key(folder, run, tmp_path):
+    """``--rename corner=observation.image``: config.json declares that key, lerobot's factory loads
+    it, and a batch carrying the camera there gives the unrenamed export's actions bit for bit;
+    bad renames are refused by name (CLI: exit 2)."""
+    from lerobot_policy_wamkit.export import export
+
+    from wamkit.cli import main
+    from wamkit.interop import PolicyError
+
+    out = export(run, tmp_path / "renamed", n_action_steps=4, rename={"corner": "observation.image"})
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["camera_keys"] == {"corner": "observation.image"}
+    assert sorted(k for k, f in cfg["input_features"].items() if f["type"] == "VISUAL") == [
+        "observation.image", "observation.images.gripper"]
+    renamed, pre_r, _ = _lerobot_load(out)
+    plain, pre_p, _ = _lerobot_load(folder)
+    batch = _batch(_obs(np.random.default_rng(3)))
+    moved = {("observation.image" if k == "observation.images.corner" else k): v for k, v in batch.items()}
+    torch.manual_seed(5)
+    want = plain.predict_action_chunk(pre_p(batch))
+    torch.manual_seed(5)
+    np.testing.assert_array_equal(renamed.predict_action_chunk(pre_r(moved)).numpy(), want.numpy())
+    with pytest.raises(KeyError, match="observation.image"):
+        renamed.predict_action_chunk(pre_r(batch))  # the old key no longer carries the camera
+
+    for bad, match in [({"top": "observation.image"}, "has no camera 'top'"),
+                       ({"corner": "observation.state"}, "not a lerobot image key"),
+                       ({"gripper": "observation.images.corner"}, "would carry cameras corner, gripper")]:
+        with pytest.raises(PolicyError, match=match):
+            export(run, tmp_path / "bad", rename=bad)
+    assert not (tmp_path / "bad").exists()
+    for argv in (["--rename", "corner"], ["--rename", "corner=observation.image", "--rename", "corner=observation.images.x"]):
+        assert main(["export", "--checkpoint", str(run), "--out", str(tmp_path / "cli"), *argv]) == 2
+
+
+def test_live_images_of_another_size_warn_once_per_camera(folder, run):
+    """The run was trained on 32x32 frames: 48x64 images are fitted all the same, with one
+    ImageSizeWarning per camera; an export declared for 48x64 cameras expects them (no warning)."""
+    import warnings
+
+    import wamkit
+    from wamkit.runtime.eval.policy import ImageSizeWarning
+
+    policy = wamkit.load_policy(run)
+    assert policy.image_sizes == {"corner": SIZE, "gripper": SIZE} and policy.image_size == SIZE
+    state, tasks = torch.zeros(1, 4), ["push the puck to the goal"]
+    wide = {c: torch.rand(1, 3, 48, 64) for c in ("corner", "gripper")}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        policy.predict_chunk({c: torch.rand(1, 3, *SIZE) for c in ("corner", "gripper")}, state, tasks)
+        assert not [w for w in caught if issubclass(w.category, ImageSizeWarning)]
+        policy.predict_chunk(wide, state, tasks)
+        policy.predict_chunk(wide, state, tasks)
+    got = [str(w.message) for w in caught if issubclass(w.category, ImageSizeWarning)]
+    assert len(got) == 2 and "camera 'corner' delivers 48x64 images" in got[0] and "trained on 32x32" in got[0]
+
+    from lerobot_policy_wamkit.export import export
+
+    declared, _, _ = _lerobot_load(export(run, Path(folder).parent / "wide48", cameras=(48, 64)))
+    assert declared.wam.image_sizes == {"corner": (48, 64), "gripper": (48, 64)}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        declared.predict_action_chunk({**{f"observation.images.{c}": v for c, v in wide.items()},
+                                       "observation.state": state, "task": tasks})
+    assert not [w for w in caught if issubclass(w.category, ImageSizeWarning)]

@@ -77,3 +77,21 @@ def test_server_refuses_a_wamkit_folder_with_mismatched_features(folder):
 
     with pytest.raises(ValueError, match="state_names has 2 names"):
         robot_features(folder, state_names=["x", "y"])
+
+
+def test_the_documented_client_gets_a_chunk(server, folder):
+    """docs/lerobot.md's client snippet, as written, against a local server: a chunk of 8 finite
+    actions, timesteps 0..7, in the export's action width."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "lerobot.md").read_text()
+    (code,) = re.findall(r"<!-- worked example: run by plugins/lerobot_policy_wamkit/tests/test_serving.py[^\n]*\n"
+                         r"```python\n(.*?)^```", doc, re.S | re.M)
+    assert 'folder, address = "DIR", "127.0.0.1:8080"' in code
+    code = code.replace('"DIR", "127.0.0.1:8080"', f"{str(folder)!r}, {server.address!r}")
+    scope: dict = {}
+    exec(compile(code, "docs/lerobot.md", "exec"), scope)
+    actions = scope["actions"]
+    assert actions.shape == (8, 4) and np.isfinite(actions).all()
+    assert [a.get_timestep() for a in scope["chunk"]] == list(range(8))

@@ -118,8 +118,9 @@ class LeRobotPeerPolicy:
             raise PolicyError(f"{self.path}: the {cfg.type} policy reads no camera")
         self._image_keys = image_keys
         self.cameras = [k[len(IMAGE_PREFIX):] if k.startswith(IMAGE_PREFIX) else k for k in image_keys]
-        shape = tuple(cfg.image_features[image_keys[0]].shape)  # (C, H, W)
-        self.image_size = (int(shape[1]), int(shape[2]))
+        self.image_sizes = {c: (int(cfg.image_features[k].shape[1]), int(cfg.image_features[k].shape[2]))
+                            for c, k in zip(self.cameras, image_keys)}  # (C, H, W) features
+        self.image_size = self.image_sizes[self.cameras[0]]  # the harness renders every camera at it
         state = cfg.robot_state_feature
         self.state_dim = int(state.shape[0]) if state is not None else None
         self.action_dim = int(cfg.action_feature.shape[0])

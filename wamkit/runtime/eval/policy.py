@@ -21,6 +21,7 @@ reproducible rollouts.
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,10 @@ import numpy as np
 import torch
 
 from wamkit.runtime.eval.protocol import Observation, PolicyError
+
+
+class ImageSizeWarning(UserWarning):
+    """Live camera images of another size than the run's training frames from that camera."""
 
 
 def resolve_checkpoint(path: str | Path, verify: bool = True) -> tuple[Path, Path]:
@@ -82,8 +87,11 @@ class WamPolicy:
         from wamkit.core.datasets import native_camera_sizes
 
         self.model_size = tuple(int(x) for x in cfg.data.image_size)  # what the model sees per camera
-        # what the cameras deliver (the harness renders at it): fitted to model_size as in training
-        self.image_size = native_camera_sizes(cfg.data)[self.cameras[0]]
+        # what each camera delivered in training, fitted to model_size (data.resize); live images of
+        # another size are fitted too, with one warning per camera (``encode``)
+        self.image_sizes: dict[str, tuple[int, int]] = native_camera_sizes(cfg.data)
+        self.image_size = self.image_sizes[self.cameras[0]]  # the harness renders every camera at it
+        self._warned_sizes: set[str] = set()
         self.horizon = self.model.asm.geometry.action_horizon
         self.replan = int(replan or max(1, self.horizon // 2))
         if not 1 <= self.replan <= self.horizon:
@@ -117,6 +125,15 @@ class WamPolicy:
         missing = [c for c in self.cameras if c not in images]
         if missing:
             raise PolicyError(f"observation lacks camera(s) {missing} (the run was trained on {self.cameras})")
+        for c in self.cameras:
+            got = tuple(int(x) for x in images[c].shape[-2:])
+            if got != tuple(self.image_sizes[c]) and c not in self._warned_sizes:
+                self._warned_sizes.add(c)
+                warnings.warn(ImageSizeWarning(
+                    f"{self.name}: camera {c!r} delivers {got[0]}x{got[1]} images, the run was trained on "
+                    f"{self.image_sizes[c][0]}x{self.image_sizes[c][1]} from it; they are fitted to the model's "
+                    f"{self.model_size[0]}x{self.model_size[1]} (data.resize={self.config.data.resize!r}) all the same, "
+                    f"but what the model sees differs from training"), stacklevel=3)
         views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
         video = side_by_side(views, self.model_size, resize=self.config.data.resize)  # [3, B, H, C*W]
         video = video.transpose(0, 1)[:, :, None]  # batch as the frame axis -> [B, 3, 1, H, C*W]
