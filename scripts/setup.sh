@@ -13,16 +13,21 @@ ROOT=$(pwd)
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 # 1. System packages: EGL/Mesa for offscreen MuJoCo rendering; FFmpeg 5 shared libraries so
-#    torchcodec (lerobot's fast video decoder) loads instead of falling back to pyav.
+#    torchcodec (lerobot's fast video decoder) loads instead of falling back to pyav; Chromium
+#    (headless, without its recommends) for the test that opens `wamkit report` pages.
 APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4"
-missing=""
+BROWSER_PKGS="chromium"
+missing="" browser=""
 for p in $APT_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
-if [ -n "$missing" ]; then
+for p in $BROWSER_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || browser="$browser $p"; done
+if [ -n "$missing$browser" ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    log "installing system packages:$missing"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
+    log "installing system packages:$missing$browser"
+    apt-get update -qq
+    [ -z "$missing" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
+    [ -z "$browser" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $browser >/dev/null
   else
-    log "warning: missing system packages:$missing (need root to apt-get install them)"
+    log "warning: missing system packages:$missing$browser (need root to apt-get install them)"
   fi
 fi
 

@@ -26,7 +26,7 @@ DOCS = ["README.md", "docs/architecture.md", "docs/evaluation.md", "docs/plugin-
         "docs/results.md", "docs/lerobot.md", "docs/lerobot-env.md", "docs/libero.md", "plugins/wamkit-depth/README.md",
         "benchmarks/README.md"]
 QUICK = {"presets", "check", "masks", "tokens", "plugins", "info"}  # tokens: the guide's example verb (test plugin)
-LONG = {"train", "eval", "imagine", "codec", "data", "export"}
+LONG = {"train", "eval", "imagine", "codec", "data", "export", "report"}
 PLACEHOLDERS = ("path/to/", "RUN", "DIR")
 
 

@@ -230,17 +230,22 @@ def test_loader_workers_follow_the_cores_and_the_length_of_the_run():
     assert loader_workers(long.model_copy(update={"num_workers": 3}), cores=2) == 3  # a set value is kept
 
 
-def test_tensorboard_sink_or_a_clear_error(tmp_path, dataset):
-    import importlib.util
+def test_tensorboard_sink_out_of_the_box(tmp_path, dataset):
+    """tensorboard is a dependency: train.tensorboard=true writes event files whose scalars are the
+    run's own metrics (read back with TensorBoard's reader)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=1, tensorboard=True)])
+    cfg = resolve("fast-wam", [_overlay(tmp_path, dataset, steps=2, tensorboard=True)])
     run = tmp_path / "runs" / "tb"
-    if importlib.util.find_spec("tensorboard") is None:
-        with pytest.raises(TrainingError, match="train.tensorboard needs the tensorboard package"):
-            Trainer(cfg, run, log=lambda m: None)
-    else:
-        Trainer(cfg, run, log=lambda m: None).train()
-        assert list((run / "tensorboard").glob("events.*"))
+    Trainer(cfg, run, log=lambda m: None).train()
+    (events,) = (run / "tensorboard").glob("events.*")
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    metrics = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    loss = [k for k in acc.Tags()["scalars"] if k == "loss" or k.startswith("loss")]
+    assert loss, acc.Tags()["scalars"]
+    got = [e.value for e in acc.Scalars(loss[0])]
+    assert got == pytest.approx([m[loss[0]] for m in metrics if loss[0] in m], rel=1e-5)
 
 
 def test_loader_workers_after_the_parent_decoded(tmp_path, dataset):

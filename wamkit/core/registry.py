@@ -51,6 +51,7 @@ DEFAULT_PLUGINS: tuple[str, ...] = (
     "wamkit.cli.commands",
     "wamkit.cli.data",
     "wamkit.cli.cache",
+    "wamkit.cli.report",
     "wamkit.cli.world",
     "wamkit.cli.lerobot",
 )

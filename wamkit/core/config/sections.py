@@ -191,7 +191,7 @@ class TrainConfig(_Section):
     run_dir: LocalPath = Field(default="runs", description="Parent folder of run directories (`~` and $VARS expanded).")
     name: Optional[str] = Field(default=None, description=(
         "Run name (one folder under run_dir: letters, digits, '.', '_', '-'); default: the preset name."))
-    tensorboard: bool = Field(default=False, description="Also log scalars to TensorBoard (needs the tensorboard package).")
+    tensorboard: bool = Field(default=False, description="Also log scalars to TensorBoard (<run>/tensorboard; `tensorboard --logdir runs`).")
     wandb: bool = Field(default=False, description="Also log scalars to Weights & Biases (needs wandb; offline here).")
 
     @field_validator("name")

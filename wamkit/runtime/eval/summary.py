@@ -90,7 +90,8 @@ def _levels(s: dict[str, Any]) -> list[int]:
     return sorted({int(lv) for v in s["axes"].values() for lv in v["levels"]})
 
 
-def plot_robustness(s: dict[str, Any], path: Path) -> Path:
+def robustness_figure(s: dict[str, Any]):
+    """A matplotlib figure of a summary's success per perturbation axis and level (clean dashed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -111,6 +112,13 @@ def plot_robustness(s: dict[str, Any], path: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=4)
     fig.tight_layout()
+    return fig
+
+
+def plot_robustness(s: dict[str, Any], path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig = robustness_figure(s)
     tmp = path.with_name(f".{path.stem}.tmp.png")
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
