@@ -221,21 +221,30 @@ def test_refusals_name_the_problem(folder, run, tmp_path, capsys):
 
 
 def test_lerobot_train_is_refused_in_one_line(tmp_path):
-    """The real ``lerobot-train --policy.type=wamkit`` on a LeRobot dataset: exit 1 with the reason
-    and the wamkit command as its last line, no traceback, nothing about an empty parameter list."""
+    """docs/lerobot.md's ``lerobot-train --policy.type=wamkit`` command, the real CLI, on a tiny
+    LeRobot dataset (shortened): exit 1 with the reason and the wamkit command as its last line, no
+    traceback, nothing about an empty parameter list."""
     import os
+    import re
+    import shlex
     import subprocess
     import sys
 
     from wamkit.testing.datasets import write_tiny_dataset
 
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "lerobot.md").read_text()
+    (cmd,) = re.findall(r"<!-- worked example: run by plugins/lerobot_policy_wamkit/tests/test_lerobot_policy.py[^\n]*\n"
+                        r"```bash\n(.*?)\n```", doc, re.S)
     data = write_tiny_dataset(tmp_path / "tiny", episodes=1, frames=20, size=(32, 32))
-    argv = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--dataset.repo_id=test/tiny",
-            f"--dataset.root={data}", "--policy.type=wamkit", "--policy.device=cpu", "--policy.push_to_hub=false",
-            f"--output_dir={tmp_path / 'out'}", "--steps=2", "--batch_size=2", "--num_workers=0",
-            "--wandb.enable=false", "--save_checkpoint=false"]
+    argv = shlex.split(cmd.replace("path/to/dataset", str(data)).replace("path/to/", f"{tmp_path}/"))
+    assert argv[:3] == [".venv/bin/python", "-m", "lerobot.scripts.lerobot_train"]
+    flags = dict(a.split("=", 1) for a in argv[3:])
+    assert flags["--policy.type"] == "wamkit"
+    flags.update({"--dataset.repo_id": "test/tiny", "--steps": "2", "--batch_size": "2", "--num_workers": "0",
+                  "--wandb.enable": "false", "--save_checkpoint": "false"})
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    proc = subprocess.run([sys.executable, *argv[1:3], *(f"{k}={v}" for k, v in flags.items())], capture_output=True,
+                          text=True, env=env, cwd=tmp_path, timeout=300)
     assert proc.returncode == 1, (proc.stdout + proc.stderr)[-3000:]
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("lerobot-train cannot train a wamkit policy") and "wamkit train --preset" in last, last
