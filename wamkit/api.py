@@ -49,7 +49,7 @@ from wamkit.core.config.dims import ModelDims
 from wamkit.core.config.paths import LocalPath
 from wamkit.core.errors import CheckpointError, ConfigError, PluginError
 from wamkit.core.hookspecs import hookimpl, hookspec
-from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, Component,
+from wamkit.core.interfaces import (ActionExpert, Backbone, Branch, BuildContext, CodecGeometry, CompileRegion, Component,
                                     ComponentConfig, ExpertState, FieldProducer, FitRecipe, FittedCodec,
                                     FittedCodecConfig, FlowConfig, FlowTarget, Geometry, LatentCodec, MaskPolicy,
                                     MaskPolicyConfig, PredictionTarget, TargetConfig, TargetOutput, TaughtTargetConfig,
@@ -64,7 +64,7 @@ from wamkit.core.observation import FrameClock
 
 __all__ = [
     "EXIT_FAIL", "EXIT_OK", "EXIT_USAGE", "ActionExpert", "Backbone", "Branch", "BuildContext", "CheckpointError",
-    "CodecGeometry", "Command", "Component", "ComponentConfig", "ConfigError", "FieldProducer", "Geometry", "IdmMask", "JointMask",
+    "CodecGeometry", "Command", "CompileRegion", "Component", "ComponentConfig", "ConfigError", "FieldProducer", "Geometry", "IdmMask", "JointMask",
     "LatentCodec", "MaskPolicy", "MaskRule", "MaskRuleError", "MaskTokenHead", "ModelDims", "MtWamMask",
     "PluginError", "PredictionTarget", "RulesConfig", "StreamConfig", "StreamTarget", "TargetOutput", "Teacher",
     "TextEncoder", "TokenGroup", "TokenLayout", "UncondMask", "action_group", "add_config_args", "plan", "Plan",

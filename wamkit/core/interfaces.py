@@ -110,6 +110,13 @@ class ExpertState:
         raise KeyError(f"group {name!r} not in expert state (groups: {', '.join(self.groups)})")
 
 
+class CompileRegion(nn.Module):
+    """A module the compiled fast path (``train.compile``, ``wamkit eval --compile``) compiles on
+    its own (``nn.Module.compile``; blocks of one shape share one graph): subclass it for the
+    repeated block of a backbone, expert or branch, as the Wan2.2 block does. A plugin whose blocks
+    are plain ``nn.Module`` still runs; its blocks are simply not compiled regionally."""
+
+
 class Expert(nn.Module):
     """A transformer stack that takes part in the per-layer joint attention.
 

@@ -1,8 +1,8 @@
 """The compiled fast path: ``torch.compile`` (inductor) of a model's repeated blocks.
 
-*Regional* compilation: every module whose class sets ``compile_region = True`` (the Wan
-block :class:`~wamkit.components.models.layers.WanBlock`, used by the video expert, the
-action expert and the MT-WAM branch; any plugin's block may opt in the same way) is compiled
+*Regional* compilation: every :class:`wamkit.api.CompileRegion` (the Wan block
+:class:`~wamkit.components.models.layers.WanBlock`, used by the video expert, the action expert
+and the MT-WAM branch; any plugin's block may subclass it the same way) is compiled
 on its own. Blocks of one shape share one compiled graph (inductor takes their parameters as
 inputs), so a model compiles in seconds to tens of seconds instead of minutes, and the joint
 attention, the plans and the losses between blocks stay eager Python.
@@ -24,8 +24,10 @@ from torch import nn
 
 
 def regions(model: nn.Module) -> list[nn.Module]:
-    """The modules of ``model`` that compile on their own (``compile_region = True``)."""
-    return [m for m in model.modules() if getattr(type(m), "compile_region", False)]
+    """The modules of ``model`` that compile on their own (:class:`~wamkit.core.interfaces.CompileRegion`)."""
+    from wamkit.core.interfaces import CompileRegion
+
+    return [m for m in model.modules() if isinstance(m, CompileRegion)]
 
 
 @functools.cache

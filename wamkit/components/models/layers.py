@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wamkit.core.attention import attention
+from wamkit.core.interfaces import CompileRegion
 
 
 class RMSNorm(nn.Module):
@@ -144,15 +145,13 @@ class ProjectedAttention(nn.Module):
                 self.heads(self.v(kv)))
 
 
-class WanBlock(nn.Module):
+class WanBlock(CompileRegion):
     """One Wan DiT block, in two halves around the joint attention.
 
     ``pre``: modulation, norm, q/k/v (+ RoPE); ``post``: gated o-projection residual,
     text cross-attention (no gate), modulated FFN with gated residual.
     Modulation ``t_mod`` is ``[B, 6, D]`` (one time per sample) or ``[B, L, 6, D]`` (per token).
     """
-
-    compile_region = True  # compiled on its own by the fast path (wamkit.runtime.compiled)
 
     def __init__(self, dim: int, num_heads: int, head_dim: int, ffn_dim: int, eps: float = 1e-6,
                  cross_attn: bool = True) -> None:
