@@ -168,7 +168,7 @@ def test_two_processes_match_one_and_a_signal_to_one_rank_stops_both(tmp_path, d
     one = _overlay(tmp_path, dataset, steps=10, batch_size=4, save_every=10, log_every=1, name="one")
     two = _overlay(tmp_path, dataset, steps=10, batch_size=2, save_every=10, log_every=1, name="two")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--standalone",
                 "-m", "wamkit", "train"]
     Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
     run = tmp_path / "runs" / "two"
@@ -267,7 +267,7 @@ def test_fsdp_two_processes_match_one_and_resume(tmp_path, dataset):
     one = _overlay(tmp_path, dataset, steps=4, batch_size=4, save_every=2, name="one")
     fsdp = _overlay(tmp_path, dataset, steps=4, batch_size=2, save_every=2, name="fsdp", parallel="fsdp")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29518",
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--standalone",
                 "-m", "wamkit", "train"]
     Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
     r = subprocess.run([*torchrun, "--preset", "fast-wam", "--config", str(fsdp), "--stop-after", "2"],
