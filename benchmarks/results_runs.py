@@ -238,10 +238,13 @@ class Pipeline:
         wall = None
         wait_for_training(name)
         if not (run_dir / "checkpoints" / f"{steps:07d}").exists():
-            shutil.rmtree(run_dir, ignore_errors=True)
             shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
-            wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), "--set", f"train.run_dir={self.runs}", "--set",
-                        f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
+            if self.resumable(run_dir, steps):  # a session cut off mid-training: go on from its last checkpoint
+                run([WAMKIT, "train", "--resume", str(run_dir)], logf)
+            else:
+                shutil.rmtree(run_dir, ignore_errors=True)
+                wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), "--set", f"train.run_dir={self.runs}",
+                            "--set", f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
         tail = metrics[-50:]
         summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale, "batch_size": 16, "wall_s": wall,
@@ -249,6 +252,18 @@ class Pipeline:
                    "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
                                                  for k in tail[-1] if k.startswith("loss")}}
         self.evaluate(name, run_dir, summary)
+
+    @staticmethod
+    def resumable(run_dir: Path, steps: int) -> bool:
+        """Whether ``run_dir`` holds a checkpoint of a run planned for ``steps`` steps (the resumed run
+        computes what the uninterrupted one would: resume is bit-exact; its wall time is not recorded)."""
+        import yaml
+
+        try:
+            cfg = yaml.safe_load((run_dir / "config.yaml").read_text())["config"]
+            return (run_dir / "last").is_file() and int(cfg["train"]["steps"]) == steps
+        except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+            return False
 
     def peer(self, base: str, policy: str, extra: list[str], seed: int = 0, scale: int = 1) -> None:
         """Peer unit ``base`` (seed 0, lerobot seed 1000: the first unit's name) or ``base-s<seed>``
