@@ -58,7 +58,11 @@ WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
-RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json", "peer_augment_rates.json")
+RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json")
+# the augmented peer's speed beside its base recipe's (PEER_AUGMENTED): only their ratio is used
+PEER_AUGMENT_RATES = "peer_augment_rates.json"
+PEER_AUGMENT_COMMAND = ("benchmarks/train_rates.py --presets mt-wam --peers diffusion-sample diffusion-sample-augment "
+                        "--out benchmarks/results/peer_augment_rates.json")
 EVAL = ["--max-steps", "150", "--workers", "2", "--threads", "1", "--videos", "0"]
 # MT-WAM ablations, after both presets' seeds: seed 0 of each, then each one's other seeds in turn. The depth sweep's
 # M = 10 of 30 (fraction 1/3) is mt-wam itself.
@@ -123,9 +127,11 @@ def logged_steps_per_s(logfile: Path, after: int = 0) -> float:
     return sum(rates) / len(rates)
 
 
-def wait_for_training(name: str) -> None:
-    """Wait while a ``wamkit train`` of run ``name`` started by an earlier pipeline still runs."""
-    while subprocess.run(["pgrep", "-f", f"wamkit train .*train.name={name} "], capture_output=True).returncode == 0:
+def wait_for_training(name: str, run_dir: Path | None = None) -> None:
+    """Wait while a ``wamkit train`` of run ``name`` (or a ``--resume`` of ``run_dir``) started by an
+    earlier pipeline still runs."""
+    patterns = [f"wamkit train .*train.name={name} "] + ([f"wamkit train --resume {run_dir}$"] if run_dir else [])
+    while any(subprocess.run(["pgrep", "-f", p], capture_output=True).returncode == 0 for p in patterns):
         time.sleep(20)
 
 
@@ -166,9 +172,17 @@ class Pipeline:
         if name == "mt-wam" or name in ABLATIONS:
             return MT_STEPS
         if name in PEER_AUGMENTED:  # its base recipe's steps × their speed ratio, measured side by side
-            table = json.loads((RESULTS / "peer_augment_rates.json").read_text())["presets"]
             base = name.removesuffix("-augment")
-            return int(round(self.budget(base, probed) * table[name]["median"] / table[base]["median"], -1))
+            try:
+                table = json.loads((RESULTS / PEER_AUGMENT_RATES).read_text())["presets"]
+                ratio = table[name]["median"] / table[base]["median"]
+            except (OSError, ValueError, KeyError) as exc:
+                raise SystemExit(f"results_runs: {RESULTS / PEER_AUGMENT_RATES} gives no rates of {name} and {base} "
+                                 f"({type(exc).__name__}: {exc}); measure them on quiet cores: "
+                                 f".venv/bin/python {PEER_AUGMENT_COMMAND}") from None
+            base_steps = self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, "diffusion",
+                                                                                             PEER_RECIPES[base])))
+            return int(round(base_steps * ratio, -1))
         for f in RATE_FILES:
             table = json.loads((RESULTS / f).read_text())["presets"] if (RESULTS / f).is_file() else {}
             if name in table:
@@ -236,12 +250,17 @@ class Pipeline:
         run_dir = self.runs / name
         logf = self.logs / f"{name}.log"
         wall = None
-        wait_for_training(name)
+        wait_for_training(name, run_dir)
         if not (run_dir / "checkpoints" / f"{steps:07d}").exists():
             shutil.rmtree(self.runs / "eval" / name, ignore_errors=True)  # another checkpoint's episodes
+            resumed = False
             if self.resumable(run_dir, steps):  # a session cut off mid-training: go on from its last checkpoint
-                run([WAMKIT, "train", "--resume", str(run_dir)], logf)
-            else:
+                try:
+                    run([WAMKIT, "train", "--resume", str(run_dir)], logf)
+                    resumed = True
+                except subprocess.CalledProcessError:
+                    log(f"{name}: the resume failed (see {logf}); training it again from the start")
+            if not resumed:
                 shutil.rmtree(run_dir, ignore_errors=True)
                 wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), "--set", f"train.run_dir={self.runs}",
                             "--set", f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)

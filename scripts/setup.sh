@@ -23,9 +23,11 @@ for p in $BROWSER_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || browser="$browser $p"
 if [ -n "$missing$browser" ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     log "installing system packages:$missing$browser"
-    apt-get update -qq
+    apt-get update -qq || log "warning: apt-get update failed; installing from the package lists already here"
     [ -z "$missing" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
-    [ -z "$browser" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $browser >/dev/null
+    # only tests/test_report.py needs the browser: its absence never stops the set-up
+    [ -z "$browser" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $browser >/dev/null \
+      || log "warning: could not install$browser (tests/test_report.py needs it)"
   else
     log "warning: missing system packages:$missing$browser (need root to apt-get install them)"
   fi

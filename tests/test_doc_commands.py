@@ -51,8 +51,10 @@ def worked_example(doc: str, runner: int | str = 0) -> list[str]:
         if comment and comment[0].startswith(WORKED):
             found.append((comment[0], m.group(1).splitlines()))
     if isinstance(runner, str):
-        (block,) = [lines for comment, lines in found if runner in comment]
-        return _command_lines(block)
+        blocks = [lines for comment, lines in found if f"run by {runner} " in comment or f"run in order by {runner} " in comment]
+        assert len(blocks) == 1, (f"{doc}: {len(blocks)} worked examples name {runner}; their comments: "
+                                  f"{[c for c, _ in found]}")
+        return _command_lines(blocks[0])
     return _command_lines(found[runner][1])
 
 

@@ -19,8 +19,9 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "-
 VIDEO_STATE = """async () => Promise.all([...document.querySelectorAll('video')].map(v => new Promise(ok => {
     const done = () => ok({width: v.videoWidth, height: v.videoHeight, duration: v.duration, ready: v.readyState,
                            error: v.error && v.error.code, caption: v.parentElement.innerText});
-    if (v.readyState >= 2) done();
-    else { v.addEventListener('loadeddata', done); v.addEventListener('error', done); setTimeout(done, 20000); }
+    if (v.readyState >= 2) return done();
+    v.addEventListener('loadeddata', done); v.addEventListener('error', done); setTimeout(done, 20000);
+    v.preload = 'auto'; v.load();  // the page preloads metadata only: decode the first frame now
 })))"""
 
 
@@ -96,6 +97,23 @@ def test_report_refusals_name_the_folder(tmp_path, capsys):
     (tmp_path / "episodes").mkdir()
     assert main(["report", str(tmp_path)]) == 2
     assert "no episode records yet" in capsys.readouterr().err
+    (tmp_path / "episodes" / "clean" / "push-v3").mkdir(parents=True)
+    (tmp_path / "episodes" / "clean" / "push-v3" / "000.json").write_text('{"cell": "clean", ')
+    assert main(["report", str(tmp_path)]) == 2
+    assert "a record is not JSON" in capsys.readouterr().err
+
+
+def test_stray_videos_are_left_out_and_lerobot_eval_records_report(evaluated, tmp_path):
+    """A video whose name names no cell is not listed; records written by lerobot-eval's env
+    (no latency) still make a page."""
+    copy = shutil.copytree(evaluated, tmp_path / "copy")
+    shutil.copy(next((copy / "videos").glob("clean__*.mp4")), copy / "videos" / "foo__push-v3__000.mp4")
+    for rec_path in (copy / "episodes").rglob("*.json"):
+        rec = json.loads(rec_path.read_text())
+        rec.pop("latency_ms", None)
+        rec_path.write_text(json.dumps(rec))
+    out, n = __import__("wamkit.runtime.eval.report", fromlist=["write_report"]).write_report(copy)
+    assert n["videos"] == 6 and "foo__" not in out.read_text() and "<h4>foo" not in out.read_text()
 
 
 def test_a_folder_without_videos_says_how_to_record_them(evaluated, tmp_path):

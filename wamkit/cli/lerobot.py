@@ -45,7 +45,8 @@ def _export_run(args: argparse.Namespace) -> int:
     for item in args.rename:
         cam, sep, key = item.partition("=")
         if not sep or not cam or not key or cam in rename:
-            why = f"{cam!r} renamed twice" if cam in rename else "expected CAMERA=KEY, e.g. top=observation.image"
+            why = ("expected CAMERA=KEY, e.g. top=observation.image" if not (sep and cam and key)
+                   else f"camera {cam!r} renamed twice")
             print(f"wamkit export: --rename {item}: {why}", file=sys.stderr)
             return EXIT_USAGE
         rename[cam] = key

@@ -74,9 +74,11 @@ class WamkitMetaWorldEnv(EnvConfig):
     """If set, one JSON per finished episode under ``<episodes_dir>/<cell>/<task>/<k>.json``
     (``wamkit eval``'s ``episodes/`` layout and fields)."""
     seed_policy_noise: bool = True
-    """At ``--eval.batch_size=1``, seed torch's and numpy's global generators with each episode's seed
-    before its reset, as ``wamkit eval`` does: a sampling policy then gives ``wamkit eval --batch 1``'s
-    actions (:mod:`lerobot_env_wamkit.env`, noise rule). No effect with several sub-envs."""
+    """With one sub-env (``--eval.batch_size`` resolving to 1: ``1``, or lerobot's ``0`` = auto on a
+    machine of 1–2 cores or with one episode), seed torch's and numpy's global generators with each
+    episode's seed before its reset, as ``wamkit eval`` does: a wamkit policy then gives ``wamkit eval
+    --batch 1``'s actions (:mod:`lerobot_env_wamkit.env`, noise rule). No effect with several sub-envs
+    or ``max_parallel_tasks`` > 1 (tasks in threads share the global generators)."""
     fps: int = 20
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -146,4 +148,7 @@ class WamkitMetaWorldEnv(EnvConfig):
 
         if not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive int; got {n_envs!r}")
-        return make_vector_envs(self.tasks, n_envs, use_async_envs, self.gym_kwargs)
+        kwargs = self.gym_kwargs
+        if self.max_parallel_tasks > 1:  # tasks in threads share one global generator
+            kwargs = {**kwargs, "seed_noise": False}
+        return make_vector_envs(self.tasks, n_envs, use_async_envs, kwargs)

@@ -12,9 +12,11 @@ exactly as in ``wamkit eval``. So ``lerobot-eval --seed=0 --eval.n_episodes=N`` 
 **Noise rule.** ``wamkit eval`` seeds torch's and numpy's global generators with an episode's seed
 before it starts (``run_episode``; lockstep gives each episode a generator in the same state). A
 single in-process sub-env (``--eval.batch_size=1``) does the same at each reset
-(``seed_noise``), before the scene resets, so a policy that samples (a WAM's flow noise,
-Diffusion Policy's) draws the noise it draws in ``wamkit eval --batch 1``: one seed, one rollout.
-With several sub-envs the batch's noise is drawn at once by the policy and the rollouts differ
+(``seed_noise``), before the scene resets, so a wamkit policy draws the flow noise it draws in
+``wamkit eval --batch 1``: one seed, one rollout (a lerobot sampling peer matches too when
+``wamkit eval`` loads it with ``load_peer(..., seed=None)``; by default the peer adapter re-seeds
+its own generator with 0). With several sub-envs, or tasks run in parallel threads
+(``env.max_parallel_tasks`` > 1), the noise is not seeded per episode and the rollouts differ
 (the scenes do not).
 """
 

@@ -130,7 +130,7 @@ class WamkitPolicy(PreTrainedPolicy):
         self._queue.clear()
 
     def forward(self, batch: dict[str, torch.Tensor]):
-        raise NotImplementedError(REFUSAL)
+        raise TrainingRefused(REFUSAL)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:

@@ -216,8 +216,12 @@ def test_refusals_name_the_problem(folder, run, tmp_path, capsys):
     fresh = WamkitPolicy(loaded)  # lerobot's "fresh policy" path: no weights to serve
     with pytest.raises(RuntimeError, match="no weights"):
         fresh.select_action({})
-    with pytest.raises(NotImplementedError, match="wamkit train"):
+    from lerobot_policy_wamkit.modeling_wamkit import TrainingRefused
+
+    with pytest.raises(TrainingRefused, match="wamkit train"):
         fresh.forward({})
+    with pytest.raises(TrainingRefused, match="wamkit train"):
+        fresh.get_optim_params()
 
 
 def test_lerobot_train_is_refused_in_one_line(tmp_path):
@@ -336,7 +340,7 @@ def test_live_images_of_another_size_warn_once_per_camera(folder, run):
         policy.predict_chunk(wide, state, tasks)
         policy.predict_chunk(wide, state, tasks)
     got = [str(w.message) for w in caught if issubclass(w.category, ImageSizeWarning)]
-    assert len(got) == 2 and "camera 'corner' delivers 48x64 images" in got[0] and "trained on 32x32" in got[0]
+    assert len(got) == 2 and "camera 'corner' delivers 48x64 images" in got[0] and "expects 32x32" in got[0]
 
     from lerobot_policy_wamkit.export import export
 

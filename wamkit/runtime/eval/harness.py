@@ -70,7 +70,11 @@ def build_policy(spec: PolicySpec, task: str | None = None, env: str = "metaworl
     if spec.kind == "wamkit":
         from wamkit.runtime.eval.policy import WamPolicy
 
-        return WamPolicy(spec.path, verify=False, **spec.options)  # policy_identity verified it, once
+        policy = WamPolicy(spec.path, verify=False, **spec.options)  # policy_identity verified it, once
+        # the simulators render every camera at one size (policy.image_size, the first camera's): a
+        # camera trained at another size is fitted as always, without a warning the user cannot act on
+        policy._warned_sizes.update(c for c, hw in policy.image_sizes.items() if tuple(hw) != tuple(policy.image_size))
+        return policy
     if spec.kind == "lerobot":
         from wamkit.runtime.eval.peers import load_peer
 

@@ -130,8 +130,8 @@ class WamPolicy:
             if got != tuple(self.image_sizes[c]) and c not in self._warned_sizes:
                 self._warned_sizes.add(c)
                 warnings.warn(ImageSizeWarning(
-                    f"{self.name}: camera {c!r} delivers {got[0]}x{got[1]} images, the run was trained on "
-                    f"{self.image_sizes[c][0]}x{self.image_sizes[c][1]} from it; they are fitted to the model's "
+                    f"{self.name}: camera {c!r} delivers {got[0]}x{got[1]} images, the policy expects "
+                    f"{self.image_sizes[c][0]}x{self.image_sizes[c][1]} (its training frames); they are fitted to the model's "
                     f"{self.model_size[0]}x{self.model_size[1]} (data.resize={self.config.data.resize!r}) all the same, "
                     f"but what the model sees differs from training"), stacklevel=3)
         views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis

@@ -46,9 +46,14 @@ class ReportError(ValueError):
 
 
 def _video_name(name: str) -> tuple[str, str, int] | None:
-    """``<cell>__<task>__<k>.mp4`` → (cell, task, k); None for another name."""
+    """``<cell>__<task>__<k>.mp4`` → (cell, task, k); None for another name (a cell that is not
+    ``clean`` or ``<axis>-<level>``, an index that is not a number)."""
     parts = name.removesuffix(".mp4").split("__")
-    if len(parts) != 3 or not parts[2].isdigit():
+    if len(parts) != 3 or not parts[2].isdecimal():
+        return None
+    try:
+        Perturbation.parse(parts[0])
+    except ValueError:
         return None
     return parts[0], parts[1], int(parts[2])
 
@@ -93,6 +98,7 @@ def _videos(folder: Path, rows: list[dict[str, Any]]) -> tuple[list[str], int]:
     """The video section and the number of videos embedded."""
     esc = html.escape
     by_key = {(r["cell"], r["task"].replace("/", "-"), r["episode"]): r for r in rows}
+    names = {r["task"].replace("/", "-"): r["task"] for r in rows}  # video names hold LIBERO's "/" as "-"
     found: dict[str, dict[str, list[tuple[int, Path, dict | None]]]] = {}
     for p in sorted((folder / "videos").glob("*.mp4")) if (folder / "videos").is_dir() else []:
         parsed = _video_name(p.name)
@@ -106,7 +112,7 @@ def _videos(folder: Path, rows: list[dict[str, Any]]) -> tuple[list[str], int]:
     out, budget, embedded = ["<h2>Episode videos</h2>"], MAX_VIDEO_MB * 2**20, 0
     order = lambda c: (c != "clean", Perturbation.parse(c).axis, Perturbation.parse(c).level)  # noqa: E731
     for task in sorted(found):
-        out.append(f"<h3>{esc(task)}</h3>")
+        out.append(f"<h3>{esc(names.get(task, task))}</h3>")
         for cell in sorted(found[task], key=order):
             out.append(f"<h4>{esc(cell)}</h4><div class='videos'>")
             for k, p, rec in sorted(found[task][cell]):
@@ -114,13 +120,13 @@ def _videos(folder: Path, rows: list[dict[str, Any]]) -> tuple[list[str], int]:
                     verdict = "<span>no episode record</span>"
                 else:
                     verdict = (f"<span class='{'ok' if rec['success'] else 'fail'}'>"
-                               f"{'success' if rec['success'] else 'failure'}</span>, {rec['steps']} steps")
+                               f"{'success' if rec['success'] else 'failure'}</span>, {int(rec['steps'])} steps")
                 size = p.stat().st_size
                 if size <= budget:
                     budget -= size
                     embedded += 1
                     data = base64.b64encode(p.read_bytes()).decode()
-                    media = (f"<video controls muted loop playsinline preload='auto' data-episode='{k}' "
+                    media = (f"<video controls muted loop playsinline preload='metadata' data-episode='{k}' "
                              f"src='data:video/mp4;base64,{data}'></video>")
                 else:
                     media = f"<p>{esc(p.name)}: not embedded (over {MAX_VIDEO_MB} MB of videos)</p>"
@@ -135,7 +141,13 @@ def write_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | N
     folder = Path(folder)
     if not (folder / "episodes").is_dir():
         raise ReportError(f"{folder}: not an evaluation folder (no episodes/; `wamkit eval --out DIR` writes one)")
-    rows = load_episodes(folder)
+    try:
+        rows = load_episodes(folder)
+    except ValueError as exc:  # a torn record (JSONDecodeError)
+        raise ReportError(f"{folder}/episodes: a record is not JSON ({exc})") from None
+    missing = [r for r in rows if not {"cell", "task", "episode", "success", "steps"} <= set(r)]
+    if missing:
+        raise ReportError(f"{folder}/episodes: a record lacks cell, task, episode, success or steps: {missing[0]}")
     if not rows:
         raise ReportError(f"{folder}/episodes: no episode records yet")
     tasks = sorted({r["task"] for r in rows})

@@ -47,8 +47,8 @@ def summarize(out: Path, spec: EvalSpec) -> dict[str, Any]:
             a["rows"] += [r for r in rows if r["cell"] == cell]
     axes = {k: {"levels": v["levels"], "success": _rate(v["rows"])} for k, v in axes.items()}
     perturbed = [r for r in rows if r["cell"] != "clean"]
-    lat = [r["latency_ms"]["replan_mean"] for r in rows if r["latency_ms"].get("replan_mean") is not None]
-    act = [r["latency_ms"]["act_mean"] for r in rows]
+    lat = [r["latency_ms"]["replan_mean"] for r in rows if r.get("latency_ms", {}).get("replan_mean") is not None]
+    act = [r["latency_ms"]["act_mean"] for r in rows if "act_mean" in r.get("latency_ms", {})]  # lerobot-eval's have none
     return {"out": str(out), "episodes": len(rows), "cells": cells, "axes": axes,
             "clean": cells.get("clean", {}).get("success"), "perturbed": _rate(perturbed),
             "latency_ms": {"replan_mean": round(float(np.mean(lat)), 2) if lat else None,
