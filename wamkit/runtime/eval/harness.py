@@ -22,7 +22,6 @@ policy in lockstep, re-planning them in one batched call (:mod:`wamkit.runtime.e
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -88,7 +87,8 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
     """What the results were produced by: kind, resolved weights file and its SHA-256."""
     if spec.kind == "expert":
         return {"kind": "expert"}
-    from wamkit.core.runs import checksums
+    from wamkit.core.errors import CheckpointError
+    from wamkit.core.runs import checksums, file_digest
     from wamkit.runtime.eval.peers import resolve_pretrained_path
     from wamkit.runtime.eval.policy import resolve_checkpoint
 
@@ -100,11 +100,10 @@ def policy_identity(spec: PolicySpec) -> dict[str, Any]:
     # a wamkit checkpoint was verified just now by resolve_checkpoint: its recorded digest, no second read
     recorded = checksums(weights.parent).get(weights.name) if spec.kind == "wamkit" else None
     if recorded is None:
-        h = hashlib.sha256()
-        with open(weights, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-        recorded = h.hexdigest()
+        try:
+            recorded = file_digest(weights)
+        except CheckpointError as exc:
+            raise EvalError(str(exc)) from None
     return {"kind": spec.kind, "weights": str(weights.resolve()), "sha256": recorded,
             "options": dict(sorted(spec.options.items()))}
 
