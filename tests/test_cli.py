@@ -39,6 +39,18 @@ def test_check_wrong_type_exits_2(tmp_path):
     assert r.stderr.strip() == "model.mask_policy.type: unknown mask_policy 'sideways' (allowed: idm, joint, mt-wam, uncond, uncond-midpoint)"
 
 
+def test_check_refuses_a_logging_sink_whose_package_is_missing():
+    """What training would refuse from the config and the installed packages, `check` refuses
+    first: wandb is not in the lock; tensorboard is (a dependency) and passes."""
+    import importlib.util
+
+    assert importlib.util.find_spec("wandb") is None and importlib.util.find_spec("tensorboard") is not None
+    r = run("check", "--preset", "fast-wam", "--set", "train.wandb=true")
+    assert r.returncode == 2
+    assert r.stderr.strip() == "train.wandb: needs the wandb package, which is not installed (pip install wandb)"
+    assert run("check", "--preset", "fast-wam", "--set", "train.tensorboard=true").returncode == 0
+
+
 def test_presets_list_and_show():
     r = run("presets", "list")
     assert r.returncode == 0

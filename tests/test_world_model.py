@@ -366,14 +366,21 @@ def test_video_pretrain_then_init_from_carries_the_world_model_and_its_codec(tmp
         Trainer(bad, tmp_path / "runs" / "bad", log=lambda m: None)
     vel = resolve("mt-wam", [_overlay(tmp_path, dataset, {**TINY_VAE, "init_from": str(tmp_path / "runs" / "pre")})],
                   sets=["model.targets.video.predict=velocity"])
-    with pytest.raises(TrainingError, match="model.targets.video: .* predict='residual'.*predict='velocity'"):
-        Trainer(vel, tmp_path / "runs" / "vel", log=lambda m: None)
+    with pytest.raises(ConfigError, match="model.targets.video: .* predict='residual'.*predict='velocity'"):
+        Trainer(vel, tmp_path / "runs" / "vel", log=lambda m: None)  # the plan refuses it, as `check` does
     r = _cli("check", "--preset", "mt-wam", "--set", f"model.init_from={tmp_path / 'nowhere'}")
     assert r.returncode == 2 and "model.init_from: " in r.stderr
-    other = resolve("fast-wam", [_overlay(tmp_path, dataset, {"init_from": str(tmp_path / "runs" / "pre"),
-                                                               "latent_codec": {"type": "space-to-depth"}})])
-    with pytest.raises(TrainingError, match="model.init_from: .*latent codec 'conv-vae'"):
+    other_overlay = _overlay(tmp_path, dataset, {"init_from": str(tmp_path / "runs" / "pre"),
+                                                 "latent_codec": {"type": "space-to-depth"}})
+    other = resolve("fast-wam", [other_overlay])
+    with pytest.raises(ConfigError, match="model.init_from: .*latent codec 'conv-vae'"):
         Trainer(other, tmp_path / "runs" / "other", log=lambda m: None)
+    # `check` refuses what training would: the codec and the video head's parameterisation
+    r = _cli("check", "--preset", "fast-wam", "--config", str(other_overlay))
+    assert r.returncode == 2 and "encodes video with latent codec 'conv-vae'" in r.stderr, r.stderr
+    r = _cli("check", "--preset", "mt-wam", "--config", str(_overlay(tmp_path, dataset, {**TINY_VAE, "init_from": str(
+        tmp_path / "runs" / "pre")})), "--set", "model.targets.video.predict=velocity")
+    assert r.returncode == 2 and "trained its video head with predict='residual'" in r.stderr, r.stderr
 
 
 def test_init_from_a_fastwam_checkpoint_loads_both_experts_and_is_checked(tmp_path, dataset):

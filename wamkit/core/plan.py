@@ -13,6 +13,8 @@ declarations.
 
 from __future__ import annotations
 
+import importlib.util
+
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
@@ -196,6 +198,9 @@ def check_encoders(config: Any, reg: Registry | None = None) -> None:
         problems += [f"model.teachers.{name}.{p}" for p in reg.get("teacher", cfg.type).preflight(cfg)]
     if m.init_from:
         problems += _init_from_problems(config)
+    for flag, package in (("tensorboard", "tensorboard"), ("wandb", "wandb")):  # the sinks training would refuse
+        if getattr(config.train, flag) and importlib.util.find_spec(package) is None:
+            problems.append(f"train.{flag}: needs the {package} package, which is not installed (pip install {package})")
     te = m.text_encoder
     if te is not None and not any(p.startswith("model.text_encoder.") for p in problems):
         width = reg.get("text_encoder", te.type).width_of(te)
@@ -412,6 +417,29 @@ def _teacher_fit(name: str, target: PredictionTarget, key: str, tcfg: Any, reg: 
     return []
 
 
+def init_run_problems(config: Any, theirs: Any, run: Any) -> list[str]:
+    """What keeps ``config`` from starting from ``run`` (config ``theirs``; ``model.init_from``): the
+    model must see the latents that run learnt — the same latent codec config and the same video-flow
+    parameterisation (``predict``, ``shift``, ``sigma_min``)."""
+    problems = []
+    for name, t in config.model.targets.items():
+        if t.type != "video-flow":
+            continue
+        for other in theirs.model.targets.values():
+            if other.type == t.type and (other.predict, other.shift, other.sigma_min) != (t.predict, t.shift, t.sigma_min):
+                problems.append(f"model.targets.{name}: {run} trained its video head with predict={other.predict!r}, "
+                                f"shift={other.shift}, sigma_min={other.sigma_min}; this config has predict={t.predict!r}, "
+                                f"shift={t.shift}, sigma_min={t.sigma_min} (model.init_from)")
+                break
+    lc, their_lc = config.model.latent_codec, theirs.model.latent_codec
+    strip = lambda c: c.model_dump(mode="json", exclude={"weights"}) if c is not None else None  # noqa: E731
+    if (lc is None) != (their_lc is None) or (lc is not None and (their_lc.type != lc.type or strip(their_lc) != strip(lc))):
+        problems.append(f"model.init_from: {run} encodes video with latent codec "
+                        f"{getattr(their_lc, 'type', None)!r} {strip(their_lc)}, this config with "
+                        f"{getattr(lc, 'type', None)!r} {strip(lc)}; use the same codec")
+    return problems
+
+
 def _init_from_problems(config: Any) -> list[str]:
     """``model.init_from`` names a wamkit run or checkpoint folder, or a Fast-WAM checkpoint
     (official or lerobot key layout), whose weights predict velocity."""
@@ -421,10 +449,17 @@ def _init_from_problems(config: Any) -> list[str]:
 
     m = config.model
     try:  # its files are verified when a fresh run loads it (evaluation and resume never read it)
-        resolve(m.init_from, verify_files=False)
-        return []
+        run, _ = resolve(m.init_from, verify_files=False)
     except CheckpointError as exc:
         not_a_run = str(exc)
+    else:
+        from wamkit.core.runs import read_run_config
+
+        try:
+            theirs = read_run_config(run)
+        except ConfigError as exc:
+            return [f"model.init_from: {line}" for line in exc.lines]
+        return init_run_problems(config, theirs, run)
     if looks_like_repo_id(m.init_from):
         looked = ", ".join(map(str, cached_model(m.init_from)[1]))
         return [f"model.init_from: no such folder, and no model repo {m.init_from!r} in the HF hub cache (looked in "

@@ -22,7 +22,7 @@ import torch
 import yaml
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
+from wamkit.core.runs import (CHECKSUMS_FILE, read_run_config, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
                               checksums, composition, config_identity, config_section, file_digest, latest,
                               no_links, resolve, verify, write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
@@ -45,31 +45,6 @@ def write_run_config(run: Path, config: Any) -> None:
         lc["weights"] = CODEC_FILE  # relative: the run folder can move
     data = {"versions": versions(), "config": cfg}
     write_text_atomic(run / "config.yaml", yaml.safe_dump(data, sort_keys=False))
-
-
-def read_run_config(run: Path) -> Any:
-    """The validated config a run was started with."""
-    from wamkit.core.config.presets import ConfigError, validate
-
-    path = run / "config.yaml"
-    if not path.is_file():
-        raise ConfigError([f"{run}: not a run directory (config.yaml missing)"])
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        where = getattr(exc, "problem_mark", None)
-        at = f" at line {where.line + 1}" if where is not None else ""
-        raise ConfigError([f"{path}: unreadable{at} ({type(exc).__name__}: {str(exc).splitlines()[0]})"]) from None
-    if not isinstance(data, dict) or "config" not in data:
-        raise ConfigError([f"{path}: no `config` section"])
-    cfg = data["config"]
-    lc = (cfg.get("model") or {}).get("latent_codec") if isinstance(cfg, dict) else None
-    if isinstance(lc, dict) and isinstance(lc.get("weights"), str) and not Path(lc["weights"]).is_absolute():
-        lc["weights"] = str(Path(run).resolve() / lc["weights"])  # relative to the run folder
-    data = cfg.get("data") if isinstance(cfg, dict) else None
-    if isinstance(data, dict) and "resize" not in data:
-        data["resize"] = "stretch"  # a run from before data.resize: its cameras were stretched
-    return validate(cfg)
 
 
 def _rng_state() -> dict[str, Any]:

@@ -249,22 +249,14 @@ class Trainer:
         """A model started from another run (``model.init_from``) must see the latents that run
         learnt: its data-fitted codec is reused when the codec configs agree, and a different
         codec or video parameterisation is refused."""
+        from wamkit.core.plan import init_run_problems
+
         lc = config.model.latent_codec
         their_cfg = ck.read_run_config(run)
         theirs = their_cfg.model.latent_codec
-        for name, t in config.model.targets.items():
-            if t.type != "video-flow":
-                continue
-            for other in their_cfg.model.targets.values():
-                if other.type == t.type and (other.predict, other.shift, other.sigma_min) != (t.predict, t.shift, t.sigma_min):
-                    raise TrainingError(
-                        f"model.targets.{name}: {run} trained its video head with predict={other.predict!r}, "
-                        f"shift={other.shift}, sigma_min={other.sigma_min}; this config has predict={t.predict!r}, "
-                        f"shift={t.shift}, sigma_min={t.sigma_min} (model.init_from)")
-        strip = lambda c: c.model_dump(mode="json", exclude={"weights"})  # noqa: E731
-        if theirs.type != lc.type or strip(theirs) != strip(lc):
-            raise TrainingError(f"model.init_from: {run} encodes video with latent codec {theirs.type!r} "
-                                f"{strip(theirs)}, this config with {lc.type!r} {strip(lc)}; use the same codec")
+        problems = init_run_problems(config, their_cfg, run)
+        if problems:
+            raise TrainingError(problems[0])
         if not isinstance(lc, FittedCodecConfig) or lc.weights is not None or theirs.weights is None:
             return config
         self._say(f"latent codec {lc.type!r}: the weights of {run} (model.init_from)")
