@@ -453,7 +453,7 @@ def _init_from_problems(config: Any) -> list[str]:
     except CheckpointError as exc:
         not_a_run = str(exc)
     else:
-        from wamkit.core.runs import read_run_config
+        from wamkit.core.config.run_config import read_run_config
 
         try:
             theirs = read_run_config(run)

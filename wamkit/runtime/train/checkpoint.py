@@ -22,7 +22,8 @@ import torch
 import yaml
 
 from wamkit.core.io import write_text_atomic
-from wamkit.core.runs import (CHECKSUMS_FILE, read_run_config, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
+from wamkit.core.config.run_config import read_run_config  # noqa: F401 - re-exported
+from wamkit.core.runs import (CHECKSUMS_FILE, CODEC_FILE, COMPOSITION_KEY, CONFIG_FILE, INFERENCE_SKIP,  # noqa: F401
                               checksums, composition, config_identity, config_section, file_digest, latest,
                               no_links, resolve, verify, write_checksums)
 from wamkit.core.weights import (CheckpointError, check_keys, load_strict, read_shapes, read_tensors,
