@@ -14,8 +14,9 @@ MT-WAM ablations (``ABLATIONS``) at seed 0, then each ablation's other seeds, on
 time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done), then
 the augmented presets (``AUGMENTED``), both at each seed in turn, their peer (Diffusion Policy with
 lerobot's image augmentation, ``PEER_AUGMENTED``) at each seed, then success against budget:
-``BUDGET_POLICIES`` at 2× and then 4× their steps (units ``<policy>-x<k>-s<seed>``; a peer's seed 0
-``<policy>-x<k>``), the first ``BUDGET_SEEDS`` seeds.
+``BUDGET_POLICIES`` at 1×, 2× and then 4× their steps (units ``<policy>-x<k>-s<seed>``; a peer's seed 0
+``<policy>-x<k>``), the first ``BUDGET_SEEDS`` seeds; the 1× units re-train the references on the
+current code and demo dataset (the units before 2026-12-22 were trained on demo BUILD_VERSION 1).
 
 * **budget**: ``mt-wam`` at 800 steps × 16 (``make demo``'s). **Fast-WAM** gets the same
   wall-clock time: its steps are 800 × (its sustained steps/s ÷ mt-wam's), the ratio measured by
@@ -72,7 +73,7 @@ ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branc
 AUGMENTED = ["mt-wam-augment", "fast-wam-augment"]
 # Success against budget (issue 30): these policies at k × their unit's steps (same recipe, the schedule
 # stretched), the first BUDGET_SEEDS seeds, after the augmented units, one scale at a time.
-BUDGET_SCALES = [2, 4]
+BUDGET_SCALES = [1, 2, 4]  # 1: the sweep's own reference, on today's code and demo dataset (BUILD_VERSION 2)
 BUDGET_POLICIES = ["mt-wam", "fast-wam", "diffusion-sample"]
 BUDGET_SEEDS = 2
 
@@ -101,9 +102,10 @@ PEER_AUGMENTED: dict[str, list[str]] = {
 PEER_RECIPES = {**DIFFUSION_VARIANTS, **PEER_AUGMENTED}
 
 
-def scaled(scale: int) -> str:
-    """A unit name's budget part: none at 1×, ``-x<scale>`` else."""
-    return "" if scale == 1 else f"-x{scale}"
+def scaled(scale: int | None) -> str:
+    """A unit name's budget part: none for the units at their budget (None), ``-x<scale>`` for the
+    budget sweep's (``-x1`` included: re-trained references)."""
+    return "" if scale is None else f"-x{scale}"
 
 
 def log(msg: str) -> None:
@@ -240,10 +242,10 @@ class Pipeline:
     def unit_done(self, name: str) -> bool:
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
 
-    def wam(self, preset: str, seed: int, scale: int = 1) -> None:
-        """Unit ``<preset>-s<seed>`` (``<preset>-x<scale>-s<seed>`` at ``scale`` × the budget)."""
+    def wam(self, preset: str, seed: int, scale: int | None = None) -> None:
+        """Unit ``<preset>-s<seed>`` (``<preset>-x<scale>-s<seed>`` in the budget sweep, ``scale`` × the budget)."""
         name = f"{preset}{scaled(scale)}-s{seed}"
-        steps = scale * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
+        steps = (scale or 1) * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
             self.check_budget(name, steps)
             return
@@ -266,7 +268,7 @@ class Pipeline:
                             "--set", f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
         tail = metrics[-50:]
-        summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale, "batch_size": 16, "wall_s": wall,
+        summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale or 1, "batch_size": 16, "wall_s": wall,
                    "steps_per_s": round(logged_steps_per_s(logf), 3),
                    "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
                                                  for k in tail[-1] if k.startswith("loss")}}
@@ -284,11 +286,11 @@ class Pipeline:
         except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
             return False
 
-    def peer(self, base: str, policy: str, extra: list[str], seed: int = 0, scale: int = 1) -> None:
+    def peer(self, base: str, policy: str, extra: list[str], seed: int = 0, scale: int | None = None) -> None:
         """Peer unit ``base`` (seed 0, lerobot seed 1000: the first unit's name) or ``base-s<seed>``
         (``base-x<scale>``… at ``scale`` × the budget)."""
         name = base + scaled(scale) + ("" if seed == 0 else f"-s{seed}")
-        steps = scale * self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, policy, extra)))
+        steps = (scale or 1) * self.budget(base, lambda: self.steps_for(self.peer_seconds_per_step(base, policy, extra)))
         if self.unit_done(name):
             if (RESULTS / name / "train.json").is_file():
                 self.check_budget(name, steps)
@@ -304,7 +306,7 @@ class Pipeline:
                                                  "--threads", "2"],
                              capture_output=True, text=True, check=True, cwd=ROOT).stdout
         check = json.loads(out[out.index("{"):])
-        summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "budget_scale": scale,
+        summary = {"policy": policy, "extra_flags": extra, "seed": 1000 + seed, "steps": steps, "budget_scale": scale or 1,
                    "batch_size": ps["batch_size"],
                    "wall_s": ps["wall_s"], "learnable_params": ps["learnable_params"], "final_loss": ps["final_loss"],
                    "heldout_open_loop": {k: check[k] for k in ("mae", "mae_mean_action", "mae_zero_action", "frames")}}

@@ -34,7 +34,7 @@ BY_AXIS = [("mt-wam", "fast-wam"), ("fast-wam", "act"), ("mt-wam", "act"), ("mt-
     ("mt-wam-augment", "diffusion-sample"), ("fast-wam-augment", "diffusion-sample"),
     ("diffusion-sample-augment", "diffusion-sample"), ("fast-wam-augment", "diffusion-sample-augment"),
     ("mt-wam-augment", "diffusion-sample-augment")] + [
-    pair for k in BUDGET_SCALES for p in BUDGET_POLICIES for pair in [(f"{p}-x{k}", p)]] + [
+    (f"{p}-x{k}", f"{p}-x1") for k in BUDGET_SCALES if k != 1 for p in BUDGET_POLICIES] + [
     (f"{a}-x{k}", f"{b}-x{k}") for k in BUDGET_SCALES for a, b in [("mt-wam", "fast-wam"), ("mt-wam", "diffusion-sample"),
                                                                   ("fast-wam", "diffusion-sample")]]
 
