@@ -70,9 +70,10 @@ def build_policy(spec: PolicySpec, task: str | None = None, env: str = "metaworl
         from wamkit.runtime.eval.policy import WamPolicy
 
         policy = WamPolicy(spec.path, verify=False, **spec.options)  # policy_identity verified it, once
-        # the simulators render every camera at one size (policy.image_size, the first camera's): a
-        # camera trained at another size is fitted as always, without a warning the user cannot act on
-        policy._warned_sizes.update(c for c, hw in policy.image_sizes.items() if tuple(hw) != tuple(policy.image_size))
+        # the simulators render every camera at one size (policy.image_size, the first camera's): the
+        # policy is told to expect it, as an export declares its sizes (a camera trained at another
+        # size is fitted as always, without a warning the user cannot act on)
+        policy.image_sizes = {c: tuple(policy.image_size) for c in policy.cameras}
         return policy
     if spec.kind == "lerobot":
         from wamkit.runtime.eval.peers import load_peer

@@ -87,8 +87,9 @@ class WamPolicy:
         from wamkit.core.datasets import native_camera_sizes
 
         self.model_size = tuple(int(x) for x in cfg.data.image_size)  # what the model sees per camera
-        # what each camera delivered in training, fitted to model_size (data.resize); live images of
-        # another size are fitted too, with one warning per camera (``encode``)
+        # the size each camera is expected to deliver: its training frames', unless the caller that
+        # feeds the policy declares others (the harness, an export); any size is fitted to model_size
+        # (data.resize), one of another size than expected with one warning per camera (``encode``)
         self.image_sizes: dict[str, tuple[int, int]] = native_camera_sizes(cfg.data)
         self.image_size = self.image_sizes[self.cameras[0]]  # the harness renders every camera at it
         self._warned_sizes: set[str] = set()

@@ -247,16 +247,10 @@ class Trainer:
 
     def _codec_of_init_run(self, config: Any, run: Path) -> Any:
         """A model started from another run (``model.init_from``) must see the latents that run
-        learnt: its data-fitted codec is reused when the codec configs agree, and a different
-        codec or video parameterisation is refused."""
-        from wamkit.core.plan import init_run_problems
-
+        learnt: its data-fitted codec is reused (the plan has refused a different codec or video
+        parameterisation: :func:`wamkit.core.plan.init_run_problems`)."""
         lc = config.model.latent_codec
-        their_cfg = ck.read_run_config(run)
-        theirs = their_cfg.model.latent_codec
-        problems = init_run_problems(config, their_cfg, run)
-        if problems:
-            raise TrainingError(problems[0])
+        theirs = ck.read_run_config(run).model.latent_codec
         if not isinstance(lc, FittedCodecConfig) or lc.weights is not None or theirs.weights is None:
             return config
         self._say(f"latent codec {lc.type!r}: the weights of {run} (model.init_from)")
