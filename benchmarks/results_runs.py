@@ -2,7 +2,7 @@
 """Every run behind docs/results.md at one training budget, one policy at a time, resumable across
 sessions and machines.
 
-    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--runs runs/results]
+    .venv/bin/python benchmarks/results_runs.py [--seeds 0 1 2] [--runs runs/results] [--only UNIT ...]
 
 The work comes in **units**, each one policy: train it, check it, evaluate it, and copy what the
 table needs (per-episode results, the training summary) into ``benchmarks/results/<name>/``, which
@@ -138,8 +138,9 @@ def wait_for_training(name: str, run_dir: Path | None = None) -> None:
 
 
 class Pipeline:
-    def __init__(self, runs: Path, seeds: list[int]):
+    def __init__(self, runs: Path, seeds: list[int], only: list[str] | None = None):
         self.runs, self.seeds = runs, seeds
+        self.only = set(only) if only else None  # unit names to run (the rest are skipped); None: all
         self.logs = runs / "logs"
         self.session = runs / "session.json"  # probes of this machine (not committed)
         self.probes = json.loads(self.session.read_text()) if self.session.exists() else {}
@@ -240,6 +241,9 @@ class Pipeline:
 
     # ------------------------------------------------------------------ units
     def unit_done(self, name: str) -> bool:
+        """Whether unit ``name`` has its results (or a refusal), or is left out by ``--only``."""
+        if self.only is not None and name not in self.only:
+            return True
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
 
     def wam(self, preset: str, seed: int, scale: int | None = None) -> None:
@@ -247,7 +251,8 @@ class Pipeline:
         name = f"{preset}{scaled(scale)}-s{seed}"
         steps = (scale or 1) * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
-            self.check_budget(name, steps)
+            if (RESULTS / name / "train.json").is_file():
+                self.check_budget(name, steps)
             return
         run_dir = self.runs / name
         logf = self.logs / f"{name}.log"
@@ -387,10 +392,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="checkpoints and logs (not committed)")
     ap.add_argument("--results", type=Path, default=RESULTS, help="per-unit results (committed)")
+    ap.add_argument("--only", nargs="+", metavar="UNIT", help="run only these units (names as in benchmarks/results/), "
+                    "in the pipeline's order; the demo datasets are built first as always")
     a = ap.parse_args(argv)
     RESULTS = a.results.resolve()
     a.runs.mkdir(parents=True, exist_ok=True)
-    Pipeline(a.runs.resolve(), a.seeds).all()
+    Pipeline(a.runs.resolve(), a.seeds, a.only).all()
     return 0
 
 
