@@ -21,19 +21,19 @@ from wamkit.testing.datasets import write_tiny_dataset
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1"}
 
 
-def start(args, log):
-    return subprocess.Popen([sys.executable, "-m", "wamkit", "train", *args], env=ENV, stdout=log,
+def start(args, log, env=ENV):
+    return subprocess.Popen([sys.executable, "-m", "wamkit", "train", *args], env=env, stdout=log,
                             stderr=subprocess.STDOUT, start_new_session=True)
 
 
-def wait_for_steps(proc, metrics: Path, n: int, timeout: float = 300) -> None:
+def wait_for_file(proc, path: Path, timeout: float = 300) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if metrics.is_file() and len(metrics.read_text().splitlines()) >= n:
+        if path.exists():
             return
         assert proc.poll() is None, f"training exited early ({proc.returncode})"
-        time.sleep(0.1)
-    raise AssertionError(f"no step {n} within {timeout} s")
+        time.sleep(0.05)
+    raise AssertionError(f"no {path.name} within {timeout} s")
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +54,11 @@ def test_sigterm_saves_and_resume_is_exact_and_no_process_is_left(tmp_path, tiny
     assert main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=full",
                  "--set", "train.num_workers=0"]) == 0
 
-    cut = runs / "cut"
-    p = start(["--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=cut"], log)
-    wait_for_steps(p, cut / "metrics.jsonl", 3)
+    cut, paused = runs / "cut", tmp_path / "paused"
+    # the trainer waits after step 3 for the signal (wamkit.runtime.procs.pause_point): no race
+    env = {**ENV, "WAMKIT_PAUSE_AFTER_STEP": "3", "WAMKIT_PAUSE_FILE": str(paused)}
+    p = start(["--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=cut"], log, env)
+    wait_for_file(p, paused)
     helpers = descendants(p.pid)
     assert helpers, "a loader worker should be running"
     os.killpg(p.pid, signal.SIGTERM)  # as a scheduler does: the whole group, workers included
@@ -65,7 +67,7 @@ def test_sigterm_saves_and_resume_is_exact_and_no_process_is_left(tmp_path, tiny
     assert "wamkit train: stopped by SIGTERM after step" in text and "--resume" in text
     assert gone_within(helpers, 10) == set(), "workers outlived a SIGTERM'd trainer"
     stopped = int(text.split("stopped by SIGTERM after step ")[1].split(";")[0])
-    assert stopped < 12 and (cut / "checkpoints" / f"{stopped:07d}").is_dir()
+    assert stopped == 3 and (cut / "checkpoints" / f"{stopped:07d}").is_dir()
 
     # how a run executes may change on resume (here: no loader workers), what it computes may not
     import yaml

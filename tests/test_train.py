@@ -172,10 +172,13 @@ def test_two_processes_match_one_and_a_signal_to_one_rank_stops_both(tmp_path, d
                 "-m", "wamkit", "train"]
     Trainer(resolve("fast-wam", [one]), tmp_path / "runs" / "one", log=lambda m: None).train()  # the reference
     run = tmp_path / "runs" / "two"
+    # rank 1 waits after step 2 for its signal (wamkit.runtime.procs.pause_point), rank 0 for rank 1
+    paused = tmp_path / "paused"
+    pause = {"WAMKIT_PAUSE_AFTER_STEP": "2", "WAMKIT_PAUSE_RANK": "1", "WAMKIT_PAUSE_FILE": str(paused)}
     proc = subprocess.Popen([*torchrun, "--preset", "fast-wam", "--config", str(two)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=env)
+                            stderr=subprocess.STDOUT, text=True, env={**env, **pause})
     deadline = time.monotonic() + 300
-    while not ((run / "metrics.jsonl").is_file() and len((run / "metrics.jsonl").read_text().splitlines()) >= 2):
+    while not paused.exists():
         assert proc.poll() is None and time.monotonic() < deadline, "DDP training ended before step 2"
         time.sleep(0.05)
     rank1 = [p for p in descendants(proc.pid) if b"RANK=1\x00" in Path(f"/proc/{p}/environ").read_bytes()
@@ -185,7 +188,7 @@ def test_two_processes_match_one_and_a_signal_to_one_rank_stops_both(tmp_path, d
     assert "exitcode  : 4" in out or "exitcode: 4" in out, out[-3000:]  # torchrun reports the ranks' exit status
     assert "stopped by SIGTERM" in out and "stopped by a stop signal on another rank" in out  # rank 1, rank 0
     stopped = _losses(run)[-1][0]
-    assert 2 <= stopped < 10 and ck.latest(run).name == f"{stopped:07d}"
+    assert stopped == 2 and ck.latest(run).name == f"{stopped:07d}"
     r = subprocess.run([*torchrun, "--resume", str(run)], capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     la, lb = _losses(tmp_path / "runs" / "one"), _losses(run)

@@ -11,6 +11,8 @@ let a run finish its step and save before it exits (a scheduler's preemption los
   the last completed step.
 * :class:`StopSignals`: while active in the main thread, the first SIGTERM/SIGINT is recorded
   (``signum``) for the loop to act on; a second one restores the default action and re-raises it.
+* :func:`pause_point`: where the tests send their stop signals (set by environment variables; a
+  real run never pauses).
 """
 
 from __future__ import annotations
@@ -93,3 +95,23 @@ class StopSignals:
 
     def __exit__(self, *exc) -> None:
         self.restore()
+
+
+PAUSE_AFTER_STEP = "WAMKIT_PAUSE_AFTER_STEP"
+PAUSE_FILE = "WAMKIT_PAUSE_FILE"
+PAUSE_RANK = "WAMKIT_PAUSE_RANK"
+
+
+def pause_point(step: int, stop: StopSignals, rank: int = 0, timeout: float = 600.0) -> None:
+    """A deterministic place for a test to send its stop signal: with ``WAMKIT_PAUSE_AFTER_STEP=N``
+    (and ``WAMKIT_PAUSE_RANK=R``, else every rank) the trainer, after step N, touches
+    ``WAMKIT_PAUSE_FILE`` and waits for a stop signal (at most ``timeout`` s), so the run stops after
+    exactly that step however fast or slow the machine is. Unset (every real run): nothing."""
+    want = os.environ.get(PAUSE_AFTER_STEP)
+    if not want or int(want) != step or int(os.environ.get(PAUSE_RANK, rank)) != rank:
+        return
+    if os.environ.get(PAUSE_FILE):
+        open(os.environ[PAUSE_FILE], "a").close()
+    deadline = time.monotonic() + timeout
+    while stop.signum is None and time.monotonic() < deadline:
+        time.sleep(0.02)

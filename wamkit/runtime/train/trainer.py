@@ -34,7 +34,7 @@ from wamkit.runtime import compiled
 from wamkit.runtime.data.normalize import Normalizer
 from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.threads import trainer_threads
-from wamkit.runtime.procs import StopSignals
+from wamkit.runtime.procs import StopSignals, pause_point
 from wamkit.runtime.train import checkpoint as ck
 from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
 from wamkit.core.schedule import warmup_cosine
@@ -447,6 +447,7 @@ class Trainer:
                     window_t0, window_steps = time.perf_counter(), 0
             if self.step % t.save_every == 0 or self.step == end:
                 self.save()
+            pause_point(self.step, stop, self.rank)  # a test's stop signal lands here (unset: nothing)
             if self._any_rank(stop.signum is not None):  # every rank stops after the same step
                 self._stop_now(stop)
                 break
