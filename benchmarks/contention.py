@@ -142,8 +142,7 @@ def _teachers(progress, seconds: float) -> None:
 def _train(progress, seconds: float) -> None:
     import torch
 
-    sys.path.insert(0, str(ROOT / "tests"))
-    from model_helpers import tiny_batch
+    from wamkit.testing.models import model_batch as tiny_batch
 
     from wamkit.core.config.presets import resolve
     from wamkit.runtime.wam import WorldActionModel

@@ -32,7 +32,6 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import results_runs as rr  # noqa: E402
 

@@ -21,15 +21,12 @@ The LIBERO geometry of ``flops.py`` (two 224×224 cameras, 33 frames) sets the t
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from flops import paper_sets  # noqa: E402
-from model_helpers import tiny_batch  # noqa: E402
+from flops import paper_sets  # noqa: E402  (a sibling script: its folder is on sys.path)
+
+from wamkit.testing.models import model_batch as tiny_batch  # noqa: E402
 
 from wamkit.core.config.presets import resolve  # noqa: E402
 from wamkit.runtime.wam import WorldActionModel  # noqa: E402

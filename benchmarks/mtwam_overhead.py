@@ -13,13 +13,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
 from model_latency import inputs  # noqa: E402
 
 from wamkit.core.config.presets import resolve  # noqa: E402

@@ -144,7 +144,6 @@ class Pipeline:
         self.logs = runs / "logs"
         self.session = runs / "session.json"  # probes of this machine (not committed)
         self.probes = json.loads(self.session.read_text()) if self.session.exists() else {}
-        sys.path.insert(0, str(ROOT))
         from wamkit.runtime.data.demo import default_demo_root
         from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
 

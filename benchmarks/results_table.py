@@ -20,12 +20,10 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 from pathlib import Path
 
 from scipy import stats
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wamkit.runtime.eval.perturb import AXES, Perturbation  # noqa: E402
 from wamkit.runtime.eval.summary import load_episodes  # noqa: E402

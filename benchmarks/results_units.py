@@ -19,7 +19,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from results_runs import ABLATIONS, AUGMENTED, BUDGET_POLICIES, BUDGET_SCALES, DIFFUSION_VARIANTS, PEER_AUGMENTED  # noqa: E402
 from results_table import _rate, episodes  # noqa: E402

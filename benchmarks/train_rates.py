@@ -63,7 +63,6 @@ def measure(preset: str, steps: int, run_dir: Path, name: str) -> tuple[float, f
 
 def measure_peer(name: str, steps: int, run_dir: Path) -> tuple[float, float]:
     """Train the peer ``name`` (``results_runs``' recipe) ``steps`` steps; (steps/s, wall seconds)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from results_runs import PEER_RECIPES
 
     policy, extra = ("act", []) if name == "act" else ("diffusion", PEER_RECIPES[name])

@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 import warnings
-from pathlib import Path
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -43,8 +41,7 @@ def matmul_peak(n: int = 2048, reps: int = 10) -> float:
 
 def batch_for(model: WorldActionModel, b: int) -> dict:
     """A pre-encoded batch of ``b`` samples with every target's inputs (as the trainer feeds it)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from model_helpers import tiny_batch
+    from wamkit.testing.models import model_batch as tiny_batch
 
     return tiny_batch(model, b)
 

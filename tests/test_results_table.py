@@ -58,7 +58,8 @@ def test_one_run_policies_get_no_seed_table(tmp_path):
     assert "Per training seed" not in text and "| A | B | 2 | 2 | 0 |" in text
 
 
-def test_units_pool_by_policy_in_seed_order(tmp_path):
+def test_units_pool_by_policy_in_seed_order(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # as for the script: its siblings import by name
     spec_u = importlib.util.spec_from_file_location("results_units", ROOT / "benchmarks" / "results_units.py")
     ru = importlib.util.module_from_spec(spec_u)
     spec_u.loader.exec_module(ru)
