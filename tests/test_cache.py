@@ -129,3 +129,41 @@ def test_cache_prune_removes_whole_old_entries_and_keeps_the_environment_and_dat
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith(f"{tmp_path}  ($WAMKIT_CACHE") and any("frames" in line and "1 entries" in line
                                                                      for line in out)
+
+
+def test_a_run_that_reads_every_window_fills_its_caches_first_in_batches(tmp_path, monkeypatch):
+    """``BatchEncoder.fill_caches`` (the trainer calls it before a run that reads every window):
+    every window's latents and teacher targets cached, equal to computing them directly; skipped
+    for a shorter run; a full cache is recognised from the tables alone (no window decoded)."""
+    from model_helpers import run_overlay
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.core.plan import plan
+    from wamkit.runtime.train.pipeline import BatchEncoder, collate, open_dataset
+    from wamkit.testing.datasets import write_tiny_dataset
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    root = write_tiny_dataset(tmp_path / "tiny", episodes=2, frames=12)
+    cfg = resolve("mt-wam", [run_overlay(tmp_path, root)], ["data.cache_latents=true"])
+    p = plan(cfg)
+    ds, sources = open_dataset(cfg, log=lambda m: None, producers=p.producers)
+    enc = BatchEncoder(cfg, torch.device("cpu"), p)
+    assert enc.latent_cache is not None and set(enc.teacher_caches) == {"tracker", "features"}
+    assert ds.window_ids() == [(it["dataset_index"], it["episode_index"], it["frame_index"])
+                               for it in (ds[i] for i in range(len(ds)))]
+    said = []
+    assert enc.fill_caches(ds, sources, said.append, reads=len(ds) - 1) == 0  # a shorter run: as it goes
+    assert len(enc.uncached_windows(ds, sources)) == len(ds) == 24
+    assert enc.fill_caches(ds, sources, said.append, reads=len(ds), batch_size=10) == 24
+    assert enc.uncached_windows(ds, sources) == [] and said == ["cached the latents and teachers of 24 windows"]
+
+    batch = collate([ds[i] for i in (3, 17, 9)])
+    misses = {n: c.misses for n, c in enc.teacher_caches.items()}, enc.latent_cache.misses
+    got = enc(batch, sources)
+    assert ({n: c.misses for n, c in enc.teacher_caches.items()}, enc.latent_cache.misses) == misses  # all hits
+    torch.testing.assert_close(got["latents"], enc.latents(batch, None), rtol=0, atol=1e-6)
+    for k, v in enc.teacher_targets(batch, None).items():  # computed now, for these three alone
+        torch.testing.assert_close(got[k].float(), v.float(), rtol=0, atol=1e-5)
+
+    monkeypatch.setattr(type(ds), "__getitem__", lambda self, i: (_ for _ in ()).throw(AssertionError("decoded")))
+    assert enc.fill_caches(ds, sources, reads=10_000) == 0

@@ -256,6 +256,14 @@ class WindowDataset(Dataset):
         return np.concatenate([column(ds.hf_dataset.data, "episode_index").astype(np.int64)
                                + d * 1_000_000 for d, ds in enumerate(self.datasets)])
 
+    def window_ids(self) -> list[tuple[int, int, int]]:
+        """``(dataset, episode_index, frame_index)`` of every window, in index order, read from the
+        tables without decoding any video."""
+        from wamkit.runtime.data.frames import column
+
+        return [(d, int(e), int(f)) for d, ds in enumerate(self.datasets)
+                for e, f in zip(column(ds.hf_dataset.data, "episode_index"), column(ds.hf_dataset.data, "frame_index"))]
+
     def locate(self, index: int) -> tuple[int, int]:
         if not 0 <= index < len(self):
             raise IndexError(f"window {index} out of range [0, {len(self)})")

@@ -229,21 +229,84 @@ class BatchEncoder(FrozenEncoders):
             self._dataset_ids[src.root] = dataset_fingerprint(src.root)
         return self._dataset_ids[src.root]
 
+    def _window_key(self, src: Source, episode: int, frame: int) -> dict[str, Any]:
+        """What names one window's cached entries (the teachers' add camera and tf)."""
+        return {"dataset": self.dataset_id(src), "repo_id": src.repo_id, "episode": int(episode),
+                "frame": int(frame), "size": list(self.data_cfg.image_size), **self.view_key(src),
+                "num_frames": self.data_cfg.num_frames, "stride": self.data_cfg.video_stride}
+
+    def _latent_key(self, src: Source, episode: int, frame: int) -> dict[str, Any]:
+        return {**self._window_key(src, episode, frame), "cameras": list(self.data_cfg.cameras)}
+
+    def _teacher_key(self, src: Source, episode: int, frame: int, camera: int) -> dict[str, Any]:
+        return {**self._window_key(src, episode, frame), "camera": self.data_cfg.cameras[camera], "tf": self.tf}
+
+    def _batch_keys(self, batch: dict[str, Any], sources: list[Source], key, *args) -> list[dict[str, Any]]:
+        return [key(sources[d], e, f, *args) for d, e, f in
+                zip(batch["dataset_index"], batch["episode_index"], batch["frame_index"])]
+
+    @staticmethod
+    def _through_cache(cache: TensorCache, keys: list[dict], compute, expect=None) -> dict[str, torch.Tensor]:
+        """The entries of ``keys`` stacked ``[B, ...]``: hits read from ``cache``, every miss of the
+        batch computed in one ``compute(indices)`` call (batched tensors) and written."""
+        rows = [cache.read(k, expect) for k in keys]
+        missing = [i for i, r in enumerate(rows) if r is None]
+        if missing:
+            out = compute(missing)
+            for j, i in enumerate(missing):
+                rows[i] = {k: v[j].detach().cpu().contiguous() for k, v in out.items()}
+                cache.write(keys[i], rows[i])
+        cache.hits += len(rows) - len(missing)
+        cache.misses += len(missing)
+        return {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
+
     @torch.no_grad()
     def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
         video = batch["video"].to(self.device)
         if self.latent_cache is None or sources is None:
             return self.codec.encode(video)
-        out = []
-        for i in range(video.shape[0]):
-            src = sources[batch["dataset_index"][i]]
-            key = {"dataset": self.dataset_id(src), "repo_id": src.repo_id, "episode": batch["episode_index"][i],
-                   "frame": batch["frame_index"][i], "cameras": list(self.data_cfg.cameras),
-                   "size": list(self.data_cfg.image_size), **self.view_key(src), "num_frames": self.data_cfg.num_frames,
-                   "stride": self.data_cfg.video_stride}
-            out.append(self.latent_cache.get_or_compute(
-                key, lambda v=video[i:i + 1]: {"latents": self.codec.encode(v)[0]})["latents"])
-        return torch.stack(out).to(self.device)
+        keys = self._batch_keys(batch, sources, self._latent_key)
+        out = self._through_cache(self.latent_cache, keys, lambda idx: {"latents": self.codec.encode(video[idx])})
+        return out["latents"].to(self.device)
+
+    def uncached_windows(self, dataset: WindowDataset, sources: list[Source]) -> list[int]:
+        """Indices of the windows some cache (latents, a teacher) has no entry for, from the
+        dataset's tables and the cache folders alone (no video decoded)."""
+        caches = ([(self.latent_cache, lambda s, e, f: [self._latent_key(s, e, f)])] if self.latent_cache else []) + [
+            (c, lambda s, e, f: [self._teacher_key(s, e, f, cam) for cam in range(self.cameras)])
+            for c in self.teacher_caches.values()]
+        if not caches:
+            return []
+        return [i for i, (d, e, f) in enumerate(dataset.window_ids())
+                if any(not c.path(k).exists() for c, keys in caches for k in keys(sources[d], e, f))]
+
+    def fill_caches(self, dataset: WindowDataset, sources: list[Source], log=None, reads: int | None = None,
+                    batch_size: int = 32) -> int:
+        """Encode and run the teachers on every window the caches lack, in index order and in
+        batches of ``batch_size``, with a progress bar (rate, ETA) — before training, whose first
+        epoch would otherwise compute them a training batch at a time between its steps. Skipped
+        when the run ``reads`` fewer windows than the dataset holds (it computes what it reads).
+        Returns how many windows were computed."""
+        if reads is not None and reads < len(dataset):
+            return 0
+        todo = self.uncached_windows(dataset, sources)
+        if not todo:
+            return 0
+        from wamkit.runtime.progress import PhaseProgress
+
+        what = " and ".join((["latents"] if self.latent_cache else []) + (["teachers"] if self.teacher_caches else []))
+        with PhaseProgress(f"caching {what}", len(todo), unit="window", log=log) as bar:
+            for start in range(0, len(todo), batch_size):
+                chunk = todo[start:start + batch_size]
+                batch = collate([dataset[i] for i in chunk])
+                if self.latent_cache is not None:
+                    self.latents(batch, sources)
+                if self.teacher_caches:
+                    self.teacher_targets(batch, sources)
+                bar.update(len(chunk))
+        if log is not None:
+            log(f"cached the {what} of {len(todo)} windows")
+        return len(todo)
 
     def _augmented(self, batch: dict[str, Any], augment: SampleNoise | None) -> dict[str, Any]:
         if self.augment is None or augment is None:
@@ -284,24 +347,9 @@ class BatchEncoder(FrozenEncoders):
         cache = self.teacher_caches.get(name)
         if cache is None or sources is None:
             return teacher.extract(frames)
-        keys, rows = [], []
-        for i in range(frames.shape[0]):
-            src = sources[batch["dataset_index"][i]]
-            keys.append({"dataset": self.dataset_id(src), "repo_id": src.repo_id,
-                         "episode": batch["episode_index"][i],
-                         "frame": batch["frame_index"][i], "camera": self.data_cfg.cameras[camera],
-                         "size": list(self.data_cfg.image_size), **self.view_key(src), "num_frames": self.data_cfg.num_frames,
-                         "stride": self.data_cfg.video_stride, "tf": self.tf})
-            rows.append(cache.read(keys[-1], teacher.outputs))
-        missing = [i for i, r in enumerate(rows) if r is None]
-        if missing:  # one teacher call for every miss of the batch
-            out = teacher.extract(frames[missing])
-            for j, i in enumerate(missing):
-                rows[i] = {k: v[j].detach().cpu() for k, v in out.items()}
-                cache.write(keys[i], rows[i])
-        cache.hits += len(rows) - len(missing)
-        cache.misses += len(missing)
-        return {k: torch.stack([r[k] for r in rows]).to(self.device) for k in rows[0]}
+        keys = self._batch_keys(batch, sources, self._teacher_key, camera)
+        out = self._through_cache(cache, keys, lambda idx: teacher.extract(frames[idx]), teacher.outputs)
+        return {k: v.to(self.device) for k, v in out.items()}
 
     def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None,
                  augment: SampleNoise | None = None) -> dict[str, torch.Tensor]:

@@ -346,6 +346,11 @@ class Trainer:
         end = min(t.steps, stop_after) if stop_after else t.steps
         accum = t.grad_accum
         total_micro = t.steps * accum
+        if self.main:  # a run that reads every window fills its caches first (the other ranks wait)
+            self.encoder.fill_caches(self.dataset, self.sources, self._say,
+                                     reads=(t.steps - self.step) * accum * t.batch_size * self.world)
+        if self.world > 1:
+            dist.barrier()
         loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
         metrics_path = self.run / "metrics.jsonl"
         it = iter(loader)
