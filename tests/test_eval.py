@@ -105,6 +105,12 @@ def test_policy_inputs_equal_training_inputs(data, run):
         assert torch.equal(proprio[0], item["proprio"])
         enc = BatchEncoder(cfg, torch.device("cpu"), policy.model.asm)
         assert torch.equal(text[0], enc.prompt(item["prompt"]))
+    # the prompts came from the text cache training filled: the text encoder was never loaded
+    assert policy.encoders._text is None
+    fresh = policy.prompt("a task no run has seen")  # a miss builds the encoder
+    assert policy.encoders._text is not None
+    text = cfg.data.prompt_template.format(task="a task no run has seen")
+    assert torch.equal(fresh, policy.encoders.text.encode([text])[0][0])
 
 
 def test_perturbations_are_deterministic_and_restored():
@@ -135,6 +141,37 @@ def test_perturbations_are_deterministic_and_restored():
         Perturbation("fog", 1)
     with pytest.raises(ValueError, match="level 7"):
         Perturbation.parse("camera-7")
+
+
+def test_envs_of_a_task_share_one_renderer_and_each_renders_its_own_perturbed_scene():
+    """Envs of one task and size in a process share one GL / MuJoCo render context (built from the
+    first env's model) and a model compiled once; each still renders its own scene edits exactly as
+    a renderer of its own would, and the shared renderer goes with the last env."""
+    import mujoco
+
+    from wamkit.runtime.sim import metaworld as mw
+
+    cells = ("clean", "lighting-2", "background-2", "camera-2")
+    envs = [MetaWorldEnv("push-v3", image_size=SIZE, perturbation=Perturbation.parse(c)) for c in cells]
+    try:
+        assert len({id(e.sim.rgb) for e in envs}) == 1
+        for i, env in enumerate(envs):
+            obs = env.reset(5 + i)
+            own = mujoco.Renderer(env.sim.model, *SIZE)  # what the env rendered before renderers were shared
+            try:
+                for cam, key in (("corner", "observation.images.corner"), ("gripperPOV", "observation.images.gripper")):
+                    own.update_scene(env.sim.data, camera=cam)
+                    assert np.array_equal(obs[key], mw.orient(cam, own.render())), (cells[i], cam)
+            finally:
+                own.close()
+        first = envs[0].sim.model
+        fresh = mujoco.MjModel.from_xml_path(envs[0].sim.env.unwrapped.fullpath)
+        assert np.array_equal(first.geom_size, fresh.geom_size) and np.array_equal(first.mesh_vert, fresh.mesh_vert)
+        assert first is not envs[1].sim.model  # a copy per env: scene edits stay in their env
+    finally:
+        for env in envs:
+            env.close()
+    assert not [k for k in mw._RENDERERS if k[1] == "push-v3"]
 
 
 def test_a_camera_renders_when_read_and_a_frame_of_a_past_step_is_refused():

@@ -106,11 +106,8 @@ class WamPolicy:
     def to(self, device: str | torch.device) -> "WamPolicy":
         """Move the model, the codec and the text encoder, and where inputs go, to ``device``."""
         self.device = torch.device(device)
-        enc = self.encoders
-        for module in (self.model, enc.codec, enc.text):
-            module.to(self.device)
-        enc.device = self.device
-        enc._prompts = {k: v.to(self.device) for k, v in enc._prompts.items()}
+        self.model.to(self.device)
+        self.encoders.to(self.device)
         return self
 
     # ----------------------------------------------------------------- pipeline

@@ -11,6 +11,8 @@ only rows would mirror the scene), as LeRobot's Meta-World env does for ``corner
 from __future__ import annotations
 
 import contextlib
+import copy
+import functools
 import os
 import warnings
 from typing import Any, Callable, Iterator, Sequence
@@ -58,6 +60,76 @@ def orient(camera: str, image: np.ndarray) -> np.ndarray:
 
 
 _VARIATIONS: dict[tuple[str, int], list] = {}
+_COMPILED: dict[str, Any] = {}  # scene XML path -> its model as compiled (never stepped, never edited)
+_RENDERERS: dict[tuple, list] = {}  # (pid, task, height, width, depth) -> [renderer, TaskSims using it]
+
+
+@functools.cache
+def _compiled_once(env_cls: type) -> type:
+    """``env_cls`` with its MuJoCo model compiled from the XML once per process and copied for every
+    further env (``mj_copyModel``: the same model, ~15x faster than parsing and compiling it again,
+    which was ~0.2 s of each evaluation env)."""
+    import mujoco
+
+    def _initialize_simulation(self):
+        if self.fullpath not in _COMPILED:
+            _COMPILED[self.fullpath] = mujoco.MjModel.from_xml_path(self.fullpath)
+        model = copy.deepcopy(_COMPILED[self.fullpath])
+        # as gymnasium's MujocoEnv does: grow the offscreen buffer to the env's size, never shrink it
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    return type(env_cls.__name__, (env_cls,), {"_initialize_simulation": _initialize_simulation,
+                                                "__module__": env_cls.__module__})
+
+
+def _shared_renderer(key: tuple, model: Any, owner: Any) -> Any:
+    """One offscreen renderer (GL context and MuJoCo render context: the scene's meshes and textures
+    uploaded, ~0.4 s on software GL) for every :class:`TaskSim` of a task and size in this process.
+    Sound because the envs of a task are built from one XML and wamkit's scene edits touch only what
+    :func:`update_scene` reads from each env's own model (cameras, lights, material colours), never
+    meshes or textures."""
+    import mujoco
+
+    if key not in _RENDERERS:
+        renderer = mujoco.Renderer(model, key[2], key[3])
+        if key[4]:
+            renderer.enable_depth_rendering()
+        _RENDERERS[key] = [renderer, set()]
+    _RENDERERS[key][1].add(id(owner))
+    return _RENDERERS[key][0]
+
+
+def _release_renderer(key: tuple, owner: Any) -> None:
+    entry = _RENDERERS.get(key)
+    if entry is None:
+        return
+    entry[1].discard(id(owner))
+    if not entry[1]:
+        del _RENDERERS[key]
+        with contextlib.suppress(Exception):
+            entry[0].close()
+
+
+def update_scene(renderer: Any, model: Any, data: Any, camera: str) -> None:
+    """``renderer.update_scene(data, camera)`` from ``model`` (the env's own, which a shared renderer
+    was not built from): MuJoCo's default scene options, a fixed camera by name."""
+    import mujoco
+
+    cam = mujoco.MjvCamera()
+    cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cam.fixedcamid < 0:
+        raise ValueError(f'The camera "{camera}" does not exist.')
+    cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+    mujoco.mjv_updateScene(model, data, _scene_option(), None, cam, mujoco.mjtCatBit.mjCAT_ALL, renderer.scene)
+
+
+@functools.cache
+def _scene_option() -> Any:
+    import mujoco
+
+    return mujoco.MjvOption()
 
 
 def make_mt1(task: str, seed: int):
@@ -73,7 +145,8 @@ def make_mt1(task: str, seed: int):
     key = (task, seed)
     if key not in _VARIATIONS:
         _VARIATIONS[key] = list(metaworld.MT1(task, seed=seed).train_tasks)
-    env = init(env_cls=metaworld.ALL_V3_ENVIRONMENTS[task], tasks=_VARIATIONS[key], seed=seed, num_tasks=1)
+    env = init(env_cls=_compiled_once(metaworld.ALL_V3_ENVIRONMENTS[task]), tasks=_VARIATIONS[key], seed=seed,
+               num_tasks=1)
     return gym.wrappers.OrderEnforcing(env)
 
 
@@ -101,20 +174,19 @@ class TaskSim:
             self.model.light_castshadow[:] = 0
             self.model.mat_reflectance[:] = 0
             h, w = (int(x) for x in image_size)
-            self.rgb = mujoco.Renderer(self.model, h, w)
-            self.renderers.append(self.rgb)
+            self.renderers.append((os.getpid(), task, h, w, False))  # a forked child builds its own
+            self.rgb = _shared_renderer(self.renderers[-1], self.model, self)
             self.dep = None
             if depth:
-                self.dep = mujoco.Renderer(self.model, h, w)
-                self.renderers.append(self.dep)
-                self.dep.enable_depth_rendering()
+                self.renderers.append((os.getpid(), task, h, w, True))
+                self.dep = _shared_renderer(self.renderers[-1], self.model, self)
         except BaseException:
             self.close()
             raise
 
     def render_camera(self, cam: str) -> np.ndarray:
         """One camera's RGB image uint8 ``[H, W, 3]`` of the current state, the right way up."""
-        self.rgb.update_scene(self.data, camera=cam)
+        update_scene(self.rgb, self.model, self.data, cam)
         return orient(cam, self.rgb.render()).copy()
 
     def render(self) -> dict[str, np.ndarray]:
@@ -123,7 +195,7 @@ class TaskSim:
             key = camera_key(cam)
             out[f"observation.images.{key}"] = self.render_camera(cam)
             if self.dep is not None:
-                self.dep.update_scene(self.data, camera=cam)
+                update_scene(self.dep, self.model, self.data, cam)
                 d = orient(cam, self.dep.render()).astype(np.float32)
                 out[f"observation.depth.{key}"] = np.minimum(d, DEPTH_MAX_M)[..., None]
         return out
@@ -173,9 +245,8 @@ class TaskSim:
         return None
 
     def close(self) -> None:
-        for r in self.renderers:
-            with contextlib.suppress(Exception):
-                r.close()
+        for key in self.renderers:
+            _release_renderer(key, self)
         self.renderers = []
         with contextlib.suppress(Exception):
             self.env.close()

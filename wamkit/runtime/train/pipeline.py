@@ -148,16 +148,36 @@ class FrozenEncoders:
         if built != (declared.channels, declared.spatial_factor, declared.temporal_factor):
             raise ValueError(f"latent codec {m.latent_codec.type!r} declared {declared} for its config but built "
                              f"channels/spatial/temporal {built} (a plugin bug: declared() must follow the config)")
-        self.text = reg.get("text_encoder", m.text_encoder.type).build(m.text_encoder, ctx).freeze().to(device)
-        if self.text.dim != m.dims.text_dim:
-            raise ValueError(f"model.dims.text_dim is {m.dims.text_dim} but text encoder {m.text_encoder.type!r} "
-                             f"gives {self.text.dim}-d states; set model.dims.text_dim={self.text.dim}")
+        self._text_build = (reg, m.text_encoder, ctx, m.dims.text_dim)
+        self._text: Any = None
         self.device = device
         self.text_cache = TensorCache(cache_root() / "text", producer_identity(m.text_encoder))
         self._prompts: dict[str, torch.Tensor] = {}
 
+    @property
+    def text(self) -> Any:
+        """The text encoder, built at its first use: a prompt the disk cache lacks. A policy whose
+        prompts were cached in training never loads it (for the CPU default that is transformers'
+        import and MiniLM's weights, ~5 s of every evaluation worker's start-up)."""
+        if self._text is None:
+            reg, te, ctx, width = self._text_build
+            text = reg.get("text_encoder", te.type).build(te, ctx).freeze().to(self.device)
+            if text.dim != width:
+                raise ValueError(f"model.dims.text_dim is {width} but text encoder {te.type!r} "
+                                 f"gives {text.dim}-d states; set model.dims.text_dim={text.dim}")
+            self._text = text
+        return self._text
+
+    def to(self, device: torch.device) -> None:
+        """Move the codec, a built text encoder and the prompts in memory to ``device``."""
+        self.device = torch.device(device)
+        self.codec.to(self.device)
+        if self._text is not None:
+            self._text.to(self.device)
+        self._prompts = {k: v.to(self.device) for k, v in self._prompts.items()}
+
     def prompt(self, text: str) -> torch.Tensor:
-        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then encoder)."""
+        """Context ``[max_len, dim]`` of one prompt (memory, then disk cache, then the encoder)."""
         if text not in self._prompts:
             def compute():
                 ctx, mask = self.text.encode([text])
