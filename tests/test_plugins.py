@@ -225,9 +225,22 @@ class Boom(PredictionTarget):
         raise RuntimeError("kaboom")
 
 
+class BoomVector(Boom):
+    """Returns a loss per sample instead of a scalar."""
+
+    name = "boom-vector"
+
+    class Config(TargetConfig):
+        type: Literal["boom-vector"] = Field(default="boom-vector", description="a vector loss")
+
+    def loss(self, prediction, batch):
+        return TargetOutput(prediction.float().pow(2).flatten(1).mean(1))
+
+
 @hookimpl
 def register_targets(register):
     register(Boom)
+    register(BoomVector)
 '''
 
 
@@ -268,6 +281,12 @@ def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_pat
     assert "Traceback" not in r.stderr
     r = run("--set", "train.name=again", debug=True)  # (the failed run's folder is not reused)
     assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr
+    # a loss that is not a scalar: named where it is returned, not an "ambiguous Boolean" traceback later
+    r = run("--set", "train.name=vector", "--set", "model.targets.boom={type: boom-vector}")
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert ("wamkit: plugin error: plugin 'boomplug': target 'boom-vector' at model.targets.boom: loss() gave a "
+            "torch.float32 tensor of shape (2,)") in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
 
 
 BOOM_FIELD = '''
@@ -310,6 +329,147 @@ def test_an_error_in_plugin_code_inside_a_loader_worker_names_the_plugin_too(tmp
     assert ("wamkit train: plugin 'boomfieldplug' failed in field_producer 'boom-field' (BoomField.produce) at "
             "data.fields.bad: RuntimeError: kaboom in a worker (in a data-loader worker)") in r.stderr, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
+
+
+KINDS_BOOM = '''
+from typing import Literal
+
+import torch
+from pydantic import Field
+
+from wamkit.api import AttentionBackend, FittedCodec, FittedCodecConfig, MaskPattern, hookimpl
+from wamkit_testplugin.sim import PointReach, PointReachEnv
+
+
+def _fail(what):
+    raise ValueError(f"kaboom in {what}")
+
+
+class BoomAttention(AttentionBackend):
+    name = "boom-attention"
+
+    def __call__(self, q, k, v, mask):
+        return _fail("attention")  # raised in a helper the method calls
+
+
+class BoomPattern(MaskPattern):
+    name = "boom_pattern"
+
+    def block(self, query, key):
+        raise RuntimeError("kaboom in a pattern")
+
+
+class BoomCodec(FittedCodec):
+    name = "boom-codec"
+
+    class Config(FittedCodecConfig):
+        type: Literal["boom-codec"] = Field(default="boom-codec", description="fails")
+
+    @classmethod
+    def fit(cls, config, video, log=print, holdout=None, progress=None):
+        raise RuntimeError("kaboom in fit")
+
+    def encode(self, video):
+        raise NotImplementedError
+
+    def decode(self, latents):
+        raise NotImplementedError
+
+
+class BoomEnv(PointReachEnv):
+    def step(self, action):
+        raise ValueError("kaboom in an env step")
+
+
+class BoomSim(PointReach):
+    """Its envs fail at the first step."""
+
+    name = "boom-sim"
+
+    @classmethod
+    def make(cls, task, *, image_size, cameras, max_steps, lazy=True):
+        return BoomEnv(task, image_size, max_steps, lazy)
+
+
+@hookimpl
+def register_attention_backends(register):
+    register(BoomAttention)
+
+
+@hookimpl
+def register_mask_patterns(register):
+    register(BoomPattern)
+
+
+@hookimpl
+def register_latent_codecs(register):
+    register(BoomCodec)
+
+
+@hookimpl
+def register_simulators(register):
+    register(BoomSim)
+'''
+
+
+def test_a_fault_in_an_extension_a_classmethod_or_a_helper_names_kind_and_path(tmp_path, monkeypatch):
+    """Attention backends, mask patterns and simulators are named like components; a classmethod
+    (``fit``) and a helper the method calls are attributed to the component whose method ran."""
+    import argparse
+    import importlib
+
+    import torch
+
+    from wamkit.cli.faults import plugin_fault
+    from wamkit.core.registry import using_registry
+
+    monkeypatch.syspath_prepend(str(_dist(tmp_path, "kindsplug", KINDS_BOOM)))
+    importlib.invalidate_caches()
+    reg = load_registry()
+    mod = importlib.import_module("wamkit_kindsplug")
+
+    def line(call, *sets, **extra):
+        args = argparse.Namespace(command="train", preset="fast-wam", config=[], sets=list(sets), debug=False, **extra)
+        with pytest.raises(Exception) as err:
+            call()
+        with using_registry(reg):
+            return plugin_fault(err.value, reg, args)
+
+    q = torch.zeros(1, 1, 2, 4)
+    assert line(lambda: mod.BoomAttention()(q, q, q, None), "model.attention=boom-attention").startswith(
+        "wamkit train: plugin 'kindsplug' failed in attention_backend 'boom-attention' (BoomAttention.__call__ -> "
+        "_fail) at model.attention: ValueError: kaboom in attention")
+    assert line(lambda: mod.BoomPattern().block(None, None),
+                "model.mask_policy.extra_rules=['action -> ref: boom_pattern']").startswith(
+        "wamkit train: plugin 'kindsplug' failed in mask_pattern 'boom_pattern' (BoomPattern.block) at "
+        "model.mask_policy.extra_rules: RuntimeError: kaboom in a pattern")
+    assert line(lambda: mod.BoomCodec.fit(None, None), "model.latent_codec={type: boom-codec}").startswith(
+        "wamkit train: plugin 'kindsplug' failed in latent_codec 'boom-codec' (BoomCodec.fit) at model.latent_codec: "
+        "RuntimeError: kaboom in fit")
+    env = mod.BoomSim.make("point-near", image_size=(8, 8), cameras=(), max_steps=2)
+    assert line(lambda: env.step(None), env="boom-sim").startswith(
+        "wamkit train: plugin 'kindsplug' failed in simulator 'boom-sim' (BoomEnv.step) at --env boom-sim: "
+        "ValueError: kaboom in an env step")
+
+
+def test_a_fault_in_a_simulator_inside_an_eval_worker_is_one_line(tmp_path):
+    """``wamkit eval`` runs episodes in worker processes and reports a ``ValueError`` itself: a
+    plugin's error there still ends in the one line (exit 3), not the worker's traceback."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(_dist(tmp_path, "kindsplug", KINDS_BOOM)), "HF_HUB_OFFLINE": "1"}
+    for workers in ("0", "1"):
+        r = subprocess.run([sys.executable, "-m", "wamkit", "eval", "--env", "boom-sim", "--checkpoint", "expert",
+                            "--episodes", "1", "--max-steps", "3", "--videos", "0", "--workers", workers,
+                            "--out", str(tmp_path / f"eval-{workers}")],
+                           env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 3, r.stderr[-2000:]
+        where = " (in a worker process)" if workers == "1" else ""
+        assert ("wamkit eval: plugin 'kindsplug' failed in simulator 'boom-sim' (BoomEnv.step) at --env boom-sim: "
+                f"ValueError: kaboom in an env step{where}") in r.stderr, r.stderr[-2000:]
+        assert "Traceback" not in r.stderr
 
 
 def test_a_flow_target_or_fitted_codec_whose_config_lacks_the_protocols_fields_is_refused():
@@ -363,3 +523,40 @@ def test_size_defaults_are_the_components_own_and_checked_where_declared():
 
         with pytest.raises(PluginError, match=message):
             load_registry(extra=(P,), entry_points=False)
+
+
+def test_a_text_encoder_that_gives_states_of_another_width_than_it_declares_is_named(tmp_path, monkeypatch):
+    """``width_of`` (checked by ``check``) says 384, ``encode`` gives 7-wide states: the first prompt
+    that reaches it is refused naming the plugin and ``model.text_encoder``, before anything is cached."""
+    import torch
+
+    from wamkit.api import ComponentConfig, TextEncoder
+    from wamkit.core.config.presets import resolve
+    from wamkit.core.plan import plan as make_plan
+    from wamkit.runtime.train.pipeline import FrozenEncoders
+
+    class NarrowText(TextEncoder):
+        name, dim, max_len = "narrow-text", 384, 4
+
+        class Config(ComponentConfig):
+            type: Literal["narrow-text"] = Field(default="narrow-text", description="declares 384, gives 7")
+
+        def __init__(self, config, ctx=None):
+            super().__init__()
+            self.config = config
+
+        def encode(self, prompts):
+            return torch.zeros(len(prompts), 4, 7), torch.ones(len(prompts), 4, dtype=torch.bool)
+
+    plugin = type("narrowplug", (), {"register_text_encoders": staticmethod(
+        wamkit.hookimpl(lambda register: register(NarrowText)))})
+    reg = load_registry(extra=(plugin,))
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    cfg = resolve("fast-wam", sets=["model.size=tiny", "model.text_encoder={type: narrow-text}", "model.dims.text_dim=384"],
+                  reg=reg)
+    enc = FrozenEncoders(cfg, torch.device("cpu"), make_plan(cfg, reg), reg)
+    with pytest.raises(PluginError, match=r"plugin 'narrowplug': text_encoder 'narrow-text' at model.text_encoder: "
+                                          r"encode\(\[prompt\]\) gave a context of a torch.float32 tensor of shape "
+                                          r"\(1, 4, 7\), expected a floating \[1, L, 384\] tensor"):
+        enc.prompt("push the puck")
+    assert not list((tmp_path / "cache").rglob("*.safetensors"))

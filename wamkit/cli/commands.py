@@ -357,6 +357,10 @@ def _eval_run(args: argparse.Namespace) -> int:
         summary = evaluate(policy, spec, out, workers=args.workers, threads=args.threads, batch=args.batch,
                            render=args.render)
     except (EvalError, PolicyError, ValueError) as exc:
+        from wamkit.cli.faults import is_plugin_fault
+
+        if is_plugin_fault(exc, args):
+            raise
         print(f"wamkit eval: {exc}", file=sys.stderr)
         return EXIT_USAGE
     print((out / "summary.md").read_text(), end="")

@@ -8,10 +8,15 @@ import argparse
 import importlib.util
 import inspect
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
 from wamkit.core.interfaces import KINDS
+
+RUNTIME_KINDS: tuple[str, ...] = (*KINDS, "simulator", "mask_pattern", "inference_mode", "attention_backend")
+"""Every registry kind whose objects run plugin code while a command runs (components, simulators and
+the extension kinds; not presets or commands)."""
 
 
 def _roots(reg: Any) -> dict[str, str]:
@@ -27,7 +32,15 @@ def _config_paths(config: Any, kind: str, name: str) -> list[str]:
     """Config paths whose component is ``kind`` ``name`` (``model.targets.depth``...)."""
     from wamkit.core.config.schema import POOLS, SLOTS
 
-    paths = []
+    paths: list[str] = []
+    if kind == "attention_backend":
+        return ["model.attention"] if getattr(config.model, "attention", None) == name else []
+    if kind == "inference_mode":  # chosen by the mask policy's inference()
+        return ["model.mask_policy"]
+    if kind == "mask_pattern":  # named by a rule: the config's extra_rules, else the policy's or a target's
+        extra = getattr(config.model.mask_policy, "extra_rules", None) or []
+        return ["model.mask_policy.extra_rules" if any(re.search(rf":\s*{re.escape(name)}\s*$", r) for r in extra)
+                else "model.mask_policy"]
     if kind in SLOTS and getattr(getattr(config.model, kind, None), "type", None) == name:
         paths.append(SLOTS[kind][0])
     if kind in POOLS:
@@ -37,29 +50,48 @@ def _config_paths(config: Any, kind: str, name: str) -> list[str]:
     return paths
 
 
-def _registered(reg: Any, cls: type | None) -> tuple[str, str] | None:
-    """``(kind, name)`` under which ``cls`` is registered, if it is a component."""
-    for kind in KINDS:
+def _registered(reg: Any, cls: type | None, args: argparse.Namespace | None = None) -> tuple[str, str] | None:
+    """``(kind, name)`` under which ``cls`` is registered (a component, a simulator, an extension); an
+    env of the simulator ``--env`` names counts as that simulator (``make`` builds it, unregistered)."""
+    if cls is None:
+        return None
+    for kind in RUNTIME_KINDS:
         for entry in reg.entries(kind):
-            if cls is not None and entry.obj is cls:
+            if entry.obj is cls:
                 return kind, entry.name
+    from wamkit.core.simulators import SimEnv
+
+    env = getattr(args, "env", None)
+    if isinstance(env, str) and issubclass(cls, SimEnv) and env in reg.names("simulator"):
+        return "simulator", env
     return None
 
 
-def _in_process(exc: BaseException, roots: dict[str, str]) -> tuple[str, type | None, str] | None:
-    """``(plugin, component class or None, function)`` of the innermost plugin frame of ``exc``."""
-    hit = None
+def _owner(frame: Any) -> type | None:
+    """The class a frame's method runs on: ``self``'s type, or ``cls`` of a classmethod."""
+    loc = frame.f_locals
+    if "self" in loc:
+        return type(loc["self"])
+    return loc["cls"] if isinstance(loc.get("cls"), type) else None
+
+
+def _in_process(exc: BaseException, roots: dict[str, str], reg: Any,
+                args: argparse.Namespace | None = None) -> tuple[str, type | None, str, str] | None:
+    """``(plugin, component class or None, function, innermost function)`` of ``exc``'s plugin frames:
+    the innermost one that runs on a registered class (a helper it called may be innermost), else the
+    innermost plugin frame."""
+    frames = []
     tb = exc.__traceback__
     while tb is not None:
         mod = str(tb.tb_frame.f_globals.get("__name__", ""))
         if mod.split(".")[0] in roots:
-            hit = tb.tb_frame
+            frames.append(tb.tb_frame)
         tb = tb.tb_next
-    if hit is None:
+    if not frames:
         return None
-    owner = hit.f_locals.get("self")
-    return roots[str(hit.f_globals["__name__"]).split(".")[0]], type(owner) if owner is not None else None, \
-        hit.f_code.co_name
+    inner = frames[-1].f_code.co_name
+    hit = next((f for f in reversed(frames) if _registered(reg, _owner(f), args) is not None), frames[-1])
+    return roots[str(hit.f_globals["__name__"]).split(".")[0]], _owner(hit), hit.f_code.co_name, inner
 
 
 _FRAME = re.compile(r'^\s*File "([^"]+)", line \d+, in (\S+)', re.M)
@@ -74,29 +106,70 @@ def worker_error_line(exc: BaseException) -> str | None:
     return [line for line in text.splitlines() if line.strip()][-1].strip()
 
 
-def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any) -> tuple[str, type | None, str, str] | None:
-    """The same for an exception a DataLoader worker re-raised in this process: its frames exist
-    only as text ("Original Traceback" in the message). Also returns the original error line."""
+def _traceback_text(exc: BaseException) -> tuple[str, str] | None:
+    """``(original error line, where)`` of an exception whose message carries another process's
+    traceback: a DataLoader worker's, or an eval worker's (``wamkit eval --workers N``)."""
     last = worker_error_line(exc)
-    if last is None:
+    if last is not None:
+        return last, "in a data-loader worker"
+    text = str(exc)
+    if "Traceback (most recent call last):" not in text:
         return None
+    return [line for line in text.splitlines() if line.strip()][-1].strip(), "in a worker process"
+
+
+def _in_worker(exc: BaseException, roots: dict[str, str], reg: Any,
+               args: argparse.Namespace | None = None) -> tuple[str, type | None, str, str] | None:
+    """The same for an exception a worker process re-raised in this process: its frames exist
+    only as text (a traceback in the message). Also returns the original error line and where."""
+    found = _traceback_text(exc)
+    if found is None:
+        return None
+    last, where = found
     text = str(exc)
     dirs = {}
     for root, plugin in roots.items():
         spec = importlib.util.find_spec(root)
         if spec is not None and spec.origin:
             dirs[str(Path(spec.origin).parent)] = (root, plugin)
-    hit = None
+    hits = []
     for file, func in _FRAME.findall(text):
         for folder, (root, plugin) in dirs.items():
             if file.startswith(folder):
-                hit = (file, func, plugin)
-    if hit is None:
+                hits.append((file, func, plugin))
+    if not hits:
         return None
-    file, func, plugin = hit
-    cls = next((e.obj for kind in KINDS for e in reg.entries(kind) if func in vars(e.obj)
-                and Path(inspect.getsourcefile(e.obj) or "") == Path(file)), None)
-    return plugin, cls, func, last
+
+    def owner(file: str, func: str) -> type | None:
+        """The registered class defining ``func`` in ``file``, else the one class there that does."""
+        hit = next((e.obj for kind in RUNTIME_KINDS for e in reg.entries(kind) if isinstance(e.obj, type)
+                    and func in vars(e.obj) and Path(inspect.getsourcefile(e.obj) or "") == Path(file)), None)
+        if hit is not None:
+            return hit
+        mod = next((m for m in list(sys.modules.values()) if getattr(m, "__file__", None)
+                    and Path(m.__file__) == Path(file)), None)
+        classes = [c for c in vars(mod).values() if isinstance(c, type) and c.__module__ == mod.__name__
+                   and func in vars(c)] if mod is not None else []
+        return classes[0] if len(classes) == 1 else None
+
+    file, func, plugin = next((h for h in reversed(hits) if _registered(reg, owner(h[0], h[1]), args) is not None),
+                              hits[-1])
+    return plugin, owner(file, func), func, f"{last} ({where})"
+
+
+def _run_config(args: argparse.Namespace) -> Any:
+    """The config of the command: from ``--preset`` / ``--config`` / ``--set``, or the run a
+    ``--checkpoint`` names (``eval``, ``imagine``, ``export``); None when there is none."""
+    if hasattr(args, "sets"):
+        from wamkit.cli import config_from_args
+
+        return config_from_args(args)
+    if isinstance(getattr(args, "checkpoint", None), str) and args.checkpoint != "expert":
+        from wamkit.core.config.run_config import read_run_config
+        from wamkit.runtime.eval.policy import resolve_checkpoint
+
+        return read_run_config(resolve_checkpoint(args.checkpoint, verify=False)[0])
+    return None
 
 
 def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str | None:
@@ -107,27 +180,43 @@ def plugin_fault(exc: BaseException, reg: Any, args: argparse.Namespace) -> str 
     if not roots:
         return None
     message = f"{type(exc).__name__}: {exc}"
-    found_here = _in_process(exc, roots)
+    found_here = _in_process(exc, roots, reg, args)
+    inner = None
     if found_here is not None:
-        plugin, cls, func = found_here
+        plugin, cls, func, inner = found_here
     else:
-        found_there = _in_worker(exc, roots, reg)
+        found_there = _in_worker(exc, roots, reg, args)
         if found_there is None:
             return None
         plugin, cls, func, message = found_there
-        message += " (in a data-loader worker)"
     where = f"{cls.__name__}.{func}" if cls is not None else func
+    if inner is not None and inner != func:
+        where += f" -> {inner}"
     path = ""
-    found = _registered(reg, cls)
+    found = _registered(reg, cls, args)
     if found is not None:
         kind, name = found
         where = f"{kind} {name!r} ({where})"
-        try:
-            from wamkit.cli import config_from_args
-
-            paths = _config_paths(config_from_args(args), kind, name) if hasattr(args, "sets") else []
-        except Exception:  # the config itself is not what failed: report without a path
-            paths = []
+        if kind == "simulator":
+            paths = [f"--env {name}"]
+        else:
+            try:
+                config = _run_config(args)
+                paths = _config_paths(config, kind, name) if config is not None else []
+            except Exception:  # the config itself is not what failed: report without a path
+                paths = []
         path = f" at {', '.join(paths)}" if paths else ""
     return (f"wamkit {args.command}: plugin {plugin!r} failed in {where}{path}: {message} "
             f"(wamkit --debug {args.command} ... shows the traceback)")
+
+
+def is_plugin_fault(exc: BaseException, args: argparse.Namespace) -> bool:
+    """Whether ``exc`` came from a third-party plugin's code: a verb that reports some errors itself
+    (``ValueError``, an eval worker's failure...) re-raises these, so that they end in
+    :func:`plugin_fault`'s one line (exit 3) instead of a message that names no plugin."""
+    from wamkit.core.registry import registry
+
+    try:
+        return plugin_fault(exc, registry(), args) is not None
+    except Exception:  # never hide the original error behind one in this check
+        return False

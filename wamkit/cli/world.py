@@ -91,6 +91,10 @@ def _imagine_run(args: argparse.Namespace) -> int:
         rows = imagine(Path(args.checkpoint), out, clips=args.clips, split=args.split, mode=args.mode, seed=args.seed,
                        steps=args.steps, data_root=args.data, log=lambda m: print(m, file=sys.stderr))
     except ValueError as exc:
+        from wamkit.cli.faults import is_plugin_fault
+
+        if is_plugin_fault(exc, args):
+            raise
         print(f"wamkit imagine: {exc}", file=sys.stderr)
         return EXIT_FAIL
     for r in rows:

@@ -217,9 +217,12 @@ def register_commands(register: Register) -> None:
     Verbs share one namespace with the built-ins (a taken name is refused like a component's).
     A verb that raises ``ConfigError`` exits 2 with one ``path: message`` line per problem; a
     ``ValueError`` or mask-rule error exits 2 and a ``PluginError`` 3, each as one line. An
-    exception raised inside a plugin's component while a verb runs is reported as one line naming
-    the plugin, the component and its config path (exit 3; ``wamkit --debug`` shows the
-    traceback).
+    exception raised inside a plugin's component, simulator, mask pattern, inference mode or
+    attention backend while a verb runs (in its process, a data-loader worker or an eval worker;
+    in the method itself, a helper it calls or a classmethod such as ``fit``) is reported as one
+    line naming the plugin, the component and its config path (``--env NAME`` for a simulator;
+    exit 3; ``wamkit --debug`` shows the traceback). A target's ``loss`` that is not a scalar is
+    a ``PluginError`` naming the target.
 
     :param register: call ``register(command)`` with a :class:`wamkit.cli.Command`
         (a name, a help line, an ``add_arguments(parser)`` and a ``run(args) -> int``), or any

@@ -35,7 +35,7 @@ from wamkit.core.masks import groups_seen_by, restrict
 from wamkit.core.mot import KVCache, MixtureOfTransformers
 from wamkit.core.plan import Plan
 from wamkit.core.plan import plan as make_plan
-from wamkit.core.registry import Registry
+from wamkit.core.registry import PluginError, Registry
 from wamkit.core.registry import registry as live_registry
 from wamkit.core.tokens import TokenLayout
 
@@ -98,6 +98,7 @@ class WorldActionModel(nn.Module):
         self._compiled_sampler = None  # (prefill, step) compiled by wamkit.runtime.compiled.compile_sampler
         self._sampler_warm = False  # one eager replan has filled the per-geometry memos
         self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
+        self._target_plugins = {n: reg.entry("target", t.name).plugin for n, t in self.targets.items()}
         set_backend(reg.get("attention_backend", m.attention)())  # process-wide: the last model built picks it
 
     def _init_from_declarations(self) -> None:
@@ -266,9 +267,21 @@ class WorldActionModel(nn.Module):
             pred = self._predict(states, name, t)
             if t.carrier in noisy_in and t is self._flow_target(t.carrier):
                 pred = self.as_velocity(t.carrier, pred, *noisy_in[t.carrier], ref=ref)
-            outputs[name] = t.loss(pred, tbatch)
+            outputs[name] = self._checked_loss(name, t.loss(pred, tbatch))
         total = sum((t.weight * outputs[n].loss for n, t in self.targets.items()), torch.zeros((), device=dev))
         return total, outputs
+
+    def _checked_loss(self, name: str, out: Any) -> TargetOutput:
+        """A target's ``loss`` result: a ``TargetOutput`` of a floating scalar tensor, else a
+        ``PluginError`` naming the plugin, the target and its config path (not a traceback later on)."""
+        loss = out.loss if isinstance(out, TargetOutput) else None
+        if isinstance(loss, torch.Tensor) and loss.ndim == 0 and loss.is_floating_point():
+            return out
+        got = (f"a {loss.dtype} tensor of shape {tuple(loss.shape)}" if isinstance(loss, torch.Tensor)
+               else type(loss if isinstance(out, TargetOutput) else out).__name__)
+        raise PluginError(f"plugin {self._target_plugins.get(name, '?')!r}: target {self.targets[name].name!r} at "
+                          f"model.targets.{name}: loss() gave {got}; expected a TargetOutput of a floating "
+                          f"scalar tensor")
 
     def forward(self, batch: Mapping[str, torch.Tensor], generator=None):
         """Same as :meth:`losses` (so DDP and hooks see the training pass)."""

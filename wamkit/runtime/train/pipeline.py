@@ -181,10 +181,34 @@ class FrozenEncoders:
         if text not in self._prompts:
             def compute():
                 ctx, mask = self.text.encode([text])
+                self._check_text(ctx, mask)
                 return {"context": ctx[0], "mask": mask[0]}
 
             self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
         return self._prompts[text]
+
+
+    def _check_text(self, ctx: Any, mask: Any) -> None:
+        """What ``encode([prompt])`` gave, against the text encoder's declared width (the model's
+        ``model.dims.text_dim``): a context of another shape or a mask that is not a boolean
+        ``[1, L]`` would be cached and fed to the model. A ``PluginError`` names the component."""
+        from wamkit.core.errors import PluginError
+
+        te, dim = self._text_build[1], self._text_build[3]
+
+        def described(x: Any) -> str:
+            return f"a {x.dtype} tensor of shape {tuple(x.shape)}" if isinstance(x, torch.Tensor) else type(x).__name__
+
+        problem = None
+        if not (isinstance(ctx, torch.Tensor) and ctx.ndim == 3 and ctx.shape[0] == 1 and ctx.shape[2] == dim
+                and ctx.is_floating_point()):
+            problem = f"a context of {described(ctx)}, expected a floating [1, L, {dim}] tensor"
+        elif not (isinstance(mask, torch.Tensor) and mask.dtype == torch.bool and mask.shape == ctx.shape[:2]):
+            problem = f"a mask of {described(mask)}, expected a bool {tuple(ctx.shape[:2])} tensor"
+        if problem:
+            plugin = self._text_build[0].entry("text_encoder", te.type).plugin
+            raise PluginError(f"plugin {plugin!r}: text_encoder {te.type!r} at model.text_encoder: encode([prompt]) "
+                              f"gave {problem}")
 
 
 class BatchEncoder(FrozenEncoders):
