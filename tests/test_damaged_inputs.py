@@ -70,12 +70,18 @@ def test_features_that_disagree_with_the_data_files_are_named(tmp_path, capsys, 
     (lambda i: i["features"]["observation.images.corner"]["info"].update({"video.height": 64, "video.width": 64}),
      "meta/info.json declares feature 'observation.images.corner' as 64x64 frames, but videos/"
      "observation.images.corner/chunk-000/file-000.mp4 holds 32x32 frames"),
+    (lambda i: i["features"]["observation.images.corner"].update(shape=[64, 64, 3]),
+     "meta/info.json declares feature 'observation.images.corner' as 64x64 frames (shape [64, 64, 3]), but videos/"
+     "observation.images.corner/chunk-000/file-000.mp4 holds 32x32 frames"),
+    (lambda i: i["features"]["observation.images.corner"]["info"].update({"video.fps": 30}),
+     "meta/info.json declares feature 'observation.images.corner' with video.fps 30, but videos/"
+     "observation.images.corner/chunk-000/file-000.mp4 plays at 20 fps"),
     (lambda i: i["features"]["observation.state"].update(dtype="int64"),
      "feature 'observation.state' is declared as int64 in meta/info.json, but data/chunk-000/file-000.parquet holds "
      "float values"),
     (lambda i: i.update(total_frames=3 * i["total_frames"]),
      "meta/info.json declares total_frames 72, but the data/ parquet files hold 24 rows"),
-], ids=["fps", "frame-size", "dtype", "total-frames"])
+], ids=["fps", "frame-size", "frame-shape", "video-fps", "dtype", "total-frames"])
 def test_metadata_that_disagrees_with_the_files_is_named(tmp_path, capsys, data, edit, says):
     info = json.loads((data / "meta" / "info.json").read_text())
     edit(info)

@@ -132,6 +132,21 @@ def test_last_naming_a_link_to_another_run_is_refused(run, runs, tmp_path, capsy
     assert (run / "checkpoints" / "0000099").is_symlink() and (other / "checkpoints" / "0000006").is_dir()
 
 
+def test_a_linked_checkpoint_folder_is_set_aside_not_written_through_on_resume(run, tmp_path, capsys):
+    ck6 = run / "checkpoints" / "0000006"
+    elsewhere = Path(shutil.move(ck6, tmp_path / "elsewhere"))
+    ck6.symlink_to(elsewhere)
+    before = {p.name: file_digest(p) for p in elsewhere.iterdir()}
+    assert main(["train", "--resume", str(run), "--steps", "7"]) == 0  # saves 6 and 7 again
+    out = capsys.readouterr()
+    assert any(line.startswith(f"warning: {run}/last names '0000006': {ck6} is a symbolic link") and line.endswith(
+        "resuming from 0000003, the newest checkpoint that verifies") for line in (out.out + out.err).splitlines())
+    assert "could not be written" not in out.err and (run / "last").read_text().strip() == "0000007"
+    assert ck6.is_dir() and not ck6.is_symlink() and resolve(ck6)[1] == ck6
+    assert (run / "checkpoints" / ".linked-0000006").is_symlink()  # kept, out of the rotation
+    assert {p.name: file_digest(p) for p in elsewhere.iterdir()} == before  # nothing written through the link
+
+
 def test_a_linked_file_inside_a_checkpoint_is_refused(run, runs):
     ck6 = run / "checkpoints" / "0000006"
     (ck6 / "normalization.json").unlink()
@@ -159,6 +174,9 @@ def test_typed_values_are_checked_not_coerced(tmp_path, capsys, monkeypatch):
     assert check("train.betas=[0.9, 1.5]")[0] == 2
     code, line = check("description=" + "x" * 1001)
     assert code == 2 and line.startswith("description: ")
+    code, line = check("description=" + "x" * 100_000)  # refused in a short line, not echoed
+    assert code == 2 and line == "description: String should have at most 1000 characters (got '" + "x" * 59 + \
+        "... (100,000 characters))"
     code, line = check("description=!!python/object/apply:os.system [ls]")
     assert code == 2 and line.startswith("--set description=!!python/object/apply:os.system [ls]: the value is not "
                                          "YAML (could not determine a constructor for the tag")

@@ -279,7 +279,8 @@ def test_an_error_inside_plugin_code_is_one_line_naming_plugin_component_and_pat
     assert ("wamkit train: plugin 'boomplug' failed in target 'boom' (Boom.loss) at model.targets.boom: "
             "RuntimeError: kaboom") in r.stderr
     assert "Traceback" not in r.stderr
-    r = run("--set", "train.name=again", debug=True)  # (the failed run's folder is not reused)
+    assert [p.name for p in (tmp_path / "runs" / "fast-wam").iterdir()] == [".lock"]  # the failed start took its files
+    r = run(debug=True)  # so the retry into the same folder is accepted (and fails the same way, with the traceback)
     assert r.returncode != 0 and "Traceback" in r.stderr and "kaboom" in r.stderr
     # a loss that is not a scalar: named where it is returned, not an "ambiguous Boolean" traceback later
     r = run("--set", "train.name=vector", "--set", "model.targets.boom={type: boom-vector}")
@@ -474,9 +475,11 @@ def test_a_fault_in_a_simulator_inside_an_eval_worker_is_one_line(tmp_path):
 
 def test_a_flow_target_or_fitted_codec_whose_config_lacks_the_protocols_fields_is_refused():
     """The core reads a flow target's ``shift`` / ``predict`` / ``sigma_min`` and a fitted codec's
-    ``weights`` / ``fit``: their Config must derive from the protocol's config, checked at registration."""
+    ``weights`` / ``fit``: their Config must derive from the protocol's config, and any target's from TargetConfig
+    (its ``weight``), checked at registration."""
     from wamkit.components.codecs.conv_vae import ConvVAE
     from wamkit.components.targets import ActionFlowTarget
+    from wamkit.core.interfaces import PredictionTarget
 
     class PlainFlow(ActionFlowTarget):
         name = "plain-flow"
@@ -490,7 +493,23 @@ def test_a_flow_target_or_fitted_codec_whose_config_lacks_the_protocols_fields_i
         class Config(ComponentConfig):
             type: Literal["plain-codec"] = Field(default="plain-codec", description="x")
 
-    for cls, hook, base in ((PlainFlow, "register_targets", "FlowConfig"),
+    class NoWeight(PredictionTarget):  # a target that is no flow, its Config without `weight`
+        name = "no-weight"
+        carrier = "action"
+
+        class Config(ComponentConfig):
+            type: Literal["no-weight"] = Field(default="no-weight", description="x")
+
+        def head(self):
+            return None
+
+        def loss(self, prediction, batch):
+            return prediction
+
+        def example(self, batch_size, generator):
+            return None
+
+    for cls, hook, base in ((NoWeight, "register_targets", "TargetConfig"), (PlainFlow, "register_targets", "FlowConfig"),
                             (PlainCodec, "register_latent_codecs", "FittedCodecConfig")):
         plugin = type("P", (), {hook: staticmethod(wamkit.hookimpl(lambda register, c=cls: register(c)))})
         with pytest.raises(PluginError, match=f"plugin 'P'.*Config must derive from wamkit.api.{base}"):

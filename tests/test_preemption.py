@@ -140,7 +140,8 @@ def test_a_fresh_run_never_appends_to_a_dead_runs_files(tmp_path, tiny_data, cap
     (run / "metrics.jsonl").write_text('{"step": 1, "loss": 3.0}\n')  # killed before its first checkpoint
     code = main(["train", "--preset", "fast-wam", "--config", str(overlay), "--set", "train.name=dead"])
     assert code == 2
-    assert "holds files of an earlier run with no checkpoint (metrics.jsonl)" in capsys.readouterr().err
+    assert f"holds files of an earlier run with no checkpoint (metrics.jsonl), so there is nothing to resume; remove " \
+           f"the folder (rm -r {run}) or choose another train.name" in capsys.readouterr().err  # no --resume advice
     assert (run / "metrics.jsonl").read_text() == '{"step": 1, "loss": 3.0}\n'
 
 

@@ -184,7 +184,7 @@ def format_errors(exc: ValidationError, schema: type[BaseModel], data: Mapping[s
             allowed = ", ".join(parent.model_fields) if parent else "?"
             lines.append(f"{path}: unknown field (allowed: {allowed})")
         elif kind in ("literal_error", "enum"):
-            lines.append(f"{path}: invalid value {err.get('input')!r} (allowed: {str(ctx.get('expected', '?')).replace(' or ', ', ')})")
+            lines.append(f"{path}: invalid value {_shown(err.get('input'))} (allowed: {str(ctx.get('expected', '?')).replace(' or ', ', ')})")
         elif kind in ("unknown_component", "missing_type", "union_tag_invalid"):
             lines.append(f"{path}.type: {msg}" if kind != "union_tag_invalid" else
                          f"{path}.type: unknown tag {ctx.get('tag')!r} (allowed: {ctx.get('expected_tags')})")
@@ -193,9 +193,19 @@ def format_errors(exc: ValidationError, schema: type[BaseModel], data: Mapping[s
         else:
             msg = msg.replace("Input should be", "must be").replace("Value error, ", "")
             got = err.get("input")
-            suffix = f" (got {got!r})" if got is not None and not isinstance(got, (dict, list)) else ""
+            suffix = f" (got {_shown(got)})" if got is not None and not isinstance(got, (dict, list)) else ""
             lines.append(f"{path}: {msg}{suffix}")
     return list(dict.fromkeys(lines))
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for an error line, a long value cut to its start and its length (a 10 MB
+    description is refused in one short line, not echoed)."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = f"{len(value):,} characters" if isinstance(value, str) else f"{len(text):,} characters as text"
+    return f"{text[:limit - 20]}... ({size})"
 
 
 def _config_loc(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:

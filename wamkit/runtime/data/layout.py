@@ -77,15 +77,17 @@ def check_row_count(info: dict[str, Any], data: list[Path], root: Path, where: s
                          f"{rows} rows")
 
 
-def _declared_size(feat: dict[str, Any]) -> tuple[int, int] | None:
-    """(height, width) a video feature declares: its ``info`` block, else its shape by ``names``."""
+def _declared_sizes(feat: dict[str, Any]) -> list[tuple[str, tuple[int, int]]]:
+    """``(how, (height, width))`` for each place a video feature declares its frame size: its
+    ``info`` block and its ``shape`` (by ``names``); lerobot reads the shape."""
+    out = []
     vi = feat.get("info") or {}
     if isinstance(vi.get("video.height"), int) and isinstance(vi.get("video.width"), int):
-        return vi["video.height"], vi["video.width"]
+        out.append(("", (vi["video.height"], vi["video.width"])))
     shape, names = feat.get("shape") or [], feat.get("names") or []
     if len(shape) == 3 and len(names) == 3 and "height" in names and "width" in names:
-        return shape[names.index("height")], shape[names.index("width")]
-    return None
+        out.append((f" (shape {list(shape)})", (shape[names.index("height")], shape[names.index("width")])))
+    return out
 
 
 def check_video(info: dict[str, Any], key: str, feat: dict[str, Any], video: Path, root: Path, where: str) -> None:
@@ -103,10 +105,14 @@ def check_video(info: dict[str, Any], key: str, feat: dict[str, Any], video: Pat
     fps = info.get("fps")
     if isinstance(fps, (int, float)) and rate and abs(rate - fps) > 1e-3 * fps:
         raise ValueError(f"{where}: meta/info.json declares fps {fps:g}, but {rel} plays at {rate:g} fps")
-    declared = _declared_size(feat)
-    if declared is not None and tuple(declared) != size:
-        raise ValueError(f"{where}: meta/info.json declares feature {key!r} as {declared[0]}x{declared[1]} frames, "
-                         f"but {rel} holds {size[0]}x{size[1]} frames")
+    vfps = (feat.get("info") or {}).get("video.fps")
+    if isinstance(vfps, (int, float)) and rate and abs(rate - vfps) > 1e-3 * vfps:
+        raise ValueError(f"{where}: meta/info.json declares feature {key!r} with video.fps {vfps:g}, but {rel} "
+                         f"plays at {rate:g} fps")
+    for how, declared in _declared_sizes(feat):
+        if tuple(declared) != size:
+            raise ValueError(f"{where}: meta/info.json declares feature {key!r} as {declared[0]}x{declared[1]} "
+                             f"frames{how}, but {rel} holds {size[0]}x{size[1]} frames")
 
 
 def check_columns(features: dict[str, Any], table: Path, root: Path, where: str) -> None:

@@ -119,7 +119,9 @@ def save_checkpoint(run: Path, step: int, model_state: dict[str, torch.Tensor], 
     except OSError:  # disk full, folder not writable: free what was written, keep the last checkpoint
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if final.exists():
+    if final.is_symlink():  # a link a resume refused (another run's checkpoint): kept aside, never written through
+        _set_aside(final, "linked")
+    elif final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
     write_text_atomic(run / "last", final.name)
@@ -173,10 +175,7 @@ def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
             why = f"{run / 'last'} names no complete checkpoint" if (run / "last").is_file() else f"{run / 'last'} is missing"
     except CheckpointError as exc:
         named, why = None, str(exc)
-    folder = run / "checkpoints"
-    own = sorted((p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
-                  and (p / "trainer.json").is_file() and (p / "model.safetensors").is_file()),
-                 reverse=True) if folder.is_dir() else []
+    own = sorted(_own_checkpoints(run), reverse=True)
     candidates = [named] + [p for p in own if p.name < named.name] if named else own
     problems, failed = [], []
     for ckpt in candidates:
@@ -198,13 +197,25 @@ def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
                                                  "; the run has no earlier checkpoint"))
 
 
-def _set_aside(ckpt: Path) -> Path:
+def _own_checkpoints(run: Path) -> list[Path]:
+    """The run's complete checkpoint folders (not links, not set aside), whatever ``last`` says."""
+    folder = run / "checkpoints"
+    return [p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
+            and (p / "trainer.json").is_file() and (p / "model.safetensors").is_file()] if folder.is_dir() else []
+
+
+def has_checkpoint(run: Path) -> bool:
+    """Whether ``run`` holds a complete checkpoint of its own that ``--resume`` can start from."""
+    return bool(_own_checkpoints(run))
+
+
+def _set_aside(ckpt: Path, why: str = "damaged") -> Path:
     """Rename a checkpoint that failed verification to ``.damaged-<name>`` (hidden from ``latest``
-    and the rotation, kept for inspection)."""
-    dst = ckpt.with_name(f".damaged-{ckpt.name}")
+    and the rotation, kept for inspection); a link in the way of a new checkpoint to ``.linked-<name>``."""
+    dst = ckpt.with_name(f".{why}-{ckpt.name}")
     n = 1
-    while dst.exists():
-        dst, n = ckpt.with_name(f".damaged-{ckpt.name}-{n}"), n + 1
+    while dst.exists() or dst.is_symlink():
+        dst, n = ckpt.with_name(f".{why}-{ckpt.name}-{n}"), n + 1
     os.replace(ckpt, dst)
     return dst
 

@@ -83,10 +83,12 @@ class Trainer:
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.stopped_by = ""  # the signal that stopped train() early, after a checkpoint
         self.last_step_saved = -1
+        self.step, self._fresh, self._before = 0, not resume, None
         self._lock = self._claim(resume) if self.main else None
         try:
             self._build(config, resume, steps)
         except BaseException:
+            self._forget_failed_start()
             self.close()  # a run that never starts does not keep its folder
             raise
 
@@ -192,10 +194,28 @@ class Trainer:
             left = [n for n in ("config.yaml", "metrics.jsonl", "checkpoints") if (self.run / n).exists()]
             if left:
                 lock.release()
-                what = "checkpoints" if ck.latest(self.run) else "files of an earlier run with no checkpoint"
-                raise RunRefused(f"{self.run} holds {what} ({', '.join(left)}); continue it with `wamkit train "
-                                 f"--resume {self.run}`, remove the folder, or choose another train.name")
+                if ck.has_checkpoint(self.run):
+                    raise RunRefused(f"{self.run} holds checkpoints ({', '.join(left)}); continue it with `wamkit "
+                                     f"train --resume {self.run}`, remove the folder, or choose another train.name")
+                raise RunRefused(f"{self.run} holds files of an earlier run with no checkpoint ({', '.join(left)}), "
+                                 f"so there is nothing to resume; remove the folder (rm -r {self.run}) or choose "
+                                 f"another train.name")
+            self._before = set(os.listdir(self.run)) if self.run.is_dir() else set()
         return lock
+
+    def _forget_failed_start(self) -> None:
+        """A fresh run that fails before its first step (a plugin's loss, a refused value) takes back
+        the files it wrote into its folder, so the corrected retry is accepted; a run with a step
+        done or a checkpoint saved keeps everything."""
+        if not (self.main and self._fresh and self._before is not None and self.step == 0
+                and self.last_step_saved < 0 and self.run.is_dir()):
+            return
+        for name in sorted(set(os.listdir(self.run)) - self._before - {".lock"}):
+            path = self.run / name
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
 
     @staticmethod
     def _init_run(config: Any) -> tuple[Path | None, Path] | None:
@@ -346,24 +366,27 @@ class Trainer:
         end = min(t.steps, stop_after) if stop_after else t.steps
         accum = t.grad_accum
         total_micro = t.steps * accum
-        if self.main:  # a run that reads every window fills its caches first (the other ranks wait)
-            self.encoder.fill_caches(self.dataset, self.sources, self._say,
-                                     reads=(t.steps - self.step) * accum * t.batch_size * self.world)
-        if self.world > 1:
-            dist.barrier()
-        loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
-        metrics_path = self.run / "metrics.jsonl"
-        it = iter(loader)
-        bar = None
-        if self.main:
-            from tqdm import tqdm
-
-            bar = tqdm(total=t.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
-                       file=sys.stderr, mininterval=1.0)
-        self.model.train()
+        it = bar = None
         try:
+            if self.main:  # a run that reads every window fills its caches first (the other ranks wait)
+                self.encoder.fill_caches(self.dataset, self.sources, self._say,
+                                         reads=(t.steps - self.step) * accum * t.batch_size * self.world)
+            if self.world > 1:
+                dist.barrier()
+            loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
+            metrics_path = self.run / "metrics.jsonl"
+            it = iter(loader)
+            if self.main:
+                from tqdm import tqdm
+
+                bar = tqdm(total=t.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
+                           file=sys.stderr, mininterval=1.0)
+            self.model.train()
             with StopSignals(self._say) as stop:
                 last = self._loop(it, end, bar, metrics_path, stop)
+        except BaseException:
+            self._forget_failed_start()
+            raise
         finally:
             del it  # shuts the loader's workers down now
             if bar is not None:
