@@ -148,6 +148,15 @@ def test_interrupted_build_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_build_whose_experts_never_succeed_is_one_line_and_leaves_nothing(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["data", "demo", "--out", str(out), "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "3",
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("wamkit data: demo dataset: no scripted episode of reach-v3 succeeded within max_steps=3 (")
+    assert err.endswith("raise --max-steps") and not out.exists()
+
+
 def test_existing_out_and_ensure(built, tmp_path, monkeypatch, capsys):
     with pytest.raises(FileExistsError):
         demo.build_demo_dataset(built, progress=False, **SMALL)

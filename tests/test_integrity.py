@@ -132,6 +132,15 @@ def test_last_naming_a_link_to_another_run_is_refused(run, runs, tmp_path, capsy
     assert (run / "checkpoints" / "0000099").is_symlink() and (other / "checkpoints" / "0000006").is_dir()
 
 
+def test_a_checkpoints_folder_that_links_to_another_runs_is_refused(run, runs, tmp_path):
+    other = Path(shutil.copytree(runs / "fast-wam-idm", tmp_path / "other", ignore=shutil.ignore_patterns(".lock")))
+    shutil.rmtree(run / "checkpoints")
+    (run / "checkpoints").symlink_to(other / "checkpoints")
+    with pytest.raises(CheckpointError, match=rf"^{run}/last names '\d+': {run}/checkpoints is a symbolic link "
+                                              r"\(to .*other/checkpoints\)"):
+        resolve(run)
+
+
 def test_a_linked_checkpoint_folder_is_set_aside_not_written_through_on_resume(run, tmp_path, capsys):
     ck6 = run / "checkpoints" / "0000006"
     elsewhere = Path(shutil.move(ck6, tmp_path / "elsewhere"))
@@ -239,11 +248,13 @@ def test_codec_weights_that_are_not_safetensors_are_named_as_given(runs, tmp_pat
     bad = tmp_path / "codec.pt"
     torch.save({"w": torch.zeros(2)}, bad)
     model = {"latent_codec": {**TINY_VAE["latent_codec"], "weights": str(bad)}}
-    code = main(["train", "--preset", "fast-wam", "--config", str(run_overlay(tmp_path, runs.parent / "tiny", model))])
-    line = _last_err(capsys)
-    assert code == 1 and line.startswith(f"wamkit train: model.latent_codec.weights: {bad}: not a readable "
-                                         f"safetensors file"), line
-    assert [p.name for p in (tmp_path / "runs" / "fast-wam").iterdir()] == [".lock"]  # nothing the retry trips on
+    overlay = str(run_overlay(tmp_path, runs.parent / "tiny", model))
+    for verb in ("check", "train"):  # check sees it from the config, as training would refuse it
+        code = main([verb, "--preset", "fast-wam", "--config", overlay])
+        line = _last_err(capsys)
+        assert code == 2 and line.startswith(f"model.latent_codec.weights: {bad}: not a readable safetensors file"), line
+    assert not (tmp_path / "runs" / "fast-wam").exists() or [
+        p.name for p in (tmp_path / "runs" / "fast-wam").iterdir()] == [".lock"]  # nothing the retry trips on
 
 
 def test_init_from_a_damaged_run_is_named_when_a_run_starts_from_it(run, runs, tmp_path, capsys):

@@ -221,14 +221,14 @@ def _data_run(args: argparse.Namespace) -> int:
         return _libero_run(args)
     if args.action == "libero-lerobot":
         return _libero_lerobot_run(args)
-    from wamkit.runtime.data.demo import REPO_ID, ensure_demo_dataset, read_marker
+    from wamkit.runtime.data.demo import REPO_ID, DemoBuildError, ensure_demo_dataset, read_marker
 
     try:
         out = ensure_demo_dataset(
             root=args.out, progress=not args.no_progress, force=args.force, tasks=args.tasks,
             episodes=args.episodes, seed=args.seed, image_size=tuple(args.image_size), cameras=args.cameras,
             depth=args.depth, max_steps=args.max_steps)
-    except FileExistsError as exc:
+    except (FileExistsError, DemoBuildError) as exc:
         print(f"wamkit data: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -62,7 +62,7 @@ def no_links(ckpt: Path, how: str) -> None:
     checkpoints are its own, and a link would bring another run's weights in under this run's
     name. (A folder named directly — an export, a Hub snapshot of links — is the caller's choice;
     its checksums still hold.)"""
-    for p in [ckpt, *(sorted(ckpt.iterdir()) if ckpt.is_dir() else [])]:
+    for p in [ckpt.parent, ckpt, *(sorted(ckpt.iterdir()) if ckpt.is_dir() else [])]:  # the checkpoints/ folder too
         if p.is_symlink():
             raise CheckpointError(f"{how}: {p} is a symbolic link (to {os.readlink(p)}); a run's checkpoints "
                                   f"are its own folders and files: copy the checkpoint in, or name the other "

@@ -136,8 +136,15 @@ class ConvVAE(FittedCodec):
     @classmethod
     def preflight(cls, config: "ConvVAE.Config") -> list[str]:
         from wamkit.core.io import missing_path
+        from wamkit.core.weights import CheckpointError, read_shapes
 
-        return missing_path("weights", config.weights, folder=False)
+        problems = missing_path("weights", config.weights, folder=False)
+        if config.weights and not problems:  # present: its header must read as safetensors (a pickle does not)
+            try:
+                read_shapes([Path(config.weights).expanduser()])
+            except CheckpointError as exc:
+                problems.append(f"weights: {exc}")
+        return problems
 
     def __init__(self, config: "ConvVAE.Config", ctx: BuildContext | None = None, *, untrained: bool = False) -> None:
         super().__init__()

@@ -256,6 +256,10 @@ def _check_replaceable(out: Path, overwrite: bool) -> None:
                               "refusing to replace it (remove it or choose another folder)")
 
 
+class DemoBuildError(RuntimeError):
+    """The scripted experts gave no episode to keep (too few ``max_steps``): nothing was written."""
+
+
 def build_demo_dataset(
     out: Path,
     tasks: Sequence[str] = DEFAULT_TASKS,
@@ -344,7 +348,9 @@ def build_demo_dataset(
                     _log(f"demo dataset: only {kept}/{episodes} successful episodes of {task} "
                          f"in {attempts} attempts (kept those)")
             if ep_index == 0:
-                raise RuntimeError("demo dataset: no successful episode at all")
+                raise DemoBuildError(f"demo dataset: no scripted episode of {', '.join(tasks)} succeeded within "
+                                     f"max_steps={max_steps} ({sum(v['attempts'] for v in per_task.values())} "
+                                     f"rollouts); the experts need up to ~150 steps: raise --max-steps")
             ds.finalize()
             ds = None
         with contextlib.suppress(OSError):

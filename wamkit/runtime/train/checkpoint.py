@@ -200,6 +200,8 @@ def resume_point(run: Path, say: Any = print) -> tuple[Path | None, str | None]:
 def _own_checkpoints(run: Path) -> list[Path]:
     """The run's complete checkpoint folders (not links, not set aside), whatever ``last`` says."""
     folder = run / "checkpoints"
+    if folder.is_symlink():  # another run's checkpoints under this run's name (no_links names it)
+        return []
     return [p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
             and (p / "trainer.json").is_file() and (p / "model.safetensors").is_file()] if folder.is_dir() else []
 
