@@ -174,6 +174,29 @@ def test_envs_of_a_task_share_one_renderer_and_each_renders_its_own_perturbed_sc
     assert not [k for k in mw._RENDERERS if k[1] == "push-v3"]
 
 
+def test_goal_variations_come_back_from_the_cache_as_mt1_samples_them(tmp_path, monkeypatch):
+    import pickle
+
+    import metaworld
+
+    from wamkit.runtime.sim.metaworld import goal_variations
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path))
+    ref = [pickle.loads(t.data) for t in metaworld.MT1("push-v3", seed=3).train_tasks]
+    sampled = goal_variations("push-v3", 3)  # sampled and stored
+    (stored,) = (tmp_path / "metaworld").glob("push-v3-seed3-*.json")
+    cached = goal_variations("push-v3", 3)  # rebuilt from the JSON
+    for tasks in (sampled, cached):
+        got = [pickle.loads(t.data) for t in tasks]
+        assert [t.env_name for t in tasks] == ["push-v3"] * 50 and len(got) == len(ref)
+        for a, b in zip(got, ref):
+            assert a.keys() == b.keys() and a["rand_vec"].dtype == b["rand_vec"].dtype
+            assert all(np.array_equal(a[k], b[k]) if isinstance(a[k], np.ndarray) else a[k] == b[k] for k in a)
+    stored.write_text("{torn")  # a damaged entry is sampled again, not trusted
+    assert [pickle.loads(t.data)["rand_vec"].tolist() for t in goal_variations("push-v3", 3)] == [
+        r["rand_vec"].tolist() for r in ref]
+
+
 def test_a_camera_renders_when_read_and_a_frame_of_a_past_step_is_refused():
     import pickle
 

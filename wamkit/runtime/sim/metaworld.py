@@ -144,10 +144,45 @@ def make_mt1(task: str, seed: int):
         return gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
     key = (task, seed)
     if key not in _VARIATIONS:
-        _VARIATIONS[key] = list(metaworld.MT1(task, seed=seed).train_tasks)
+        _VARIATIONS[key] = goal_variations(task, seed)
     env = init(env_cls=_compiled_once(metaworld.ALL_V3_ENVIRONMENTS[task]), tasks=_VARIATIONS[key], seed=seed,
                num_tasks=1)
     return gym.wrappers.OrderEnforcing(env)
+
+
+def goal_variations(task: str, seed: int) -> list:
+    """``metaworld.MT1(task, seed).train_tasks``: MT1's 50 goal variations, sampled once per machine and
+    Meta-World version and kept as JSON under the wamkit cache (``metaworld/``). Sampling builds a
+    scene and resets it 50 times (~1 s of every process's first env of a task: each eval worker
+    paid it per task); the tasks are rebuilt from the stored goal vectors exactly as MT1 encodes them
+    (same values, dtype and order; no pickle is read back from disk)."""
+    import json
+    import pickle
+    from importlib.metadata import version
+
+    import metaworld
+    from metaworld.env_dict import ML1_ARGS_KWARGS
+
+    from wamkit.core.cache import cache_root
+    from wamkit.core.io import write_text_atomic
+
+    path = cache_root() / "metaworld" / f"{task}-seed{seed}-metaworld{version('metaworld')}.json"
+    try:
+        rec = json.loads(path.read_text())
+        vecs = [np.asarray(v, dtype=rec["dtype"]).reshape(rec["shape"]) for v in rec["rand_vecs"]]
+        encode, override = metaworld._encode_task, metaworld._MT_OVERRIDE  # how MT1 builds its tasks
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):  # absent, unreadable, another Meta-World
+        tasks = list(metaworld.MT1(task, seed=seed).train_tasks)
+        vecs = [pickle.loads(t.data)["rand_vec"] for t in tasks]  # MT1's own bytes, made just now
+        with contextlib.suppress(OSError):  # a read-only cache only costs the next process the sampling
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(path, json.dumps({"task": task, "seed": seed, "dtype": str(vecs[0].dtype),
+                                                "shape": list(vecs[0].shape),
+                                                "rand_vecs": [v.ravel().tolist() for v in vecs]}))
+        return tasks
+    kwargs = {k: v for k, v in ML1_ARGS_KWARGS[task]["kwargs"].items() if k != "task_id"}
+    cls = metaworld.ALL_V3_ENVIRONMENTS[task]
+    return [encode(task, {**kwargs, "rand_vec": v, "env_cls": cls, **override}) for v in vecs]
 
 
 class TaskSim:
