@@ -107,9 +107,10 @@ def test_policy_inputs_equal_training_inputs(data, run):
         assert torch.equal(text[0], enc.prompt(item["prompt"]))
     # the prompts came from the text cache training filled: the text encoder was never loaded
     assert policy.encoders._text is None
-    fresh = policy.prompt("a task no run has seen")  # a miss builds the encoder
+    unseen = f"a task no run has seen ({os.urandom(6).hex()})"  # in no earlier run's cache either
+    fresh = policy.prompt(unseen)  # a miss builds the encoder
     assert policy.encoders._text is not None
-    text = cfg.data.prompt_template.format(task="a task no run has seen")
+    text = cfg.data.prompt_template.format(task=unseen)
     assert torch.equal(fresh, policy.encoders.text.encode([text])[0][0])
 
 
