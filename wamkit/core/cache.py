@@ -47,7 +47,9 @@ def touch(path: Path) -> None:
 
 def canonical(obj: Any) -> str:
     """Deterministic JSON of configs and input descriptions (pydantic models included)."""
-    if hasattr(obj, "model_dump"):
+    from pydantic import BaseModel
+
+    if isinstance(obj, BaseModel):
         obj = obj.model_dump(mode="json")
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 

@@ -35,7 +35,9 @@ def dataset_fingerprint(root: Path, chunk: int = 1 << 20) -> str:
 def file_stamps(config: Any) -> dict[str, list]:
     """For each string field of a component config that names an existing local file or folder:
     ``[(relative path, size, mtime_ns), ...]`` of its files (a folder's, up to 10 000)."""
-    fields = config.model_dump(mode="json") if hasattr(config, "model_dump") else dict(config)
+    from pydantic import BaseModel
+
+    fields = config.model_dump(mode="json") if isinstance(config, BaseModel) else dict(config)
     out: dict[str, list] = {}
     for key, value in sorted(fields.items()):
         if not isinstance(value, str) or not value or key == "type":
