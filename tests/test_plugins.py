@@ -579,3 +579,65 @@ def test_a_text_encoder_that_gives_states_of_another_width_than_it_declares_is_n
                                           r"\(1, 4, 7\), expected a floating \[1, L, 384\] tensor"):
         enc.prompt("push the puck")
     assert not list((tmp_path / "cache").rglob("*.safetensors"))
+
+
+def test_what_an_attention_backend_mask_policy_codec_or_env_returns_is_checked_where_the_core_reads_it(tmp_path,
+                                                                                                        monkeypatch):
+    """A wrong return value (not a raise) from a plugin's attention backend, mask policy, latent codec or
+    simulator env is one error naming the component and its config path, not a traceback deep in torch."""
+    import numpy as np
+    import torch
+
+    from wamkit.core.attention import AttentionBackend, attention, current_backend, set_backend
+    from wamkit.core.errors import PluginError
+    from wamkit.runtime.eval.episode import run_episode
+    from wamkit.runtime.eval.protocol import PolicyError
+    from wamkit.testing.models import model_batch, tiny_model
+
+    class HalfAttention(AttentionBackend):
+        name = "half-attention"
+
+        def __call__(self, q, k, v, mask):
+            return q[..., : q.shape[-1] // 2]
+
+    before = current_backend()
+    set_backend(HalfAttention())
+    try:
+        q = torch.zeros(1, 3, 2, 8)  # [B, L, H, Dh]
+        with pytest.raises(PluginError, match=r"attention_backend 'half-attention' at model.attention returned shape "
+                                              r"\(1, 2, 3, 4\) .* expected \(1, 2, 3, 8\)"):
+            attention(q, q, q)
+    finally:
+        set_backend(before)
+
+    model = tiny_model("fast-wam")
+    batch = model_batch(model)
+    monkeypatch.setattr(model.asm.policy, "cond_noise_prob", lambda: torch.tensor([0.5, 0.5]))
+    with pytest.raises(PluginError, match=r"mask_policy 'uncond' at model.mask_policy: cond_noise_prob\(\) gave "
+                                          r".*\(Tensor\); expected a float in \[0, 1\]"):
+        model.losses(batch)
+
+    from wamkit.core.config.presets import resolve
+    from wamkit.runtime.train.pipeline import FrozenEncoders
+
+    monkeypatch.setenv("WAMKIT_CACHE", str(tmp_path / "cache"))
+    cfg = resolve("fast-wam", sets=["model.size=tiny", "model.dims.text_dim=384", "model.latent_codec={type: space-to-depth}"])
+    enc = FrozenEncoders(cfg, torch.device("cpu"), model.asm)
+    video = torch.zeros(1, 3, 5, 32, 32)
+    assert enc.encode_video(video).shape[:2] == (1, enc.codec.channels)
+    monkeypatch.setattr(enc.codec, "encode", lambda v: torch.zeros(1, enc.codec.channels, 1, 3, 3))
+    with pytest.raises(PluginError, match=r"latent_codec 'space-to-depth' at model.latent_codec: encode\(\) of video "
+                                          r"\(1, 3, 5, 32, 32\) gave torch.float32 \(1, \d+, 1, 3, 3\); expected"):
+        enc.encode_video(video)
+
+    from wamkit_testplugin.sim import PointReach, PointReachEnv
+
+    class NoneEnv(PointReachEnv):
+        def step(self, action):
+            return None
+
+    env = NoneEnv("point-near", (8, 8), 2, True)
+    expert = PointReach.expert("point-near")
+    with pytest.raises(PolicyError, match=r"env NoneEnv.step of point-near \(--env simulator\) returned NoneType at "
+                                          r"step 1; a SimEnv's step gives \(observation, success, done\)"):
+        run_episode(expert, env, "point-near", "clean", 0, 0, 2, False, np.shape(expert.act(env.reset(0)))[0])

@@ -83,4 +83,14 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     if mask is not None:
         mask = mask.to(q.device)
     out = _current(q, k, v, mask)
+    want = (*q.shape[:3], v.shape[-1])
+    if not isinstance(out, torch.Tensor) or out.shape != want:  # static under torch.compile: no cost there
+        from wamkit.core.errors import PluginError
+        from wamkit.core.registry import registry
+
+        name = _current.name
+        got = f"shape {tuple(out.shape)}" if isinstance(out, torch.Tensor) else type(out).__name__
+        raise PluginError(f"plugin {registry().plugin_of('attention_backend', name)!r}: attention_backend "
+                          f"{name!r} at model.attention returned {got} for q/k/v [B, H, L, Dh] of "
+                          f"{tuple(q.shape)} / {tuple(k.shape)} / {tuple(v.shape)}; expected {tuple(want)}")
     return out.transpose(1, 2).flatten(2).to(dtype)

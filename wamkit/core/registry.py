@@ -126,6 +126,11 @@ class Registry:
             raise UnknownComponent(kind, name, self.names(kind), self.broken())
         return self._items[kind][name]
 
+    def plugin_of(self, kind: str, name: str) -> str:
+        """The plugin that registered ``kind`` ``name`` (``"?"`` when none did): for error lines."""
+        found = self._items.get(kind, {}).get(name)
+        return found.plugin if found is not None else "?"
+
     def broken(self) -> dict[str, str]:
         """Disabled plugins and why (only when loaded with ``isolate=True``)."""
         return {n: i.error for n, i in self.plugins.items() if i.error}

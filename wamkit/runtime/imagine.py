@@ -94,7 +94,7 @@ def imagine(run: Path, out: Path, clips: int = 8, split: str = "heldout", mode: 
     idx = full_windows(ds, clips)
     raw = collate([ds[i] for i in idx])
     video = raw["video"]                                                       # [B, 3, n, H, W]
-    latents = enc.codec.encode(video)
+    latents = enc.encode_video(video)
     ref = latents[:, :, :model.asm.geometry.ref_frames]
     text = torch.stack([enc.prompt(p) for p in raw["prompt"]])
     gen = torch.Generator().manual_seed(seed)

@@ -99,6 +99,7 @@ class WorldActionModel(nn.Module):
         self._sampler_warm = False  # one eager replan has filled the per-geometry memos
         self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
         self._target_plugins = {n: reg.entry("target", t.name).plugin for n, t in self.targets.items()}
+        self._mask_plugin = reg.plugin_of("mask_policy", m.mask_policy.type)
         set_backend(reg.get("attention_backend", m.attention)())  # process-wide: the last model built picks it
 
     def _init_from_declarations(self) -> None:
@@ -243,6 +244,11 @@ class WorldActionModel(nn.Module):
         noisy_act = self.action_flow.add_noise(actions, eps_a, sig_a)
         cond = None
         p = self.asm.policy.cond_noise_prob()
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p <= 1:
+            name = self.config.model.mask_policy.type
+            raise PluginError(f"plugin {self._mask_plugin!r}: mask_policy {name!r} at "
+                              f"model.mask_policy: cond_noise_prob() gave {p!r} ({type(p).__name__}); expected a "
+                              f"float in [0, 1]")
         if p > 0:  # IDM: the conditioning copy is noised at its own time for some samples
             sig_c = self.video_flow.sample_sigma(b, generator, dev)
             use = (_rand(b, generator) < p).to(dev)

@@ -68,7 +68,12 @@ class _Rollout:
             raise PolicyError(f"policy {self.name!r} returned a non-finite action at step {self.steps} of "
                               f"{j['task']} episode {j['episode']} ({j['cell']}): {np.asarray(action).tolist()}")
         self.digest.update(np.asarray(action, dtype=np.float32).tobytes())
-        self.obs, self.success, done = self.env.step(action)
+        out = self.env.step(action)
+        if not (isinstance(out, tuple) and len(out) == 3):
+            raise PolicyError(f"env {type(self.env).__name__}.step of {j['task']} (--env simulator) returned "
+                              f"{type(out).__name__}{f' of {len(out)}' if isinstance(out, tuple) else ''} at step "
+                              f"{self.steps}; a SimEnv's step gives (observation, success, done)")
+        self.obs, self.success, done = out
         if self.env.reward is not None:  # envs with a dense reward (Push-T)
             self.best = max(self.best, float(self.env.reward))
         self._snap()

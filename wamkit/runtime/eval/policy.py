@@ -135,7 +135,7 @@ class WamPolicy:
         views = [images[c].to(self.device, torch.float32) for c in self.cameras]  # batch as the frame axis
         video = side_by_side(views, self.model_size, resize=self.config.data.resize)  # [3, B, H, C*W]
         video = video.transpose(0, 1)[:, :, None]  # batch as the frame axis -> [B, 3, 1, H, C*W]
-        return self.codec.encode(to_model_range(video)), torch.stack([self.prompt(t) for t in tasks])
+        return self.encoders.encode_video(to_model_range(video)), torch.stack([self.prompt(t) for t in tasks])
 
     def inputs(self, images: dict[str, torch.Tensor], state: torch.Tensor, tasks: list[str]):
         """Model inputs from a batch (``state`` ``[B, S]`` in dataset units) → (reference latents,

@@ -149,6 +149,7 @@ class FrozenEncoders:
             raise ValueError(f"latent codec {m.latent_codec.type!r} declared {declared} for its config but built "
                              f"channels/spatial/temporal {built} (a plugin bug: declared() must follow the config)")
         self._text_build = (reg, m.text_encoder, ctx, m.dims.text_dim)
+        self._codec_type = m.latent_codec.type
         self._text: Any = None
         self.device = device
         self.text_cache = TensorCache(cache_root() / "text", producer_identity(m.text_encoder))
@@ -188,6 +189,23 @@ class FrozenEncoders:
         return self._prompts[text]
 
 
+    def encode_video(self, video: torch.Tensor) -> torch.Tensor:
+        """``codec.encode`` of ``[B, 3, T, H, W]`` in [-1, 1], checked against the codec's declared
+        geometry: latents ``[B, C, latent_frames(T), H/s, W/s]``, else a ``PluginError`` naming it."""
+        z = self.codec.encode(video)
+        c = self.codec
+        b, _, t, h, w = video.shape
+        want = (b, c.channels, c.latent_frames(t), h // c.spatial_factor, w // c.spatial_factor)
+        if not isinstance(z, torch.Tensor) or tuple(z.shape) != want or not z.is_floating_point():
+            from wamkit.core.errors import PluginError
+
+            name = self._codec_type
+            got = f"{z.dtype} {tuple(z.shape)}" if isinstance(z, torch.Tensor) else type(z).__name__
+            raise PluginError(f"plugin {self._text_build[0].plugin_of('latent_codec', name)!r}: latent_codec "
+                              f"{name!r} at model.latent_codec: encode() of video {tuple(video.shape)} gave {got}; "
+                              f"expected floating {want} (channels, latent_frames(T), H and W / spatial_factor)")
+        return z
+
     def _check_text(self, ctx: Any, mask: Any) -> None:
         """What ``encode([prompt])`` gave, against the text encoder's declared width (the model's
         ``model.dims.text_dim``): a context of another shape or a mask that is not a boolean
@@ -206,7 +224,7 @@ class FrozenEncoders:
         elif not (isinstance(mask, torch.Tensor) and mask.dtype == torch.bool and mask.shape == ctx.shape[:2]):
             problem = f"a mask of {described(mask)}, expected a bool {tuple(ctx.shape[:2])} tensor"
         if problem:
-            plugin = self._text_build[0].entry("text_encoder", te.type).plugin
+            plugin = self._text_build[0].plugin_of("text_encoder", te.type)
             raise PluginError(f"plugin {plugin!r}: text_encoder {te.type!r} at model.text_encoder: encode([prompt]) "
                               f"gave {problem}")
 
@@ -308,9 +326,9 @@ class BatchEncoder(FrozenEncoders):
     def latents(self, batch: dict[str, Any], sources: list[Source] | None = None) -> torch.Tensor:
         video = batch["video"].to(self.device)
         if self.latent_cache is None or sources is None:
-            return self.codec.encode(video)
+            return self.encode_video(video)
         keys = self._batch_keys(batch, sources, self._latent_key)
-        out = self._through_cache(self.latent_cache, keys, lambda idx: {"latents": self.codec.encode(video[idx])})
+        out = self._through_cache(self.latent_cache, keys, lambda idx: {"latents": self.encode_video(video[idx])})
         return out["latents"].to(self.device)
 
     def uncached_windows(self, dataset: WindowDataset, sources: list[Source]) -> list[int]:
