@@ -616,6 +616,10 @@ def test_what_an_attention_backend_mask_policy_codec_or_env_returns_is_checked_w
     with pytest.raises(PluginError, match=r"mask_policy 'uncond' at model.mask_policy: cond_noise_prob\(\) gave "
                                           r".*\(Tensor\); expected a float in \[0, 1\]"):
         model.losses(batch)
+    monkeypatch.setattr(model.inference_mode(), "sample", lambda *args: torch.zeros(2, 3))
+    with pytest.raises(PluginError, match=r"inference_mode 'cached' \(chosen by model.mask_policy\) returned shape "
+                                          r"\(2, 3\); expected the action chunk"):
+        model.sample_actions(batch["latents"][:, :, :1], batch["text"], batch["proprio"], steps=2)
 
     from wamkit.core.config.presets import resolve
     from wamkit.runtime.train.pipeline import FrozenEncoders

@@ -377,7 +377,14 @@ class WorldActionModel(nn.Module):
         ctx = self.context(text, proprio)
         shape = (ref.shape[0], geom.action_horizon, geom.action_dim)
         x = noise if noise is not None else _normal(shape, generator).to(ref.device, ref.dtype)
-        return self.inference_mode().sample(self, ref, ctx, x, steps, generator)
+        mode = self.inference_mode()
+        out = mode.sample(self, ref, ctx, x, steps, generator)
+        if not isinstance(out, torch.Tensor) or out.shape != x.shape:
+            got = f"shape {tuple(out.shape)}" if isinstance(out, torch.Tensor) else type(out).__name__
+            raise PluginError(f"plugin {live_registry().plugin_of('inference_mode', mode.name)!r}: inference_mode "
+                              f"{mode.name!r} (chosen by model.mask_policy) returned {got}; expected the action "
+                              f"chunk {tuple(x.shape)} [B, action_horizon, action_dim]")
+        return out
 
     def world_layout(self) -> TokenLayout:
         """The noisy future-video group and the groups it reads under the mask: what imagines
