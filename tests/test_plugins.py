@@ -645,3 +645,21 @@ def test_what_an_attention_backend_mask_policy_codec_or_env_returns_is_checked_w
     with pytest.raises(PolicyError, match=r"env NoneEnv.step of point-near \(--env simulator\) returned NoneType at "
                                           r"step 1; a SimEnv's step gives \(observation, success, done\)"):
         run_episode(expert, env, "point-near", "clean", 0, 0, 2, False, np.shape(expert.act(env.reset(0)))[0])
+
+
+LAMBDA_FIELD = BOOM_FIELD.replace(
+    "    def produce(self, window, normalize):",
+    "    def __init__(self, *args, **kwargs):\n"
+    "        super().__init__(*args, **kwargs)\n"
+    "        self.fn = lambda x: x  # a lambda does not pickle\n\n"
+    "    def produce(self, window, normalize):")
+
+
+def test_a_field_producer_that_does_not_pickle_is_one_line_with_loader_workers(tmp_path):
+    run = _train_with_plugin(tmp_path, "lambdaplug", LAMBDA_FIELD, data={"fields": {"bad": {"type": "boom-field"}}},
+                             num_workers=1)
+    r = run()
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert ("wamkit: plugin error: train.num_workers=1: the data-loader workers receive the dataset pickled, and it "
+            "does not pickle (") in r.stderr and "set train.num_workers=0" in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr

@@ -360,6 +360,24 @@ class Trainer:
         dist.all_reduce(buf)
         return {k: float(v) / self.world for k, v in zip(keys, buf)}
 
+    def _start_loader(self, loader: Any) -> Any:
+        """``iter(loader)``: its workers (forkserver) get the dataset pickled; a dataset that does not
+        pickle (a plugin's field producer or config holding a lambda, a lock, an open file) is one
+        ``PluginError`` naming the setting and what failed, not the pickler's traceback."""
+        import pickle
+
+        try:
+            return iter(loader)
+        except (pickle.PicklingError, TypeError, AttributeError) as exc:
+            if not self.workers or "pickle" not in str(exc).lower():
+                raise
+            from wamkit.core.errors import PluginError
+
+            raise PluginError(f"train.num_workers={self.workers}: the data-loader workers receive the dataset "
+                              f"pickled, and it does not pickle ({type(exc).__name__}: {exc}); a field producer or "
+                              f"a plugin's config holds something that cannot be (a lambda, a lock, an open file): "
+                              f"make it picklable, or set train.num_workers=0") from None
+
     def train(self, stop_after: int | None = None) -> dict[str, float]:
         """Train to ``train.steps`` (or stop, with a checkpoint, after ``stop_after``)."""
         t = self.cfg.train
@@ -375,7 +393,7 @@ class Trainer:
                 dist.barrier()
             loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
             metrics_path = self.run / "metrics.jsonl"
-            it = iter(loader)
+            it = self._start_loader(loader)
             if self.main:
                 from tqdm import tqdm
 
