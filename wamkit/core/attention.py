@@ -58,14 +58,16 @@ class MathBackend(AttentionBackend):
 
 
 _current: AttentionBackend = SdpaBackend()
+_plugin = "wamkit.core.attention"
 
 
-def set_backend(backend: AttentionBackend) -> None:
-    """Make ``backend`` (an instance of a registered class) the one :func:`attention` uses in this process."""
-    global _current
+def set_backend(backend: AttentionBackend, plugin: str = "?") -> None:
+    """Make ``backend`` (an instance of a registered class) the one :func:`attention` uses in this process;
+    ``plugin``: the plugin that registered it (named when its output is wrong)."""
+    global _current, _plugin
     if not isinstance(backend, AttentionBackend):
         raise TypeError(f"set_backend() takes an AttentionBackend instance, got {type(backend).__name__}")
-    _current = backend
+    _current, _plugin = backend, plugin
 
 
 def current_backend() -> AttentionBackend:
@@ -86,11 +88,10 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     want = (*q.shape[:3], v.shape[-1])
     if not isinstance(out, torch.Tensor) or out.shape != want:  # static under torch.compile: no cost there
         from wamkit.core.errors import PluginError
-        from wamkit.core.registry import registry
 
         name = _current.name
         got = f"shape {tuple(out.shape)}" if isinstance(out, torch.Tensor) else type(out).__name__
-        raise PluginError(f"plugin {registry().plugin_of('attention_backend', name)!r}: attention_backend "
+        raise PluginError(f"plugin {_plugin!r}: attention_backend "
                           f"{name!r} at model.attention returned {got} for q/k/v [B, H, L, Dh] of "
                           f"{tuple(q.shape)} / {tuple(k.shape)} / {tuple(v.shape)}; expected {tuple(want)}")
     return out.transpose(1, 2).flatten(2).to(dtype)

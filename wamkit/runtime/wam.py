@@ -100,7 +100,8 @@ class WorldActionModel(nn.Module):
         self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
         self._target_plugins = {n: reg.entry("target", t.name).plugin for n, t in self.targets.items()}
         self._mask_plugin = reg.plugin_of("mask_policy", m.mask_policy.type)
-        set_backend(reg.get("attention_backend", m.attention)())  # process-wide: the last model built picks it
+        # process-wide: the last model built picks it
+        set_backend(reg.get("attention_backend", m.attention)(), reg.plugin_of("attention_backend", m.attention))
 
     def _init_from_declarations(self) -> None:
         """Pretrained video expert (``Backbone.load_pretrained``), then the action expert from it

@@ -36,6 +36,7 @@ from wamkit.runtime.locks import FolderInUse, FolderLock
 from wamkit.runtime.threads import trainer_threads
 from wamkit.runtime.procs import StopSignals, pause_point
 from wamkit.runtime.train import checkpoint as ck
+from wamkit.runtime.train.start import forget_failed_start, start_loader, used_folder
 from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
 from wamkit.core.schedule import warmup_cosine
 from wamkit.runtime.train.pipeline import BatchEncoder, augment_streams, loader_workers, make_loader, open_dataset, sample_noise
@@ -194,28 +195,13 @@ class Trainer:
             left = [n for n in ("config.yaml", "metrics.jsonl", "checkpoints") if (self.run / n).exists()]
             if left:
                 lock.release()
-                if ck.has_checkpoint(self.run):
-                    raise RunRefused(f"{self.run} holds checkpoints ({', '.join(left)}); continue it with `wamkit "
-                                     f"train --resume {self.run}`, remove the folder, or choose another train.name")
-                raise RunRefused(f"{self.run} holds files of an earlier run with no checkpoint ({', '.join(left)}), "
-                                 f"so there is nothing to resume; remove the folder (rm -r {self.run}) or choose "
-                                 f"another train.name")
+                raise RunRefused(used_folder(self.run, left))
             self._before = set(os.listdir(self.run)) if self.run.is_dir() else set()
         return lock
 
     def _forget_failed_start(self) -> None:
-        """A fresh run that fails before its first step (a plugin's loss, a refused value) takes back
-        the files it wrote into its folder, so the corrected retry is accepted; a run with a step
-        done or a checkpoint saved keeps everything."""
-        if not (self.main and self._fresh and self._before is not None and self.step == 0
-                and self.last_step_saved < 0 and self.run.is_dir()):
-            return
-        for name in sorted(set(os.listdir(self.run)) - self._before - {".lock"}):
-            path = self.run / name
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
+        if self.main and self._fresh and self.step == 0 and self.last_step_saved < 0:
+            forget_failed_start(self.run, self._before)
 
     @staticmethod
     def _init_run(config: Any) -> tuple[Path | None, Path] | None:
@@ -360,24 +346,6 @@ class Trainer:
         dist.all_reduce(buf)
         return {k: float(v) / self.world for k, v in zip(keys, buf)}
 
-    def _start_loader(self, loader: Any) -> Any:
-        """``iter(loader)``: its workers (forkserver) get the dataset pickled; a dataset that does not
-        pickle (a plugin's field producer or config holding a lambda, a lock, an open file) is one
-        ``PluginError`` naming the setting and what failed, not the pickler's traceback."""
-        import pickle
-
-        try:
-            return iter(loader)
-        except (pickle.PicklingError, TypeError, AttributeError) as exc:
-            if not self.workers or "pickle" not in str(exc).lower():
-                raise
-            from wamkit.core.errors import PluginError
-
-            raise PluginError(f"train.num_workers={self.workers}: the data-loader workers receive the dataset "
-                              f"pickled, and it does not pickle ({type(exc).__name__}: {exc}); a field producer or "
-                              f"a plugin's config holds something that cannot be (a lambda, a lock, an open file): "
-                              f"make it picklable, or set train.num_workers=0") from None
-
     def train(self, stop_after: int | None = None) -> dict[str, float]:
         """Train to ``train.steps`` (or stop, with a checkpoint, after ``stop_after``)."""
         t = self.cfg.train
@@ -393,7 +361,7 @@ class Trainer:
                 dist.barrier()
             loader = make_loader(self.dataset, t, self.step * accum, total_micro, self.rank, self.world, self.workers)
             metrics_path = self.run / "metrics.jsonl"
-            it = self._start_loader(loader)
+            it = start_loader(loader, self.workers)
             if self.main:
                 from tqdm import tqdm
 
