@@ -155,7 +155,9 @@ def test_a_run_that_reads_every_window_fills_its_caches_first_in_batches(tmp_pat
     assert enc.fill_caches(ds, sources, said.append, reads=len(ds) - 1) == 0  # a shorter run: as it goes
     assert len(enc.uncached_windows(ds, sources)) == len(ds) == 24
     assert enc.fill_caches(ds, sources, said.append, reads=len(ds), batch_size=10) == 24
-    assert enc.uncached_windows(ds, sources) == [] and said == ["cached the latents and teachers of 24 windows"]
+    assert enc.uncached_windows(ds, sources) == []
+    # the thread governor may add a "threads: ..." line under load
+    assert [m for m in said if not m.startswith("threads:")] == ["cached the latents and teachers of 24 windows"]
 
     batch = collate([ds[i] for i in (3, 17, 9)])
     misses = {n: c.misses for n, c in enc.teacher_caches.items()}, enc.latent_cache.misses
