@@ -98,8 +98,10 @@ class WorldActionModel(nn.Module):
         self._compiled_sampler = None  # (prefill, step) compiled by wamkit.runtime.compiled.compile_sampler
         self._sampler_warm = False  # one eager replan has filled the per-geometry memos
         self._inference_mode = reg.get("inference_mode", asm.policy.inference())()
-        self._target_plugins = {n: reg.entry("target", t.name).plugin for n, t in self.targets.items()}
-        self._mask_plugin = reg.plugin_of("mask_policy", m.mask_policy.type)
+        # who registered what this model calls at run time (named when its output is wrong)
+        self._plugins = {(k, n): reg.plugin_of(k, n) for k, n in (
+            ("mask_policy", m.mask_policy.type), ("inference_mode", asm.policy.inference()),
+            *(("target", t.name) for t in self.targets.values()))}
         # process-wide: the last model built picks it
         set_backend(reg.get("attention_backend", m.attention)(), reg.plugin_of("attention_backend", m.attention))
 
@@ -247,7 +249,7 @@ class WorldActionModel(nn.Module):
         p = self.asm.policy.cond_noise_prob()
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p <= 1:
             name = self.config.model.mask_policy.type
-            raise PluginError(f"plugin {self._mask_plugin!r}: mask_policy {name!r} at "
+            raise PluginError(f"plugin {self._plugins['mask_policy', name]!r}: mask_policy {name!r} at "
                               f"model.mask_policy: cond_noise_prob() gave {p!r} ({type(p).__name__}); expected a "
                               f"float in [0, 1]")
         if p > 0:  # IDM: the conditioning copy is noised at its own time for some samples
@@ -286,7 +288,8 @@ class WorldActionModel(nn.Module):
             return out
         got = (f"a {loss.dtype} tensor of shape {tuple(loss.shape)}" if isinstance(loss, torch.Tensor)
                else type(loss if isinstance(out, TargetOutput) else out).__name__)
-        raise PluginError(f"plugin {self._target_plugins.get(name, '?')!r}: target {self.targets[name].name!r} at "
+        target = self.targets[name].name
+        raise PluginError(f"plugin {self._plugins['target', target]!r}: target {target!r} at "
                           f"model.targets.{name}: loss() gave {got}; expected a TargetOutput of a floating "
                           f"scalar tensor")
 
@@ -382,7 +385,7 @@ class WorldActionModel(nn.Module):
         out = mode.sample(self, ref, ctx, x, steps, generator)
         if not isinstance(out, torch.Tensor) or out.shape != x.shape:
             got = f"shape {tuple(out.shape)}" if isinstance(out, torch.Tensor) else type(out).__name__
-            raise PluginError(f"plugin {live_registry().plugin_of('inference_mode', mode.name)!r}: inference_mode "
+            raise PluginError(f"plugin {self._plugins.get(('inference_mode', mode.name), '?')!r}: inference_mode "
                               f"{mode.name!r} (chosen by model.mask_policy) returned {got}; expected the action "
                               f"chunk {tuple(x.shape)} [B, action_horizon, action_dim]")
         return out

@@ -188,7 +188,6 @@ class FrozenEncoders:
             self._prompts[text] = self.text_cache.get_or_compute({"prompt": text}, compute)["context"]
         return self._prompts[text]
 
-
     def encode_video(self, video: torch.Tensor) -> torch.Tensor:
         """``codec.encode`` of ``[B, 3, T, H, W]`` in [-1, 1], checked against the codec's declared
         geometry: latents ``[B, C, latent_frames(T), H/s, W/s]``, else a ``PluginError`` naming it."""
