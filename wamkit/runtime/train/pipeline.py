@@ -148,8 +148,8 @@ class FrozenEncoders:
         if built != (declared.channels, declared.spatial_factor, declared.temporal_factor):
             raise ValueError(f"latent codec {m.latent_codec.type!r} declared {declared} for its config but built "
                              f"channels/spatial/temporal {built} (a plugin bug: declared() must follow the config)")
-        self._text_build = (reg, m.text_encoder, ctx, m.dims.text_dim)
-        self._codec_type = m.latent_codec.type
+        self._reg, self._ctx, self._text_cfg, self._codec_name = reg, ctx, m.text_encoder, m.latent_codec.type
+        self._text_dim = m.dims.text_dim
         self._text: Any = None
         self.device = device
         self.text_cache = TensorCache(cache_root() / "text", producer_identity(m.text_encoder))
@@ -161,8 +161,8 @@ class FrozenEncoders:
         prompts were cached in training never loads it (for the CPU default that is transformers'
         import and MiniLM's weights, ~5 s of every evaluation worker's start-up)."""
         if self._text is None:
-            reg, te, ctx, width = self._text_build
-            text = reg.get("text_encoder", te.type).build(te, ctx).freeze().to(self.device)
+            te, width = self._text_cfg, self._text_dim
+            text = self._reg.get("text_encoder", te.type).build(te, self._ctx).freeze().to(self.device)
             if text.dim != width:
                 raise ValueError(f"model.dims.text_dim is {width} but text encoder {te.type!r} "
                                  f"gives {text.dim}-d states; set model.dims.text_dim={text.dim}")
@@ -198,9 +198,9 @@ class FrozenEncoders:
         if not isinstance(z, torch.Tensor) or tuple(z.shape) != want or not z.is_floating_point():
             from wamkit.core.errors import PluginError
 
-            name = self._codec_type
+            name = self._codec_name
             got = f"{z.dtype} {tuple(z.shape)}" if isinstance(z, torch.Tensor) else type(z).__name__
-            raise PluginError(f"plugin {self._text_build[0].plugin_of('latent_codec', name)!r}: latent_codec "
+            raise PluginError(f"plugin {self._reg.plugin_of('latent_codec', name)!r}: latent_codec "
                               f"{name!r} at model.latent_codec: encode() of video {tuple(video.shape)} gave {got}; "
                               f"expected floating {want} (channels, latent_frames(T), H and W / spatial_factor)")
         return z
@@ -211,7 +211,7 @@ class FrozenEncoders:
         ``[1, L]`` would be cached and fed to the model. A ``PluginError`` names the component."""
         from wamkit.core.errors import PluginError
 
-        te, dim = self._text_build[1], self._text_build[3]
+        te, dim = self._text_cfg, self._text_dim
 
         def described(x: Any) -> str:
             return f"a {x.dtype} tensor of shape {tuple(x.shape)}" if isinstance(x, torch.Tensor) else type(x).__name__
@@ -223,7 +223,7 @@ class FrozenEncoders:
         elif not (isinstance(mask, torch.Tensor) and mask.dtype == torch.bool and mask.shape == ctx.shape[:2]):
             problem = f"a mask of {described(mask)}, expected a bool {tuple(ctx.shape[:2])} tensor"
         if problem:
-            plugin = self._text_build[0].plugin_of("text_encoder", te.type)
+            plugin = self._reg.plugin_of("text_encoder", te.type)
             raise PluginError(f"plugin {plugin!r}: text_encoder {te.type!r} at model.text_encoder: encode([prompt]) "
                               f"gave {problem}")
 
