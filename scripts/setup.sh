@@ -87,13 +87,21 @@ if [ ! -f "$DEPS/.complete" ]; then
   fi
   "$DEPS/bin/python" -m pip check
   touch "$DEPS/.complete"
-  # dependency venvs of other lock files are ~6 GB each: keep this one and the newest other
-  # (another checkout, or a job still running, may use it); links to removed venvs go too
+  # dependency venvs of other lock files are ~6 GB each: keep this one, the newest other (a job
+  # still running may use it) and every one a live checkout's .venv names (each checkout records
+  # itself in $VROOT/users; a checkout that is gone is forgotten); links to removed venvs go too
+  used=$(for u in "$VROOT"/users/*; do
+           [ -f "$u" ] || continue
+           pth="$(cat "$u")/.venv/lib/python3.12/site-packages/_wamkit_deps.pth"
+           if [ -f "$pth" ]; then sed -n "s|.*addsitedir('\(.*\)/lib/python3.12/site-packages').*|\1|p" "$pth"
+           else rm -f "$u"; fi
+         done)
   keep=$( { ls -dt "$VROOT"/deps-* 2>/dev/null || true; } | while read -r d; do
             [ -L "$d" ] || [ "$d" = "$DEPS" ] || echo "$d"; done | head -1 || true)
   for old in "$VROOT"/deps-* "$VROOT"/venv-* "$VROOT"/install-*.log; do
     [ -e "$old" ] || [ -L "$old" ] || continue
     case "$old" in "$DEPS"|"$keep"|"$VROOT/install-$HASH.log") continue ;; esac
+    printf '%s\n' "$used" | grep -qxF "$old" && continue
     if [ -L "$old" ] && [ -e "$old" ]; then  # a link to a kept venv stays (jobs may run under its name)
       target=$(readlink -f "$old")
       [ "$target" = "$(readlink -f "$DEPS")" ] && continue
@@ -115,6 +123,7 @@ if [ -L .venv ] || [ ! -x .venv/bin/python ] || [ "$(cat "$SITE/_wamkit_deps.pth
   "$PY" -m venv --without-pip .venv
   echo "$LINK" > "$SITE/_wamkit_deps.pth"
 fi
+mkdir -p "$VROOT/users" && echo "$ROOT" > "$VROOT/users/$(echo "$ROOT" | sha256sum | cut -c1-16)"
 EDITABLE=(-e "$ROOT")
 for d in plugins/*/ tests/plugins/*/; do
   [ -f "$d/pyproject.toml" ] && EDITABLE+=(-e "$ROOT/$d")
