@@ -516,6 +516,13 @@ def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path
     rec = json.loads((out / "episodes" / "clean" / "libero_object" / "0" / "000.json").read_text())
     assert rec["success"] and rec["steps"] < 280 and rec["renders"] == 0  # the expert reads no image
     assert rec["instruction"] == "pick up the alphabet soup and place it in the basket"
+    manifest = json.loads((out / "eval.json").read_text())
+    assert manifest["spec"]["render"]["meshes"] == "simplified"  # the frames' assets are recorded...
+    r = subprocess.run([str(Path(sys.executable).with_name("wamkit")), "eval", "--env", "libero", "--tasks",
+                        "libero_object/0", "--episodes", "2", "--checkpoint", "expert", "--workers", "0",
+                        "--videos", "0", "--out", str(out)], capture_output=True, text=True,
+                       env={**env, "WAMKIT_LIBERO_MESHES": "full"}, timeout=600)
+    assert r.returncode == 2 and "spec.render:" in r.stderr, r.stderr[-2000:]  # ...and other frames refused
 
 
 SHORT = {"libero": ["--tasks", "0", "--episodes", "1", "--image-size", "64", "64"],

@@ -104,6 +104,13 @@ class Simulator(ABC):
         return cls.max_steps
 
     @classmethod
+    def render_identity(cls) -> dict[str, Any]:
+        """What this simulator's frames depend on besides the task, the episode and the image size
+        (e.g. which assets it renders), as JSON: an evaluation records it in its manifest and
+        refuses to resume under another. Default: nothing."""
+        return {}
+
+    @classmethod
     def expert(cls, task: str) -> Any:
         """A scripted policy for ``task``, an oracle for ``--checkpoint expert``, following the policy
         protocol (``wamkit.runtime.eval.protocol.Policy``: ``name``, ``cameras``, ``image_size``,

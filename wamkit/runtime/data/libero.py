@@ -74,10 +74,12 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
     earlier LIBERO build (its marker) or empty."""
     from wamkit.runtime.eval.libero import list_tasks, make_libero_env, suite_budget
     from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert, covers
+    from wamkit.runtime.eval.libero_lod import render_identity
 
     if not covers(suite):
         raise ValueError(f"libero dataset: no scripted expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
     ids = list(range(len(list_tasks(suite)))) if tasks is None else [int(t) for t in tasks]
+    frames_from = render_identity()  # which meshes the frames were rendered from (nothing: LIBERO's own)
     limit = int(max_steps or suite_budget(suite))
     t0 = time.perf_counter()
 
@@ -103,7 +105,8 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
         kept = [e for e in log if e["success"]]
         return {"repo_id": REPO_ID, "fps": FPS, "suite": suite, "episodes": len(kept), "attempts": len(log),
                 "frames": sum(e["frames"] for e in kept), "params": {"tasks": ids, "episodes": episodes,
-                "image_size": list(image_size), "max_steps": limit}, "rollouts": log,
+                "image_size": list(image_size), "max_steps": limit, **({"render": frames_from} if frames_from else {})},
+                "rollouts": log,
                 "build_seconds": round(time.perf_counter() - t0, 2)}
 
     return build_into(out, "libero", "LIBERO", MARKER, overwrite, record)

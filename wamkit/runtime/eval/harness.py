@@ -361,6 +361,12 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
         raise EvalError(f"the robustness suite perturbs scenes; simulator {spec.env!r} is not perturbable, "
                         f"it runs the clean suite only")
     manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
+    try:
+        frames = sim.render_identity()
+    except ValueError as exc:
+        raise EvalError(f"--env {spec.env}: {exc}") from None
+    if frames:  # absent for simulators whose frames depend on nothing else (older manifests stay valid)
+        manifest["spec"]["render"] = frames
     batch = effective_batch(policy, spec, batch)
     manifest["policy"]["batch"] = batch  # it enters the arithmetic
     root = out.resolve()

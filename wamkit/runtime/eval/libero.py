@@ -56,6 +56,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import weakref
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -63,6 +64,7 @@ import numpy as np
 
 from wamkit.core.observation import FrameClock
 from wamkit.core.simulators import SimEnv
+from wamkit.runtime.eval.libero_lod import MeshReport, apply_simplified_meshes, check_meshes, mesh_mode
 from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the LIBERO API in one place)
     ACTION_DIM,
     ASSET_SUBDIRS,
@@ -222,7 +224,7 @@ class LiberoEnv(SimEnv):
     def __init__(self, task: LiberoTask, sim: Any, init_states: np.ndarray | None,
                  max_steps: int, cameras: Mapping[str, str] | None = None,
                  settle_steps: int = SETTLE_STEPS, lazy: bool = False,
-                 image_size: Sequence[int] | None = None) -> None:
+                 image_size: Sequence[int] | None = None, meshes: str = "full") -> None:
         self.task = task
         self.sim = sim
         self.init_states = init_states
@@ -234,6 +236,10 @@ class LiberoEnv(SimEnv):
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.clock = FrameClock(self.lazy)
         self._scenes: dict[str, Any] = {}
+        self.meshes = check_meshes(meshes)
+        self.mesh_report: MeshReport | None = None
+        self._lod_context: Any = None
+        self._simplify_meshes()
         if self.lazy:
             if self.image_size is None:
                 raise ValueError("a lazy LiberoEnv needs image_size (the cameras' height and width)")
@@ -241,6 +247,23 @@ class LiberoEnv(SimEnv):
                 raise ValueError("a lazy LiberoEnv needs a simulation built with hard_reset=False")
             self._defer_camera_renders()
         self._t = 0
+
+    def _simplify_meshes(self) -> bool:
+        """Give the renderer simplified visual meshes (``meshes="simplified"``; see
+        :mod:`wamkit.runtime.eval.libero_lod`), again whenever robosuite built a new render context
+        (a hard reset). Whether it did now."""
+        if self.meshes != "simplified":
+            return False
+        ctx = self.sim.env.sim._render_context_offscreen
+        if ctx is None or (self._lod_context is not None and self._lod_context() is ctx):
+            return False
+        ctx.gl_ctx.make_current()
+        self.mesh_report = apply_simplified_meshes(self.sim.env.sim.model._model, ctx.con,
+                                                   groups=np.flatnonzero(ctx.vopt.geomgroup))
+        # weakly: holding the replaced context would free it here, later than robosuite does, and its
+        # EGL teardown would leave no context current for the renders that follow
+        self._lod_context = weakref.ref(ctx)
+        return True
 
     def _defer_camera_renders(self) -> None:
         """Replace each camera observable's sensor by one that records the scene (``mjv_updateScene``,
@@ -330,6 +353,9 @@ class LiberoEnv(SimEnv):
         self.clock.advance()
         self.sim.seed(int(seed))
         raw = self.sim.reset()
+        if self._simplify_meshes() and not self.lazy and self.init_states is None:
+            raw = self.sim.env._get_observations(force_update=True)  # robosuite rendered them before
+            self.clock.renders += len(self.cameras)
         if self.init_states is not None:
             i = int(episode) % len(self.init_states)
             raw = self.sim.set_init_state(self.init_states[i])
@@ -364,7 +390,8 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
                     assets_dir: str | os.PathLike[str] | None = None,
                     init_states: bool = True, max_steps: int | None = None,
                     cameras: Mapping[str, str] | None = None, control_freq: int = 20,
-                    lazy: bool = False, hard_reset: bool = False, **sim_kwargs: Any) -> LiberoEnv:
+                    lazy: bool = False, hard_reset: bool = False, meshes: str | None = None,
+                    **sim_kwargs: Any) -> LiberoEnv:
     """Build a :class:`LiberoEnv` for ``suite``'s task ``task_id`` (official order).
 
     ``image_size``: (H, W) of both cameras (lerobot's LIBERO datasets: 256 x 256).
@@ -376,9 +403,13 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
     not in every step and every settling step. ``hard_reset``: robosuite rebuilds the simulation
     from its XML at every reset (LIBERO's default; seconds per episode). Off by default: every
     episode starts from an official init state, which sets the whole MuJoCo state, so the episodes
-    are the same (observations compared byte for byte by ``tests/test_libero.py``).
+    are the same (observations compared byte for byte by ``tests/test_libero.py``). ``meshes``:
+    ``"simplified"`` (the default; ``$WAMKIT_LIBERO_MESHES`` overrides it) renders simplified
+    visual meshes, ~4× cheaper frames (:mod:`~wamkit.runtime.eval.libero_lod`); ``"full"`` renders
+    LIBERO's own assets, for comparisons with published numbers. Physics is the same either way.
     """
     _check_suite(suite)
+    meshes = mesh_mode(meshes)
     if lazy and hard_reset:
         raise ValueError("a lazy LIBERO env needs hard_reset=False (a hard reset rebuilds the simulation "
                          "and its camera observables); use lazy=False to compare with LIBERO's hard resets")
@@ -405,8 +436,12 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
             sim.close()
             raise LiberoError(f"{task.init_states_path}: init states have shape {states.shape}, "
                               f"expected [N, {dim}] (this scene's MuJoCo state)")
-    return LiberoEnv(task, sim, states, suite_budget(suite) if max_steps is None else max_steps, cameras,
-                     lazy=lazy, image_size=(h, w))
+    try:
+        return LiberoEnv(task, sim, states, suite_budget(suite) if max_steps is None else max_steps, cameras,
+                         lazy=lazy, image_size=(h, w), meshes=meshes)
+    except BaseException:
+        sim.close()
+        raise
 
 
 __all__ = [

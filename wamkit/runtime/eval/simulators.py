@@ -103,6 +103,16 @@ class Libero(Simulator):
             raise ValueError(str(exc)) from None
 
     @classmethod
+    def render_identity(cls) -> dict[str, Any]:
+        """Simplified or full visual meshes (``$WAMKIT_LIBERO_MESHES``), and the simplification's settings."""
+        from wamkit.runtime.eval.libero_lod import render_identity
+
+        try:
+            return render_identity()
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
+
+    @classmethod
     def task_max_steps(cls, task: str) -> int:
         """The suite's budget (lerobot's: 280 / 280 / 300 / 520 / 400; a variant suite its base suite's)."""
         from wamkit.runtime.eval.libero_tasks import suite_budget
