@@ -93,15 +93,17 @@ if [ ! -f "$DEPS/.complete" ]; then
   used=$(for u in "$VROOT"/users/*; do
            [ -f "$u" ] || continue
            pth="$(cat "$u")/.venv/lib/python3.12/site-packages/_wamkit_deps.pth"
-           if [ -f "$pth" ]; then sed -n "s|.*addsitedir('\(.*\)/lib/python3.12/site-packages').*|\1|p" "$pth"
+           if [ -f "$pth" ]; then  # the venv it names, as a real path (a deps-* link and its target alike)
+             { sed -n "s|.*addsitedir('\(.*\)/lib/python3.12/site-packages').*|\1|p" "$pth"
+               grep -o "[^'\" ]*/deps-[0-9a-f]*" "$pth"; } | while read -r d; do readlink -f "$d"; done
            else rm -f "$u"; fi
-         done)
+         done | sort -u)
   keep=$( { ls -dt "$VROOT"/deps-* 2>/dev/null || true; } | while read -r d; do
             [ -L "$d" ] || [ "$d" = "$DEPS" ] || echo "$d"; done | head -1 || true)
   for old in "$VROOT"/deps-* "$VROOT"/venv-* "$VROOT"/install-*.log; do
     [ -e "$old" ] || [ -L "$old" ] || continue
     case "$old" in "$DEPS"|"$keep"|"$VROOT/install-$HASH.log") continue ;; esac
-    printf '%s\n' "$used" | grep -qxF "$old" && continue
+    printf '%s\n' "$used" | grep -qxF "$(readlink -f "$old")" && continue
     if [ -L "$old" ] && [ -e "$old" ]; then  # a link to a kept venv stays (jobs may run under its name)
       target=$(readlink -f "$old")
       [ "$target" = "$(readlink -f "$DEPS")" ] && continue

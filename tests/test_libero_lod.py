@@ -182,3 +182,20 @@ def test_a_real_libero_scene_renders_simplified_meshes_near_the_full_ones_with_t
             for e in envs.values():
                 e.close()
     assert any((tmp_path / "libero" / "meshes").rglob("*.safetensors"))  # simplified once, kept for the next build
+
+
+def test_an_eval_worker_that_would_render_other_frames_than_the_evaluation_records_refuses(monkeypatch):
+    """The evaluation records the frames' settings from the process that starts it; a worker (a
+    forkserver keeps the environment it started with) whose simulator would render others refuses
+    before building a scene, instead of writing episodes the manifest misdescribes."""
+    from wamkit.runtime.eval.harness import _Runner
+    from wamkit.runtime.eval.spec import EvalError, EvalSpec, PolicySpec
+
+    monkeypatch.setenv(lod.MESHES_VAR, "simplified")
+    spec = EvalSpec(env="libero", tasks=("libero_object/0",), frames=lod.render_identity())
+    assert spec.key()["render"]["meshes"] == "simplified"
+    monkeypatch.setenv(lod.MESHES_VAR, "full")
+    runner = _Runner(PolicySpec("expert"), spec)
+    with pytest.raises(EvalError, match="this process renders the defaults, the evaluation records"):
+        runner.env("libero_object/0", "clean", (64, 64), ())
+    assert "render" not in EvalSpec(env="libero").key()  # full meshes: the manifest of before simplification

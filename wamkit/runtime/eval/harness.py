@@ -22,6 +22,7 @@ policy in lockstep, re-planning them in one batched call (:mod:`wamkit.runtime.e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -147,6 +148,9 @@ class _Runner:
         else:
             if not sim.lockstep:  # other tasks' idle envs go first: a LIBERO scene's renderer torn down
                 self._close_idle()  # after another scene was built corrupts that scene's frames
+            if (sim.render_identity() or None) != self.eval_spec.frames:  # e.g. a worker started with other settings
+                raise EvalError(f"--env {self.eval_spec.env}: this process renders {sim.render_identity() or 'the defaults'}, "
+                                f"the evaluation records {self.eval_spec.frames or 'the defaults'}")
             env = sim.make(task, image_size=image_size, cameras=tuple(camera_keys),
                            max_steps=budget(self.eval_spec, task), lazy=self.lazy)
         if sim.perturbable:
@@ -242,7 +246,7 @@ def _worker(spec: PolicySpec, eval_spec: EvalSpec, jobs, results, threads: int, 
     try:
         runner = _Runner(spec, eval_spec, batch, slots, render)
         runner.run(next_job, done, check)
-    except PolicyError as exc:  # a known fault: its message says what and where
+    except (PolicyError, EvalError) as exc:  # a known fault: its message says what and where
         results.put(("fault", list(runner.current) if runner else [], str(exc), None))
     except Exception:
         results.put(("error", list(runner.current) if runner else [], traceback.format_exc(), None))
@@ -297,6 +301,8 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
                 keys = sorted({*a, *b})
                 detail += [f"{k}.{x}: {a.get(x)!r} -> {b.get(x)!r}" for x in keys if a.get(x) != b.get(x)]
             hint = " (resume with the same --batch)" if old["policy"]["batch"] != manifest["policy"]["batch"] else ""
+            if (old.get("spec") or {}).get("render") != manifest["spec"].get("render"):
+                hint += " (its frames came from other render settings, e.g. WAMKIT_LIBERO_MESHES)"
             raise EvalError(f"{out} holds results of another evaluation ({'; '.join(detail)}){hint}; "
                             "use another --out, or delete the folder to start over")
         return
@@ -360,13 +366,12 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
     if not sim.perturbable and spec.cells != ("clean",):
         raise EvalError(f"the robustness suite perturbs scenes; simulator {spec.env!r} is not perturbable, "
                         f"it runs the clean suite only")
-    manifest = {"policy": policy_identity(policy), "spec": spec.key()}  # reads the checkpoint: errors come first
+    identity = policy_identity(policy)  # reads the checkpoint: its errors come first
     try:
-        frames = sim.render_identity()
+        spec = dataclasses.replace(spec, frames=sim.render_identity() or None)
     except ValueError as exc:
         raise EvalError(f"--env {spec.env}: {exc}") from None
-    if frames:  # absent for simulators whose frames depend on nothing else (older manifests stay valid)
-        manifest["spec"]["render"] = frames
+    manifest = {"policy": identity, "spec": spec.key()}
     batch = effective_batch(policy, spec, batch)
     manifest["policy"]["batch"] = batch  # it enters the arithmetic
     root = out.resolve()

@@ -303,6 +303,8 @@ class LiberoEnv(SimEnv):
         with _MjSim_render_lock:
             if w > ctx.con.offWidth or h > ctx.con.offHeight:
                 ctx.update_offscreen_size(max(w, ctx.con.offWidth), max(h, ctx.con.offHeight))
+                self._lod_context = None  # robosuite rebuilt the mjrContext: its meshes are the full ones again
+                self._simplify_meshes()
             mujoco.mjr_render(viewport=mujoco.MjrRect(0, 0, w, h), scn=self._scenes[src], con=ctx.con)
             img = ctx.read_pixels(w, h)
         return np.ascontiguousarray(img[::-1, ::-1])
@@ -405,7 +407,7 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
     episode starts from an official init state, which sets the whole MuJoCo state, so the episodes
     are the same (observations compared byte for byte by ``tests/test_libero.py``). ``meshes``:
     ``"simplified"`` (the default; ``$WAMKIT_LIBERO_MESHES`` overrides it) renders simplified
-    visual meshes, ~4× cheaper frames (:mod:`~wamkit.runtime.eval.libero_lod`); ``"full"`` renders
+    visual meshes, ~5× cheaper frames (:mod:`~wamkit.runtime.eval.libero_lod`); ``"full"`` renders
     LIBERO's own assets, for comparisons with published numbers. Physics is the same either way.
     """
     _check_suite(suite)

@@ -10,7 +10,8 @@ rendered group that collides with nothing) through a simplified copy:
    an indexed mesh whose texture seams stay seams;
 2. ``meshoptimizer``'s attribute-aware edge collapse (positions, texture coordinates and smooth
    normals in its error metric) removes faces until the surface moves by more than ``error``
-   (relative to the mesh's extent) — every kept vertex is an original vertex with its original
+   (relative to the mesh's extent), then goes on to ``max_faces`` faces while a second pass's error
+   (measured from the first pass's mesh) stays under ``max_error`` — every kept vertex is an original vertex with its original
    texture coordinate, so textures stay in place;
 3. normals are the welded surface's area-weighted vertex normals, except across a crease
    (> 60° from the simplified face's own normal), where the face normal is kept.
@@ -78,7 +79,8 @@ def render_identity(mode: str | None = None) -> dict[str, Any]:
     mode = mesh_mode(mode)
     if mode == "full":
         return {}
-    return {"meshes": mode, "lod": {"version": LOD_VERSION, **asdict(Simplification())}}
+    return {"meshes": mode, "lod": {"version": LOD_VERSION, **asdict(Simplification()),
+                                    "meshoptimizer": simplifier_version()}}
 
 
 @dataclass(frozen=True)
@@ -159,8 +161,8 @@ def _simplifier() -> Any:
         import meshoptimizer
     except ImportError:
         raise MeshLodUnavailable("simplified LIBERO meshes need the 'meshoptimizer' package (installed by "
-                                 "the project's set-up: `make setup`); or render the full meshes "
-                                 "(meshes='full')") from None
+                                 "the project's set-up: `make setup`); or render LIBERO's full meshes "
+                                 f"({MESHES_VAR}=full, or meshes='full')") from None
     return meshoptimizer
 
 
@@ -275,7 +277,19 @@ def simplified_mesh(model: Any, i: int, spec: Simplification = Simplification(),
 def mesh_cache(spec: Simplification = Simplification(), root: str | os.PathLike[str] | None = None) -> TensorCache:
     """The cache of simplified meshes made with ``spec`` (default ``$WAMKIT_CACHE/libero/meshes``)."""
     base = Path(root) if root is not None else cache_root() / "libero" / "meshes"
-    return TensorCache(base, producer=fingerprint("libero-mesh-lod", asdict(spec), version=LOD_VERSION))
+    return TensorCache(base, producer=fingerprint("libero-mesh-lod", {**asdict(spec), "meshoptimizer": simplifier_version()},
+                                                  version=LOD_VERSION))
+
+
+def simplifier_version() -> str | None:
+    """The installed ``meshoptimizer``'s version (None: not installed); part of the cache key and of
+    :func:`render_identity`, since another version may collapse other edges."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("meshoptimizer")
+    except PackageNotFoundError:
+        return None
 
 
 # --------------------------------------------------------------------------- the renderer's copy
@@ -290,8 +304,15 @@ def fits(model: Any, i: int, mesh: RenderMesh) -> bool:
     the upload)."""
     nv, nf, nn = mesh.positions.shape[0], mesh.nface, mesh.normals.shape[0]
     ok = nv <= model.mesh_vertnum[i] and nn <= model.mesh_normalnum[i] and nf <= model.mesh_facenum[i]
-    if mesh.texcoords is not None:
-        ok = ok and model.mesh_texcoordadr[i] >= 0 and nv <= model.mesh_texcoordnum[i]
+    # the indices MuJoCo follows stay inside what is written (a damaged cache entry must not make it read past)
+    ok = ok and mesh.faces.shape == (nf, 3) and mesh.face_normals.shape == (nf, 3) and mesh.positions.shape == (nv, 3)
+    ok = ok and (nf == 0 or (0 <= mesh.faces.min() and mesh.faces.max() < nv
+                             and 0 <= mesh.face_normals.min() and mesh.face_normals.max() < nn))
+    textured = int(model.mesh_texcoordadr[i]) >= 0
+    if textured != (mesh.texcoords is not None):  # a textured mesh needs its coordinates, an untextured none
+        return False
+    if textured:
+        ok = ok and mesh.texcoords.shape == (nv, 2) and nv <= model.mesh_texcoordnum[i]
     return bool(ok)
 
 

@@ -42,6 +42,9 @@ class EvalSpec:
     cells: tuple[str, ...] = ("clean",)
     videos: int = 1
     """Episodes recorded as MP4 per (cell, task): the first ``videos`` episodes."""
+    frames: dict[str, Any] | None = None
+    """What the simulator's frames depend on (``Simulator.render_identity()``: LIBERO's meshes), set
+    by the evaluation from the process that starts it; every worker's simulator must agree."""
 
     @property
     def indices(self) -> range:
@@ -52,7 +55,10 @@ class EvalSpec:
         """What each episode's result depends on (compared on resume). Tasks, cells and the
         episode count only select episodes — seeds depend on (seed, task, k) alone — so a
         results dir can be extended with more of them."""
-        return {"env": self.env, "seed": self.seed, "max_steps": self.max_steps}
+        key = {"env": self.env, "seed": self.seed, "max_steps": self.max_steps}
+        if self.frames:  # absent for simulators whose frames depend on nothing else (older manifests stay valid)
+            key["render"] = self.frames
+        return key
 
 
 def suite_cells(suite: str, axes: tuple[str, ...] = AXES, levels: tuple[int, ...] = LEVELS) -> tuple[str, ...]:
