@@ -432,6 +432,9 @@ def make_libero_env(suite: str, task_id: int, image_size: Sequence[int] = (256, 
     except FileNotFoundError as exc:  # a variant's object (LIBERO-PRO's custom_objects) the assets lack
         raise LiberoUnavailable(f"{suite}/{task_id}: the scene needs {exc.filename}, which the installed LIBERO "
                                 f"assets ({assets}) do not have") from None
+    except KeyError as exc:  # a scene (problem) or object name LIBERO's registries lack, e.g. LIBERO-Plus's
+        raise LiberoUnavailable(f"{suite}/{task_id}: {task.bddl_path.name} names {exc.args[0]!r}, a scene or object "
+                                f"the installed LIBERO does not define (one of another LIBERO distribution's)") from None
     if states is not None:
         dim = int(sim.get_sim_state().shape[0])
         if states.shape[1] != dim:
