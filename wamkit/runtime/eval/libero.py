@@ -64,6 +64,8 @@ import numpy as np
 
 from wamkit.core.observation import FrameClock
 from wamkit.core.simulators import SimEnv
+from wamkit.runtime.eval.libero_perturb import LiberoSceneEditor
+from wamkit.runtime.eval.perturb import Perturbation
 from wamkit.runtime.eval.libero_lod import MeshReport, apply_simplified_meshes, check_meshes, mesh_mode
 from wamkit.runtime.eval.libero_tasks import (  # noqa: F401  (re-exported: the LIBERO API in one place)
     ACTION_DIM,
@@ -237,6 +239,10 @@ class LiberoEnv(SimEnv):
         self.clock = FrameClock(self.lazy)
         self._scenes: dict[str, Any] = {}
         self.meshes = check_meshes(meshes)
+        self.perturbation = Perturbation()  # the harness sets a robustness cell (libero_perturb)
+        self._editor: Any = None
+        self._editor_model: Any = None
+        self._rng = np.random.default_rng(0)
         self.mesh_report: MeshReport | None = None
         self._lod_context: Any = None
         self._simplify_meshes()
@@ -264,6 +270,32 @@ class LiberoEnv(SimEnv):
         # EGL teardown would leave no context current for the renders that follow
         self._lod_context = weakref.ref(ctx)
         return True
+
+    def _forget_last_episode(self) -> None:
+        """What an init state does not set back to a fresh simulation's values — the solver's warm
+        start, controls and activations (MuJoCo's defaults) and the grippers' speed-limited command
+        (robosuite keeps it across soft resets) — so an episode does not depend on the episodes the
+        env ran before (a worker reuses its envs)."""
+        env = getattr(self.sim, "env", None)  # the robosuite env behind LIBERO's wrapper
+        if env is None:
+            return
+        import mujoco
+
+        mujoco.mj_resetData(env.sim.model._model, env.sim.data._data)
+        for robot in env.robots:
+            for gripper in (robot.gripper.values() if isinstance(robot.gripper, dict) else [robot.gripper]):
+                gripper.current_action = np.zeros(gripper.dof)
+
+    def _perturb_model(self, p: Perturbation) -> bool:
+        """The cell's model edits (camera, lighting, background) on the current simulation — a hard
+        reset built a new one, whose nominal values the editor takes; whether one was made."""
+        if p.axis == "none" and self._editor is None:
+            return False
+        if self._editor is None or self._editor.model is not self._editor_model:
+            self._editor = LiberoSceneEditor(self.sim.env, tuple(self.cameras))
+            self._editor_model = self._editor.model
+        self._editor.edit_model(p, self._rng)
+        return p.axis in ("camera", "lighting", "background")
 
     def _defer_camera_renders(self) -> None:
         """Replace each camera observable's sensor by one that records the scene (``mjv_updateScene``,
@@ -310,13 +342,24 @@ class LiberoEnv(SimEnv):
         return np.ascontiguousarray(img[::-1, ::-1])
 
     def _observation(self, raw: Mapping[str, Any]) -> dict[str, Any]:
+        noise = {}  # per camera, drawn whether or not the image is read (later draws do not depend on reads)
+        for src in self.cameras:
+            noise[src] = LiberoSceneEditor.noise(self.perturbation, (*self.image_size, 3), self._rng) \
+                if self.image_size is not None else None
         if not self.lazy:
-            return {**map_observation(raw, self.instruction, self.cameras),
-                    "observation.environment_state": self.environment_state()}
+            obs = {**map_observation(raw, self.instruction, self.cameras),
+                   "observation.environment_state": self.environment_state()}
+            for src, dst in self.cameras.items():
+                obs[f"observation.images.{dst}"] = LiberoSceneEditor.apply_noise(obs[f"observation.images.{dst}"], noise[src])
+            return obs
         ready = {"observation.state": libero_state(raw), "task": str(self.instruction),
                  "observation.environment_state": self.environment_state()}
-        loaders = {f"observation.images.{dst}": functools.partial(self._render, src) for src, dst in self.cameras.items()}
+        loaders = {f"observation.images.{dst}": functools.partial(self._noisy_render, src, noise[src])
+                   for src, dst in self.cameras.items()}
         return self.clock.observe(ready, loaders)
+
+    def _noisy_render(self, src: str, noise: np.ndarray | None) -> np.ndarray:
+        return LiberoSceneEditor.apply_noise(self._render(src), noise)
 
     def renders(self) -> int:
         return self.clock.renders
@@ -353,14 +396,23 @@ class LiberoEnv(SimEnv):
 
     def reset(self, seed: int, episode: int = 0) -> dict[str, Any]:
         self.clock.advance()
+        p = self.perturbation
+        self._rng = p.rng(seed)
         self.sim.seed(int(seed))
         raw = self.sim.reset()
-        if self._simplify_meshes() and not self.lazy and self.init_states is None:
+        fresh = self._simplify_meshes()
+        edited = self._perturb_model(p)
+        if (fresh or edited) and not self.lazy and self.init_states is None:
             raw = self.sim.env._get_observations(force_update=True)  # robosuite rendered them before
             self.clock.renders += len(self.cameras)
         if self.init_states is not None:
             i = int(episode) % len(self.init_states)
+            self._forget_last_episode()
             raw = self.sim.set_init_state(self.init_states[i])
+        if self._editor is not None and self._editor.edit_state(p, self._rng) and not self.settle_steps:
+            raw = self.sim.env._get_observations(force_update=True)
+            self.clock.renders += 0 if self.lazy else len(self.cameras)
+        self.instruction = LiberoSceneEditor.instruction(p, self.task.instruction)
         for _ in range(self.settle_steps):
             raw, _, _, _ = self.sim.step(NOOP_ACTION.copy())
         if not self.lazy:  # robosuite rendered every camera at each of these calls

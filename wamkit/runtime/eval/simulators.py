@@ -89,6 +89,7 @@ class Libero(Simulator):
     action_dim = 7
     max_steps = 280
     lockstep = False  # robosuite seeds numpy's global generator
+    perturbable = True  # the seven axes on LIBERO scenes: wamkit.runtime.eval.libero_perturb
     image_size = (256, 256)
 
     @classmethod
