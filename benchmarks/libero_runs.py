@@ -19,8 +19,8 @@ The same units as the Meta-World page (``benchmarks/results_runs.py``: train, ch
   Probes want quiet cores; a unit records its own steps/s.
 * **eval**: ``wamkit eval --env libero`` on the 10 LIBERO-Object tasks, ``--episodes`` each from
   held-out init states (``--first-episode``, default 10: the states after the recorded ones), the
-  suite's 280-step budget, 2 workers × 1 thread. LIBERO's perturbations come with the LIBERO-PRO /
-  LIBERO-Plus variants (not yet run here).
+  suite's 280-step budget, 2 workers × 1 thread; then the robustness suite's seven axes on LIBERO
+  scenes at levels 1 and 3 (``--robust-episodes`` a task and cell, default 1).
 * **peers**: ``scripts/train_peers.py`` on the same dataset; their open-loop check runs on the
   training set (there are no held-out LIBERO demonstrations).
 """
@@ -42,9 +42,11 @@ TASKS = [f"libero_object/{i}" for i in range(10)]
 
 
 class LiberoPipeline(rr.Pipeline):
-    def __init__(self, runs: Path, seeds: list[int], dataset: Path, episodes: int, first: int) -> None:
+    def __init__(self, runs: Path, seeds: list[int], dataset: Path, episodes: int, first: int,
+                 robust_episodes: int = 1) -> None:
         super().__init__(runs, seeds)
         self.dataset, self.episodes, self.first = dataset, episodes, first
+        self.robust_episodes = robust_episodes
         self.heldout = str(dataset)  # no held-out LIBERO demonstrations: the peers' check runs on the training set
         self.overlay = runs / "libero-data.yaml"
 
@@ -74,9 +76,14 @@ class LiberoPipeline(rr.Pipeline):
         return ["--repo-id", REPO_ID]
 
     def eval_commands(self, ckpt: Path, ev: Path) -> list[list[str]]:
-        return [[rr.WAMKIT, "eval", "--env", "libero", "--checkpoint", str(ckpt), "--tasks", *TASKS,
-                 "--episodes", str(self.episodes), "--first-episode", str(self.first), "--workers", "2",
-                 "--threads", "1", "--videos", "0", "--out", str(ev)]]
+        """Clean (``--episodes`` a task), then the robustness suite's seven axes at levels 1 and 3
+        (``--robust-episodes`` a task and cell; its clean episodes are the first clean ones)."""
+        base = [rr.WAMKIT, "eval", "--env", "libero", "--checkpoint", str(ckpt), "--tasks", *TASKS,
+                "--first-episode", str(self.first), "--workers", "2", "--threads", "1", "--videos", "0", "--out", str(ev)]
+        cmds = [[*base, "--episodes", str(self.episodes)]]
+        if self.robust_episodes:
+            cmds.append([*base, "--suite", "robustness", "--levels", "1", "3", "--episodes", str(self.robust_episodes)])
+        return cmds
 
     def expert(self) -> None:
         if not self.unit_done("expert"):
@@ -103,12 +110,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="units to run, in order")
     ap.add_argument("--episodes", type=int, default=5, help="evaluation episodes per task")
     ap.add_argument("--first-episode", type=int, default=10, help="first held-out init state")
+    ap.add_argument("--robust-episodes", type=int, default=1,
+                    help="robustness-suite episodes per task and cell (levels 1, 3; 0: clean only)")
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "results-libero", help="checkpoints and logs")
     ap.add_argument("--results", type=Path, default=RESULTS, help="per-unit results (committed)")
     a = ap.parse_args(argv)
     rr.RESULTS = a.results.resolve()
     a.runs.mkdir(parents=True, exist_ok=True)
-    pipe = LiberoPipeline(a.runs.resolve(), [0], a.dataset.expanduser().resolve(), a.episodes, a.first_episode)
+    pipe = LiberoPipeline(a.runs.resolve(), [0], a.dataset.expanduser().resolve(), a.episodes, a.first_episode,
+                          a.robust_episodes)
     for name in a.only:
         pipe.unit(name)
     return 0
