@@ -59,6 +59,8 @@ def ours(repeats: int, fns: dict) -> dict[str, float]:
             continue
         fns[preset] = run
         ops[preset] = aten_calls(run)
+        ctx = model.context(b["text"], b["proprio"])
+        gflop[preset] = (flop_count(run), flop_count(lambda: model.prefill(ref, ctx)))
         if preset == "fast-wam":
             inf = model.inference_layout()
             ctx = model.context(b["text"], b["proprio"])
@@ -97,6 +99,16 @@ def interleaved(fns: dict, rounds: int) -> dict[str, float]:
 
 ops: dict[str, int] = {}
 compile_s: dict[str, float] = {}
+gflop: dict[str, tuple[float, float]] = {}  # preset -> (replan, its prefill) GFLOP
+
+
+def flop_count(fn) -> float:
+    """GFLOP of one ``fn()`` (torch's FlopCounterMode: matmuls and attention, 2 per multiply-add)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with torch.no_grad(), FlopCounterMode(display=False) as fc:
+        fn()
+    return fc.get_total_flops() / 1e9
 
 
 def aten_calls(fn) -> int:
@@ -200,4 +212,8 @@ if __name__ == "__main__":
         print(f"{p} replan / lerobot fastwam replan: {rows[p] / rows['lerobot fastwam replan']:.2f}")
     for v in ("", " regions", " sampler"):
         print(f"mt-wam{v} / fast-wam{v}: {rows['mt-wam' + v] / rows['fast-wam' + v]:.3f}")
+    for k, (total, pre) in gflop.items():
+        print(f"{k} replan: {total:.3f} GFLOP (prefill {pre:.3f}, 10 action steps {total - pre:.3f})")
+    print(f"mt-wam / fast-wam in FLOPs: {gflop['mt-wam'][0] / gflop['fast-wam'][0]:.2f} "
+          f"(prefill {gflop['mt-wam'][1] / gflop['fast-wam'][1]:.2f})")
     print(f"KV-cache speed-up over recomputing the video each step: {rows['fast-wam uncached'] / rows['fast-wam']:.2f}x")
