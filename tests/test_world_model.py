@@ -318,6 +318,9 @@ def test_imagine_writes_the_models_sample_not_the_data(tiny_run, tmp_path):
     assert [r["mse"] for r in a] == [r["mse"] for r in b] and [r["mse"] for r in a] != [r["mse"] for r in c]
     summary = json.loads((tmp_path / "a" / "imagine.json").read_text())
     assert summary["clips"][0]["mse"] > 0 and summary["split"] == "train"
+    # the codec's floor reads the real future only: the same for every seed, below a 4-step model's sample
+    assert [r["codec_mse"] for r in a] == [r["codec_mse"] for r in c]
+    assert all(0 <= r["codec_mse"] < r["mse"] for r in a)
 
 
 def test_imagine_cli(tiny_run, tmp_path):

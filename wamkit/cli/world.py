@@ -101,7 +101,8 @@ def _imagine_run(args: argparse.Namespace) -> int:
         print(f"{r['clip']}: episode {r['episode']} frame {r['frame']}: mse {r['mse']:.4f} "
               f"(copy current frame {r['copy_current_mse']:.4f})")
     summary = json.loads((out / "imagine.json").read_text())
-    print(f"mean mse {summary['mean_mse']:.4f} vs copy {summary['mean_copy_current_mse']:.4f}; wrote {out}")
+    print(f"mean mse {summary['mean_mse']:.4f} vs copy {summary['mean_copy_current_mse']:.4f} "
+          f"(the codec's own reconstruction {summary['mean_codec_mse']:.4f}); wrote {out}")
     return EXIT_OK
 
 

@@ -7,7 +7,8 @@ the run's codec decodes them, and each clip is written as
 * ``clip-NNN.png``: two rows — predicted, real — each ``current frame | future frames``;
 * ``clip-NNN.mp4``: per future frame, ``current | predicted | real`` side by side;
 * ``imagine.json``: per clip the window, the pixel MSE of the prediction against the real
-  future frames and, for scale, of copying the current frame.
+  future frames and, for scale, of copying the current frame and of the codec's own
+  reconstruction of the real future (the floor of any prediction made in its latent space).
 
 The predicted frames are the model's sample: they change with ``seed`` and the checkpoint
 (a test checks both) and never read the real future.
@@ -101,6 +102,7 @@ def imagine(run: Path, out: Path, clips: int = 8, split: str = "heldout", mode: 
     future, _ = model.sample_video(ref, text, raw["proprio"], steps=steps, generator=gen, mode=mode)
     pred = enc.codec.decode(torch.cat([ref, future], dim=2))[:, :, 1:]         # [B, 3, n-1, H, W]
     real = video[:, :, 1:]
+    recon = enc.codec.decode(latents)[:, :, 1:]                                # the codec's floor
     out.mkdir(parents=True, exist_ok=True)
     fps = ds.fps / cfg.data.video_stride
     results = []
@@ -108,15 +110,18 @@ def imagine(run: Path, out: Path, clips: int = 8, split: str = "heldout", mode: 
         valid = ~raw["video_is_pad"][i, 1:]
         mse = float((pred[i] - real[i]).pow(2).mean(dim=(0, 2, 3))[valid].mean()) if valid.any() else float("nan")
         copy = float((video[i, :, :1] - real[i]).pow(2).mean(dim=(0, 2, 3))[valid].mean()) if valid.any() else float("nan")
+        floor = float((recon[i] - real[i]).pow(2).mean(dim=(0, 2, 3))[valid].mean()) if valid.any() else float("nan")
         now, p, r = _to_uint8(video[i, :, :1])[0], _to_uint8(pred[i]), _to_uint8(real[i])
         name = f"clip-{i:03d}"
         _write_png(out / f"{name}.png", [[now, *p], [now, *r]], scale)
         _write_mp4(out / f"{name}.mp4", now, p, r, scale, fps)
         results.append({"clip": name, "episode": int(raw["episode_index"][i]), "frame": int(raw["frame_index"][i]),
-                        "task": raw["task"][i], "mse": mse, "copy_current_mse": copy})
+                        "task": raw["task"][i], "mse": mse, "copy_current_mse": copy,
+                        "codec_mse": floor})
     summary = {"run": str(run), "checkpoint": str(ckpt), "split": split, "mode": mode, "seed": seed, "steps": steps,
                "mean_mse": float(np.nanmean([r["mse"] for r in results])),
                "mean_copy_current_mse": float(np.nanmean([r["copy_current_mse"] for r in results])),
+               "mean_codec_mse": float(np.nanmean([r["codec_mse"] for r in results])),
                "clips": results}
     (out / "imagine.json").write_text(json.dumps(summary, indent=1))
     return results
