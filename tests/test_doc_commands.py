@@ -183,6 +183,14 @@ def _check_other(cmd: str) -> None:
     paths = [a for a in argv if re.match(r"(scripts|benchmarks|plugins|tests)/", a)]
     for a in paths:
         assert (ROOT / a).exists(), f"{a} does not exist"
+    if argv[0].endswith("python") and "-c" in argv[:-1]:  # `python -c CODE`: the snippet runs here
+        import subprocess
+        import sys
+
+        r = subprocess.run([sys.executable, "-c", argv[argv.index("-c") + 1]], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0 and r.stdout.strip(), f"`{cmd}`: exit {r.returncode}\n{r.stderr[-2000:]}"
+        return
     if "-m" in argv[:-1]:  # `python -m module`: the module must be importable here
         import importlib.util
 

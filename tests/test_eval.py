@@ -674,8 +674,10 @@ def test_libero_env_without_the_package_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "--env libero" in r.stderr and "not installed" in r.stderr, r.stderr
     from wamkit.core.registry import simulator
 
-    with pytest.raises(ValueError, match=r"'libero_goal', 'spatial/1': give <suite>/<task id>"):
-        simulator("libero").check_tasks(["libero_goal/3", "libero_goal", "spatial/1"])  # needs no package
+    with pytest.raises(ValueError, match=r"'libero_goal', '3': give <suite>/<task id>"):
+        simulator("libero").check_tasks(["libero_goal/3", "libero_goal", "3"])  # needs no package
+    with pytest.raises(ValueError, match=r"unknown LIBERO suite 'spatial' \(did you mean 'libero_spatial'\?\)"):
+        simulator("libero").check_tasks(["spatial/1"])
     with pytest.raises(ValueError, match="axis 'fog'"):  # unknown cells are refused before anything runs
         evaluate(PolicySpec("expert"), EvalSpec(env="metaworld", tasks=("push-v3",), episodes=1,
                                                 cells=("clean", "fog-1")), tmp_path / "x", log=lambda m: None)

@@ -523,6 +523,44 @@ def test_wamkit_eval_runs_real_libero_episodes_with_the_scripted_expert(tmp_path
                         "--videos", "0", "--out", str(out)], capture_output=True, text=True,
                        env={**env, "WAMKIT_LIBERO_MESHES": "full"}, timeout=600)
     assert r.returncode == 2 and "spec.render:" in r.stderr, r.stderr[-2000:]  # ...and other frames refused
+    assert "simplified meshes" in r.stderr and "-> the simulator's own assets" in r.stderr, r.stderr[-2000:]
+
+
+def test_libero_task_mistakes_are_one_line_and_write_nothing(tmp_path):
+    """A misspelt suite is named as one (with the nearest name), a task the scripted expert does not
+    cover is refused before a results folder exists, and `data libero --tasks` takes `wamkit eval`'s
+    `suite/id` form too, one suite a dataset."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("libero.libero")
+    exe = str(Path(sys.executable).with_name("wamkit"))
+
+    def cli(*args):
+        return subprocess.run([exe, *args], capture_output=True, text=True, timeout=300)
+
+    r = cli("eval", "--env", "libero", "--checkpoint", "expert", "--tasks", "libero_objekt/0", "--out", str(tmp_path / "a"))
+    assert r.returncode == 2 and "unknown LIBERO suite 'libero_objekt' (did you mean 'libero_object'?)" in r.stderr, r.stderr
+    r = cli("eval", "--env", "libero", "--checkpoint", "expert", "--tasks", "libero_spatial/0", "--workers", "1",
+            "--out", str(tmp_path / "b"))
+    assert r.returncode == 2 and "no scripted LIBERO expert for suite 'libero_spatial'" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "b").exists()
+    r = cli("data", "libero", "--out", str(tmp_path / "c"), "--tasks", "libero_objekt/0")
+    assert r.returncode == 2 and "unknown LIBERO suite 'libero_objekt'" in r.stderr and not (tmp_path / "c").exists()
+    r = cli("data", "libero", "--out", str(tmp_path / "c"), "--tasks", "libero_object/12")
+    assert r.returncode == 2 and "--tasks 12: libero_object has tasks 0..9" in r.stderr, r.stderr
+
+    from wamkit.cli.data import libero_task_ids
+
+    assert libero_task_ids(None, None) == ("libero_object", None)
+    assert libero_task_ids(None, ["libero_object_swap/2", "3"]) == ("libero_object_swap", [2, 3])
+    assert libero_task_ids("libero_object", ["1", "libero_object/4"]) == ("libero_object", [1, 4])
+    with pytest.raises(ValueError, match="one dataset records one suite"):
+        libero_task_ids(None, ["libero_object/0", "libero_goal/1"])
+    with pytest.raises(ValueError, match="one dataset records one suite"):
+        libero_task_ids("libero_goal", ["libero_object/1"])
+    with pytest.raises(ValueError, match="give task ids, as 3 or libero_object/3"):
+        libero_task_ids(None, ["x"])
 
 
 SHORT = {"libero": ["--tasks", "0", "--episodes", "1", "--image-size", "64", "64"],

@@ -295,9 +295,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
                    help="parallel worker processes, each with the policy loaded once (0: in this process)")
     p.add_argument("--threads", type=count(1), help="torch threads per worker (default: CPU cores / workers); "
                                                  "keep workers x threads <= cores, oversubscribed CPUs thrash")
-    p.add_argument("--batch", type=count(1), default=8,
+    p.add_argument("--batch", type=count(1), default=None,
                    help="wamkit checkpoints: episodes each worker runs in lockstep, re-planned in one batched "
-                        "call (default: 8; 1: one episode at a time)")
+                        "call (default: 8 where the simulator allows lockstep; 1: one episode at a time)")
     p.add_argument("--max-steps", type=count(1), default=None,
                    help="step limit per episode (default: the simulator's for each task; 200 on metaworld, 300 on "
                         "pusht, the suite's on libero: 280 / 280 / 300 / 520 / 400)")
@@ -330,6 +330,10 @@ def _eval_run(args: argparse.Namespace) -> int:
     sim = simulator(args.env)
     if args.tasks is None:
         args.tasks = list(sim.default_tasks)
+    if args.batch is not None and args.batch > 1 and not sim.lockstep:
+        print(f"wamkit eval: --batch {args.batch}: {args.env} runs one episode at a time in each worker (no "
+              f"lockstep); --workers runs episodes side by side", file=sys.stderr)
+    args.batch = 8 if args.batch is None else args.batch
     if args.max_steps is None and all(sim.task_max_steps(t) == sim.max_steps for t in args.tasks):
         args.max_steps = sim.max_steps  # one budget for all (recorded as a number); else each task's own
     try:

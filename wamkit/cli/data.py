@@ -51,9 +51,9 @@ def _data_args(p: argparse.ArgumentParser) -> None:
                     "write the successful episodes as a LeRobot v3.0 dataset in lerobot's LIBERO layout "
                     "(observation.images.image / image2, 8-d state, 7-d action, 20 fps).")
     libero.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder to create")
-    libero.add_argument("--suite", default="libero_object", help="LIBERO suite (default: libero_object)")
-    libero.add_argument("--tasks", type=int, nargs="+", default=None, metavar="ID",
-                        help="task ids of the suite (default: all)")
+    libero.add_argument("--suite", default=None, help="LIBERO suite (default: libero_object, or the suite --tasks names)")
+    libero.add_argument("--tasks", nargs="+", default=None, metavar="ID",
+                        help="task ids of the suite, as 3 or, like `wamkit eval --tasks`, libero_object/3 (default: all)")
     libero.add_argument("--episodes", type=int, default=5, help="rollouts per task, init states 0.. (default: 5)")
     libero.add_argument("--image-size", type=int, nargs=2, default=[128, 128], metavar=("H", "W"),
                         help="rendered height and width of both cameras (default: 128 128)")
@@ -187,15 +187,33 @@ def _libero_run(args: argparse.Namespace) -> int:
         print(f"    {task} init state {k}: {'success' if ok else 'fail'} in {frames} steps", file=sys.stderr, flush=True)
 
     try:
-        out = build_libero_dataset(args.out, suite=args.suite, tasks=args.tasks, episodes=args.episodes,
+        suite, tasks = libero_task_ids(args.suite, args.tasks)
+        out = build_libero_dataset(args.out, suite=suite, tasks=tasks, episodes=args.episodes,
                                    image_size=tuple(args.image_size), overwrite=args.force, on_episode=progress)
     except (FileExistsError, RuntimeError, ValueError, LiberoError) as exc:
         print(f"wamkit data libero: {exc}", file=sys.stderr)
         return EXIT_USAGE
     rec = read_marker(out) or {}
-    print(f"{out}\n    {rec.get('repo_id')}: {rec.get('episodes')} of {rec.get('attempts')} rollouts succeeded, "
+    print(f"wrote {out}: {rec.get('repo_id')}, {rec.get('episodes')} of {rec.get('attempts')} rollouts succeeded, "
           f"{rec.get('frames')} frames, {rec.get('fps')} fps, {rec.get('build_seconds')} s")
     return EXIT_OK
+
+
+def libero_task_ids(suite: str | None, tasks: list[str] | None) -> tuple[str, list[int] | None]:
+    """``(suite, task ids)`` from ``--suite`` and ``--tasks`` given as ``3`` or ``libero_object/3``; a
+    ``--tasks`` suite must be one, and ``--suite``'s when both are given."""
+    named = {t.partition("/")[0] for t in tasks or [] if "/" in t}
+    if len(named) > 1 or (named and suite is not None and named != {suite}):
+        raise ValueError(f"--tasks {' '.join(tasks or [])}: one dataset records one suite "
+                         f"({', '.join(sorted(named | ({suite} if suite else set())))} given)")
+    suite = suite or (named.pop() if named else "libero_object")
+    if tasks is None:
+        return suite, None
+    ids = [t.rpartition("/")[2] for t in tasks]
+    bad = [t for t, i in zip(tasks, ids) if not i.isdigit()]
+    if bad:
+        raise ValueError(f"--tasks {' '.join(bad)}: give task ids, as 3 or {suite}/3")
+    return suite, [int(i) for i in ids]
 
 
 def _libero_lerobot_run(args: argparse.Namespace) -> int:

@@ -189,11 +189,13 @@ def _quiet_encoders() -> Iterator[None]:
         os.environ["SVT_LOG"] = "1"
     bars = datasets.utils.logging.is_progress_bar_enabled()
     datasets.utils.logging.disable_progress_bar()
-    try:  # libav's muxer notes ("Starting second pass: moving the moov atom")
+    try:  # libav's muxer notes ("Starting second pass: moving the moov atom"): PyAV's level, and
+        # libav's own for when lerobot hands logging back to FFmpeg's printing callback
         import av.logging as av_log
 
         av_level = av_log.get_level()
         av_log.set_level(av_log.ERROR)
+        av_log.set_libav_level(av_log.ERROR)
     except (ImportError, AttributeError):
         av_log = None
     try:
@@ -201,6 +203,7 @@ def _quiet_encoders() -> Iterator[None]:
     finally:
         if av_log is not None:
             av_log.set_level(av_level)
+            av_log.set_libav_level(av_log.INFO)  # FFmpeg's default
         if set_svt:
             os.environ.pop("SVT_LOG", None)
         if bars:

@@ -73,12 +73,18 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
     frames)`` after each rollout. An existing ``out`` is refused unless ``overwrite`` and it is an
     earlier LIBERO build (its marker) or empty."""
     from wamkit.runtime.eval.libero import list_tasks, make_libero_env, suite_budget
-    from wamkit.runtime.eval.libero_expert import EXPERT_SUITES, PickPlaceExpert, covers
+    from wamkit.runtime.eval.libero_expert import PickPlaceExpert, covers, expert_coverage
     from wamkit.runtime.eval.libero_lod import render_identity
+    from wamkit.runtime.eval.libero_tasks import _check_suite
 
+    _check_suite(suite)  # an unknown suite is named as one (LiberoError)
     if not covers(suite):
-        raise ValueError(f"libero dataset: no scripted expert for suite {suite!r} (it covers {', '.join(EXPERT_SUITES)})")
-    ids = list(range(len(list_tasks(suite)))) if tasks is None else [int(t) for t in tasks]
+        raise ValueError(f"no scripted LIBERO expert for suite {suite!r}: it covers {expert_coverage()}")
+    n = len(list_tasks(suite))
+    ids = list(range(n)) if tasks is None else [int(t) for t in tasks]
+    out_of_range = [i for i in ids if not 0 <= i < n]
+    if out_of_range:
+        raise ValueError(f"--tasks {' '.join(map(str, out_of_range))}: {suite} has tasks 0..{n - 1}")
     frames_from = render_identity()  # which meshes the frames were rendered from (nothing: LIBERO's own)
     limit = int(max_steps or suite_budget(suite))
     t0 = time.perf_counter()

@@ -279,6 +279,15 @@ def _episode_done(path: Path, log: Callable[[str], None]) -> bool:
     return False
 
 
+def _shown(field: str, value: Any) -> str:
+    """A manifest value in a refusal; ``render`` in words (absent: the simulator's own assets)."""
+    if field != "render":
+        return repr(value)
+    if not value:
+        return "the simulator's own assets (no render settings)"
+    return f"{value.get('meshes', '?')} meshes {value!r}" if isinstance(value, dict) else repr(value)
+
+
 def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
     """Refuse a results dir made by another policy or spec; write the manifest otherwise."""
     path = out / "eval.json"
@@ -299,7 +308,7 @@ def check_results_dir(out: Path, manifest: dict[str, Any]) -> None:
             for k in diffs:
                 a, b = old.get(k) or {}, manifest[k]
                 keys = sorted({*a, *b})
-                detail += [f"{k}.{x}: {a.get(x)!r} -> {b.get(x)!r}" for x in keys if a.get(x) != b.get(x)]
+                detail += [f"{k}.{x}: {_shown(x, a.get(x))} -> {_shown(x, b.get(x))}" for x in keys if a.get(x) != b.get(x)]
             hint = " (resume with the same --batch)" if old["policy"]["batch"] != manifest["policy"]["batch"] else ""
             if (old.get("spec") or {}).get("render") != manifest["spec"].get("render"):
                 hint += " (its frames came from other render settings, e.g. WAMKIT_LIBERO_MESHES)"
@@ -361,6 +370,9 @@ def evaluate(policy: PolicySpec, spec: EvalSpec, out: Path, workers: int = 0, th
         raise EvalError(f"--env {spec.env}: {exc}") from None
     try:
         sim.check_tasks(spec.tasks)
+        if policy.kind == "expert":  # the scripted expert covers every task, or nothing is written
+            for task in spec.tasks:
+                sim.expert(task)
     except ValueError as exc:
         raise EvalError(f"--tasks: {exc}") from None
     if not sim.perturbable and spec.cells != ("clean",):

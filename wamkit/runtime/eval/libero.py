@@ -126,6 +126,20 @@ def find_assets(assets_dir: str | os.PathLike[str] | None = None) -> Path:
         f"(or set WAMKIT_LIBERO_ASSETS).")
 
 
+def _robosuite_defaults() -> None:
+    """robosuite's own macro defaults, without its three-line "No private macro file found!" warning
+    on every import: an empty ``robosuite.macros_private`` stands in where the user has none (robosuite
+    reads that module only to override :mod:`robosuite.macros`)."""
+    import sys
+    import types
+
+    spec = importlib.util.find_spec("robosuite")
+    where = spec.submodule_search_locations if spec is not None else None
+    if "robosuite" in sys.modules or not where or any((Path(d) / "macros_private.py").is_file() for d in where):
+        return
+    sys.modules.setdefault("robosuite.macros_private", types.ModuleType("robosuite.macros_private"))
+
+
 def _import_libero() -> Any:
     missing = [m for m in ("libero", "robosuite", "bddl") if importlib.util.find_spec(m) is None]
     if missing or _package_root() is None:
@@ -133,6 +147,7 @@ def _import_libero() -> Any:
                                 f"{', '.join(missing) or 'libero.libero'}). Install it with "
                                 f"{INSTALL_HINT}; it also needs LIBERO's scene assets (see "
                                 f"find_assets).")
+    _robosuite_defaults()
     import libero.libero as ll
 
     return ll

@@ -27,6 +27,12 @@ def covers(suite: str) -> bool:
     """Whether the expert handles ``suite``: one of :data:`EXPERT_SUITES` or a variant of one."""
     return any(suite == s or suite.startswith(s + "_") for s in EXPERT_SUITES)
 
+
+def expert_coverage() -> str:
+    """What the expert covers, in words (for refusals)."""
+    whose = "its" if len(EXPERT_SUITES) == 1 else "their"
+    return f"{', '.join(EXPERT_SUITES)} and {whose} variant suites (e.g. {EXPERT_SUITES[0]}_swap)"
+
 STEP, TURN = 0.05, 0.5
 """Metres / radians per unit of a position / rotation action (robosuite's OSC_POSE ``output_max``)."""
 OPEN = 0.075

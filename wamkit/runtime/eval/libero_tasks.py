@@ -6,6 +6,7 @@ problem files, suites and tasks in the official order, and the init states. The 
 from __future__ import annotations
 
 import ast
+import difflib
 import importlib.util
 import os
 import re
@@ -18,6 +19,8 @@ import numpy as np
 SUITES: tuple[str, ...] = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 """The five LIBERO suites (LIBERO-100 = ``libero_10`` + ``libero_90``). A package may ship more — LIBERO-PRO's
 variants (``libero_object_swap``, ``libero_goal_lan``, ``libero_spatial_with_mug``...): :func:`list_suites`."""
+LIST_SUITES = "`python -c \"from wamkit.runtime.eval.libero import list_suites; print(*list_suites())\"`"
+"""The command that lists every suite of the installed package (refusals name it)."""
 
 MAX_STEPS: dict[str, int] = {
     "libero_spatial": 280,
@@ -274,8 +277,10 @@ def _check_suite(suite: str, root: str | os.PathLike[str] | None = None) -> None
         known = list(SUITES)
     if suite not in known:
         extra = f" and {len(known) - len(SUITES)} variant suites of the installed package" if len(known) > len(SUITES) else ""
-        raise LiberoError(f"unknown LIBERO suite {suite!r}; expected one of {', '.join(SUITES)}{extra} "
-                          f"(`python -c \"from wamkit.runtime.eval.libero import list_suites; print(*list_suites())\"`)")
+        near = difflib.get_close_matches(suite, known, n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise LiberoError(f"unknown LIBERO suite {suite!r}{hint}; expected one of {', '.join(SUITES)}{extra} "
+                          f"(all of them: {LIST_SUITES})")
 
 
 def suite_budget(suite: str) -> int:
