@@ -53,6 +53,29 @@ def test_zero_head_losses_equal_their_baselines(predict):
         torch.testing.assert_close(want, ((x0_hat - fut) ** 2 / s**2).mean(), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("predict", ["velocity", "x0", "residual"])
+def test_an_x0_space_loss_is_the_clean_sample_error_of_every_head(predict):
+    """``loss_space: x0`` measures |x̂0 − x0|² whatever the head predicts: for a zero head that is the
+    error of its implied clean sample (x_σ, 0 or the reference), computed here by hand, with no
+    1/σ² weight on small σ."""
+    model = _zero_head_model(predict, "fast-wam", "model.targets.video.time_weighting=false",
+                             "model.targets.video.loss_space=x0")
+    batch = tiny_batch(model, batch_size=3)
+    from wamkit.core.flow import SampleNoise
+
+    _, outs = model.losses(batch, SampleNoise([1, 2, 3]))
+    g = model.asm.geometry
+    ref, fut = batch["latents"][:, :, :g.ref_frames], batch["latents"][:, :, g.ref_frames:]
+    noise = SampleNoise([1, 2, 3])
+    sig = model.video_flow.sample_sigma(3, noise)
+    model.action_flow.sample_sigma(3, noise)
+    x = model.video_flow.add_noise(fut, noise.randn(tuple(fut.shape[1:])), sig)
+    x0_hat = {"velocity": x, "x0": torch.zeros_like(fut), "residual": ref[:, :, -1:].expand_as(fut)}[predict]
+    torch.testing.assert_close(outs["video"].loss, ((x0_hat - fut) ** 2).mean(), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match="loss_space.*velocity.*x0"):
+        resolve("fast-wam", sets=["model.targets.video.loss_space=pixels"])
+
+
 @pytest.mark.parametrize("preset", ["fast-wam", "fast-wam-joint", "fast-wam-idm"])
 def test_action_x0_head_is_converted_in_every_sampler(preset):
     """A zero action head under predict x0 means x̂0 = 0: cached, joint and two-stage sampling

@@ -39,6 +39,10 @@ class _FlowTarget(FlowTarget):
     key: str = ""
 
     def _finish(self, per_sample: torch.Tensor, sigma: torch.Tensor) -> TargetOutput:
+        """``per_sample`` ``[B]`` velocity MSE → the weighted loss (``loss_space``, ``time_weighting``)."""
+        if self.config.loss_space == "x0":  # |x̂0 − x0| = max(σ, σ_min)·|v̂ − v| (x0 / residual), σ·|v̂ − v| (velocity)
+            floor = 0.0 if self.parameterisation == "velocity" else self.config.sigma_min
+            per_sample = per_sample * sigma.to(per_sample.device).clamp_min(floor).pow(2)
         raw = per_sample.mean()
         if self.config.time_weighting:
             per_sample = per_sample * self.flow.weight(sigma).to(per_sample.device)

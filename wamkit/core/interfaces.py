@@ -392,6 +392,11 @@ class FlowConfig(TargetConfig):
         "σ_min of the x0 → velocity conversion v̂ = (x_σ − x̂0) / max(σ, σ_min) (unused for predict: velocity)."))
     shift: float = Field(default=5.0, gt=0, description="Time shift s of σ = s·u / (1 + (s−1)·u).")
     time_weighting: bool = Field(default=True, description="Multiply each sample's loss by the bell-shaped weight w(t).")
+    loss_space: Literal["velocity", "x0"] = Field(default="velocity", description=(
+        "The error the loss measures: `velocity` |v̂ − v|², or `x0` the clean-sample error |x̂0 − x0|² = "
+        "max(σ, σ_min)²·|v̂ − v|² (σ² for a velocity head), which counts every σ alike in x0 space where "
+        "`velocity` weights an x0 / residual head's error by 1/max(σ, σ_min)² (up to 400× at σ_min = 0.05). "
+        "Training only: the head, the sampler and inference are the same."))
 
 
 class FlowTarget(PredictionTarget):
