@@ -202,8 +202,8 @@ class Pipeline:
         if key not in self.probes:
             pdir = self.runs / "probe" / name
             shutil.rmtree(pdir, ignore_errors=True)
-            run(self.train_peers + ["--policy", policy, "--output-dir", str(pdir), "--steps", "50", "--save-freq", "0",
-                                    "--log-freq", "10", "--threads", "0", "--quiet", "--", *extra],
+            run(self.train_peers + ["--policy", policy, *self.peer_data(), "--output-dir", str(pdir), "--steps", "50",
+                                    "--save-freq", "0", "--log-freq", "10", "--threads", "0", "--quiet", "--", *extra],
                 self.logs / f"probe-{name}.log")
             curve = json.loads((pdir / "peer_summary.json").read_text())["loss_curve"][1:]
             self.probes[key] = sum(e["updt_s"] + e.get("data_s", 0.0) for e in curve) / len(curve)
