@@ -3,6 +3,8 @@ LIBERO episodes that do not depend on the episodes an env ran before."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -32,6 +34,16 @@ def L():
     return libero
 
 
+@contextlib.contextmanager
+def _scene(L, lazy: bool = True):
+    """LIBERO-Object task 0 at 64 × 64, closed afterwards."""
+    env = L.make_libero_env("libero_object", 0, (64, 64), lazy=lazy)
+    try:
+        yield env
+    finally:
+        env.close()
+
+
 def _episode(env, cell: str, seed: int, k: int, actions) -> list[dict]:
     env.perturbation = Perturbation.parse(cell)
     read = lambda o: {key: np.array(v) if key != "task" else v for key, v in o.items()}  # noqa: E731 (before the next step)
@@ -51,13 +63,9 @@ def test_every_axis_perturbs_a_libero_scene_deterministically_and_is_undone(L):
     give the same episode; a clean episode after all of them equals one from a fresh env."""
     rng = np.random.default_rng(0)
     actions = [np.r_[rng.uniform(-1, 1, 6), 1.0].astype(np.float32) for _ in range(3)]  # the gripper closes
-    fresh = L.make_libero_env("libero_object", 0, (64, 64), lazy=True)
-    try:
+    with _scene(L) as fresh:
         clean = _episode(fresh, "clean", 5, 10, actions)
-    finally:
-        fresh.close()
-    env = L.make_libero_env("libero_object", 0, (64, 64), lazy=True)
-    try:
+    with _scene(L) as env:
         changes = {}
         for axis in AXES:
             ep = _episode(env, f"{axis}-2", 5, 10, actions)
@@ -72,22 +80,14 @@ def test_every_axis_perturbs_a_libero_scene_deterministically_and_is_undone(L):
         assert {"observation.state"} <= changes["robot_init"] and "observation.environment_state" not in changes["robot_init"]
         assert {"observation.environment_state"} <= changes["layout"] and "observation.state" not in changes["layout"]
         assert _same(_episode(env, "clean", 5, 10, actions), clean)  # every edit undone, no state carried over
-    finally:
-        env.close()
 
 
 def test_lazy_frames_equal_eager_ones_under_pixel_noise(L):
     """Noise is drawn per observation whether or not an image is read, so reading a frame later (lazy)
     or at every step (eager) gives the same noisy pixels."""
     actions = [np.zeros(7, np.float32)] * 4
-    eager = L.make_libero_env("libero_object", 0, (64, 64), lazy=False)
-    try:
+    with _scene(L, lazy=False) as eager:
         want = _episode(eager, "noise-3", 2, 11, actions)
-    finally:
-        eager.close()
-    lazy = L.make_libero_env("libero_object", 0, (64, 64), lazy=True)
-    try:
+    with _scene(L) as lazy:
         got = _episode(lazy, "noise-3", 2, 11, actions)
-    finally:
-        lazy.close()
     assert _same(want, got)

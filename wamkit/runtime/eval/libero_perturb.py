@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from wamkit.runtime.eval.perturb import Perturbation, SceneEditor, _quat_mul, _unit
+from wamkit.runtime.eval.perturb import Perturbation, SceneEditor, _unit, edit_model, model_nominal, restore_model
 
 CAMERA_SHIFT = {"agentview": 0.04, "robot0_eye_in_hand": 0.01}  # metres a level
 _PICK_PLACE = re.compile(r"^pick up the (?P<x>.+?) and place it (?P<prep>in|on|into|onto) the (?P<y>.+)$")
@@ -63,47 +63,20 @@ class LiberoSceneEditor:
                                and m.body_rootid[m.geom_bodyid[g]] == 0 and not name(m.geom_bodyid[g]).startswith(robot)})
         self.free_qpos = [int(m.jnt_qposadr[j]) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
         self.arm_qpos = [int(i) for i in robosuite_env.robots[0]._ref_joint_pos_indexes]
-        self.nominal = {"cam_pos": m.cam_pos.copy(), "cam_quat": m.cam_quat.copy(),
-                        "light_diffuse": m.light_diffuse.copy(), "light_dir": m.light_dir.copy(),
-                        "head_diffuse": m.vis.headlight.diffuse.copy(), "head_ambient": m.vis.headlight.ambient.copy(),
-                        "mat_rgba": m.mat_rgba.copy()}
+        self.nominal = model_nominal(m)
 
     @property
     def model(self) -> Any:
         return self.env.sim.model._model
 
     def restore(self) -> None:
-        m, n = self.model, self.nominal
-        m.cam_pos[:], m.cam_quat[:] = n["cam_pos"], n["cam_quat"]
-        m.light_diffuse[:], m.light_dir[:] = n["light_diffuse"], n["light_dir"]
-        m.vis.headlight.diffuse[:], m.vis.headlight.ambient[:] = n["head_diffuse"], n["head_ambient"]
-        m.mat_rgba[:] = n["mat_rgba"]
+        restore_model(self.model, self.nominal)
 
     def edit_model(self, p: Perturbation, rng: np.random.Generator) -> None:
         """Camera, lighting and background: model edits, in place until the next :meth:`restore`."""
         self.restore()
-        m, lv = self.model, p.level
-        if p.axis == "camera":
-            for cam, cid in zip(self.cameras, self.cam_ids):
-                if cid < 0:
-                    continue
-                m.cam_pos[cid] = self.nominal["cam_pos"][cid] + CAMERA_SHIFT.get(cam, 0.02) * lv * _unit(rng, 3)
-                half = np.deg2rad(4.0 * lv) / 2
-                m.cam_quat[cid] = _quat_mul(self.nominal["cam_quat"][cid],
-                                            np.concatenate([[np.cos(half)], np.sin(half) * _unit(rng, 3)]))
-        elif p.axis == "lighting":
-            tint = 1.0 - 0.15 * lv * rng.uniform(0, 1, size=3)
-            scale = 1.0 - 0.25 * lv
-            m.light_diffuse[:] = self.nominal["light_diffuse"] * scale * tint
-            m.vis.headlight.diffuse[:] = self.nominal["head_diffuse"] * scale * tint
-            m.vis.headlight.ambient[:] = self.nominal["head_ambient"] * scale
-            for i in range(m.nlight):
-                d = self.nominal["light_dir"][i] + 0.3 * lv * _unit(rng, 3)
-                m.light_dir[i] = d / max(np.linalg.norm(d), 1e-9)
-        elif p.axis == "background":
-            for i in self.mat_ids:
-                a = 0.3 * lv
-                m.mat_rgba[i, :3] = (1 - a) * self.nominal["mat_rgba"][i, :3] + a * rng.uniform(0.2, 1.0, size=3)
+        cams = [(cid, CAMERA_SHIFT.get(cam, 0.02)) for cam, cid in zip(self.cameras, self.cam_ids) if cid >= 0]
+        edit_model(self.model, self.nominal, p, rng, cams, self.mat_ids)
 
     def edit_state(self, p: Perturbation, rng: np.random.Generator) -> bool:
         """Robot init and layout: the state after the init state is set; whether it changed."""

@@ -24,7 +24,7 @@ axis           what changes (per level l)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -102,6 +102,51 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
+def model_nominal(m: Any) -> dict[str, np.ndarray]:
+    """The MjModel values :func:`edit_model` changes: cameras, lights, headlight, material colours."""
+    return {"cam_pos": m.cam_pos.copy(), "cam_quat": m.cam_quat.copy(),
+            "light_diffuse": m.light_diffuse.copy(), "light_dir": m.light_dir.copy(),
+            "head_diffuse": m.vis.headlight.diffuse.copy(), "head_ambient": m.vis.headlight.ambient.copy(),
+            "mat_rgba": m.mat_rgba.copy()}
+
+
+def restore_model(m: Any, n: dict[str, np.ndarray]) -> None:
+    """Put back the values :func:`model_nominal` took."""
+    m.cam_pos[:], m.cam_quat[:] = n["cam_pos"], n["cam_quat"]
+    m.light_diffuse[:], m.light_dir[:] = n["light_diffuse"], n["light_dir"]
+    m.vis.headlight.diffuse[:], m.vis.headlight.ambient[:] = n["head_diffuse"], n["head_ambient"]
+    m.mat_rgba[:] = n["mat_rgba"]
+
+
+def edit_model(m: Any, n: dict[str, np.ndarray], p: Perturbation, rng: np.random.Generator,
+               cameras: Sequence[tuple[int, float]], mat_ids: Sequence[int]) -> None:
+    """The camera, lighting and background axes as edits of MjModel ``m`` from its nominal values
+    ``n`` (other axes: nothing). ``cameras``: ``(camera id, metres of shift a level)``; ``mat_ids``:
+    the materials the background axis recolours. Shared by every MuJoCo simulator, so one level
+    means the same edit (and the same draws) on Meta-World and LIBERO."""
+    lv = p.level
+    if p.axis == "camera":
+        for cid, metres in cameras:
+            m.cam_pos[cid] = n["cam_pos"][cid] + metres * lv * _unit(rng, 3)
+            half = np.deg2rad(4.0 * lv) / 2
+            q = np.concatenate([[np.cos(half)], np.sin(half) * _unit(rng, 3)])
+            m.cam_quat[cid] = _quat_mul(n["cam_quat"][cid], q)
+    elif p.axis == "lighting":
+        tint = 1.0 - 0.15 * lv * rng.uniform(0, 1, size=3)
+        scale = 1.0 - 0.25 * lv
+        m.light_diffuse[:] = n["light_diffuse"] * scale * tint
+        m.vis.headlight.diffuse[:] = n["head_diffuse"] * scale * tint
+        m.vis.headlight.ambient[:] = n["head_ambient"] * scale
+        for i in range(m.nlight):
+            d = n["light_dir"][i] + 0.3 * lv * _unit(rng, 3)
+            m.light_dir[i] = d / max(np.linalg.norm(d), 1e-9)
+    elif p.axis == "background":
+        for i in mat_ids:
+            colour = rng.uniform(0.2, 1.0, size=3)
+            a = 0.3 * lv
+            m.mat_rgba[i, :3] = (1 - a) * n["mat_rgba"][i, :3] + a * colour
+
+
 class SceneEditor:
     """Applies a :class:`Perturbation` to a Meta-World env and undoes it (nominal values kept)."""
 
@@ -113,49 +158,21 @@ class SceneEditor:
         self.cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in cameras]
         self.cameras = cameras
         self.mat_ids = [i for i in (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, n) for n in MATERIALS) if i >= 0]
-        self.nominal = {
-            "cam_pos": m.cam_pos.copy(), "cam_quat": m.cam_quat.copy(),
-            "light_diffuse": m.light_diffuse.copy(), "light_dir": m.light_dir.copy(),
-            "head_diffuse": m.vis.headlight.diffuse.copy(), "head_ambient": m.vis.headlight.ambient.copy(),
-            "mat_rgba": m.mat_rgba.copy(), "hand_init_pos": np.array(self.u.hand_init_pos, dtype=np.float64),
-        }
+        self.nominal = {**model_nominal(m), "hand_init_pos": np.array(self.u.hand_init_pos, dtype=np.float64)}
 
     def restore(self) -> None:
-        m, n = self.u.model, self.nominal
-        m.cam_pos[:], m.cam_quat[:] = n["cam_pos"], n["cam_quat"]
-        m.light_diffuse[:], m.light_dir[:] = n["light_diffuse"], n["light_dir"]
-        m.vis.headlight.diffuse[:], m.vis.headlight.ambient[:] = n["head_diffuse"], n["head_ambient"]
-        m.mat_rgba[:] = n["mat_rgba"]
-        self.u.hand_init_pos = n["hand_init_pos"].copy()
+        restore_model(self.u.model, self.nominal)
+        self.u.hand_init_pos = self.nominal["hand_init_pos"].copy()
 
     def before_reset(self, p: Perturbation, rng: np.random.Generator) -> None:
         """Model edits that must be in place when the env resets (after ``set_task``)."""
         self.restore()
-        m, lv = self.u.model, p.level
-        if p.axis == "camera":
-            for cam, cid in zip(self.cameras, self.cam_ids):
-                shift = (0.01 if cam == "gripperPOV" else 0.04) * lv
-                m.cam_pos[cid] = self.nominal["cam_pos"][cid] + shift * _unit(rng, 3)
-                half = np.deg2rad(4.0 * lv) / 2
-                q = np.concatenate([[np.cos(half)], np.sin(half) * _unit(rng, 3)])
-                m.cam_quat[cid] = _quat_mul(self.nominal["cam_quat"][cid], q)
-        elif p.axis == "robot_init":
+        lv = p.level
+        cams = [(cid, 0.01 if cam == "gripperPOV" else 0.04) for cam, cid in zip(self.cameras, self.cam_ids)]
+        edit_model(self.u.model, self.nominal, p, rng, cams, self.mat_ids)
+        if p.axis == "robot_init":
             d = np.concatenate([_unit(rng, 2), [0.0]])
             self.u.hand_init_pos = self.nominal["hand_init_pos"] + 0.04 * lv * d
-        elif p.axis == "lighting":
-            tint = 1.0 - 0.15 * lv * rng.uniform(0, 1, size=3)
-            scale = 1.0 - 0.25 * lv
-            m.light_diffuse[:] = self.nominal["light_diffuse"] * scale * tint
-            m.vis.headlight.diffuse[:] = self.nominal["head_diffuse"] * scale * tint
-            m.vis.headlight.ambient[:] = self.nominal["head_ambient"] * scale
-            for i in range(m.nlight):
-                d = self.nominal["light_dir"][i] + 0.3 * lv * _unit(rng, 3)
-                m.light_dir[i] = d / max(np.linalg.norm(d), 1e-9)
-        elif p.axis == "background":
-            for i in self.mat_ids:
-                colour = rng.uniform(0.2, 1.0, size=3)
-                a = 0.3 * lv
-                m.mat_rgba[i, :3] = (1 - a) * self.nominal["mat_rgba"][i, :3] + a * colour
         elif p.axis == "layout":
             vec = np.array(self.u._last_rand_vec, dtype=np.float64)
             d = _unit(rng, 2) * 0.03 * lv
