@@ -148,8 +148,9 @@ class _Runner:
         else:
             if not sim.lockstep:  # other tasks' idle envs go first: a LIBERO scene's renderer torn down
                 self._close_idle()  # after another scene was built corrupts that scene's frames
-            if (sim.render_identity() or None) != self.eval_spec.frames:  # e.g. a worker started with other settings
-                raise EvalError(f"--env {self.eval_spec.env}: this process renders {sim.render_identity() or 'the defaults'}, "
+            renders = sim.render_identity() or None
+            if renders != self.eval_spec.frames:  # e.g. a worker started with other settings
+                raise EvalError(f"--env {self.eval_spec.env}: this process renders {renders or 'the defaults'}, "
                                 f"the evaluation records {self.eval_spec.frames or 'the defaults'}")
             env = sim.make(task, image_size=image_size, cameras=tuple(camera_keys),
                            max_steps=budget(self.eval_spec, task), lazy=self.lazy)

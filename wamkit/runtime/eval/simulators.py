@@ -109,10 +109,7 @@ class Libero(Simulator):
         """Simplified or full visual meshes (``$WAMKIT_LIBERO_MESHES``), and the simplification's settings."""
         from wamkit.runtime.eval.libero_lod import render_identity
 
-        try:
-            return render_identity()
-        except ValueError as exc:
-            raise ValueError(str(exc)) from None
+        return render_identity()  # a bad $WAMKIT_LIBERO_MESHES: ValueError naming it and the allowed values
 
     @classmethod
     def task_max_steps(cls, task: str) -> int:
