@@ -133,7 +133,9 @@ class Libero(Simulator):
             raise ValueError(f"LIBERO task(s) {', '.join(map(repr, bad))}: give <suite>/<task id>, e.g. "
                              f"libero_spatial/0 (suites: {', '.join(SUITES)}{more}; all of them: {LIST_SUITES})")
         for t in tasks:
-            try:
+            if t.partition("/")[0] in suites:
+                continue
+            try:  # its refusal: the nearest name and how to list them all
                 _check_suite(t.partition("/")[0])
             except LiberoError as exc:
                 raise ValueError(f"LIBERO task {t!r}: {exc}") from None
