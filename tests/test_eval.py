@@ -639,11 +639,14 @@ def _kill_midway(out, policy: str, videos: str, episodes: int = 40, workers: int
             f"evaluate({policy}, EvalSpec(tasks=('push-v3',), episodes={episodes}, max_steps=150, {videos}), "
             f"{str(out)!r}, workers={workers}, threads=1, batch={batch})\n")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((out / "episodes").glob("*/*/*.json")):
+    # under a loaded CI machine (the suite's other multi-process tests beside this one), the workers'
+    # start-up alone took more than two minutes once: wait for the first episode, however long, up to 5
+    start = time.time()
+    while time.time() < start + 300 and not list((out / "episodes").glob("*/*/*.json")) and proc.poll() is None:
         time.sleep(0.5)
     kids = descendants(proc.pid)
-    assert kids, "no worker processes found"
+    assert kids, f"no worker processes found (the evaluation exited with {proc.poll()})"
+    assert list((out / "episodes").glob("*/*/*.json")), f"no episode written in {time.time() - start:.0f} s"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     deadline = time.time() + 30
