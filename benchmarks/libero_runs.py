@@ -3,7 +3,7 @@
 
     .venv/bin/wamkit data libero --out ~/.cache/wamkit/datasets/libero-object-scripted-128 --episodes 10
     .venv/bin/python benchmarks/libero_runs.py --dataset ~/.cache/wamkit/datasets/libero-object-scripted-128 \\
-        [--only expert fast-wam-s0 ...] [--episodes 5] [--first-episode 10]
+        [--only expert fast-wam-s0 fast-wam-x4-s0 diffusion-sample-x4 ...] [--episodes 5] [--first-episode 10]
 
 The same units as the Meta-World page (``benchmarks/results_runs.py``: train, check, evaluate, copy
 ``episodes.jsonl`` and ``train.json``), written to ``benchmarks/results-libero/<unit>/``:
@@ -17,6 +17,8 @@ The same units as the Meta-World page (``benchmarks/results_runs.py``: train, ch
   the peers' steps are probed on this set against mt-wam's rate logged here (they read the 128 × 128
   frames: ACT's lerobot step cost 3–5 s beside a test suite, several times its Meta-World step).
   Probes want quiet cores; a unit records its own steps/s.
+* **budget sweep**: ``<preset>-x<k>-s<seed>`` and ``<peer>-x<k>`` train ``k`` × those steps (the
+  Meta-World page's budget units).
 * **eval**: ``wamkit eval --env libero`` on the 10 LIBERO-Object tasks, ``--episodes`` each from
   held-out init states (``--first-episode``, default 10: the states after the recorded ones), the
   suite's 280-step budget, 2 workers × 1 thread; then the robustness suite's seven axes on LIBERO
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -92,15 +95,17 @@ class LiberoPipeline(rr.Pipeline):
     def unit(self, name: str) -> None:
         if name == "expert":
             return self.expert()
-        policy, _, seed = name.rpartition("-s")
-        if policy in ("fast-wam", "mt-wam") and seed.isdigit():
-            return self.wam(policy, int(seed))
-        if name == "act":
-            return self.peer("act", "act", [])
-        if name in rr.DIFFUSION_VARIANTS:
-            return self.peer(name, "diffusion", rr.DIFFUSION_VARIANTS[name])
+        m = re.fullmatch(r"(fast-wam|mt-wam)(?:-x(\d+))?-s(\d+)", name)
+        if m:
+            return self.wam(m[1], int(m[3]), scale=int(m[2]) if m[2] else None)
+        m = re.fullmatch(r"(act|[a-z-]+?)(?:-x(\d+))?", name)
+        scale = int(m[2]) if m and m[2] else None
+        if m and m[1] == "act":
+            return self.peer("act", "act", [], scale=scale)
+        if m and m[1] in rr.DIFFUSION_VARIANTS:
+            return self.peer(m[1], "diffusion", rr.DIFFUSION_VARIANTS[m[1]], scale=scale)
         raise SystemExit(f"libero_runs: unknown unit {name!r} (expert, fast-wam-s<k>, mt-wam-s<k>, act, "
-                         f"{', '.join(rr.DIFFUSION_VARIANTS)})")
+                         f"{', '.join(rr.DIFFUSION_VARIANTS)}; -x<k> before -s<k> or at the end: k x the budget)")
 
 
 def main(argv: list[str] | None = None) -> int:
