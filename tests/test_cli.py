@@ -36,7 +36,7 @@ def test_check_wrong_type_exits_2(tmp_path):
     cfg.write_text("model:\n  mask_policy:\n    type: sideways\n")
     r = run("check", "--preset", "mt-wam", "--config", str(cfg))
     assert r.returncode == 2
-    assert r.stderr.strip() == "model.mask_policy.type: unknown mask_policy 'sideways' (allowed: idm, joint, mt-wam, uncond, uncond-midpoint)"
+    assert r.stderr.strip() == "model.mask_policy.type: unknown mask_policy 'sideways' (allowed: idm, joint, mt-wam, no-future, uncond, uncond-midpoint)"
 
 
 def test_check_refuses_a_logging_sink_whose_package_is_missing():
@@ -67,7 +67,7 @@ def test_plugins_json_lists_builtins_and_entry_points():
     r = run("plugins", "--json")
     rows = {p["name"]: p for p in json.loads(r.stdout)}
     assert rows["wamkit.components.masks"]["builtin"] is True
-    assert rows["wamkit.components.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "uncond"]
+    assert rows["wamkit.components.masks"]["components"]["mask_policy"] == ["idm", "joint", "mt-wam", "no-future", "uncond"]
     assert rows["testplugin"]["components"]["target"] == ["future-proprio"]
     assert rows["testplugin"]["hooks"] == ["register_attention_backends", "register_commands", "register_inference_modes",
                                            "register_mask_patterns", "register_mask_policies", "register_presets",

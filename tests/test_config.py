@@ -68,7 +68,7 @@ def test_error_lines_name_path_and_allowed_values():
     assert lines == ["model.nonexistent: unknown field (allowed: size, dims, targets, teachers, init_from, attention, backbone, action_expert, "
                      "branch, mask_policy, latent_codec, text_encoder)"]
     lines = _errors(preset="mt-wam", sets=["model.mask_policy.type=bogus"])
-    assert lines == ["model.mask_policy.type: unknown mask_policy 'bogus' (allowed: idm, joint, mt-wam, uncond, uncond-midpoint)"]
+    assert lines == ["model.mask_policy.type: unknown mask_policy 'bogus' (allowed: idm, joint, mt-wam, no-future, uncond, uncond-midpoint)"]
     lines = _errors(preset="mt-wam", sets=["model.targets.video.type=bogus"])
     assert lines[0].startswith("model.targets.video.type: unknown target 'bogus' (allowed: action-flow,")
     lines = _errors(preset="mt-wam", sets=["model.size=huge"])

@@ -151,3 +151,33 @@ def test_render_text_labels_blocks():
     lines = text.splitlines()
     assert "a[2]" in lines[0] and "b[2]" in lines[0]
     assert lines[1].split()[1:] == ["✓", "·"] and lines[2].split()[1:] == ["✓", "✓"]
+
+
+def test_no_future_is_uncond_without_the_future_video():
+    """The no-world-model control lays out the reference frame and the actions only, with
+    ``uncond``'s rules for them: the same action loss and the same sampled actions as Fast-WAM with
+    the same weights (under ``uncond`` the future video reaches neither), and no video target."""
+    from wamkit.core.config.presets import ConfigError, resolve
+    from wamkit.core.flow import SampleNoise
+    from wamkit.core.plan import plan
+    from wamkit.testing.models import TINY, model_batch, tiny_model
+
+    assert _table("no-future") == {"ref": {"ref"}, "action": {"ref", "action"}}
+    control, fast = tiny_model("fast-wam-no-video"), tiny_model("fast-wam")
+    assert [g.name for g in control.layout] == ["ref", "action"] and list(control.targets) == ["action"]
+    assert set(control.state_dict()) == set(fast.state_dict())
+    fast.load_state_dict(control.state_dict())
+    batch = model_batch(fast)
+    with torch.no_grad():
+        _, a = control.losses(batch, SampleNoise([0, 1]))
+        _, b = fast.losses(batch, SampleNoise([0, 1]))
+        assert a["action"].loss.item() == pytest.approx(b["action"].loss.item(), rel=1e-5)
+        assert "video" in b and "video" not in a
+        ref = batch["latents"][:, :, :1]
+        noise = torch.randn(2, *batch["actions"].shape[1:], generator=torch.Generator().manual_seed(3))
+        x = control.sample_actions(ref, batch["text"], batch["proprio"], steps=3, noise=noise)
+        y = fast.sample_actions(ref, batch["text"], batch["proprio"], steps=3, noise=noise)
+    torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match=r"model.targets.video: target 'video-flow' reads the token group "
+                                          r"'video', which the layout lacks .*lay out: ref, action"):
+        plan(resolve("fast-wam", sets=[*TINY, "model.mask_policy.type=no-future"]), encoders=False)

@@ -1,5 +1,5 @@
-"""Built-in mask policies: Fast-WAM ``uncond`` (default), ``joint``, ``idm`` and MT-WAM's
-structured ``mt-wam`` trunk (method-notes A.3, A.4). Each is a layout plus a few rules;
+"""Built-in mask policies: Fast-WAM ``uncond`` (default), ``joint``, ``idm``, MT-WAM's
+structured ``mt-wam`` trunk (method-notes A.3, A.4), and ``no-future``, the no-world-model control. Each is a layout plus a few rules;
 branch streams add their own rules through the targets that declare them.
 
 To extend one, subclass it (``rules = MtWamMask.rules + ("video -> action",)``, a new ``name``
@@ -88,6 +88,31 @@ class JointMask(UncondMask):
 
     def inference(self) -> str:
         return "joint"
+
+
+class NoFutureMask(UncondMask):
+    """The no-world-model control: Fast-WAM's trunk without the future video. The reference frame
+    and the actions are laid out as ``uncond`` lays them out (the same inference: actions read the
+    reference frame's one-pass K/V), but no future frame is embedded, attended to or predicted, so
+    a step costs the reference and action tokens only. With it the ``video`` target has no carrier
+    (``check`` refuses the pair); what co-training on future video buys is the difference to
+    ``uncond``."""
+
+    name = "no-future"
+
+    class Config(RulesConfig):
+        type: Literal["no-future"] = Field(
+            default="no-future",
+            description="No future video: the reference frame and the actions only (the no-world-model control).")
+
+    rules = (
+        "ref -> ref",
+        "action -> ref, action",
+    )
+
+    def trunk_groups(self, geom: Geometry) -> list[TokenGroup]:
+        ref, _, action = super().trunk_groups(geom)
+        return [ref, action]
 
 
 class IdmMask(MaskPolicy):
@@ -217,5 +242,5 @@ def register_mask_patterns(register):
 
 @hookimpl
 def register_mask_policies(register):
-    for cls in (UncondMask, JointMask, IdmMask, MtWamMask):
+    for cls in (UncondMask, JointMask, NoFutureMask, IdmMask, MtWamMask):
         register(cls)

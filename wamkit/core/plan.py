@@ -362,6 +362,12 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
                                g.inference, span)
             groups.append(g)
         rules += t.rules()
+    laid_out = [g.name for g in groups]
+    for name, t in targets.items():  # a target reads its carrier group's output: it must be laid out
+        if t.carrier not in laid_out:
+            problems.append(f"model.targets.{name}: target {t.name!r} reads the token group {t.carrier!r}, which "
+                            f"the layout lacks (model.mask_policy {policy.name!r} and the targets lay out: "
+                            f"{', '.join(laid_out)}); drop the target or choose a mask policy that has the group")
     for name in config.model.targets:
         teacher = targets[name].teacher_key
         if isinstance(teacher, str) and teacher not in config.model.teachers:
