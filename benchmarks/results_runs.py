@@ -13,7 +13,9 @@ variants, the other seeds of both presets, ACT's other seeds, Diffusion Policy's
 MT-WAM ablations (``ABLATIONS``) at seed 0, then each ablation's other seeds, one ablation at a
 time (so a cut-off session leaves whole ablations at every seed, not every ablation part-done), then
 the augmented presets (``AUGMENTED``), both at each seed in turn, their peer (Diffusion Policy with
-lerobot's image augmentation, ``PEER_AUGMENTED``) at each seed, then success against budget:
+lerobot's image augmentation, ``PEER_AUGMENTED``) at each seed, the no-world-model control
+(``CONTROLS``: ``fast-wam-no-video``, actions only, at equal wall-clock from
+``benchmarks/results/control_rates.json``) at the first ``BUDGET_SEEDS`` seeds, then success against budget:
 ``BUDGET_POLICIES`` at 1×, 2× and then 4× their steps (units ``<policy>-x<k>-s<seed>``; a peer's seed 0
 ``<policy>-x<k>``), the first ``BUDGET_SEEDS`` seeds; the 1× units re-train the references on the
 current code and demo dataset (the units before 2026-12-22 were trained on demo BUILD_VERSION 1).
@@ -59,7 +61,7 @@ WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
-RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json")
+RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json", "control_rates.json")
 # the augmented peer's speed beside its base recipe's (PEER_AUGMENTED): only their ratio is used
 PEER_AUGMENT_RATES = "peer_augment_rates.json"
 PEER_AUGMENT_COMMAND = ("benchmarks/train_rates.py --presets mt-wam --peers diffusion-sample diffusion-sample-augment "
@@ -71,6 +73,10 @@ ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branc
 # Both presets with training-time image augmentation (issue 30), at equal wall-clock like the presets
 # themselves (augment_rates.json: latents are encoded every step), after the ablations, seed by seed.
 AUGMENTED = ["mt-wam-augment", "fast-wam-augment"]
+# The no-world-model control (issue 30: does the world model pay for itself?): Fast-WAM trained on actions
+# alone, at equal wall-clock (control_rates.json), the first BUDGET_SEEDS seeds, paired with the sweep's
+# fast-wam-x1 references (same code and demo dataset), after the augmented units.
+CONTROLS = ["fast-wam-no-video"]
 # Success against budget (issue 30): these policies at k × their unit's steps (same recipe, the schedule
 # stretched), the first BUDGET_SEEDS seeds, after the augmented units, one scale at a time.
 BUDGET_SCALES = [1, 2, 4]  # 1: the sweep's own reference, on today's code and demo dataset (BUILD_VERSION 2)
@@ -376,6 +382,9 @@ class Pipeline:
                 self.wam(preset, s)
         for s in self.seeds:  # the augmented presets' peer, same seeds
             self.peer("diffusion-sample-augment", "diffusion", PEER_AUGMENTED["diffusion-sample-augment"], seed=s)
+        for s in self.seeds[:BUDGET_SEEDS]:
+            for preset in CONTROLS:
+                self.wam(preset, s)
         for scale in BUDGET_SCALES:
             for s in self.seeds[:BUDGET_SEEDS]:
                 for p in BUDGET_POLICIES:
