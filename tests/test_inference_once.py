@@ -33,7 +33,7 @@ def counted(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("preset", ["fast-wam", "mt-wam", "fast-wam-joint", "fast-wam-idm"])
+@pytest.mark.parametrize("preset", ["fast-wam", "mt-wam", "fast-wam-joint", "fast-wam-idm", "fast-wam-no-video"])
 def test_a_second_replan_rebuilds_no_layout_mask_or_rotary_table(preset, counted):
     model = tiny_model(preset)
     batch = tiny_batch(model, batch_size=1)

@@ -288,6 +288,27 @@ def test_fsdp_two_processes_match_one_and_resume(tmp_path, dataset):
     assert set(wa) == set(wb) and all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
+def test_the_no_world_model_control_trains_on_actions_alone_and_acts(tmp_path, dataset):
+    """``fast-wam-no-video`` trains end to end on real data with the action loss only, and its
+    checkpoint acts through the evaluation policy (Fast-WAM's cached replan)."""
+    import math
+
+    from wamkit.runtime.eval.policy import WamPolicy
+    from wamkit.runtime.train.plot import read_metrics
+
+    cfg = resolve("fast-wam-no-video", [_overlay(tmp_path, dataset, steps=2, save_every=2, log_every=1)])
+    Trainer(cfg, tmp_path / "runs" / "control", log=lambda m: None).train()
+    rows = read_metrics(tmp_path / "runs" / "control")
+    assert [k for k in rows[-1] if k.startswith("loss/")] == ["loss/action"]
+    assert all(math.isfinite(r["loss"]) and r["loss"] == r["loss/action"] for r in rows)
+    policy = WamPolicy(tmp_path / "runs" / "control")
+    images = {c: torch.rand(1, 3, *policy.image_sizes[c]) for c in policy.cameras}
+    ref, text = policy.encode(images, ["reach-v3"])
+    g = policy.model.asm.geometry
+    actions = policy.model.sample_actions(ref, text, torch.zeros(1, g.proprio_dim), steps=2)
+    assert actions.shape == (1, g.action_horizon, g.action_dim) and torch.isfinite(actions).all()
+
+
 @pytest.mark.parametrize("preset", ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5",
                                     "mt-wam-branch-m10", "mt-wam-branch-m20"])
 def test_mt_wam_ablation_presets_train(tmp_path, dataset, preset):
