@@ -48,6 +48,10 @@ def evaluate(run: Path, args) -> dict:
     from wamkit.runtime.wam import WorldActionModel
 
     cfg = read_run_config(run)
+    try:
+        WorldActionModel(cfg).check_imagines()  # a run without future video has no world model to measure
+    except ValueError as exc:
+        raise SystemExit(f"world_model.py: {run}: {exc}") from None
     hcfg = heldout_config(cfg, args.heldout_seed, args.heldout_episodes, args.data)
     ds, sources = open_dataset(hcfg, Normalizer.load(run / "normalization.json"))
     idx = full_windows(ds, args.samples)  # spread over every held-out episode, futures inside the episode

@@ -644,11 +644,12 @@ def _kill_midway(out, policy: str, videos: str, episodes: int = 40, workers: int
     start = time.time()
     while time.time() < start + 300 and not list((out / "episodes").glob("*/*/*.json")) and proc.poll() is None:
         time.sleep(0.5)
-    kids = descendants(proc.pid)
-    assert kids, f"no worker processes found (the evaluation exited with {proc.poll()})"
-    assert list((out / "episodes").glob("*/*/*.json")), f"no episode written in {time.time() - start:.0f} s"
-    proc.send_signal(signal.SIGKILL)
+    kids, exited = descendants(proc.pid), proc.poll()
+    wrote, waited = bool(list((out / "episodes").glob("*/*/*.json"))), time.time() - start
+    proc.send_signal(signal.SIGKILL)  # before any assertion: a failed test leaves no evaluation running
     proc.wait()
+    assert kids, f"no worker processes found (the evaluation exited with {exited})"
+    assert wrote, f"no episode written in {waited:.0f} s"
     deadline = time.time() + 30
     while time.time() < deadline and any(_alive(k) for k in kids):
         time.sleep(0.5)

@@ -307,6 +307,11 @@ def test_the_no_world_model_control_trains_on_actions_alone_and_acts(tmp_path, d
     g = policy.model.asm.geometry
     actions = policy.model.sample_actions(ref, text, torch.zeros(1, g.proprio_dim), steps=2)
     assert actions.shape == (1, g.action_horizon, g.action_dim) and torch.isfinite(actions).all()
+    from wamkit.runtime.imagine import imagine
+
+    with pytest.raises(ValueError, match="'no-future' lays out no future video .*nothing to imagine"):
+        imagine(tmp_path / "runs" / "control", tmp_path / "imagined", clips=1, split="train", log=lambda m: None)
+    assert not (tmp_path / "imagined").exists()
 
 
 @pytest.mark.parametrize("preset", ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branch-m5",

@@ -364,7 +364,7 @@ def _compose(config: Any, reg: Registry, geom: Geometry) -> Plan:
         rules += t.rules()
     laid_out = [g.name for g in groups]
     for name, t in targets.items():  # a target reads its carrier group's output: it must be laid out
-        if t.carrier not in laid_out:
+        if t.carrier not in laid_out and not any(x.startswith(f"model.targets.{name}:") for x in problems):
             problems.append(f"model.targets.{name}: target {t.name!r} reads the token group {t.carrier!r}, which "
                             f"the layout lacks (model.mask_policy {policy.name!r} and the targets lay out: "
                             f"{', '.join(laid_out)}); drop the target or choose a mask policy that has the group")

@@ -87,10 +87,11 @@ def imagine(run: Path, out: Path, clips: int = 8, split: str = "heldout", mode: 
 
     run, ckpt = resolve_checkpoint(checkpoint or run)
     cfg = read_run_config(run)
+    model = WorldActionModel(cfg).eval()
+    model.check_imagines()  # before the dataset and the encoders: a run without future video is refused at once
+    load_strict(model, ckpt / "model.safetensors")
     dcfg = heldout_config(cfg, data_root=data_root) if split == "heldout" else cfg
     ds, _ = open_dataset(dcfg, Normalizer.load(ckpt / "normalization.json"), log)
-    model = WorldActionModel(cfg).eval()
-    load_strict(model, ckpt / "model.safetensors")
     enc = FrozenEncoders(cfg, torch.device("cpu"), model.asm)
     idx = full_windows(ds, clips)
     raw = collate([ds[i] for i in idx])

@@ -395,10 +395,17 @@ class WorldActionModel(nn.Module):
         the future without actions (every policy; IDM's first stage)."""
         return self._memo("world", self._world_layout)
 
-    def _world_layout(self) -> TokenLayout:
+    def check_imagines(self) -> str:
+        """The noisy future-video group's name; a ValueError where the layout has none (the
+        no-world-model control: nothing to imagine)."""
         noisy = [g.name for g in self.layout if g.expert == "video" and g.noisy]
         if not noisy:
-            raise ValueError(f"mask policy {self.asm.policy.name!r} has no noisy future-video group")
+            raise ValueError(f"mask policy {self.asm.policy.name!r} lays out no future video (a run "
+                             f"trained without the world model): there is nothing to imagine")
+        return noisy[0]
+
+    def _world_layout(self) -> TokenLayout:
+        noisy = [self.check_imagines()]
         seen = set(groups_seen_by(self.mask, self.layout, noisy[0])) | {noisy[0]}
         layout = self.layout.select(lambda g: g.name in seen)
         other = [g.name for g in layout if g.expert != "video"]
@@ -416,6 +423,7 @@ class WorldActionModel(nn.Module):
 
         ``world``: the future-video group with what it reads (:meth:`world_layout`), no actions;
         ``joint``: the whole training layout, video and actions denoised together on one grid."""
+        self.check_imagines()
         geom = self.asm.geometry
         b = ref.shape[0]
         ctx = self.context(text, proprio)

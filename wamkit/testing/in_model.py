@@ -13,7 +13,9 @@ the result):
 2. a raw window batch (video, pads, actions, proprio, prompts, depth and producer fields as the
    data loader gives them) through :class:`~wamkit.runtime.train.pipeline.BatchEncoder`: the
    codec, the text encoder, the teachers and ``from_teacher`` as training calls them;
-3. ``losses()`` → ``backward()``: finite, every trainable parameter gets a non-zero gradient;
+3. ``losses()`` → ``backward()``: finite, every trainable parameter gets a non-zero gradient (the
+   backbone's excepted where no target reads its output: a mask policy without future video
+   drops the base's video target);
 4. ``sample_actions()`` in the policy's inference mode: right shape, finite, the same under
    one seed; ``sample_video()`` (``world``, or ``joint`` for joint policies);
 5. for cached and two-stage modes (and their subclasses), the cached action velocity equals the
@@ -107,7 +109,10 @@ def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
             out.append((base, data))
             continue
         if cls.kind in SLOTS:
+            replaced = m.get(_slot(cls.kind))
             m[_slot(cls.kind)] = comp
+            if cls.kind == "mask_policy":  # the base's targets this policy lays out no carrier for leave
+                _drop_uncarried(data, replaced, comp, reg)
             if cls.kind == "text_encoder":  # the model's text width follows the encoder's
                 m.setdefault("dims", {})["text_dim"] = cls.width_of(env.config(cls))
         else:  # a named instance beside the base's own (a target under its own name)
@@ -124,6 +129,35 @@ def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
         if _uses(data, cls):
             out.append((f"preset {entry.name}", data))
     return out
+
+
+def _trunk_names(policy: dict, data: dict, reg) -> set[str]:
+    """The trunk group names the mask policy config ``policy`` lays out for the raw config ``data``."""
+    from wamkit.core.component import BuildContext
+    from wamkit.core.plan import geometry
+
+    config = validate(data, reg)
+    geom = geometry(config, reg)
+    cls = reg.get("mask_policy", policy["type"])
+    built = cls.build(cls.Config.model_validate(policy, context={"registry": reg}),
+                      BuildContext(dims=config.model.dims, geometry=geom))
+    return {g.name for g in built.trunk_groups(geom)}
+
+
+def _drop_uncarried(data: dict, old: dict | None, new: dict, reg) -> None:
+    """Remove from ``data`` the targets whose carrier the replaced mask policy ``old`` laid out and
+    ``new`` does not (the no-world-model control in a base with a video target: the video target
+    goes, the composition tests the rest)."""
+    if not old:
+        return
+    try:
+        lost = _trunk_names(old, data, reg) - _trunk_names(new, data, reg)
+    except (ConfigError, ValueError, KeyError):  # the substitution does not plan anyway: plan() says why
+        return
+    targets = data["model"].get("targets") or {}
+    for name, t in list(targets.items()):
+        if t and reg.get("target", t["type"]).carrier in lost:
+            del targets[name]
 
 
 def _slot(kind: str) -> str:
@@ -249,6 +283,8 @@ def _exercise(config: Any, p: Any, env) -> str:
         raise AssertionError(f"losses(): non-finite loss of {bad or 'the total'}")
     total.backward()
     dead = [n for n, prm in model.named_parameters() if prm.requires_grad and (prm.grad is None or not prm.grad.any())]
+    if not _reads_video(model):  # no target reads the backbone's output: its output path has no loss
+        dead = [n for n in dead if not n.startswith("backbone.")]
     if dead:
         raise AssertionError(f"backward(): {len(dead)} trainable parameters get no gradient, e.g. {dead[:4]}")
     model.eval()
@@ -267,16 +303,22 @@ def _exercise(config: Any, p: Any, env) -> str:
         raise AssertionError(f"sample_actions() ({mode}): shape {tuple(a1.shape)} or non-finite")
     if not torch.equal(a1, a2):
         raise AssertionError(f"sample_actions() ({mode}): differs under one seed")
-    video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=2,
-                                  generator=torch.Generator().manual_seed(7),
-                                  mode="world" if impl.closed else "joint")
-    if video.shape != fut.shape or not torch.isfinite(video).all():
-        raise AssertionError(f"sample_video(): shape {tuple(video.shape)} != future latents {tuple(fut.shape)}")
+    if any(gr.expert == "video" and gr.noisy for gr in model.layout):  # a policy with future video to sample
+        video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=2,
+                                      generator=torch.Generator().manual_seed(7),
+                                      mode="world" if impl.closed else "joint")
+        if video.shape != fut.shape or not torch.isfinite(video).all():
+            raise AssertionError(f"sample_video(): shape {tuple(video.shape)} != future latents {tuple(fut.shape)}")
     if isinstance(impl, (CachedMode, TwoStageMode)):  # and their subclasses: the cache is exact
         gap = _cached_gap(model, ref, fut, batch)
         if gap > 1e-5:
             raise AssertionError(f"the cached action velocity differs from the full masked pass by {gap:.2e} ({mode})")
     return mode
+
+
+def _reads_video(model) -> bool:
+    """Whether some target reads a group of the video expert (the backbone's output)."""
+    return any(model.layout[t.carrier].expert == "video" for t in model.targets.values())
 
 
 @torch.no_grad()

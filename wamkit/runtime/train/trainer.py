@@ -270,8 +270,10 @@ class Trainer:
         root. Returns the module to call (DDP), or None when the model is sharded in place."""
         dev = self.device if self.device.type == "cuda" else None
         if not self.fsdp:
-            # an expert that no target reads (video-pretrain: no action loss) gets no gradient
-            unused = not any(t.carrier == "action" for t in self.model.targets.values())
+            # an expert whose output no target reads gets no gradient there (video-pretrain: no action
+            # loss; the no-future control: no video loss, the backbone's last block and head unused)
+            read = {self.model.layout[t.carrier].expert for t in self.model.targets.values()}
+            unused = not {"action", "video"} <= read
             return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None,
                                                              find_unused_parameters=unused)
         from torch.distributed.device_mesh import init_device_mesh
