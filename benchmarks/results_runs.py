@@ -15,7 +15,8 @@ time (so a cut-off session leaves whole ablations at every seed, not every ablat
 the augmented presets (``AUGMENTED``), both at each seed in turn, their peer (Diffusion Policy with
 lerobot's image augmentation, ``PEER_AUGMENTED``) at each seed, the no-world-model control
 (``CONTROLS``: ``fast-wam-no-video``, actions only, at equal wall-clock from
-``benchmarks/results/control_rates.json``) at the first ``BUDGET_SEEDS`` seeds, then success against budget:
+``benchmarks/results/control_rates.json``) at each seed with its reference ``fast-wam-x1-s<seed>``,
+then success against budget:
 ``BUDGET_POLICIES`` at 1×, 2× and then 4× their steps (units ``<policy>-x<k>-s<seed>``; a peer's seed 0
 ``<policy>-x<k>``), the first ``BUDGET_SEEDS`` seeds; the 1× units re-train the references on the
 current code and demo dataset (the units before 2026-12-22 were trained on demo BUILD_VERSION 1).
@@ -74,9 +75,9 @@ ABLATIONS = ["mt-wam-no-features", "mt-wam-actions-read-features", "mt-wam-branc
 # themselves (augment_rates.json: latents are encoded every step), after the ablations, seed by seed.
 AUGMENTED = ["mt-wam-augment", "fast-wam-augment"]
 # The no-world-model control (issue 30: does the world model pay for itself?): Fast-WAM trained on actions
-# alone, at equal wall-clock (control_rates.json), the first BUDGET_SEEDS seeds, paired with the sweep's
-# fast-wam-x1 references (same code and demo dataset), after the augmented units.
-CONTROLS = ["fast-wam-no-video"]
+# alone, at equal wall-clock (control_rates.json), at every seed, each followed by its like-for-like
+# reference (the budget sweep's <preset>-x1-s<seed>: same code and demo dataset), after the augmented units.
+CONTROLS = {"fast-wam-no-video": "fast-wam"}
 # Success against budget (issue 30): these policies at k × their unit's steps (same recipe, the schedule
 # stretched), the first BUDGET_SEEDS seeds, after the augmented units, one scale at a time.
 BUDGET_SCALES = [1, 2, 4]  # 1: the sweep's own reference, on today's code and demo dataset (BUILD_VERSION 2)
@@ -382,9 +383,10 @@ class Pipeline:
                 self.wam(preset, s)
         for s in self.seeds:  # the augmented presets' peer, same seeds
             self.peer("diffusion-sample-augment", "diffusion", PEER_AUGMENTED["diffusion-sample-augment"], seed=s)
-        for s in self.seeds[:BUDGET_SEEDS]:
-            for preset in CONTROLS:
+        for s in self.seeds:
+            for preset, reference in CONTROLS.items():
                 self.wam(preset, s)
+                self.wam(reference, s, scale=1)
         for scale in BUDGET_SCALES:
             for s in self.seeds[:BUDGET_SEEDS]:
                 for p in BUDGET_POLICIES:
