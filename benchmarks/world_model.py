@@ -48,8 +48,10 @@ def evaluate(run: Path, args) -> dict:
     from wamkit.runtime.wam import WorldActionModel
 
     cfg = read_run_config(run)
+    torch.manual_seed(cfg.train.seed)
+    model = WorldActionModel(cfg).eval()
     try:
-        WorldActionModel(cfg).check_imagines()  # a run without future video has no world model to measure
+        model.check_imagines()  # a run without future video has no world model to measure: before any data
     except ValueError as exc:
         raise SystemExit(f"world_model.py: {run}: {exc}") from None
     hcfg = heldout_config(cfg, args.heldout_seed, args.heldout_episodes, args.data)
@@ -57,8 +59,6 @@ def evaluate(run: Path, args) -> dict:
     idx = full_windows(ds, args.samples)  # spread over every held-out episode, futures inside the episode
     n = len(idx)
     raw = collate([ds[i] for i in idx])
-    torch.manual_seed(cfg.train.seed)
-    model = WorldActionModel(cfg).eval()
     enc = BatchEncoder(cfg, torch.device("cpu"), model.asm)
     batch = enc(raw)
     g = model.asm.geometry

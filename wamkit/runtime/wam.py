@@ -395,14 +395,23 @@ class WorldActionModel(nn.Module):
         the future without actions (every policy; IDM's first stage)."""
         return self._memo("world", self._world_layout)
 
+    def experts_read(self) -> set[str]:
+        """The experts whose output some target reads (``video`` missing: the no-world-model
+        control; ``action`` missing: video pretraining)."""
+        return {self.layout[t.carrier].expert for t in self.targets.values()}
+
+    def future_video_group(self) -> str | None:
+        """The noisy future-video group's name, or None where the layout has none."""
+        return next((g.name for g in self.layout if g.expert == "video" and g.noisy), None)
+
     def check_imagines(self) -> str:
-        """The noisy future-video group's name; a ValueError where the layout has none (the
-        no-world-model control: nothing to imagine)."""
-        noisy = [g.name for g in self.layout if g.expert == "video" and g.noisy]
-        if not noisy:
+        """:meth:`future_video_group`, or a ValueError where there is none (the no-world-model
+        control: nothing to imagine)."""
+        name = self.future_video_group()
+        if name is None:
             raise ValueError(f"mask policy {self.asm.policy.name!r} lays out no future video (a run "
                              f"trained without the world model): there is nothing to imagine")
-        return noisy[0]
+        return name
 
     def _world_layout(self) -> TokenLayout:
         noisy = [self.check_imagines()]

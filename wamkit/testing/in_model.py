@@ -131,27 +131,26 @@ def compositions(cls: type[Component], env) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
-def _trunk_names(policy: dict, data: dict, reg) -> set[str]:
-    """The trunk group names the mask policy config ``policy`` lays out for the raw config ``data``."""
-    from wamkit.core.component import BuildContext
-    from wamkit.core.plan import geometry
-
-    config = validate(data, reg)
-    geom = geometry(config, reg)
-    cls = reg.get("mask_policy", policy["type"])
-    built = cls.build(cls.Config.model_validate(policy, context={"registry": reg}),
-                      BuildContext(dims=config.model.dims, geometry=geom))
-    return {g.name for g in built.trunk_groups(geom)}
-
-
 def _drop_uncarried(data: dict, old: dict | None, new: dict, reg) -> None:
     """Remove from ``data`` the targets whose carrier the replaced mask policy ``old`` laid out and
     ``new`` does not (the no-world-model control in a base with a video target: the video target
     goes, the composition tests the rest)."""
+    from wamkit.core.component import BuildContext
+    from wamkit.core.plan import geometry
+
     if not old:
         return
     try:
-        lost = _trunk_names(old, data, reg) - _trunk_names(new, data, reg)
+        config = validate(data, reg)
+        geom = geometry(config, reg)
+        ctx = BuildContext(dims=config.model.dims, geometry=geom)
+
+        def trunk(policy: dict) -> set[str]:
+            cls = reg.get("mask_policy", policy["type"])
+            built = cls.build(cls.Config.model_validate(policy, context={"registry": reg}), ctx)
+            return {g.name for g in built.trunk_groups(geom)}
+
+        lost = trunk(old) - trunk(new)
     except (ConfigError, ValueError, KeyError):  # the substitution does not plan anyway: plan() says why
         return
     targets = data["model"].get("targets") or {}
@@ -283,7 +282,7 @@ def _exercise(config: Any, p: Any, env) -> str:
         raise AssertionError(f"losses(): non-finite loss of {bad or 'the total'}")
     total.backward()
     dead = [n for n, prm in model.named_parameters() if prm.requires_grad and (prm.grad is None or not prm.grad.any())]
-    if not _reads_video(model):  # no target reads the backbone's output: its output path has no loss
+    if "video" not in model.experts_read():  # no target reads the backbone's output: its output path has no loss
         dead = [n for n in dead if not n.startswith("backbone.")]
     if dead:
         raise AssertionError(f"backward(): {len(dead)} trainable parameters get no gradient, e.g. {dead[:4]}")
@@ -303,7 +302,7 @@ def _exercise(config: Any, p: Any, env) -> str:
         raise AssertionError(f"sample_actions() ({mode}): shape {tuple(a1.shape)} or non-finite")
     if not torch.equal(a1, a2):
         raise AssertionError(f"sample_actions() ({mode}): differs under one seed")
-    if any(gr.expert == "video" and gr.noisy for gr in model.layout):  # a policy with future video to sample
+    if model.future_video_group() is not None:  # a policy with future video to sample
         video, _ = model.sample_video(ref, batch["text"], batch["proprio"], steps=2,
                                       generator=torch.Generator().manual_seed(7),
                                       mode="world" if impl.closed else "joint")
@@ -314,11 +313,6 @@ def _exercise(config: Any, p: Any, env) -> str:
         if gap > 1e-5:
             raise AssertionError(f"the cached action velocity differs from the full masked pass by {gap:.2e} ({mode})")
     return mode
-
-
-def _reads_video(model) -> bool:
-    """Whether some target reads a group of the video expert (the backbone's output)."""
-    return any(model.layout[t.carrier].expert == "video" for t in model.targets.values())
 
 
 @torch.no_grad()

@@ -272,8 +272,7 @@ class Trainer:
         if not self.fsdp:
             # an expert whose output no target reads gets no gradient there (video-pretrain: no action
             # loss; the no-future control: no video loss, the backbone's last block and head unused)
-            read = {self.model.layout[t.carrier].expert for t in self.model.targets.values()}
-            unused = not {"action", "video"} <= read
+            unused = not {"action", "video"} <= self.model.experts_read()
             return torch.nn.parallel.DistributedDataParallel(self.model, device_ids=[dev] if dev else None,
                                                              find_unused_parameters=unused)
         from torch.distributed.device_mesh import init_device_mesh
