@@ -98,7 +98,7 @@ class LiberoPipeline(rr.Pipeline):
         m = re.fullmatch(r"(fast-wam|mt-wam)(?:-x([1-9]\d*))?-s(\d+)", name)
         if m:
             return self.wam(m[1], int(m[3]), scale=int(m[2]) if m[2] else None)
-        m = re.fullmatch(r"(act|[a-z-]+?)(?:-x([1-9]\d*))?", name)
+        m = re.fullmatch(r"([a-z-]+?)(?:-x([1-9]\d*))?", name)
         scale = int(m[2]) if m and m[2] else None
         if m and m[1] == "act":
             return self.peer("act", "act", [], scale=scale)

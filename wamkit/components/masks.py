@@ -94,7 +94,8 @@ class NoFutureMask(UncondMask):
     """The no-world-model control: Fast-WAM's trunk without the future video. The reference frame
     and the actions are laid out as ``uncond`` lays them out (the same inference: actions read the
     reference frame's one-pass K/V), but no future frame is embedded, attended to or predicted, so
-    a step costs the reference and action tokens only. With it the ``video`` target has no carrier
+    the model's pass holds the reference and action tokens only (the data path still reads the
+    window's future frames). With it the ``video`` target has no carrier
     (``check`` refuses the pair); what co-training on future video buys is the difference to
     ``uncond``."""
 
