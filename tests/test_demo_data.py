@@ -180,7 +180,8 @@ def test_existing_out_and_ensure(built, tmp_path, monkeypatch, capsys):
 
 
 def test_a_parallel_build_writes_the_serial_builds_episodes(tmp_path):
-    """Rollouts run ahead in two worker processes (attempts in any order, speculative ones dropped):
+    """Rollouts run ahead in two worker processes (attempts in any order, the next task's started
+    while this one's last run):
     the same tables, frames and build record as the serial build — here with failed attempts, a task
     that runs out of attempts (push at 60 steps) and a task switch while attempts are in flight."""
     import torch
@@ -191,6 +192,10 @@ def test_a_parallel_build_writes_the_serial_builds_episodes(tmp_path):
     ms, mp = demo.read_marker(ser), demo.read_marker(par)
     assert ms["per_task"] == mp["per_task"] and ms["episode_seeds"] == mp["episode_seeds"]
     assert ms["per_task"]["push-v3"]["attempts"] > ms["per_task"]["push-v3"]["episodes"]  # failures happened
+    for ti, task in enumerate(params["tasks"]):  # each task's episodes come from its own attempt seeds, in order
+        tried = [demo.episode_seed(0, ti, a) for a in range(ms["per_task"][task]["attempts"])]
+        kept = [e["seed"] for e in ms["episode_seeds"] if e["task"] == task]
+        assert kept == [s for s in tried if s in kept] and len(kept) == ms["per_task"][task]["episodes"]
     for key in ("action", "observation.state", "episode_index", "frame_index"):
         np.testing.assert_array_equal(_column(ser, key), _column(par, key))
     a, b = _open(ser), _open(par)

@@ -310,46 +310,45 @@ def build_demo_dataset(
                                    root=tmp, use_videos=True, robot_type="sawyer", depth_encoder=depth_encoder)
         total = len(params["tasks"]) * episodes
         bar = tqdm(total=total, desc="demo episodes", unit="ep", disable=not progress, file=sys.stderr)
-        per_task: dict[str, dict[str, int]] = {}
         episode_log: list[dict[str, Any]] = []
         ep_index = 0
         num_frames = 0
         from wamkit.runtime.data.rollouts import RolloutPool
 
         pool = RolloutPool(params, build_workers(total) if workers is None else workers, POST_SUCCESS_STEPS)
+        limit = MAX_ATTEMPTS_FACTOR * episodes + 5
+        names = params["tasks"]
+        plan = [(task, iter([episode_seed(seed, ti, a) for a in range(limit)])) for ti, task in enumerate(names)]
+        per_task = {task: {"episodes": 0, "attempts": 0} for task in names}
         with quiet(), _quiet_encoders(), bar, contextlib.closing(pool):
-            for ti, task in enumerate(params["tasks"]):
-                kept = attempts = 0
-                limit = MAX_ATTEMPTS_FACTOR * episodes + 5
-                runs = pool.attempts(task, (episode_seed(seed, ti, a) for a in range(limit)))
-                try:
-                    for ep_seed, frames in runs:
-                        attempts += 1
-                        if frames is None:
-                            bar.set_postfix_str(f"{task}: {attempts - kept} failed")
-                            continue
-                        for f in frames:
-                            ds.add_frame(f)
-                        # serial encoding: forking this multi-threaded process (EGL, torch) per
-                        # episode is slower here and not fork-safe
-                        ds.save_episode(parallel_encoding=False)
-                        kept += 1
-                        num_frames += len(frames)
-                        episode_log.append({"task": task, "seed": ep_seed, "frames": len(frames)})
-                        bar.update(1)
-                        bar.set_postfix_str(task)
-                        if on_episode is not None:
-                            on_episode(task, ep_index, len(frames))
-                        ep_index += 1
-                        if kept >= episodes:
-                            break
-                finally:
-                    runs.close()
-                per_task[task] = {"episodes": kept, "attempts": attempts}
-                if kept < episodes:
-                    bar.update(episodes - kept)
-                    _log(f"demo dataset: only {kept}/{episodes} successful episodes of {task} "
-                         f"in {attempts} attempts (kept those)")
+            runs = pool.run(plan, episodes)
+            try:
+                for ti, ep_seed, frames in runs:
+                    task, counts = names[ti], per_task[names[ti]]
+                    counts["attempts"] += 1
+                    if frames is None:
+                        bar.set_postfix_str(f"{task}: {counts['attempts'] - counts['episodes']} failed")
+                        continue
+                    for f in frames:
+                        ds.add_frame(f)
+                    # serial encoding: forking this multi-threaded process (EGL, torch) per
+                    # episode is slower here and not fork-safe
+                    ds.save_episode(parallel_encoding=False)
+                    counts["episodes"] += 1
+                    num_frames += len(frames)
+                    episode_log.append({"task": task, "seed": ep_seed, "frames": len(frames)})
+                    bar.update(1)
+                    bar.set_postfix_str(task)
+                    if on_episode is not None:
+                        on_episode(task, ep_index, len(frames))
+                    ep_index += 1
+            finally:
+                runs.close()
+            for task, counts in per_task.items():
+                if counts["episodes"] < episodes:
+                    bar.update(episodes - counts["episodes"])
+                    _log(f"demo dataset: only {counts['episodes']}/{episodes} successful episodes of {task} "
+                         f"in {counts['attempts']} attempts (kept those)")
             if ep_index == 0:
                 raise DemoBuildError(f"demo dataset: no scripted episode of {', '.join(tasks)} succeeded within "
                                      f"max_steps={max_steps} ({sum(v['attempts'] for v in per_task.values())} "

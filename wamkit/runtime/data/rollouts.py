@@ -3,10 +3,10 @@ in attempt order, so a parallel build writes exactly the episodes a serial one w
 
 A rollout is a pure function of (task, MT1 seed, episode seed) (:class:`TaskSim`: the goal
 variation and the reset come from the episode seed, the expert and the simulator are
-deterministic), so attempts can run in any process and in any order; :meth:`RolloutPool.attempts`
-keeps up to ``2 × workers`` of a task's attempts in flight and yields them in order, and the
-builder stops it once the task has its episodes (attempts run past that are dropped). With
-``workers=0`` everything runs in this process, one attempt at a time.
+deterministic), so attempts can run in any process and in any order; :meth:`RolloutPool.run`
+keeps up to ``2 × workers`` attempts in flight, no more of a task than it still needs (the rest of
+the window runs the next tasks' first attempts), and yields them task by task in attempt order.
+With ``workers=0`` everything runs in this process, one attempt at a time.
 
 Measured (2-core machine, 5 tasks × 10 episodes at 64×64): see ``benchmarks/README.md``.
 """
@@ -24,10 +24,12 @@ _SIMS: dict[tuple, TaskSim] = {}  # a worker's simulators, one per task and rend
 def _sim(task: str, seed: int, image_size: Sequence[int], cameras: Sequence[str], depth: bool) -> TaskSim:
     key = (task, seed, tuple(image_size), tuple(cameras), depth)
     if key not in _SIMS:
-        for old in list(_SIMS):  # builds go task by task: keep one simulator (and GL context) at a time
-            _SIMS.pop(old).close()
+        while len(_SIMS) >= 2:  # builds go task by task, a worker at most one task ahead: keep two
+            _SIMS.pop(next(iter(_SIMS))).close()  # simulators (and GL contexts), the oldest goes
         with quiet():
             _SIMS[key] = TaskSim(task, seed, image_size, cameras, depth)
+    else:
+        _SIMS[key] = _SIMS.pop(key)  # the most recently used last
     return _SIMS[key]
 
 
@@ -68,28 +70,59 @@ class RolloutPool:
         p = self.p
         return (task, p["seed"], p["image_size"], p["cameras"], p["depth"], ep_seed, p["max_steps"], self.post)
 
-    def attempts(self, task: str, seeds: Iterator[int]) -> Iterator[tuple[int, list[dict[str, Any]] | None]]:
-        """``(episode seed, frames or None)`` of each attempt of ``task`` in order (``seeds``: the
-        attempts' episode seeds, in order); close the iterator when done."""
+    def run(self, plan: Sequence[tuple[str, Iterator[int]]], wanted: int) -> Iterator[tuple[int, int, Any]]:
+        """``(task index, episode seed, frames or None)`` of every attempt the build reads, task by task
+        (``plan``: each task with its attempts' episode seeds, in order), each task's in attempt order;
+        a task's attempts stop after ``wanted`` successes or when its seeds run out.
+
+        At most ``2 × workers`` attempts are in flight, and never more of a task than it still needs
+        episodes: the window's rest goes to the next tasks, so workers neither run attempts the build
+        drops nor wait at a task switch. A failure yields one more attempt of its task.
+        """
         if self.pool is None:
-            for s in seeds:
-                yield s, _rollout(*self._args(task, s))
+            for ti, (task, seeds) in enumerate(plan):
+                kept = 0
+                for s in seeds:
+                    if kept >= wanted:
+                        break
+                    frames = _rollout(*self._args(task, s))
+                    kept += frames is not None
+                    yield ti, s, frames
             return
-        pending: collections.deque = collections.deque()
-        try:
-            while True:
-                while len(pending) < 2 * self.workers:
+        queues = [collections.deque() for _ in plan]  # each task's attempts in flight, in order
+        kept, exhausted = [0] * len(plan), [False] * len(plan)
+        window, y = 2 * self.workers, 0  # y: the task being read
+
+        def submit() -> None:
+            flying = sum(len(q) for q in queues)
+            for j in range(y, len(plan)):
+                task, seeds = plan[j]
+                while flying < window and not exhausted[j] and len(queues[j]) < wanted - kept[j]:
                     s = next(seeds, None)
                     if s is None:
+                        exhausted[j] = True
                         break
-                    pending.append((s, self.pool.submit(_rollout, *self._args(task, s))))
-                if not pending:
+                    queues[j].append((s, self.pool.submit(_rollout, *self._args(task, s))))
+                    flying += 1
+                if flying >= window:
                     return
-                s, fut = pending.popleft()
-                yield s, fut.result()
+
+        try:
+            while y < len(plan):
+                submit()
+                if not queues[y]:  # seeds run out (or nothing wanted)
+                    y += 1
+                    continue
+                s, fut = queues[y].popleft()
+                frames = fut.result()
+                kept[y] += frames is not None
+                yield y, s, frames
+                if kept[y] >= wanted:
+                    y += 1
         finally:
-            for _, fut in pending:
-                fut.cancel()
+            for q in queues:
+                for _, fut in q:
+                    fut.cancel()
 
     def close(self) -> None:
         if self.pool is not None:
