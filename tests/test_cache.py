@@ -46,6 +46,27 @@ def test_corrupt_and_mismatching_entries_are_recomputed(tmp_path):
     assert cache.read(inputs) is None
 
 
+def test_the_memo_serves_entries_once_checked_within_its_byte_bound(tmp_path):
+    """With ``memo_bytes`` an entry read or written once is served from memory (its file is not
+    opened again: here it is gone), the least recently used go first past the bound, and an
+    ``expect`` the remembered entry does not meet falls back to the file's checks."""
+    entry = 4 * 16  # bytes of one entry: 16 float32
+    cache = TensorCache(tmp_path, fingerprint("codec", {"s": 8}), memo_bytes=3 * entry)
+    for i in range(4):
+        cache.write({"i": i}, {"z": torch.full((16,), float(i))})
+    assert cache._memo_size == 3 * entry and cache.read({"i": 0}) is not None  # 0 was dropped: read from disk
+    assert cache._memo_size <= 3 * entry
+    for i in range(4):
+        cache.path({"i": i}).unlink()
+    assert [cache.read({"i": i}) is not None for i in range(4)] == [True, False, True, True]  # 1 was dropped for 0
+    assert torch.equal(cache.read({"i": 3})["z"], torch.full((16,), 3.0))
+    assert cache.read({"i": 3}, expect={"z": (8,)}) is None  # not served from the memo against its shape
+    plain = TensorCache(tmp_path, fingerprint("codec", {"s": 8}))
+    plain.write({"i": 9}, {"z": torch.ones(16)})
+    plain.path({"i": 9}).unlink()
+    assert plain.read({"i": 9}) is None and not plain._memo  # no memo unless asked for
+
+
 def test_writes_are_atomic(tmp_path):
     cache = _cache(tmp_path)
     cache.get_or_compute({"i": 1}, lambda: {"z": torch.ones(2)})

@@ -15,6 +15,7 @@ cache is reported (which cache, which entry, what was wrong), the rest are count
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import os
@@ -80,22 +81,57 @@ def content_digest(tensors: Mapping[str, torch.Tensor]) -> str:
 class TensorCache:
     """A folder of content-addressed safetensors entries for one producer."""
 
-    def __init__(self, root: str | os.PathLike, producer: str, say: Callable[[str], None] | None = None) -> None:
+    def __init__(self, root: str | os.PathLike, producer: str, say: Callable[[str], None] | None = None,
+                 memo_bytes: int = 0) -> None:
+        """``memo_bytes``: keep up to this many bytes of entries read or written in memory (least
+        recently used dropped first), so a training run that reads every window several times opens
+        and checks each file once; the tensors a memo hit returns are shared: read, do not modify."""
         self.root = Path(root)
         self.producer = producer
         self.hits = self.misses = self.rejected = 0
         self._say = say or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.memo_bytes = int(memo_bytes)
+        self._memo: collections.OrderedDict[str, dict[str, torch.Tensor]] = collections.OrderedDict()
+        self._memo_size = 0
 
     def key(self, inputs: Any) -> str:
         return digest(FORMAT, self.producer, inputs)
 
     def path(self, inputs: Any) -> Path:
-        k = self.key(inputs)
+        return self._path(self.key(inputs))
+
+    def _path(self, k: str) -> Path:
         return self.root / k[:2] / f"{k}.safetensors"
+
+    def _remember(self, k: str, tensors: Mapping[str, torch.Tensor]) -> None:
+        size = sum(t.numel() * t.element_size() for t in tensors.values())
+        if size > self.memo_bytes or k in self._memo:
+            return
+        self._memo[k] = dict(tensors)
+        self._memo_size += size
+        while self._memo_size > self.memo_bytes:
+            self._forget(next(iter(self._memo)))
+
+    def _forget(self, k: str) -> None:
+        old = self._memo.pop(k, None)
+        if old is not None:
+            self._memo_size -= sum(t.numel() * t.element_size() for t in old.values())
+
+    @staticmethod
+    def _mismatch(tensors: Mapping[str, torch.Tensor], expect: Mapping[str, tuple[int, ...]] | None) -> str:
+        if expect is not None and (set(expect) != set(tensors)
+                                   or any(tuple(tensors[k].shape) != tuple(s) for k, s in expect.items())):
+            return f"holds {({k: tuple(v.shape) for k, v in tensors.items()})}, expected {dict(expect)}"
+        return ""
 
     def read(self, inputs: Any, expect: Mapping[str, tuple[int, ...]] | None = None) -> dict[str, torch.Tensor] | None:
         """The entry's tensors, or None when missing or invalid (invalid entries are counted)."""
-        path = self.path(inputs)
+        k = self.key(inputs)
+        hit = self._memo.get(k)
+        if hit is not None and not self._mismatch(hit, expect):
+            self._memo.move_to_end(k)
+            return hit
+        path = self._path(k)
         if not path.exists():
             return None
         why = ""
@@ -105,15 +141,14 @@ class TensorCache:
                 tensors = {k: f.get_tensor(k) for k in f.keys()}
             if meta.get("format") != FORMAT:
                 why = f"format {meta.get('format')!r}, not {FORMAT!r}"
-            elif meta.get("key") != self.key(inputs) or meta.get("producer") != self.producer:
+            elif meta.get("key") != k or meta.get("producer") != self.producer:
                 why = "written for other inputs"
-            elif json.loads(meta.get("shapes", "{}")) != {k: list(v.shape) for k, v in tensors.items()}:
+            elif json.loads(meta.get("shapes", "{}")) != {n: list(v.shape) for n, v in tensors.items()}:
                 why = "shapes differ from its record"
             elif meta.get("sha256") != content_digest(tensors):
                 why = "its content does not match its digest"
-            elif expect is not None and (set(expect) != set(tensors)
-                                         or any(tuple(tensors[k].shape) != tuple(s) for k, s in expect.items())):
-                why = f"holds {({k: tuple(v.shape) for k, v in tensors.items()})}, expected {dict(expect)}"
+            else:
+                why = self._mismatch(tensors, expect)
         except Exception as exc:  # unreadable: truncated, not safetensors...
             why = f"unreadable ({type(exc).__name__}: {exc})"
         if why:
@@ -123,14 +158,20 @@ class TensorCache:
             self.rejected += 1
             return None
         touch(path)
+        if self.memo_bytes:
+            self._remember(k, tensors)
         return tensors
 
     def write(self, inputs: Any, tensors: Mapping[str, torch.Tensor]) -> Path:
-        path = self.path(inputs)
-        meta = {"format": FORMAT, "key": self.key(inputs), "producer": self.producer,
-                "shapes": json.dumps({k: list(v.shape) for k, v in tensors.items()}),
+        k = self.key(inputs)
+        path = self._path(k)
+        meta = {"format": FORMAT, "key": k, "producer": self.producer,
+                "shapes": json.dumps({n: list(v.shape) for n, v in tensors.items()}),
                 "sha256": content_digest(tensors)}
         save_atomic(tensors, path, meta)
+        if self.memo_bytes:
+            self._forget(k)  # (a rewrite of a damaged entry)
+            self._remember(k, {n: v.detach().cpu().contiguous() for n, v in tensors.items()})
         return path
 
     def get_or_compute(self, inputs: Any, compute: Callable[[], Mapping[str, torch.Tensor]],

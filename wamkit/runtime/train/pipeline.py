@@ -71,6 +71,11 @@ class MicroBatches(Sampler[list[int]]):
         return self.total - self.start
 
 
+MEMO_BYTES = 512 * 2**20
+"""Per latent or teacher cache: entries kept in memory once read or written (the demo dataset's
+3 641 windows hold ~60 MB of latents and ~55 MB per teacher); a disk read and its checks cost
+~0.6 ms, five of them per window at every step."""
+
 AUGMENT_SALT = 0x5EED_A06
 """Added to the run's seed for the augmentation streams (distinct from the flow-noise streams)."""
 
@@ -247,7 +252,7 @@ class BatchEncoder(FrozenEncoders):
 
         ctx = BuildContext(dims=m.dims, geometry=plan.geometry)
         self.tf = self.codec.temporal_factor
-        self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec))
+        self.latent_cache = (TensorCache(cache_root() / "latents", codec_producer(m.latent_codec), memo_bytes=MEMO_BYTES)
                              if caches_latents(config) else None)
         self.data_cfg = config.data
         self.cameras = len(config.data.cameras)
@@ -255,7 +260,7 @@ class BatchEncoder(FrozenEncoders):
                         if config.data.augment.active else None)
         self.teachers = {n: reg.get("teacher", t.type).build(t, ctx).freeze().to(device)
                          for n, t in m.teachers.items()}
-        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", producer_identity(t))
+        self.teacher_caches = {n: TensorCache(cache_root() / "teachers", producer_identity(t), memo_bytes=MEMO_BYTES)
                                for n, t in m.teachers.items()} if config.data.cache_teachers else {}
         self.targets = {}  # target name -> (target, teacher name) for targets fed by a teacher
         self.field_keys = sorted(k for p in plan.producers.values() for k in p.fields())
