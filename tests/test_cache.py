@@ -187,6 +187,10 @@ def test_a_run_that_reads_every_window_fills_its_caches_first_in_batches(tmp_pat
     torch.testing.assert_close(got["latents"], enc.latents(batch, None), rtol=0, atol=1e-6)
     for k, v in enc.teacher_targets(batch, None).items():  # computed now, for these three alone
         torch.testing.assert_close(got[k].float(), v.float(), rtol=0, atol=1e-5)
+    fresh = BatchEncoder(cfg, torch.device("cpu"), p)  # no memo yet: from the files; no teacher frames made
+    monkeypatch.setattr(fresh, "teacher_frames", lambda *a: (_ for _ in ()).throw(AssertionError("frames made")))
+    again = fresh(batch, sources)
+    assert all(torch.equal(again[k], v) for k, v in got.items() if k in again and isinstance(v, torch.Tensor))
 
     monkeypatch.setattr(type(ds), "__getitem__", lambda self, i: (_ for _ in ()).throw(AssertionError("decoded")))
     assert enc.fill_caches(ds, sources, reads=10_000) == 0

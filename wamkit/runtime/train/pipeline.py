@@ -382,15 +382,14 @@ class BatchEncoder(FrozenEncoders):
     def teacher_frames(self, batch: dict[str, Any], kind: str = "rgb") -> list[torch.Tensor]:
         """Per camera ``[B, 1+P, ch, H, W]``: the current frame and the last frame of each
         future latent frame (sampled indices tf, 2·tf, ...); RGB in [0, 1] or depth in metres."""
-        if kind == "depth":
-            if "depth" not in batch:
-                raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
-            frames = batch["depth"].to(self.device)
-        else:
-            frames = ((batch["video"].to(self.device) + 1) / 2).clamp(0, 1)
-        n = frames.shape[2]
-        idx = [0] + list(range(self.tf, n, self.tf))
-        frames = frames[:, :, idx].permute(0, 2, 1, 3, 4)  # [B, 1+P, ch, H, C*W]
+        if kind == "depth" and "depth" not in batch:
+            raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
+        frames = batch["depth" if kind == "depth" else "video"]
+        idx = [0] + list(range(self.tf, frames.shape[2], self.tf))
+        frames = frames[:, :, idx].to(self.device)  # the sampled frames only, then scaled
+        if kind != "depth":
+            frames = ((frames + 1) / 2).clamp(0, 1)
+        frames = frames.permute(0, 2, 1, 3, 4)  # [B, 1+P, ch, H, C*W]
         w = frames.shape[-1] // self.cameras
         return [frames[..., c * w:(c + 1) * w] for c in range(self.cameras)]
 
@@ -401,8 +400,10 @@ class BatchEncoder(FrozenEncoders):
             return {}
         outs: dict[str, dict[str, torch.Tensor]] = {}
         for name, teacher in self.teachers.items():
-            cams = self.teacher_frames(batch, teacher.inputs)
-            per_cam = [self._teacher_run(name, teacher, frames, batch, c, sources) for c, frames in enumerate(cams)]
+            # the frames are made only if some entry is missing (a cached run reads them from memory)
+            cams = functools.cache(functools.partial(self.teacher_frames, batch, teacher.inputs))
+            per_cam = [self._teacher_run(name, teacher, functools.partial(lambda c: cams()[c], c), batch, c, sources)
+                       for c in range(self.cameras)]
             outs[name] = {k: torch.stack([o[k] for o in per_cam], dim=1) for k in per_cam[0]}  # [B, C, ...]
         entries: dict[str, torch.Tensor] = {}
         for target, teacher in self.targets.values():
@@ -410,11 +411,12 @@ class BatchEncoder(FrozenEncoders):
         return {k: v.to(self.device) for k, v in entries.items()}
 
     def _teacher_run(self, name, teacher, frames, batch, camera, sources) -> dict[str, torch.Tensor]:
+        """``frames()``: this camera's teacher frames (made on first call)."""
         cache = self.teacher_caches.get(name)
         if cache is None or sources is None:
-            return teacher.extract(frames)
+            return teacher.extract(frames())
         keys = self._batch_keys(batch, sources, self._teacher_key, camera)
-        out = self._through_cache(cache, keys, lambda idx: teacher.extract(frames[idx]), teacher.outputs)
+        out = self._through_cache(cache, keys, lambda idx: teacher.extract(frames()[idx]), teacher.outputs)
         return {k: v.to(self.device) for k, v in out.items()}
 
     def __call__(self, batch: dict[str, Any], sources: list[Source] | None = None,
