@@ -15,12 +15,16 @@ import argparse
 import itertools
 import time
 
-import torch
+from wamkit.runtime.threads import bound_spinning
 
-from wamkit.core.config.presets import resolve
-from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan
-from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset
-from wamkit.runtime.wam import WorldActionModel
+bound_spinning()  # as the `wamkit` command does, before torch loads (unbounded, a busy machine collapses this 20x)
+
+import torch  # noqa: E402
+
+from wamkit.core.config.presets import resolve  # noqa: E402
+from wamkit.core.plan import follow_datasets, follow_geometry, plan as make_plan  # noqa: E402
+from wamkit.runtime.train.pipeline import BatchEncoder, make_loader, open_dataset  # noqa: E402
+from wamkit.runtime.wam import WorldActionModel  # noqa: E402
 
 
 def main() -> None:
