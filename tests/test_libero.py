@@ -549,6 +549,8 @@ def test_libero_task_mistakes_are_one_line_and_write_nothing(tmp_path):
     assert r.returncode == 2 and "unknown LIBERO suite 'libero_objekt'" in r.stderr and not (tmp_path / "c").exists()
     r = cli("data", "libero", "--out", str(tmp_path / "c"), "--tasks", "libero_object/12")
     assert r.returncode == 2 and "--tasks 12: libero_object has tasks 0..9" in r.stderr, r.stderr
+    r = cli("data", "libero", "--out", str(tmp_path / "c"), "--first-episode", "-1")
+    assert r.returncode == 2 and "--first-episode at least 0" in r.stderr and not (tmp_path / "c").exists()
 
     from wamkit.cli.data import libero_task_ids
 
@@ -624,6 +626,31 @@ def test_the_documented_libero_path_records_trains_evaluates_and_runs_in_lerobot
     assert record["steps"] == 8 and record["episode"] == 10  # the held-out init state
     info = json.loads((tmp_path / "lerobot-eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+
+
+def test_a_held_out_libero_set_records_the_init_states_it_is_asked_for(tmp_path):
+    """``first_episode`` (``wamkit data libero --first-episode``): a held-out set's rollouts start
+    from those init states, recorded in the marker, and its first frame is that state's scene."""
+    pytest.importorskip("libero.libero")
+    try:
+        L.find_assets()
+    except L.LiberoUnavailable as exc:
+        pytest.skip(str(exc))
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from wamkit.runtime.data.libero import REPO_ID, build_libero_dataset, read_marker
+
+    out = build_libero_dataset(tmp_path / "held-out", tasks=[0], episodes=1, first_episode=10, image_size=(32, 32))
+    rec = read_marker(out)
+    assert [r["init_state"] for r in rec["rollouts"]] == [10] and rec["params"]["first_episode"] == 10
+    state = LeRobotDataset(REPO_ID, root=out)[0]["observation.state"].numpy()
+    env = L.make_libero_env("libero_object", 0, (32, 32), lazy=True)
+    try:
+        at = {k: env.reset(0, k)["observation.state"] for k in (10, 0)}
+    finally:
+        env.close()
+    np.testing.assert_allclose(state, at[10], atol=1e-5)
+    assert np.abs(at[10] - at[0]).max() > 1e-3
 
 
 def test_the_packages_variant_suites_list_build_and_say_which_assets_they_lack():

@@ -55,6 +55,9 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     libero.add_argument("--tasks", nargs="+", default=None, metavar="ID",
                         help="task ids of the suite, as 3 or, like `wamkit eval --tasks`, libero_object/3 (default: all)")
     libero.add_argument("--episodes", type=int, default=5, help="rollouts per task, init states 0.. (default: 5)")
+    libero.add_argument("--first-episode", type=int, default=0, metavar="K",
+                        help="start at init state K (a held-out set: 10 for the states `wamkit eval --first-episode 10` "
+                             "evaluates from, when training used 0..9)")
     libero.add_argument("--image-size", type=int, nargs=2, default=[128, 128], metavar=("H", "W"),
                         help="rendered height and width of both cameras (default: 128 128)")
     libero.add_argument("--force", action="store_true", help="replace an earlier LIBERO build at --out")
@@ -179,8 +182,9 @@ def _libero_run(args: argparse.Namespace) -> int:
     from wamkit.runtime.data.libero import build_libero_dataset, read_marker
     from wamkit.runtime.eval.libero_tasks import LiberoError
 
-    if args.episodes <= 0 or min(args.image_size) <= 0 or max(args.image_size) > 1024:
-        print("wamkit data libero: --episodes must be positive, --image-size H W within 1..1024", file=sys.stderr)
+    if args.episodes <= 0 or args.first_episode < 0 or min(args.image_size) <= 0 or max(args.image_size) > 1024:
+        print("wamkit data libero: --episodes must be positive, --first-episode at least 0, "
+              "--image-size H W within 1..1024", file=sys.stderr)
         return EXIT_USAGE
 
     def progress(task: str, k: int, ok: bool, frames: int) -> None:
@@ -189,7 +193,8 @@ def _libero_run(args: argparse.Namespace) -> int:
     try:
         suite, tasks = libero_task_ids(args.suite, args.tasks)
         out = build_libero_dataset(args.out, suite=suite, tasks=tasks, episodes=args.episodes,
-                                   image_size=tuple(args.image_size), overwrite=args.force, on_episode=progress)
+                                   image_size=tuple(args.image_size), first_episode=args.first_episode,
+                                   overwrite=args.force, on_episode=progress)
     except (FileExistsError, RuntimeError, ValueError, LiberoError) as exc:
         print(f"wamkit data libero: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -65,11 +65,13 @@ def read_marker(root: Path) -> dict[str, Any] | None:
 
 def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequence[int] | None = None,
                          episodes: int = 5, image_size: Sequence[int] = (128, 128), max_steps: int | None = None,
-                         *, overwrite: bool = False,
+                         *, first_episode: int = 0, overwrite: bool = False,
                          on_episode: Callable[[str, int, bool, int], None] | None = None) -> Path:
     """Record up to ``episodes`` successful expert episodes per task of ``suite`` (all its tasks, or
     ``tasks``) at ``out``: rollout k of a task starts from its init state k, ``episodes`` rollouts per
-    task (a failed one is not replaced, it is recorded in the marker). ``on_episode(task, k, success,
+    task from init state ``first_episode`` on (a held-out set: the states evaluation starts from,
+    e.g. 10 for ``wamkit eval --first-episode 10``; a failed one is not replaced, it is recorded in
+    the marker). ``on_episode(task, k, success,
     frames)`` after each rollout. An existing ``out`` is refused unless ``overwrite`` and it is an
     earlier LIBERO build (its marker) or empty."""
     from wamkit.runtime.eval.libero import list_tasks, make_libero_env, suite_budget
@@ -95,7 +97,7 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
             for tid in ids:
                 env = make_libero_env(suite, tid, image_size, lazy=True)
                 try:
-                    for k in range(episodes):
+                    for k in range(first_episode, first_episode + episodes):
                         frames, ok = rollout(env, PickPlaceExpert(), k, k, limit)
                         log.append({"task": f"{suite}/{tid}", "init_state": k, "frames": len(frames), "success": ok})
                         if ok:
@@ -111,7 +113,8 @@ def build_libero_dataset(out: Path, suite: str = "libero_object", tasks: Sequenc
         kept = [e for e in log if e["success"]]
         return {"repo_id": REPO_ID, "fps": FPS, "suite": suite, "episodes": len(kept), "attempts": len(log),
                 "frames": sum(e["frames"] for e in kept), "params": {"tasks": ids, "episodes": episodes,
-                "image_size": list(image_size), "max_steps": limit, **({"render": frames_from} if frames_from else {})},
+                "image_size": list(image_size), "max_steps": limit, **({"render": frames_from} if frames_from else {}),
+                **({"first_episode": first_episode} if first_episode else {})},
                 "rollouts": log,
                 "build_seconds": round(time.perf_counter() - t0, 2)}
 
