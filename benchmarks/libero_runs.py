@@ -60,10 +60,11 @@ class LiberoPipeline(rr.Pipeline):
         several times their Meta-World step."""
         if name == "mt-wam" or name in rr.ABLATIONS:
             return rr.MT_STEPS
-        path = ROOT / "benchmarks" / "results" / "train_rates.json"
-        table = json.loads(path.read_text())["presets"] if path.is_file() else {}
-        if name in table:
-            return int(table[name]["equal_wall_steps"])
+        for rates in ("train_rates.json", "control_rates.json"):  # the presets, then the no-world-model control
+            path = ROOT / "benchmarks" / "results" / rates
+            table = json.loads(path.read_text())["presets"] if path.is_file() else {}
+            if name in table:
+                return int(table[name]["equal_wall_steps"])
         return probed()
 
     def train_data(self) -> list[str]:
@@ -95,7 +96,7 @@ class LiberoPipeline(rr.Pipeline):
     def unit(self, name: str) -> None:
         if name == "expert":
             return self.expert()
-        m = re.fullmatch(r"(fast-wam|mt-wam)(?:-x([1-9]\d*))?-s(\d+)", name)
+        m = re.fullmatch(r"(fast-wam-no-video|fast-wam|mt-wam)(?:-x([1-9]\d*))?-s(\d+)", name)
         if m:
             return self.wam(m[1], int(m[3]), scale=int(m[2]) if m[2] else None)
         m = re.fullmatch(r"([a-z-]+?)(?:-x([1-9]\d*))?", name)
@@ -104,7 +105,8 @@ class LiberoPipeline(rr.Pipeline):
             return self.peer("act", "act", [], scale=scale)
         if m and m[1] in rr.DIFFUSION_VARIANTS:
             return self.peer(m[1], "diffusion", rr.DIFFUSION_VARIANTS[m[1]], scale=scale)
-        raise SystemExit(f"libero_runs: unknown unit {name!r} (expert, fast-wam-s<k>, mt-wam-s<k>, act, "
+        raise SystemExit(f"libero_runs: unknown unit {name!r} (expert, fast-wam-s<k>, mt-wam-s<k>, "
+                         f"fast-wam-no-video-s<k> (the no-world-model control), act, "
                          f"{', '.join(rr.DIFFUSION_VARIANTS)}; -x<k> before -s<k> or at the end: k x the budget)")
 
 
