@@ -61,6 +61,10 @@ def test_the_memo_serves_entries_once_checked_within_its_byte_bound(tmp_path):
     assert [cache.read({"i": i}) is not None for i in range(4)] == [True, False, True, True]  # 1 was dropped for 0
     assert torch.equal(cache.read({"i": 3})["z"], torch.full((16,), 3.0))
     assert cache.read({"i": 3}, expect={"z": (8,)}) is None  # not served from the memo against its shape
+    batch = torch.arange(64.0).reshape(4, 16)  # rows of a batch's output: views of one storage
+    cache.write({"row": 0}, {"z": batch[0]})
+    kept = cache._memo[cache.key({"row": 0})]["z"]
+    assert kept.untyped_storage().nbytes() == entry and torch.equal(kept, batch[0])  # a compact copy
     plain = TensorCache(tmp_path, fingerprint("codec", {"s": 8}))
     plain.write({"i": 9}, {"z": torch.ones(16)})
     plain.path({"i": 9}).unlink()

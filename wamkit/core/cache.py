@@ -107,7 +107,9 @@ class TensorCache:
         size = sum(t.numel() * t.element_size() for t in tensors.values())
         if size > self.memo_bytes or k in self._memo:
             return
-        self._memo[k] = dict(tensors)
+        # a view (a row of a batch's output) would keep its whole storage alive: keep compact copies
+        self._memo[k] = {n: t if t.untyped_storage().nbytes() == t.numel() * t.element_size() else t.clone()
+                         for n, t in tensors.items()}
         self._memo_size += size
         while self._memo_size > self.memo_bytes:
             self._forget(next(iter(self._memo)))
@@ -130,7 +132,7 @@ class TensorCache:
         hit = self._memo.get(k)
         if hit is not None and not self._mismatch(hit, expect):
             self._memo.move_to_end(k)
-            return hit
+            return dict(hit)  # (the access time, for `cache prune`, is this process's first read)
         path = self._path(k)
         if not path.exists():
             return None

@@ -5,7 +5,7 @@ A rollout is a pure function of (task, MT1 seed, episode seed) (:class:`TaskSim`
 variation and the reset come from the episode seed, the expert and the simulator are
 deterministic), so attempts can run in any process and in any order; :meth:`RolloutPool.run`
 keeps up to ``2 × workers`` attempts in flight, no more of a task than it still needs (the rest of
-the window runs the next tasks' first attempts), and yields them task by task in attempt order.
+the window runs the next task's first attempts), and yields them task by task in attempt order.
 With ``workers=0`` everything runs in this process, one attempt at a time.
 
 Measured (2-core machine, 5 tasks × 10 episodes at 64×64): see ``benchmarks/README.md``.
@@ -76,7 +76,7 @@ class RolloutPool:
         a task's attempts stop after ``wanted`` successes or when its seeds run out.
 
         At most ``2 × workers`` attempts are in flight, and never more of a task than it still needs
-        episodes: the window's rest goes to the next tasks, so workers neither run attempts the build
+        episodes: the window's rest goes to the next task, so workers neither run attempts the build
         drops nor wait at a task switch. A failure yields one more attempt of its task.
         """
         if self.pool is None:
@@ -95,7 +95,7 @@ class RolloutPool:
 
         def submit() -> None:
             flying = sum(len(q) for q in queues)
-            for j in range(y, len(plan)):
+            for j in range(y, min(y + 2, len(plan))):  # this task and the next (a worker's two simulators)
                 task, seeds = plan[j]
                 while flying < window and not exhausted[j] and len(queues[j]) < wanted - kept[j]:
                     s = next(seeds, None)

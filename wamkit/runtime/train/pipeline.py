@@ -400,6 +400,8 @@ class BatchEncoder(FrozenEncoders):
             return {}
         outs: dict[str, dict[str, torch.Tensor]] = {}
         for name, teacher in self.teachers.items():
+            if teacher.inputs == "depth" and "depth" not in batch:  # (said even when every entry is cached)
+                raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
             # the frames are made only if some entry is missing (a cached run reads them from memory)
             cams = functools.cache(functools.partial(self.teacher_frames, batch, teacher.inputs))
             per_cam = [self._teacher_run(name, teacher, functools.partial(lambda c: cams()[c], c), batch, c, sources)
