@@ -103,8 +103,12 @@ class TensorCache:
     def _path(self, k: str) -> Path:
         return self.root / k[:2] / f"{k}.safetensors"
 
+    @staticmethod
+    def _nbytes(tensors: Mapping[str, torch.Tensor]) -> int:
+        return sum(t.numel() * t.element_size() for t in tensors.values())
+
     def _remember(self, k: str, tensors: Mapping[str, torch.Tensor]) -> None:
-        size = sum(t.numel() * t.element_size() for t in tensors.values())
+        size = self._nbytes(tensors)
         if size > self.memo_bytes or k in self._memo:
             return
         # a view (a row of a batch's output) would keep its whole storage alive: keep compact copies
@@ -117,7 +121,7 @@ class TensorCache:
     def _forget(self, k: str) -> None:
         old = self._memo.pop(k, None)
         if old is not None:
-            self._memo_size -= sum(t.numel() * t.element_size() for t in old.values())
+            self._memo_size -= self._nbytes(old)
 
     @staticmethod
     def _mismatch(tensors: Mapping[str, torch.Tensor], expect: Mapping[str, tuple[int, ...]] | None) -> str:

@@ -382,9 +382,7 @@ class BatchEncoder(FrozenEncoders):
     def teacher_frames(self, batch: dict[str, Any], kind: str = "rgb") -> list[torch.Tensor]:
         """Per camera ``[B, 1+P, ch, H, W]``: the current frame and the last frame of each
         future latent frame (sampled indices tf, 2·tf, ...); RGB in [0, 1] or depth in metres."""
-        if kind == "depth" and "depth" not in batch:
-            raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
-        frames = batch["depth" if kind == "depth" else "video"]
+        frames = batch["depth" if kind == "depth" else "video"]  # (teacher_targets checked depth is there)
         idx = [0] + list(range(self.tf, frames.shape[2], self.tf))
         frames = frames[:, :, idx].to(self.device)  # the sampled frames only, then scaled
         if kind != "depth":
@@ -404,7 +402,7 @@ class BatchEncoder(FrozenEncoders):
                 raise ValueError("a depth teacher needs data.depth: true (and depth in the dataset)")
             # the frames are made only if some entry is missing (a cached run reads them from memory)
             cams = functools.cache(functools.partial(self.teacher_frames, batch, teacher.inputs))
-            per_cam = [self._teacher_run(name, teacher, functools.partial(lambda c: cams()[c], c), batch, c, sources)
+            per_cam = [self._teacher_run(name, teacher, lambda c=c: cams()[c], batch, c, sources)
                        for c in range(self.cameras)]
             outs[name] = {k: torch.stack([o[k] for o in per_cam], dim=1) for k in per_cam[0]}  # [B, C, ...]
         entries: dict[str, torch.Tensor] = {}
