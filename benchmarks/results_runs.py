@@ -55,6 +55,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -252,9 +253,12 @@ class Pipeline:
             return True
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
 
-    def wam(self, preset: str, seed: int, scale: int | None = None) -> None:
-        """Unit ``<preset>-s<seed>`` (``<preset>-x<scale>-s<seed>`` in the budget sweep, ``scale`` × the budget)."""
-        name = f"{preset}{scaled(scale)}-s{seed}"
+    def wam(self, preset: str, seed: int, scale: int | None = None, *, variant: str = "",
+            extra: Sequence[str] = ()) -> None:
+        """Unit ``<preset><variant>-s<seed>`` (``…-x<scale>-s<seed>`` in the budget sweep, ``scale`` ×
+        the budget): ``preset`` at its budget, trained with ``extra`` ``wamkit train`` arguments
+        (recorded) where a ``variant`` changes something but the budget (a start, a codec, an lr)."""
+        name = f"{preset}{variant}{scaled(scale)}-s{seed}"
         steps = (scale or 1) * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
             if (RESULTS / name / "train.json").is_file():
@@ -275,11 +279,12 @@ class Pipeline:
                     log(f"{name}: the resume failed (see {logf}); training it again from the start")
             if not resumed:
                 shutil.rmtree(run_dir, ignore_errors=True)
-                wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), "--set", f"train.run_dir={self.runs}",
+                wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), *extra, "--set", f"train.run_dir={self.runs}",
                             "--set", f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
         metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
         tail = metrics[-50:]
         summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale or 1, "batch_size": 16, "wall_s": wall,
+                   **({"extra_flags": list(extra)} if extra else {}),
                    "steps_per_s": round(logged_steps_per_s(logf), 3),
                    "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
                                                  for k in tail[-1] if k.startswith("loss")}}
