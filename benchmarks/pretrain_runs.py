@@ -62,11 +62,12 @@ class PretrainPipeline(rr.Pipeline):
         path.write_text(yaml.safe_dump({"data": {"demo": {"tasks": corpus_tasks(), "episodes": CORPUS_EPISODES}}}))
         return path
 
-    def pretrain(self) -> None:
-        """The pretraining run, resumable; its summary in ``benchmarks/results/video-pretrain-t50/train.json``."""
+    def pretrain(self, needed: bool) -> None:
+        """The pretraining run, resumable, where its summary
+        (``benchmarks/results/video-pretrain-t50/train.json``) is missing or a unit still ``needed``
+        its checkpoint (a fresh machine trains it again: the steps are recorded, not the weights)."""
         dst = rr.RESULTS / PRETRAIN / "train.json"
-        if dst.is_file() or (self.only is not None and PRETRAIN not in self.only
-                             and not any(u.startswith("fast-wam-pt50") for u in self.only)):
+        if dst.is_file() and (not needed or (self.pretrained / "last").is_file()):
             return
         logf = self.logs / f"{PRETRAIN}.log"
         rr.wait_for_training(PRETRAIN, self.pretrained)
@@ -85,6 +86,8 @@ class PretrainPipeline(rr.Pipeline):
 
         corpus = default_demo_root(tasks=corpus_tasks(), episodes=CORPUS_EPISODES)
         marker = read_marker(corpus) or {}
+        if dst.is_file():
+            return
         dst.parent.mkdir(parents=True, exist_ok=True)
         dst.write_text(json.dumps({
             "preset": "video-pretrain", "steps": PRETRAIN_STEPS, "batch_size": 16, "wall_s": wall,
@@ -117,15 +120,16 @@ class PretrainPipeline(rr.Pipeline):
         rr.run([rr.WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
         rr.run([rr.WAMKIT, "data", "demo", "--tasks", *corpus_tasks(), "--episodes", str(CORPUS_EPISODES)],
                self.logs / "data.log")
-        self.pretrain()
         init = ["--set", f"model.init_from={self.pretrained}"]
         first, rest = self.seeds[0], self.seeds[1:]
-        self.fast_wam(first, "-pt50", init)
-        self.fast_wam(first, "-codec50", ["--set", f"model.latent_codec.weights={self.pretrained / 'codec.safetensors'}"])
-        self.fast_wam(first, "-pt50-lr1e-4", [*init, "--set", "train.lr=1e-4"])
-        self.fast_wam(first, "-pt50-rand", [*init, "--set", "model.action_expert.init=random"])
-        for s in rest:
-            self.fast_wam(s, "-pt50", init)
+        units = [(first, "-pt50", init),
+                 (first, "-codec50", ["--set", f"model.latent_codec.weights={self.pretrained / 'codec.safetensors'}"]),
+                 (first, "-pt50-lr1e-4", [*init, "--set", "train.lr=1e-4"]),
+                 (first, "-pt50-rand", [*init, "--set", "model.action_expert.init=random"]),
+                 *((s, "-pt50", init) for s in rest)]
+        self.pretrain(needed=not all(self.unit_done(f"fast-wam{v}-s{s}") for s, v, _ in units))
+        for seed, variant, extra in units:
+            self.fast_wam(seed, variant, extra)
 
 
 def main(argv: list[str] | None = None) -> int:
