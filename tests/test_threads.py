@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from wamkit.runtime.threads import ThreadGovernor, _quota, _runqueue_wait_ns, available_cores
+from wamkit.runtime.threads import ThreadGovernor, _idle_cpu_s, _quota, _runqueue_wait_ns, available_cores
 
 
 @pytest.mark.parametrize("files, want", [
@@ -33,6 +33,15 @@ def test_the_kernel_reports_runqueue_waits_here():
     assert wait is None or wait >= 0
 
 
+def test_machine_idle_time_is_read_from_proc_stat(tmp_path):
+    hz = os.sysconf("SC_CLK_TCK")
+    (tmp_path / "stat").write_text(f"cpu  10 0 5 {3 * hz} {hz} 0 0 0 0 0\ncpu0 5 0 2 1 0 0 0 0 0 0\n")
+    assert _idle_cpu_s(tmp_path / "stat") == 4.0  # idle + iowait
+    assert _idle_cpu_s(tmp_path / "missing") is None
+    here = _idle_cpu_s()
+    assert here is None or here >= 0
+
+
 def test_the_governor_halves_under_contention_and_restores_when_free():
     clock = {"t": 0.0, "wait": 0}
     applied = []
@@ -48,6 +57,36 @@ def test_the_governor_halves_under_contention_and_restores_when_free():
     assert after(2.0, 0.1) is None  # still some waiting: stay
     assert after(2.0, 0.0) == 2 and after(2.0, 0.01) == 4 and after(2.0, 0.0) is None  # ceiling: `most`
     assert applied == [2, 1, 2, 4] and gov.changes == 4
+
+
+def test_the_governor_adds_threads_only_into_idle_cores_and_backs_off_after_each_failed_try():
+    """Two governed processes on two cores: at one thread each neither waits, but neither may
+    double (no idle core); a process that doubles and is halved again waits twice as long before
+    its next try, and a doubled count that holds resets the wait."""
+    clock = {"t": 0.0, "wait": 0, "idle": 0.0}
+    gov = ThreadGovernor(2, every_s=2.0, sample=lambda: (clock["t"], clock["wait"], clock["idle"]),
+                         apply=lambda n: None, max_backoff_s=16.0)
+
+    def after(seconds, waited_share, idle_cores):
+        clock["t"] += seconds
+        clock["wait"] += int(waited_share * seconds * gov.threads * 1e9)
+        clock["idle"] += idle_cores * seconds
+        return gov.step()
+
+    assert after(2.0, 0.5, 0.0) == 1  # contention: halve; next try no sooner than 2 s later
+    assert [after(2.0, 0.0, 0.0) for _ in range(5)] == [None] * 5  # no waits, but no idle core: stay
+    tries = []
+    for _ in range(40):  # a free core appears, yet every doubling meets contention again
+        got = after(2.0, 0.0 if gov.threads == 1 else 0.5, 1.0 if gov.threads == 1 else 0.0)
+        if got == 2:
+            tries.append(clock["t"])
+    gaps = [b - a for a, b in zip(tries, tries[1:])]
+    assert gaps == sorted(gaps) and gaps[0] < gaps[-1] and max(gaps) <= 16.0 + 2 * 2.0  # backs off, capped
+    while gov.threads == 2:
+        after(2.0, 0.5, 0.0)
+    while gov.threads == 1:  # the other job ended: the next try holds
+        after(2.0, 0.0, 1.0)
+    assert after(2.0, 0.0, 0.0) is None and gov.backoff_s == 2.0  # a held window resets the back-off
 
 
 def test_a_fixed_thread_count_or_one_core_disables_the_governor():

@@ -108,26 +108,44 @@ def _runqueue_wait_ns() -> int | None:
     return total if seen else None
 
 
+def _idle_cpu_s(path: Path = Path("/proc/stat")) -> float | None:
+    """CPU-seconds the whole machine has spent idle (idle + iowait, ``/proc/stat``), or None."""
+    try:
+        fields = path.read_text().split("\n", 1)[0].split()
+        return (int(fields[4]) + int(fields[5])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 class ThreadGovernor:
     """Adaptive intra-op threads (``train.threads: 0``): every ``every_s`` seconds, at a step
     boundary (:meth:`step`, from the thread that runs the model), compare how long this
     process's threads waited for a CPU with the time they could have run. Above ``high`` (other
     processes hold the cores: each parallel region would wait for a descheduled thread) the
-    threads are halved; below ``low`` they are doubled again, up to ``most``.
+    threads are halved. They are doubled again, up to ``most``, only when the waits are below
+    ``low`` **and** the machine had a free core for each added thread at least half the window
+    (``/proc/stat``'s idle time: at one thread beside another job this process waits little, yet a
+    second thread would find no core) **and** a back-off has passed: after each halving the next
+    try waits twice as long as the last one did (``every_s`` doubling up to ``max_backoff_s``;
+    back to ``every_s`` once a doubled count holds a whole window). Without the last two, two
+    governed processes on two cores doubled together every few seconds into the collapse the
+    halving avoids (0.2 instead of ~1 step/s, 2026-12-25).
 
-    ``sample``: ``() -> (seconds, runqueue wait ns)``; the clock and ``/proc`` by default."""
+    ``sample``: ``() -> (seconds, runqueue wait ns[, machine idle CPU-seconds])``; the clock and
+    ``/proc`` by default (without the third value the idle test is skipped)."""
 
     def __init__(self, most: int, every_s: float = 2.0, high: float = 0.2, low: float = 0.05,
-                 sample=None, apply=None) -> None:
+                 sample=None, apply=None, max_backoff_s: float = 120.0) -> None:
         import time
 
         self.most, self.threads, self.every_s, self.high, self.low = most, most, every_s, high, low
-        self._sample = sample or (lambda: (time.monotonic(), _runqueue_wait_ns()))
+        self._sample = sample or (lambda: (time.monotonic(), _runqueue_wait_ns(), _idle_cpu_s()))
         self._clock = (lambda: self._sample()[0]) if sample is not None else time.monotonic
         self._apply = apply or self._set
         self.last = self._sample()
         self.enabled = self.last[1] is not None and most > 1
         self.changes = 0
+        self.max_backoff_s, self.backoff_s, self.retry_at = max_backoff_s, every_s, self.last[0]
 
     @staticmethod
     def _set(n: int) -> None:
@@ -142,12 +160,20 @@ class ThreadGovernor:
         now = self._sample()
         elapsed = now[0] - self.last[0]
         waited = (now[1] - self.last[1]) / 1e9 / (elapsed * self.threads)  # share of each thread's time
+        idle = (now[2] - self.last[2]) / elapsed if len(now) > 2 and now[2] is not None and self.last[2] is not None \
+            else None  # idle cores, on average over the window
         self.last = now
         want = self.threads
         if waited > self.high and self.threads > 1:
             want = max(1, self.threads // 2)
+            self.retry_at = now[0] + self.backoff_s
+            self.backoff_s = min(self.max_backoff_s, 2 * self.backoff_s)
         elif waited < self.low and self.threads < self.most:
-            want = min(self.most, self.threads * 2)
+            grown = min(self.most, self.threads * 2)
+            if now[0] >= self.retry_at and (idle is None or idle >= 0.5 * (grown - self.threads)):
+                want = grown
+        elif waited <= self.high and self.threads == self.most:  # the full count held a window
+            self.backoff_s = self.every_s
         if want == self.threads:
             return None
         self.threads = want
