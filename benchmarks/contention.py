@@ -3,6 +3,7 @@ evaluation tick, alone and beside one and three other torch jobs, with wamkit's 
 with torch's defaults, side by side in one run.
 
     .venv/bin/python benchmarks/contention.py [--phases fit teachers train eval] [--others 0 1 3] [--seconds 20]
+        [--beside hog|self]
 
 Each measurement is a fresh process (OpenMP reads its settings when libgomp loads) that runs one
 phase's real loop for ``--seconds`` after a warm-up and reports the median time per unit:
@@ -22,7 +23,8 @@ from the available cores, and the adaptive governor stepped by the phase's loop
 ``eval``, whose workers keep a fixed share of the cores (cores / 2 workers) so that an episode's
 actions do not depend on the machine's load. The other jobs
 are plain ``python -c`` loops of 384² matmuls with torch's default threads and spin, started before
-the measured process. Reported: ms per unit, × its own alone time, and beside three against the
+the measured process (``--beside self``: copies of the measured phase and variant instead, so that
+governed processes meet each other's governor). Reported: ms per unit, × its own alone time, and beside three against the
 proportional share: four jobs that each want every core get a quarter of the machine each, so
 4× the alone time is fair; the goal is ≤ 3× beside one and ≤ 1.5 × that share beside three.
 """
@@ -225,17 +227,25 @@ def child(phase: str, policy: bool, seconds: float, fixed: int = 0) -> None:
     print(json.dumps(out))
 
 
-def measure(phase: str, variant: str, others: int, seconds: float) -> dict:
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG], env=CLEAN) for _ in range(others)]
+def child_args(phase: str, variant: str, seconds: float) -> list[str]:
+    args = [sys.executable, __file__, "--child", phase, "--seconds", str(seconds)]
+    if variant != "torch default":
+        args.append("--policy")
+    if variant.startswith("policy, "):
+        args += ["--threads", variant.split()[1]]
+    return args
+
+
+def measure(phase: str, variant: str, others: int, seconds: float, beside: str = "hog") -> dict:
+    """``beside``: ``hog`` (torch-default matmul loops) or ``self`` (copies of the measured phase and
+    variant, e.g. two governed trainings side by side: each one's governor sees the other)."""
+    env = {**CLEAN, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG], env=CLEAN) if beside == "hog" else
+            subprocess.Popen(child_args(phase, variant, 3 * seconds + 120), env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL) for _ in range(others)]
     try:
-        time.sleep(1.0 if others else 0)
-        args = [sys.executable, __file__, "--child", phase, "--seconds", str(seconds)]
-        if variant != "torch default":
-            args.append("--policy")
-        if variant.startswith("policy, "):
-            args += ["--threads", variant.split()[1]]
-        env = {**CLEAN, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
-        out = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
+        time.sleep(0 if not others else 1.0 if beside == "hog" else 15.0)  # copies: past their start-up
+        out = subprocess.run(child_args(phase, variant, seconds), env=env, capture_output=True, text=True, timeout=1800)
         if out.returncode != 0:
             raise RuntimeError(f"{phase} / {variant} beside {others}: {out.stderr[-2000:]}")
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -254,6 +264,8 @@ def main() -> None:
     ap.add_argument("--policy", action="store_true")
     ap.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS + EXTRA_VARIANTS))
+    ap.add_argument("--beside", choices=["hog", "self"], default="hog",
+                    help="the other jobs: torch-default matmul loops (hog) or copies of the measured phase (self)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
     if a.child:
@@ -263,7 +275,7 @@ def main() -> None:
     for phase in a.phases:
         for others in a.others:
             for variant in a.variants:  # side by side at each load level
-                r = rows[phase, variant, others] = measure(phase, variant, others, a.seconds)
+                r = rows[phase, variant, others] = measure(phase, variant, others, a.seconds, a.beside)
                 print(f"{phase:8s} {variant:14s} beside {others}: {r['unit_s'] * 1000:8.1f} ms/unit "
                       f"(threads {r['threads_start']}->{r['threads_end']}, {r['units']} units)", flush=True)
     print(f"\ncores: {cores}; x = against the same variant alone; share = the proportional share beside 3 "
