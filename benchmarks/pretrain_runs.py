@@ -18,9 +18,10 @@ Units, in order (``benchmarks/results_runs.py``'s protocol and folders: ``runs/r
   trained at **Fast-WAM's own budget** (``fast-wam-x1-s<k>``'s 1 070 action steps), so it is paired
   episode for episode with ``fast-wam-x1-s<k>`` (same demo dataset, seeds and evaluation).
 * The why, at seed 0 — each changes one thing against ``fast-wam-pt50-s0`` or ``fast-wam-x1-s0``:
-  ``fast-wam-codec50-s0`` (from scratch, with the pretrained run's codec: the codec alone),
-  ``fast-wam-pt50-lr1e-4-s0`` (the fine-tune at 1e-4, the paper's lr for pretrained weights),
-  ``fast-wam-pt50-rand-s0`` (the action expert random instead of derived from the pretrained backbone).
+  ``fast-wam-codec50-s0`` (from scratch, with the pretrained run's codec: the codec alone), then
+  the other seeds of ``fast-wam-pt50``, then ``fast-wam-pt50-lr1e-4-s0`` (the fine-tune at 1e-4,
+  the paper's lr for pretrained weights) and ``fast-wam-pt50-rand-s0`` (the action expert random
+  instead of derived from the pretrained backbone).
 
 Every Fast-WAM unit also gets ``wamkit imagine`` (24 held-out clips of the five demo tasks, 10 Euler
 steps, seed 0) into ``benchmarks/results/<unit>/imagine.json``, beside its episodes.
@@ -124,9 +125,9 @@ class PretrainPipeline(rr.Pipeline):
         first, rest = self.seeds[0], self.seeds[1:]
         units = [(first, "-pt50", init),
                  (first, "-codec50", ["--set", f"model.latent_codec.weights={self.pretrained / 'codec.safetensors'}"]),
+                 *((s, "-pt50", init) for s in rest),
                  (first, "-pt50-lr1e-4", [*init, "--set", "train.lr=1e-4"]),
-                 (first, "-pt50-rand", [*init, "--set", "model.action_expert.init=random"]),
-                 *((s, "-pt50", init) for s in rest)]
+                 (first, "-pt50-rand", [*init, "--set", "model.action_expert.init=random"])]
         self.pretrain(needed=not all(self.unit_done(f"fast-wam{v}-s{s}") for s, v, _ in units))
         for seed, variant, extra in units:
             self.fast_wam(seed, variant, extra)
