@@ -81,14 +81,11 @@ class PretrainPipeline(rr.Pipeline):
                 wall = rr.run([rr.WAMKIT, "train", "--preset", "video-pretrain", "--config", str(self.corpus_overlay()),
                                "--set", f"train.run_dir={self.runs}", "--set", f"train.name={PRETRAIN}",
                                "--set", f"train.steps={PRETRAIN_STEPS}"], logf)
-        metrics = [json.loads(x) for x in (self.pretrained / "metrics.jsonl").read_text().splitlines()]
-        tail = metrics[-50:]
+        if dst.is_file():  # trained again for the units that need it; the summary stands
+            return
         from wamkit.runtime.data.demo import default_demo_root, read_marker
 
-        corpus = default_demo_root(tasks=corpus_tasks(), episodes=CORPUS_EPISODES)
-        marker = read_marker(corpus) or {}
-        if dst.is_file():
-            return
+        marker = read_marker(default_demo_root(tasks=corpus_tasks(), episodes=CORPUS_EPISODES)) or {}
         dst.parent.mkdir(parents=True, exist_ok=True)
         dst.write_text(json.dumps({
             "preset": "video-pretrain", "steps": PRETRAIN_STEPS, "batch_size": 16, "wall_s": wall,
@@ -96,8 +93,7 @@ class PretrainPipeline(rr.Pipeline):
             "corpus": {"tasks": len(corpus_tasks()), "episodes_per_task": CORPUS_EPISODES,
                        "episodes": marker.get("episodes"), "frames": marker.get("frames"),
                        "build_s": marker.get("build_seconds")},
-            "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
-                                          for k in tail[-1] if k.startswith("loss")},
+            "final_losses_mean_last_50": rr.final_losses(self.pretrained),
             "imagine": self.imagine(self.pretrained), "date": time.strftime("%Y-%m-%d")}, indent=2) + "\n")
 
     def imagine(self, run_dir: Path) -> dict:
@@ -110,8 +106,7 @@ class PretrainPipeline(rr.Pipeline):
         return {k: v for k, v in s.items() if not isinstance(v, list)}
 
     def fast_wam(self, seed: int, variant: str, extra: list[str]) -> None:
-        name = f"fast-wam{variant}-s{seed}"
-        self.wam("fast-wam", seed, variant=variant, extra=extra)
+        name = self.wam("fast-wam", seed, variant=variant, extra=extra)
         if (rr.RESULTS / name / "episodes.jsonl").is_file() and not (rr.RESULTS / name / "imagine.json").is_file() \
                 and (self.runs / name / "last").is_file():
             (rr.RESULTS / name / "imagine.json").write_text(json.dumps(self.imagine(self.runs / name), indent=2) + "\n")

@@ -137,6 +137,12 @@ def logged_steps_per_s(logfile: Path, after: int = 0) -> float:
     return sum(rates) / len(rates)
 
 
+def final_losses(run_dir: Path, last: int = 50) -> dict[str, float]:
+    """Each ``loss…`` term of a run's ``metrics.jsonl``, averaged over its last ``last`` rows."""
+    tail = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()][-last:]
+    return {k: round(sum(r[k] for r in tail) / len(tail), 4) for k in tail[-1] if k.startswith("loss")}
+
+
 def wait_for_training(name: str, run_dir: Path | None = None) -> None:
     """Wait while a ``wamkit train`` of run ``name`` (or a ``--resume`` of ``run_dir``) started by an
     earlier pipeline still runs."""
@@ -254,16 +260,17 @@ class Pipeline:
         return (RESULTS / name / "episodes.jsonl").is_file() or (RESULTS / name / "refused.json").is_file()
 
     def wam(self, preset: str, seed: int, scale: int | None = None, *, variant: str = "",
-            extra: Sequence[str] = ()) -> None:
+            extra: Sequence[str] = ()) -> str:
         """Unit ``<preset><variant>-s<seed>`` (``…-x<scale>-s<seed>`` in the budget sweep, ``scale`` ×
         the budget): ``preset`` at its budget, trained with ``extra`` ``wamkit train`` arguments
-        (recorded) where a ``variant`` changes something but the budget (a start, a codec, an lr)."""
+        (recorded) where a ``variant`` changes something but the budget (a start, a codec, an lr).
+        Returns the unit's name."""
         name = f"{preset}{variant}{scaled(scale)}-s{seed}"
         steps = (scale or 1) * self.budget(preset, lambda: int(round(MT_STEPS * self.wam_rate(preset) / self.wam_rate("mt-wam"), -1)))
         if self.unit_done(name):
             if (RESULTS / name / "train.json").is_file():
                 self.check_budget(name, steps)
-            return
+            return name
         run_dir = self.runs / name
         logf = self.logs / f"{name}.log"
         wall = None
@@ -281,14 +288,11 @@ class Pipeline:
                 shutil.rmtree(run_dir, ignore_errors=True)
                 wall = run([WAMKIT, "train", "--preset", preset, *self.train_data(), *extra, "--set", f"train.run_dir={self.runs}",
                             "--set", f"train.name={name}", "--set", f"train.seed={seed}", "--set", f"train.steps={steps}"], logf)
-        metrics = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        tail = metrics[-50:]
         summary = {"preset": preset, "seed": seed, "steps": steps, "budget_scale": scale or 1, "batch_size": 16, "wall_s": wall,
                    **({"extra_flags": list(extra)} if extra else {}),
-                   "steps_per_s": round(logged_steps_per_s(logf), 3),
-                   "final_losses_mean_last_50": {k: round(sum(r[k] for r in tail) / len(tail), 4)
-                                                 for k in tail[-1] if k.startswith("loss")}}
+                   "steps_per_s": round(logged_steps_per_s(logf), 3), "final_losses_mean_last_50": final_losses(run_dir)}
         self.evaluate(name, run_dir, summary)
+        return name
 
     @staticmethod
     def resumable(run_dir: Path, steps: int) -> bool:
