@@ -42,7 +42,6 @@ import results_runs as rr  # noqa: E402
 PRETRAIN = "video-pretrain-t50"
 PRETRAIN_STEPS = 3200
 CORPUS_EPISODES = 10
-IMAGINE_CLIPS = 24
 
 
 def corpus_tasks() -> list[str]:
@@ -96,20 +95,8 @@ class PretrainPipeline(rr.Pipeline):
             "final_losses_mean_last_50": rr.final_losses(self.pretrained),
             "imagine": self.imagine(self.pretrained), "date": time.strftime("%Y-%m-%d")}, indent=2) + "\n")
 
-    def imagine(self, run_dir: Path) -> dict:
-        """``wamkit imagine`` on the held-out demo clips; its summary (mean MSE, copy's, the codec's floor)."""
-        out = run_dir / "imagine-heldout"
-        if not (out / "imagine.json").is_file():
-            rr.run([rr.WAMKIT, "imagine", "--checkpoint", str(run_dir), "--clips", str(IMAGINE_CLIPS), "--data",
-                    self.heldout, "--out", str(out)], self.logs / f"imagine-{run_dir.name}.log")
-        s = json.loads((out / "imagine.json").read_text())
-        return {k: v for k, v in s.items() if not isinstance(v, list)}
-
     def fast_wam(self, seed: int, variant: str, extra: list[str]) -> None:
-        name = self.wam("fast-wam", seed, variant=variant, extra=extra)
-        if (rr.RESULTS / name / "episodes.jsonl").is_file() and not (rr.RESULTS / name / "imagine.json").is_file() \
-                and (self.runs / name / "last").is_file():
-            (rr.RESULTS / name / "imagine.json").write_text(json.dumps(self.imagine(self.runs / name), indent=2) + "\n")
+        self.imagined(self.wam("fast-wam", seed, variant=variant, extra=extra))
 
     def all(self) -> None:
         rr.run([rr.WAMKIT, "data", "demo"], self.logs / "data.log")

@@ -62,6 +62,7 @@ BIN = Path(sys.executable).parent
 WAMKIT = str(BIN / "wamkit")
 RESULTS = ROOT / "benchmarks" / "results"  # --results
 MT_STEPS = 800
+IMAGINE_CLIPS = 24  # held-out clips of the five demo tasks for `wamkit imagine` (10 Euler steps, seed 0)
 # in RESULTS: benchmarks/train_rates.py's interleaved measurements (WAM presets; lerobot peers)
 RATE_FILES = ("train_rates.json", "peer_rates.json", "augment_rates.json", "control_rates.json")
 # the augmented peer's speed beside its base recipe's (PEER_AUGMENTED): only their ratio is used
@@ -293,6 +294,23 @@ class Pipeline:
                    "steps_per_s": round(logged_steps_per_s(logf), 3), "final_losses_mean_last_50": final_losses(run_dir)}
         self.evaluate(name, run_dir, summary)
         return name
+
+    def imagine(self, run_dir: Path) -> dict:
+        """``wamkit imagine`` of ``run_dir`` on the held-out demo clips: its summary (mean sampled and
+        one-step MSE, copy's, the codec's floor), cached in ``run_dir/imagine-heldout``."""
+        out = run_dir / "imagine-heldout"
+        if not (out / "imagine.json").is_file():
+            run([WAMKIT, "imagine", "--checkpoint", str(run_dir), "--clips", str(IMAGINE_CLIPS), "--data",
+                 self.heldout, "--out", str(out)], self.logs / f"imagine-{run_dir.name}.log")
+        s = json.loads((out / "imagine.json").read_text())
+        return {k: v for k, v in s.items() if not isinstance(v, list)}
+
+    def imagined(self, name: str) -> None:
+        """Unit ``name``'s world model on held-out clips into ``benchmarks/results/<name>/imagine.json``,
+        once its episodes are in and while its checkpoint is on this machine."""
+        if (RESULTS / name / "episodes.jsonl").is_file() and not (RESULTS / name / "imagine.json").is_file() \
+                and (self.runs / name / "last").is_file():
+            (RESULTS / name / "imagine.json").write_text(json.dumps(self.imagine(self.runs / name), indent=2) + "\n")
 
     @staticmethod
     def resumable(run_dir: Path, steps: int) -> bool:
