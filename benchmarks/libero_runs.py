@@ -16,6 +16,8 @@ The same units as the Meta-World page (``benchmarks/results_runs.py``: train, ch
   1070: the LIBERO overlay's geometry, two 64×64 cameras and 16 actions, is the same token count);
   the peers' steps are probed on this set against mt-wam's rate logged here (they read the 128 × 128
   frames: ACT's lerobot step cost 3–5 s beside a test suite, several times its Meta-World step).
+  The augmented presets (``fast-wam-augment``, ``mt-wam-augment``) get their Meta-World units'
+  steps (``augment_rates.json``: augmentation encodes the latents every step).
   Probes want quiet cores; a unit records its own steps/s.
 * **budget sweep**: ``<preset>-x<k>-s<seed>`` and ``<peer>-x<k>`` train ``k`` × those steps (the
   Meta-World page's budget units).
@@ -60,7 +62,8 @@ class LiberoPipeline(rr.Pipeline):
         several times their Meta-World step."""
         if name == "mt-wam" or name in rr.ABLATIONS:
             return rr.MT_STEPS
-        for rates in ("train_rates.json", "control_rates.json"):  # the presets, then the no-world-model control
+        # the presets, the no-world-model control, the augmented presets (their Meta-World units' steps)
+        for rates in ("train_rates.json", "control_rates.json", "augment_rates.json"):
             path = ROOT / "benchmarks" / "results" / rates
             table = json.loads(path.read_text())["presets"] if path.is_file() else {}
             if name in table:
@@ -96,7 +99,7 @@ class LiberoPipeline(rr.Pipeline):
     def unit(self, name: str) -> None:
         if name == "expert":
             return self.expert()
-        m = re.fullmatch(r"(fast-wam-no-video|fast-wam|mt-wam)(?:-x([1-9]\d*))?-s(\d+)", name)
+        m = re.fullmatch(r"(fast-wam-no-video|fast-wam-augment|fast-wam|mt-wam-augment|mt-wam)(?:-x([1-9]\d*))?-s(\d+)", name)
         if m:
             return self.wam(m[1], int(m[3]), scale=int(m[2]) if m[2] else None)
         m = re.fullmatch(r"([a-z-]+?)(?:-x([1-9]\d*))?", name)
@@ -106,7 +109,7 @@ class LiberoPipeline(rr.Pipeline):
         if m and m[1] in rr.DIFFUSION_VARIANTS:
             return self.peer(m[1], "diffusion", rr.DIFFUSION_VARIANTS[m[1]], scale=scale)
         raise SystemExit(f"libero_runs: unknown unit {name!r} (expert, fast-wam-s<k>, mt-wam-s<k>, "
-                         f"fast-wam-no-video-s<k> (the no-world-model control), act, "
+                         f"fast-wam-no-video-s<k> (the no-world-model control), fast-wam-augment-s<k>, mt-wam-augment-s<k>, act, "
                          f"{', '.join(rr.DIFFUSION_VARIANTS)}; -x<k> before -s<k> or at the end: k x the budget)")
 
 
