@@ -104,6 +104,8 @@ def replay(env: Any, cell: str, seed: int, episode: int, actions: list, states: 
     env.perturbation = Perturbation.parse(cell)
     obs = env.reset(seed, episode)
     for p in policies.values():
+        if getattr(p, "seed", None) is not None:  # a lerobot peer draws from its own seeded generator
+            p.seed = noise_seed
         p.reset()
     streams = _Streams(list(policies), noise_seed)
     out: dict[str, list] = {n: [] for n in policies}
@@ -185,7 +187,8 @@ def markdown(res: dict[str, Any]) -> str:
              "|---|---|---|" + "---|" * len(cells)]
     for n, r in res["policies"].items():
         cols = [f"{r[c]['shift']:.4f} ({r[c]['shift_over_floor']:.2f}×) / {r[c]['error']:.4f}"
-                if r[c].get("shift_over_floor") is not None else "–" for c in cells]
+                if r[c].get("shift_over_floor") is not None else f"{r[c]['shift']:.4f} / {r[c]['error']:.4f}"
+                for c in cells]
         lines.append(f"| {n} | {r['floor']['shift']:.4f} | {r['clean']['error']:.4f} | " + " | ".join(cols) + " |")
     off = [c for c, ok in res["same_states"].items() if not ok]
     note = f"\n\nNot at the clean run's states (drift > {STATE_TOL}): {', '.join(off)}." if off else ""
