@@ -21,6 +21,10 @@ by the episode). Per policy and cell, over every step of every episode:
   which a shift must exceed to mean anything (``shift / floor``: 1 = the shift changes nothing);
 * **error**: mean |a_cell − a_expert|, the teacher-forced open-loop error.
 
+The ``blank`` pass (not a perturbation) shows every policy black images at the same states: how
+much its actions depend on the images at all. A policy whose actions do not move there is blind,
+and its "robustness" to a render shift says nothing.
+
 Robot init and layout move the states, so they have no "same state" pass and are not probed.
 Every policy must read the same cameras at the same size (the probe renders once for all).
 """
@@ -42,6 +46,7 @@ bound_spinning()  # before torch loads, as the `wamkit` command does
 import torch  # noqa: E402
 
 RENDER_AXES = ("camera", "lighting", "background", "noise", "language")
+BLANK = "blank"  # not a perturbation: every image black, at the same states (image dependence)
 STATE_TOL = 1e-6  # environment-state difference above which a cell is not at the clean run's states
 
 
@@ -77,6 +82,15 @@ class _Streams:
         return a
 
 
+def _blanked(obs: Any) -> dict[str, Any]:
+    """``obs`` with every camera image black (the ``blank`` pass: how much the actions need the images)."""
+    out = {k: obs[k] for k in obs}
+    for k in out:
+        if k.startswith("observation.images."):
+            out[k] = np.zeros_like(np.asarray(out[k]))
+    return out
+
+
 def expert_rollout(env: Any, expert: Any, seed: int, episode: int, max_steps: int) -> tuple[list, list]:
     """The expert's actions on the clean scene and the environment state before each."""
     from wamkit.runtime.eval.perturb import Perturbation
@@ -101,7 +115,7 @@ def replay(env: Any, cell: str, seed: int, episode: int, actions: list, states: 
     largest environment-state difference from the clean run."""
     from wamkit.runtime.eval.perturb import Perturbation
 
-    env.perturbation = Perturbation.parse(cell)
+    env.perturbation = Perturbation.parse("clean" if cell == BLANK else cell)
     obs = env.reset(seed, episode)
     for p in policies.values():
         if getattr(p, "seed", None) is not None:  # a lerobot peer draws from its own seeded generator
@@ -113,8 +127,9 @@ def replay(env: Any, cell: str, seed: int, episode: int, actions: list, states: 
     for t, a in enumerate(actions):
         s = np.asarray(obs["observation.environment_state"], dtype=np.float64)
         drift = max(drift, float(np.abs(s - states[t]).max()))
+        seen = _blanked(obs) if cell == BLANK else obs
         for n, p in policies.items():
-            out[n].append(streams.act(n, p, obs))
+            out[n].append(streams.act(n, p, seen))
         obs, _, _ = env.step(a)
     return {n: np.stack(v) for n, v in out.items()}, drift
 
@@ -203,13 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=1, help="episodes a task")
     ap.add_argument("--first-episode", type=int, default=0)
     ap.add_argument("--max-steps", type=int, help="default: the simulator's limit for the task")
-    ap.add_argument("--cells", nargs="+", default=[f"{a}-3" for a in RENDER_AXES])
+    ap.add_argument("--cells", nargs="+", default=[*(f"{a}-3" for a in RENDER_AXES), BLANK])
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: wamkit's policy)")
     ap.add_argument("--out", type=Path, help="write the JSON here (and the table beside it, .md)")
     a = ap.parse_args(argv)
-    bad = [c for c in a.cells if c.rpartition("-")[0] not in RENDER_AXES]
+    bad = [c for c in a.cells if c != BLANK and c.rpartition("-")[0] not in RENDER_AXES]
     if bad:
-        ap.error(f"--cells {bad}: only render-only axes keep the clean run's states ({', '.join(RENDER_AXES)})")
+        ap.error(f"--cells {bad}: only render-only axes keep the clean run's states ({', '.join(RENDER_AXES)}; "
+                 f"or {BLANK}: every image black)")
     from wamkit.core.registry import simulator
     from wamkit.runtime.threads import configure
 

@@ -54,12 +54,13 @@ class Expert:
 
 
 def test_render_cells_keep_the_states_and_move_only_pixel_readers():
-    cells = ["noise-3", "lighting-3", "language-3"]
+    cells = ["noise-3", "lighting-3", "language-3", "blank"]
     res = shift_probe.probe("metaworld", {"pixels": PixelPolicy(), "expert": Expert()}, [TASK], 1, 0, cells,
                             max_steps=12, log=lambda m: None)
     assert all(res["same_states"].values()), res["state_drift"]
     px, ex = res["policies"]["pixels"], res["policies"]["expert"]
     assert px["noise-3"]["shift"] > 1e-3 and px["lighting-3"]["shift"] > 1e-3  # the images changed
+    assert px["blank"]["shift"] > px["noise-3"]["shift"]  # black images: the largest change for a pixel reader
     assert px["language-3"]["shift"] == 0.0  # the instruction is not in the image
     assert px["floor"]["shift"] == 0.0  # a policy without noise has no spread of its own
     for cell in ["floor", *cells]:  # the expert acts on the states, which are the clean run's
