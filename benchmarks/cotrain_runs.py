@@ -39,8 +39,7 @@ class CotrainPipeline(rr.Pipeline):
         self.weights = weights
 
     def all(self) -> None:
-        rr.run([rr.WAMKIT, "data", "demo"], self.logs / "data.log")
-        rr.run([rr.WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
+        self.demo_data()
         order = [(w, self.seeds[0]) for w in self.weights] + [(w, s) for w in self.weights for s in self.seeds[1:]]
         for weight, seed in order:
             name = self.wam("fast-wam", seed, variant=variant(weight),

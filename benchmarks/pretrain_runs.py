@@ -99,8 +99,7 @@ class PretrainPipeline(rr.Pipeline):
         self.imagined(self.wam("fast-wam", seed, variant=variant, extra=extra))
 
     def all(self) -> None:
-        rr.run([rr.WAMKIT, "data", "demo"], self.logs / "data.log")
-        rr.run([rr.WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
+        self.demo_data()
         rr.run([rr.WAMKIT, "data", "demo", "--tasks", *corpus_tasks(), "--episodes", str(CORPUS_EPISODES)],
                self.logs / "data.log")
         init = ["--set", f"model.init_from={self.pretrained}"]

@@ -379,9 +379,16 @@ class Pipeline:
         if not self.unit_done("expert"):
             self.evaluate("expert", Path("expert"), {"policy": "Meta-World scripted expert (oracle)"})
 
-    def all(self) -> None:
+    def demo_data(self) -> None:
+        """The demo dataset the units train on and the held-out set ``self.heldout`` (built once)."""
+        from wamkit.runtime.imagine import HELDOUT_EPISODES, HELDOUT_SEED
+
         run([WAMKIT, "data", "demo"], self.logs / "data.log")
-        run([WAMKIT, "data", "demo", "--seed", "1000", "--episodes", "3"], self.logs / "data.log")  # held-out
+        run([WAMKIT, "data", "demo", "--seed", str(HELDOUT_SEED), "--episodes", str(HELDOUT_EPISODES)],
+            self.logs / "data.log")
+
+    def all(self) -> None:
+        self.demo_data()
         self.expert()
         first, rest = self.seeds[0], self.seeds[1:]
         self.wam("mt-wam", first)

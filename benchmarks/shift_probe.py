@@ -156,9 +156,9 @@ def probe(env_name: str, policies: dict[str, Any], tasks: list[str], episodes: i
                 t0 = time.perf_counter()
                 actions, states = expert_rollout(env, expert, es, k, limit)
                 ref = np.stack(actions)
-                clean, _ = replay(env, "clean", es, k, actions, states, policies, es)
-                floor, d = replay(env, "clean", es, k, actions, states, policies, es + 1)
-                drifts["clean"] = max(drifts.get("clean", 0.0), d)
+                clean, d0 = replay(env, "clean", es, k, actions, states, policies, es)
+                floor, d1 = replay(env, "clean", es, k, actions, states, policies, es + 1)
+                drifts["clean"] = max(drifts.get("clean", 0.0), d0, d1)
                 runs = {"floor": floor}
                 log(f"{task} episode {k}: expert {len(actions)} steps, clean passes {time.perf_counter() - t0:.0f} s")
                 for cell in cells:
